@@ -1,0 +1,30 @@
+//! `rhp-ingest`: raw highD and SHRP2 recordings -> the common `tracks` Parquet format, and
+//! generators of raw recordings in each dataset's exact format.
+//!
+//! - [`highd`]: reads `NN_recordingMeta.csv`, `NN_tracksMeta.csv`, `NN_tracks.csv` with polars
+//!   under an explicit schema, validates them, converts to the road frame, decimates to 5 Hz and
+//!   writes `store/tracks/highD/NN.parquet` and `store/tracks/highD/recordings/NN.parquet`.
+//! - [`shrp2`]: reads the SHRP2 bird's-eye-view release folder.
+//! - [`synth`]: traffic simulations that write raw files in the datasets' formats.
+//!
+//! Every reader runs through [`rhp_schemas::stage::run_units`], so re-runs are incremental.
+#![deny(missing_docs)]
+
+pub mod args;
+mod csv;
+mod error;
+pub mod highd;
+pub mod shrp2;
+pub mod synth;
+pub mod tracks_out;
+
+pub use error::{Error, Result};
+
+/// Code version recorded in the `tracks` manifest: outputs of another version are redone.
+pub fn code_version() -> String {
+    format!(
+        "rhp-ingest {} tracks/{}",
+        env!("CARGO_PKG_VERSION"),
+        rhp_schemas::tracks::TRACKS_VERSION
+    )
+}

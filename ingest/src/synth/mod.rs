@@ -1,0 +1,3 @@
+//! Generators of raw recordings in each dataset's exact format, from traffic simulations.
+pub mod highd;
+pub use crate::shrp2::synth as shrp2;

@@ -1,0 +1,120 @@
+//! Enumerations shared by every stage, with the spelling they have in Parquet files.
+use serde::{Deserialize, Serialize};
+use std::fmt;
+use std::str::FromStr;
+
+macro_rules! string_enum {
+    ($(#[$meta:meta])* $name:ident { $($(#[$vmeta:meta])* $variant:ident => $text:literal),+ $(,)? }) => {
+        $(#[$meta])*
+        #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+        pub enum $name {
+            $($(#[$vmeta])* #[serde(rename = $text)] $variant),+
+        }
+
+        impl $name {
+            /// Every value, in declaration order.
+            pub const ALL: &'static [$name] = &[$($name::$variant),+];
+
+            /// The spelling used in files and on the command line.
+            pub fn as_str(self) -> &'static str {
+                match self { $($name::$variant => $text),+ }
+            }
+        }
+
+        impl fmt::Display for $name {
+            fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+                f.write_str(self.as_str())
+            }
+        }
+
+        impl FromStr for $name {
+            type Err = String;
+            fn from_str(s: &str) -> Result<Self, String> {
+                match s {
+                    $($text => Ok($name::$variant),)+
+                    other => Err(format!(
+                        "unknown {} `{}` (expected one of: {})",
+                        stringify!($name).to_lowercase(),
+                        other,
+                        [$($text),+].join(", ")
+                    )),
+                }
+            }
+        }
+    };
+}
+
+string_enum!(
+    /// A source dataset; also the folder name under each stage of the store.
+    Dataset {
+        /// highD: 25 Hz drone recordings of German highways.
+        HighD => "highD",
+        /// SHRP2 bird's-eye-view reconstructions of naturalistic driving events.
+        Shrp2 => "SHRP2",
+    }
+);
+
+string_enum!(
+    /// A data split (METHOD.md, Splits).
+    Split {
+        /// Training split.
+        Train => "train",
+        /// Validation split.
+        Val => "val",
+        /// Test split.
+        Test => "test",
+    }
+);
+
+string_enum!(
+    /// The dataset's own scenario label (SHRP2); highD windows are `unlabelled`.
+    Scenario {
+        /// The event contains a crash.
+        Crash => "crash",
+        /// The event contains a near crash.
+        NearCrash => "near_crash",
+        /// A safe baseline drive.
+        Safe => "safe",
+        /// The dataset carries no scenario label (highD).
+        Unlabelled => "unlabelled",
+    }
+);
+
+string_enum!(
+    /// The class of a road user.
+    AgentClass {
+        /// A passenger car.
+        Car => "car",
+        /// A truck or bus.
+        Truck => "truck",
+        /// A vehicle of unknown class (SHRP2 radar objects, the SHRP2 ego).
+        Vehicle => "vehicle",
+    }
+);
+
+impl AgentClass {
+    /// The numeric code used in tensor features (car 0, truck 1, vehicle 2).
+    pub fn code(self) -> f32 {
+        match self {
+            AgentClass::Car => 0.0,
+            AgentClass::Truck => 1.0,
+            AgentClass::Vehicle => 2.0,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn round_trips_through_text() {
+        for d in Dataset::ALL {
+            assert_eq!(d.as_str().parse::<Dataset>().unwrap(), *d);
+        }
+        assert_eq!("near_crash".parse::<Scenario>().unwrap(), Scenario::NearCrash);
+        let err = "Highd".parse::<Dataset>().unwrap_err();
+        assert!(err.contains("highD, SHRP2"), "{err}");
+        assert_eq!(serde_json::to_string(&Split::Val).unwrap(), "\"val\"");
+    }
+}

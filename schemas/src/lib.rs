@@ -1,0 +1,34 @@
+//! Shared ground of every RHP pipeline stage.
+//!
+//! - [`artifact`]: the Arrow schema of every artifact (columns with docs and units), its name and
+//!   version, and validation of files against it;
+//! - [`tracks`]: the `tracks` and `recordings` artifacts written by `rhp-ingest`;
+//! - [`events`]: the per-event table of SHRP2 (scenario, event window, impact time);
+//! - [`features`]: the `risk` and `windows` artifacts written by `rhp-features`;
+//! - [`enums`]: dataset, split, scenario and agent class;
+//! - [`manifest`] and [`stage`]: incremental runs (what each output was made from, which units to
+//!   redo, skip or remove) with a per-stage lock;
+//! - [`atomic`] and [`parquet_io`]: crash-safe writes (temporary file, fsync, rename) of Parquet
+//!   files carrying the schema name and the stage's configuration in their key-value metadata.
+//!
+//! ```
+//! use rhp_schemas::tracks;
+//! let schema = tracks::tracks_schema();
+//! assert_eq!(schema.field(0).name(), "dataset");
+//! assert_eq!(schema.metadata()["rhp.schema"], "tracks/1");
+//! ```
+#![deny(missing_docs)]
+
+pub mod artifact;
+pub mod atomic;
+pub mod enums;
+pub mod events;
+mod error;
+pub mod features;
+pub mod lock;
+pub mod manifest;
+pub mod parquet_io;
+pub mod stage;
+pub mod tracks;
+
+pub use error::{Error, Result};
