@@ -11,7 +11,7 @@
 #![deny(missing_docs)]
 
 pub mod args;
-mod csv;
+pub mod csv;
 mod error;
 pub mod highd;
 pub mod shrp2;

@@ -215,6 +215,7 @@ where
 
     let stop = AtomicBool::new(false);
     let failures = Mutex::new(Vec::new());
+    let progress = Progress::new(&options.stage, units.len());
     let outcomes: Vec<Result<Outcome>> = units
         .par_iter()
         .map(|unit| {
@@ -244,6 +245,7 @@ where
                     // Same content, newer mtime: remember it so the next run skips hashing.
                     commit(&unit.name, Some(UnitRecord { inputs, ..old.clone() }))?;
                 }
+                progress.skipped();
                 return Ok(Outcome::Skipped);
             }
             let t0 = Instant::now();
@@ -278,7 +280,7 @@ where
                             outputs: records,
                         }),
                     )?;
-                    log_line(&format!(
+                    progress.done(&format!(
                         "{}: {} ({} rows, {:.2} s)",
                         options.stage,
                         unit.name,
@@ -295,6 +297,7 @@ where
         })
         .collect();
 
+    progress.finish();
     let mut summary = Summary {
         stage: options.stage.clone(),
         done: 0,
@@ -365,6 +368,48 @@ fn record_failure<E: UnitError>(
 
 fn log_line(line: &str) {
     eprintln!("{line}");
+}
+
+/// A progress bar on stderr when it is a terminal; plain log lines otherwise.
+struct Progress(Option<indicatif::ProgressBar>);
+
+impl Progress {
+    fn new(stage: &str, units: usize) -> Self {
+        use std::io::IsTerminal;
+        if !std::io::stderr().is_terminal() {
+            return Progress(None);
+        }
+        let bar = indicatif::ProgressBar::new(units as u64);
+        if let Ok(style) = indicatif::ProgressStyle::with_template(
+            "{prefix} [{bar:30}] {pos}/{len} units, {elapsed} (eta {eta}) {msg}",
+        ) {
+            bar.set_style(style.progress_chars("=> "));
+        }
+        bar.set_prefix(stage.to_string());
+        Progress(Some(bar))
+    }
+
+    fn done(&self, line: &str) {
+        match &self.0 {
+            Some(bar) => {
+                bar.set_message(line.to_string());
+                bar.inc(1);
+            }
+            None => log_line(line),
+        }
+    }
+
+    fn skipped(&self) {
+        if let Some(bar) = &self.0 {
+            bar.inc(1);
+        }
+    }
+
+    fn finish(&self) {
+        if let Some(bar) = &self.0 {
+            bar.finish_and_clear();
+        }
+    }
 }
 
 /// Sets the size of rayon's global pool (`--threads`); `None` or 0 keeps rayon's default

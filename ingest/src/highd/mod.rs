@@ -242,7 +242,9 @@ pub fn read_recording(raw: &Path, id: &str, hz: u32) -> Result<Recording> {
     Ok(Recording { meta, tracks })
 }
 
-fn read_recording_meta(path: &Path, id: &str, hz: u32) -> Result<(RecordingMeta, i64)> {
+/// Parses `NN_recordingMeta.csv` of recording `id`; returns the metadata and the decimation
+/// stride (source frames per output step) for `hz`.
+pub fn read_recording_meta(path: &Path, id: &str, hz: u32) -> Result<(RecordingMeta, i64)> {
     let df = read_csv(path, &RECORDING_META)?;
     if df.height() != 1 {
         return Err(Error::input(path, None, None, format!("{} data rows, expected exactly 1", df.height())));

@@ -5,6 +5,10 @@
 //! dhw / (v - v_preceding)` while closing in and 0 otherwise; neighbours in the adjacent lanes
 //! are `preceding` when wholly ahead of the vehicle's front, `following` when wholly behind its
 //! rear, and `alongside` when they overlap it.
+//!
+//! With `--truth`, `NN_truth.csv` holds the simulator's state per frame in the road frame at
+//! full precision (`frame,id,x,y,vx,vy,ax,ay,lane_id` and the eight neighbour ids, 0 for none),
+//! for round-trip tests of the ingest.
 pub mod sim;
 
 use crate::{Error, Result};
@@ -210,12 +214,13 @@ fn write_recording(out: &Path, number: u32, sim: &Simulation, rng: &mut ChaCha8R
     if truth {
         let truth_path = out.join(format!("{id}_truth.csv"));
         write_atomic(&truth_path, |w| {
-            writeln!(w, "frame,id,x,y,vx,vy,ax,ay,lane_id").map_err(io(&truth_path))?;
+            writeln!(w, "frame,id,x,y,vx,vy,ax,ay,lane_id,{}", rhp_schemas::tracks::NEIGHBOUR_ID_COLUMNS.join(",")).map_err(io(&truth_path))?;
             for t in &sim.tracks {
                 let direction = sim.roads[t.road].direction;
                 for s in &t.samples {
                     let yc = to_image(direction, s)[1];
-                    writeln!(w, "{},{},{},{},{},{},{},{},{}", s.frame, t.id, s.x, s.y, s.vx, s.vy, s.ax, s.ay, lane_id(yc)).map_err(io(&truth_path))?;
+                    let neighbours: Vec<String> = s.neighbours.iter().map(|n| n.map_or(0, |id| id).to_string()).collect();
+                    writeln!(w, "{},{},{},{},{},{},{},{},{},{}", s.frame, t.id, s.x, s.y, s.vx, s.vy, s.ax, s.ay, lane_id(yc), neighbours.join(",")).map_err(io(&truth_path))?;
                 }
             }
             Ok(())

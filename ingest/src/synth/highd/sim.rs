@@ -174,7 +174,7 @@ pub fn simulate(rng: &mut ChaCha8Rng, frames: i64) -> Simulation {
         Road { direction: 1, bounds: upper.clone() },
         Road { direction: 2, bounds: road2_bounds },
     ];
-    let flows = [rng.random_range(0.35..0.75), rng.random_range(0.35..0.75)];
+    let flows = [rng.random_range(0.5..1.1), rng.random_range(0.5..1.1)];
     let truck_share = rng.random_range(0.12..0.25);
     let brake_rate = 1.0 / rng.random_range(500.0..900.0);
 

@@ -1,0 +1,16 @@
+#!/usr/bin/env bash
+# Installs what a fresh machine lacks for building and testing (idempotent, quick when done):
+# the HDF5 C library for the SHRP2 reader, and pandas + PyTables for the tests that check the
+# generated .h5 files with real pandas.
+set -euo pipefail
+need_apt=()
+dpkg -s libhdf5-dev >/dev/null 2>&1 || need_apt+=(libhdf5-dev)
+dpkg -s pkg-config >/dev/null 2>&1 || need_apt+=(pkg-config)
+if [ ${#need_apt[@]} -gt 0 ]; then
+  SUDO=""; [ "$(id -u)" -eq 0 ] || SUDO=sudo
+  $SUDO apt-get update -qq
+  DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq "${need_apt[@]}" >/dev/null
+fi
+if command -v python3 >/dev/null 2>&1 && ! python3 -c "import pandas, tables" >/dev/null 2>&1; then
+  python3 -m pip install --quiet pandas tables || echo "setup: pandas/tables not installed; the pandas cross-checks will be skipped" >&2
+fi

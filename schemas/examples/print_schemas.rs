@@ -1,0 +1,8 @@
+//! Prints the Markdown table of every artifact (the README's column reference).
+//!
+//! `cargo run -p rhp-schemas --example print_schemas`
+fn main() {
+    for artifact in [rhp_schemas::tracks::tracks(), rhp_schemas::tracks::recordings()] {
+        println!("{}", artifact.markdown());
+    }
+}

@@ -1,0 +1,86 @@
+//! Cross-stage contracts: the README documents every artifact exactly as the code defines it,
+//! and the store reads back in polars' lazy engine with the documented column types.
+use polars::prelude::*;
+use rhp_ingest::args::StageArgs;
+use rhp_schemas::artifact::Artifact;
+use std::path::Path;
+
+fn documented_artifacts() -> Vec<Artifact> {
+    vec![rhp_schemas::tracks::tracks(), rhp_schemas::tracks::recordings()]
+}
+
+#[test]
+fn readme_documents_every_artifact() {
+    let readme = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("../README.md")).unwrap();
+    for a in documented_artifacts() {
+        assert!(
+            readme.contains(&a.markdown()),
+            "README.md lacks the current table of `{}`; it should read:\n\n{}",
+            a.name,
+            a.markdown()
+        );
+    }
+}
+
+/// The polars type an Arrow column type reads back as.
+fn polars_type(t: &arrow::datatypes::DataType) -> DataType {
+    use arrow::datatypes::DataType as A;
+    match t {
+        A::Utf8 => DataType::String,
+        A::Int64 => DataType::Int64,
+        A::Int32 => DataType::Int32,
+        A::Float64 => DataType::Float64,
+        A::Float32 => DataType::Float32,
+        A::Boolean => DataType::Boolean,
+        A::List(f) => DataType::List(Box::new(polars_type(f.data_type()))),
+        other => panic!("no polars mapping for {other}"),
+    }
+}
+
+#[test]
+fn highd_tracks_scan_lazily_with_the_documented_types() {
+    let dir = tempfile::tempdir().unwrap();
+    let (raw, store) = (dir.path().join("raw"), dir.path().join("store"));
+    rhp_ingest::synth::highd::generate(&rhp_ingest::synth::highd::SynthHighdArgs {
+        out: raw.clone(),
+        recordings: 2,
+        minutes: 0.2,
+        seed: 3,
+        first_recording: 1,
+        truth: false,
+        threads: None,
+    })
+    .unwrap();
+    let args = rhp_ingest::highd::HighdArgs {
+        raw,
+        recordings: None,
+        stage: StageArgs {
+            store: store.clone(),
+            hz: 5,
+            shard: None,
+            keep_going: false,
+            threads: None,
+            json: false,
+            no_wait: false,
+        },
+    };
+    let summary = rhp_ingest::highd::run(&args).unwrap();
+    assert_eq!(summary.done, 2);
+    for (glob, artifact) in [
+        ("tracks/highD/*.parquet", rhp_schemas::tracks::tracks()),
+        ("tracks/highD/recordings/*.parquet", rhp_schemas::tracks::recordings()),
+    ] {
+        let pattern = store.join(glob).to_string_lossy().into_owned();
+        let frame = LazyFrame::scan_parquet(pattern.as_str().into(), ScanArgsParquet::default())
+            .unwrap()
+            .collect()
+            .unwrap();
+        let schema = frame.schema();
+        assert_eq!(schema.len(), artifact.columns.len());
+        for c in &artifact.columns {
+            assert_eq!(schema.get(c.name), Some(&polars_type(&c.data_type)), "{glob} column {}", c.name);
+        }
+        let recordings = frame.column("recording").unwrap().n_unique().unwrap();
+        assert_eq!(recordings, 2, "{glob}");
+    }
+}
