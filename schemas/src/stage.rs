@@ -262,6 +262,9 @@ where
                             .into_owned();
                         let mut rec = FileRecord::of(&out.path, relative, None)?;
                         rec.rows = Some(out.rows);
+                        // Outputs are identified by content alone, so manifests of equal runs
+                        // are equal byte for byte.
+                        rec.mtime_ns = None;
                         rows += out.rows;
                         records.push(rec);
                     }
