@@ -22,6 +22,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         .collect::<Result<Vec<_>, rhp_ingest::Error>>()?
         .into_iter()
         .sum();
-    println!("{{\"recordings\":{},\"rows\":{rows},\"seconds\":{:.3}}}", ids.len(), start.elapsed().as_secs_f64());
+    println!(
+        "{{\"recordings\":{},\"rows\":{rows},\"seconds\":{:.3}}}",
+        ids.len(),
+        start.elapsed().as_secs_f64()
+    );
     Ok(())
 }

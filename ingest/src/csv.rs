@@ -54,7 +54,11 @@ pub struct CsvSpec {
 impl CsvSpec {
     /// The literal header line.
     pub fn header(&self) -> String {
-        self.columns.iter().map(|c| c.0).collect::<Vec<_>>().join(",")
+        self.columns
+            .iter()
+            .map(|c| c.0)
+            .collect::<Vec<_>>()
+            .join(",")
     }
 
     fn schema(&self) -> Schema {
@@ -80,9 +84,10 @@ pub fn read_csv(path: &Path, spec: &CsvSpec) -> Result<DataFrame> {
         .and_then(|r| r.finish());
     let frame = match frame {
         Ok(f) => f,
-        Err(e) => return Err(diagnose(path, spec).unwrap_or_else(|| {
-            Error::input(path, None, None, format!("cannot parse: {e}"))
-        })),
+        Err(e) => {
+            return Err(diagnose(path, spec)
+                .unwrap_or_else(|| Error::input(path, None, None, format!("cannot parse: {e}"))));
+        }
     };
     for (name, kind) in spec.columns {
         let column = frame
@@ -94,7 +99,12 @@ pub fn read_csv(path: &Path, spec: &CsvSpec) -> Result<DataFrame> {
                 .is_ok_and(|c| c.into_no_null_iter().any(|v| !v.is_finite()));
         if column.null_count() > 0 || bad_float {
             return Err(diagnose(path, spec).unwrap_or_else(|| {
-                Error::input(path, None, Some(name), format!("empty or invalid field; expected {}", kind.describe()))
+                Error::input(
+                    path,
+                    None,
+                    Some(name),
+                    format!("empty or invalid field; expected {}", kind.describe()),
+                )
             }));
         }
     }
@@ -111,10 +121,17 @@ fn check_header(path: &Path, spec: &CsvSpec) -> Result<()> {
         .take_line(&mut first)
         .map_err(|e| Error::io(path, e))?;
     if first.is_empty() {
-        return Err(Error::input(path, None, None, "file is empty (expected a header line)"));
+        return Err(Error::input(
+            path,
+            None,
+            None,
+            "file is empty (expected a header line)",
+        ));
     }
     let text = String::from_utf8_lossy(&first);
-    let line = text.trim_start_matches('\u{feff}').trim_end_matches(['\n', '\r']);
+    let line = text
+        .trim_start_matches('\u{feff}')
+        .trim_end_matches(['\n', '\r']);
     let found: Vec<&str> = line.split(',').collect();
     for (i, (name, _)) in spec.columns.iter().enumerate() {
         match found.get(i) {
@@ -124,7 +141,11 @@ fn check_header(path: &Path, spec: &CsvSpec) -> Result<()> {
                     path,
                     Some(1),
                     Some(name),
-                    format!("header field {} is `{f}`, expected `{name}` (header must be `{}`)", i + 1, spec.header()),
+                    format!(
+                        "header field {} is `{f}`, expected `{name}` (header must be `{}`)",
+                        i + 1,
+                        spec.header()
+                    ),
                 ));
             }
             None => {
@@ -132,7 +153,11 @@ fn check_header(path: &Path, spec: &CsvSpec) -> Result<()> {
                     path,
                     Some(1),
                     Some(name),
-                    format!("header lacks column {} `{name}` (header must be `{}`)", i + 1, spec.header()),
+                    format!(
+                        "header lacks column {} `{name}` (header must be `{}`)",
+                        i + 1,
+                        spec.header()
+                    ),
                 ));
             }
         }
@@ -142,7 +167,10 @@ fn check_header(path: &Path, spec: &CsvSpec) -> Result<()> {
             path,
             Some(1),
             Some(found[spec.columns.len()]),
-            format!("unexpected extra header column (header must be `{}`)", spec.header()),
+            format!(
+                "unexpected extra header column (header must be `{}`)",
+                spec.header()
+            ),
         ));
     }
     Ok(())
@@ -171,7 +199,12 @@ fn diagnose(path: &Path, spec: &CsvSpec) -> Option<Error> {
             continue;
         }
         let Ok(text) = std::str::from_utf8(&raw) else {
-            return Some(Error::input(path, Some(line_no), None, "line is not valid UTF-8"));
+            return Some(Error::input(
+                path,
+                Some(line_no),
+                None,
+                "line is not valid UTF-8",
+            ));
         };
         let text = text.trim_end_matches('\r');
         if text.is_empty() {
@@ -225,7 +258,12 @@ pub fn floats(frame: &DataFrame, name: &str, path: &Path) -> Result<Vec<f64>> {
 pub fn texts(frame: &DataFrame, name: &str, path: &Path) -> Result<Vec<String>> {
     frame
         .column(name)
-        .and_then(|c| c.str()
-                .map(|c| c.iter().map(|v| v.unwrap_or_default().to_string()).collect()))
+        .and_then(|c| {
+            c.str().map(|c| {
+                c.iter()
+                    .map(|v| v.unwrap_or_default().to_string())
+                    .collect()
+            })
+        })
         .map_err(|e| Error::input(path, None, Some(name), e.to_string()))
 }

@@ -2,7 +2,9 @@
 //! frame, written atomically with the stage configuration in the metadata. Shared by every
 //! dataset reader.
 use crate::{Error, Result};
-use arrow::array::{ArrayRef, BooleanArray, Float64Array, Int32Array, Int64Array, RecordBatch, StringArray};
+use arrow::array::{
+    ArrayRef, BooleanArray, Float64Array, Int32Array, Int64Array, RecordBatch, StringArray,
+};
 use rhp_schemas::enums::{AgentClass, Dataset};
 use rhp_schemas::parquet_io::{WriteOptions, write_batches};
 use rhp_schemas::tracks::tracks_schema;
@@ -55,8 +57,15 @@ impl TrackRows {
         self.t.reserve(n);
         self.road.reserve(n);
         for v in [
-            &mut self.x, &mut self.y, &mut self.vx, &mut self.vy, &mut self.ax, &mut self.ay,
-            &mut self.heading, &mut self.length, &mut self.width,
+            &mut self.x,
+            &mut self.y,
+            &mut self.vx,
+            &mut self.vy,
+            &mut self.ax,
+            &mut self.ay,
+            &mut self.heading,
+            &mut self.length,
+            &mut self.width,
         ] {
             v.reserve(n);
         }
@@ -103,8 +112,15 @@ impl TrackRows {
         take(&mut self.t, &order);
         take(&mut self.road, &order);
         for v in [
-            &mut self.x, &mut self.y, &mut self.vx, &mut self.vy, &mut self.ax, &mut self.ay,
-            &mut self.heading, &mut self.length, &mut self.width,
+            &mut self.x,
+            &mut self.y,
+            &mut self.vx,
+            &mut self.vy,
+            &mut self.ax,
+            &mut self.ay,
+            &mut self.heading,
+            &mut self.length,
+            &mut self.width,
         ] {
             take(v, &order);
         }
@@ -121,7 +137,9 @@ impl TrackRows {
     pub fn to_batch(&self) -> Result<RecordBatch> {
         let f64s = |v: &Vec<f64>| Arc::new(Float64Array::from(v.clone())) as ArrayRef;
         let mut columns: Vec<ArrayRef> = vec![
-            Arc::new(StringArray::from_iter_values(self.dataset.iter().map(|d| d.as_str()))),
+            Arc::new(StringArray::from_iter_values(
+                self.dataset.iter().map(|d| d.as_str()),
+            )),
             Arc::new(StringArray::from_iter_values(self.recording.iter())),
             Arc::new(Int64Array::from(self.agent_id.clone())),
             Arc::new(BooleanArray::from(self.is_ego.clone())),
@@ -137,7 +155,9 @@ impl TrackRows {
             f64s(&self.heading),
             f64s(&self.length),
             f64s(&self.width),
-            Arc::new(StringArray::from_iter_values(self.class.iter().map(|c| c.as_str()))),
+            Arc::new(StringArray::from_iter_values(
+                self.class.iter().map(|c| c.as_str()),
+            )),
             Arc::new(Int32Array::from(self.lane_id.clone())),
         ];
         for v in &self.neighbours {

@@ -24,18 +24,35 @@ fn corrupt(rng: &mut ChaCha8Rng, bytes: &[u8]) -> Vec<u8> {
             }
         }
         2 | 3 => {
-            let token: &[u8] = [&b"1e308"[..], b"-1e309", b"NaN", b"inf", b"-inf", b"99999999999999999999", b"", b"1.2.3"][rng.random_range(0..8)];
+            let token: &[u8] = [
+                &b"1e308"[..],
+                b"-1e309",
+                b"NaN",
+                b"inf",
+                b"-inf",
+                b"99999999999999999999",
+                b"",
+                b"1.2.3",
+            ][rng.random_range(0..8)];
             let i = at(rng, b.len());
             let end = (i + rng.random_range(1..6)).min(b.len());
             b.splice(i..end, token.iter().copied());
         }
-        4 => b = b.iter().map(|&c| if c == b',' { b';' } else { c }).collect(),
+        4 => {
+            b = b
+                .iter()
+                .map(|&c| if c == b',' { b';' } else { c })
+                .collect()
+        }
         5 => {
             let text = String::from_utf8_lossy(&b).into_owned();
             b = text.encode_utf16().flat_map(|u| u.to_le_bytes()).collect();
         }
         6 => {
-            let first = b.iter().position(|&c| c == b'\n').map_or(b.len(), |p| p + 1);
+            let first = b
+                .iter()
+                .position(|&c| c == b'\n')
+                .map_or(b.len(), |p| p + 1);
             b.truncate(first);
         }
         7 => {
@@ -68,7 +85,10 @@ fn corrupted_files_give_errors_naming_the_file_never_panics() {
         threads: Some(1),
     })
     .unwrap();
-    let originals: Vec<Vec<u8>> = FILES.iter().map(|f| fs::read(pristine.join(f)).unwrap()).collect();
+    let originals: Vec<Vec<u8>> = FILES
+        .iter()
+        .map(|f| fs::read(pristine.join(f)).unwrap())
+        .collect();
     let work = dir.path().join("work");
     fs::create_dir_all(&work).unwrap();
     let mut rng = ChaCha8Rng::seed_from_u64(2024);
@@ -77,20 +97,35 @@ fn corrupted_files_give_errors_naming_the_file_never_panics() {
     for case in 0..cases {
         let target = case % 3;
         for (k, f) in FILES.iter().enumerate() {
-            let bytes = if k == target { corrupt(&mut rng, &originals[k]) } else { originals[k].clone() };
+            let bytes = if k == target {
+                corrupt(&mut rng, &originals[k])
+            } else {
+                originals[k].clone()
+            };
             fs::write(work.join(f), bytes).unwrap();
         }
         let result = catch_unwind(AssertUnwindSafe(|| read_recording(&work, "01", 5)));
-        let result = result.unwrap_or_else(|_| panic!("case {case}: the reader panicked on a corrupted {}", FILES[target]));
+        let result = result.unwrap_or_else(|_| {
+            panic!(
+                "case {case}: the reader panicked on a corrupted {}",
+                FILES[target]
+            )
+        });
         if let Err(e) = result {
             errors += 1;
             let message = e.to_string();
             assert!(
-                FILES.iter().any(|f| message.contains(&work.join(f).display().to_string())) || message.contains("--hz"),
+                FILES
+                    .iter()
+                    .any(|f| message.contains(&work.join(f).display().to_string()))
+                    || message.contains("--hz"),
                 "case {case}: error does not name a file: {message}"
             );
         }
     }
     // Most corruptions must be caught (a few, like a changed decimal digit, are valid data).
-    assert!(errors > cases / 2, "only {errors} of {cases} corruptions were rejected");
+    assert!(
+        errors > cases / 2,
+        "only {errors} of {cases} corruptions were rejected"
+    );
 }

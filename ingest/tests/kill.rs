@@ -32,13 +32,32 @@ fn killed_runs_converge_to_the_uninterrupted_store() {
     let raw = dir.path().join("raw");
     let bin = env!("CARGO_BIN_EXE_rhp-ingest");
     let synth = Command::new(bin)
-        .args(["synth", "highd", "--out", raw.to_str().unwrap(), "--recordings", "4", "--minutes", "0.5", "--seed", "8"])
+        .args([
+            "synth",
+            "highd",
+            "--out",
+            raw.to_str().unwrap(),
+            "--recordings",
+            "4",
+            "--minutes",
+            "0.5",
+            "--seed",
+            "8",
+        ])
         .output()
         .unwrap();
     assert!(synth.status.success());
     let run = |store: &Path| {
         Command::new(bin)
-            .args(["highd", "--raw", raw.to_str().unwrap(), "--store", store.to_str().unwrap(), "--threads", "1"])
+            .args([
+                "highd",
+                "--raw",
+                raw.to_str().unwrap(),
+                "--store",
+                store.to_str().unwrap(),
+                "--threads",
+                "1",
+            ])
             .stdout(Stdio::null())
             .stderr(Stdio::null())
             .spawn()
@@ -59,14 +78,25 @@ fn killed_runs_converge_to_the_uninterrupted_store() {
         }
         child.wait().unwrap();
     }
-    assert!(killed >= 5, "only {killed} runs were still going when killed");
+    assert!(
+        killed >= 5,
+        "only {killed} runs were still going when killed"
+    );
     assert!(run(&store).wait().unwrap().success());
     let (a, b) = (files(&reference), files(&store));
-    let names = |m: &BTreeMap<String, Vec<u8>>| m.keys().filter(|k| !k.contains(".lock")).cloned().collect::<Vec<_>>();
+    let names = |m: &BTreeMap<String, Vec<u8>>| {
+        m.keys()
+            .filter(|k| !k.contains(".lock"))
+            .cloned()
+            .collect::<Vec<_>>()
+    };
     assert_eq!(names(&a), names(&b));
     for (name, bytes) in &a {
         if !name.contains(".lock") {
-            assert!(&b[name] == bytes, "{name} differs from the uninterrupted run");
+            assert!(
+                &b[name] == bytes,
+                "{name} differs from the uninterrupted run"
+            );
         }
     }
     assert!(b.keys().all(|k| !k.contains(".rhp-tmp-")));

@@ -2,7 +2,10 @@
 //!
 //! `cargo run -p rhp-schemas --example print_schemas`
 fn main() {
-    for artifact in [rhp_schemas::tracks::tracks(), rhp_schemas::tracks::recordings()] {
+    for artifact in [
+        rhp_schemas::tracks::tracks(),
+        rhp_schemas::tracks::recordings(),
+    ] {
         println!("{}", artifact.markdown());
     }
 }

@@ -42,12 +42,18 @@ pub fn write_batches(
     batches: &[RecordBatch],
     options: &WriteOptions,
 ) -> Result<u64> {
-    write_stream(path, schema, options, |p| p, |sink| {
-        for batch in batches {
-            sink.write(batch)?;
-        }
-        Ok(())
-    })
+    write_stream(
+        path,
+        schema,
+        options,
+        |p| p,
+        |sink| {
+            for batch in batches {
+                sink.write(batch)?;
+            }
+            Ok(())
+        },
+    )
     .map(|(rows, ())| rows)
 }
 
@@ -193,7 +199,7 @@ mod tests {
             config_json: r#"{"hz":5}"#.into(),
             ..WriteOptions::default()
         };
-        assert_eq!(write_batches(&path, &schema, &[batch.clone()], &options).unwrap(), 3);
+        assert_eq!(write_batches(&path, &schema, std::slice::from_ref(&batch), &options).unwrap(), 3);
         let builder = open_checked(&path, &artifact).unwrap();
         let kv = builder.metadata().file_metadata().key_value_metadata();
         assert_eq!(key_value(kv, CONFIG_KEY).unwrap(), r#"{"hz":5}"#);

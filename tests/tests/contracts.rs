@@ -6,12 +6,17 @@ use rhp_schemas::artifact::Artifact;
 use std::path::Path;
 
 fn documented_artifacts() -> Vec<Artifact> {
-    vec![rhp_schemas::tracks::tracks(), rhp_schemas::tracks::recordings()]
+    vec![
+        rhp_schemas::tracks::tracks(),
+        rhp_schemas::tracks::recordings(),
+    ]
 }
 
 #[test]
 fn readme_documents_every_artifact() {
-    let readme = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("../README.md")).unwrap();
+    let readme =
+        std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("../README.md"))
+            .unwrap();
     for a in documented_artifacts() {
         assert!(
             readme.contains(&a.markdown()),
@@ -68,7 +73,10 @@ fn highd_tracks_scan_lazily_with_the_documented_types() {
     assert_eq!(summary.done, 2);
     for (glob, artifact) in [
         ("tracks/highD/*.parquet", rhp_schemas::tracks::tracks()),
-        ("tracks/highD/recordings/*.parquet", rhp_schemas::tracks::recordings()),
+        (
+            "tracks/highD/recordings/*.parquet",
+            rhp_schemas::tracks::recordings(),
+        ),
     ] {
         let pattern = store.join(glob).to_string_lossy().into_owned();
         let frame = LazyFrame::scan_parquet(pattern.as_str().into(), ScanArgsParquet::default())
@@ -78,7 +86,12 @@ fn highd_tracks_scan_lazily_with_the_documented_types() {
         let schema = frame.schema();
         assert_eq!(schema.len(), artifact.columns.len());
         for c in &artifact.columns {
-            assert_eq!(schema.get(c.name), Some(&polars_type(&c.data_type)), "{glob} column {}", c.name);
+            assert_eq!(
+                schema.get(c.name),
+                Some(&polars_type(&c.data_type)),
+                "{glob} column {}",
+                c.name
+            );
         }
         let recordings = frame.column("recording").unwrap().n_unique().unwrap();
         assert_eq!(recordings, 2, "{glob}");

@@ -25,7 +25,9 @@ use std::sync::Arc;
 
 /// Options of `rhp-ingest highd`.
 #[derive(Debug, Clone, clap::Args)]
-#[command(after_help = "Example:\n  rhp-ingest highd --raw data/highD --store store --recordings 01,07 --json")]
+#[command(
+    after_help = "Example:\n  rhp-ingest highd --raw data/highD --store store --recordings 01,07 --json"
+)]
 pub struct HighdArgs {
     /// Folder with `NN_recordingMeta.csv`, `NN_tracksMeta.csv`, `NN_tracks.csv`.
     #[arg(long)]
@@ -105,8 +107,14 @@ pub fn run(args: &HighdArgs) -> Result<Summary> {
         recording.tracks.write(&tracks_path, &config_json)?;
         write_batches(&meta_path, &recordings_schema(), &[meta_batch], &options)?;
         Ok::<_, Error>(vec![
-            Output { path: tracks_path, rows },
-            Output { path: meta_path, rows: 1 },
+            Output {
+                path: tracks_path,
+                rows,
+            },
+            Output {
+                path: meta_path,
+                rows: 1,
+            },
         ])
     })?)
 }
@@ -122,7 +130,9 @@ fn normalise_id(id: &str) -> String {
 /// of them fails as bad input when processed).
 pub fn discover(raw: &Path) -> Result<BTreeMap<String, ()>> {
     let entries = std::fs::read_dir(raw).map_err(|e| match e.kind() {
-        std::io::ErrorKind::NotFound => Error::Usage(format!("--raw {}: no such folder", raw.display())),
+        std::io::ErrorKind::NotFound => {
+            Error::Usage(format!("--raw {}: no such folder", raw.display()))
+        }
         _ => Error::io(raw, e),
     })?;
     let mut ids = BTreeMap::new();
@@ -183,8 +193,9 @@ pub struct RecordingMeta {
 impl RecordingMeta {
     fn to_batch(&self, num_rows: u64) -> Result<RecordBatch> {
         let list = |values: &[f64]| {
-            let mut b = ListBuilder::new(Float64Builder::new())
-                .with_field(Arc::new(arrow::datatypes::Field::new("item", arrow::datatypes::DataType::Float64, false)));
+            let mut b = ListBuilder::new(Float64Builder::new()).with_field(Arc::new(
+                arrow::datatypes::Field::new("item", arrow::datatypes::DataType::Float64, false),
+            ));
             b.values().append_slice(values);
             b.append(true);
             Arc::new(b.finish()) as ArrayRef
@@ -229,10 +240,19 @@ pub struct Recording {
 /// Reads, validates and converts recording `id` of folder `raw` at `hz`.
 pub fn read_recording(raw: &Path, id: &str, hz: u32) -> Result<Recording> {
     let [rec_name, meta_name, tracks_name] = file_names(id);
-    let (rec_path, meta_path, tracks_path) = (raw.join(rec_name), raw.join(meta_name), raw.join(tracks_name));
+    let (rec_path, meta_path, tracks_path) = (
+        raw.join(rec_name),
+        raw.join(meta_name),
+        raw.join(tracks_name),
+    );
     for p in [&rec_path, &meta_path, &tracks_path] {
         if !p.exists() {
-            return Err(Error::input(p, None, None, format!("file is missing (recording {id} needs all three CSV files)")));
+            return Err(Error::input(
+                p,
+                None,
+                None,
+                format!("file is missing (recording {id} needs all three CSV files)"),
+            ));
         }
     }
     let (meta, stride) = read_recording_meta(&rec_path, id, hz)?;
@@ -247,7 +267,12 @@ pub fn read_recording(raw: &Path, id: &str, hz: u32) -> Result<Recording> {
 pub fn read_recording_meta(path: &Path, id: &str, hz: u32) -> Result<(RecordingMeta, i64)> {
     let df = read_csv(path, &RECORDING_META)?;
     if df.height() != 1 {
-        return Err(Error::input(path, None, None, format!("{} data rows, expected exactly 1", df.height())));
+        return Err(Error::input(
+            path,
+            None,
+            None,
+            format!("{} data rows, expected exactly 1", df.height()),
+        ));
     }
     let text = |name: &str| -> Result<String> { Ok(texts(&df, name, path)?.remove(0)) };
     let float = |name: &str| -> Result<f64> { Ok(floats(&df, name, path)?[0]) };
@@ -257,7 +282,10 @@ pub fn read_recording_meta(path: &Path, id: &str, hz: u32) -> Result<(RecordingM
     let source_hz = float("frameRate")?;
     let rounded = source_hz.round();
     if source_hz <= 0.0 || (source_hz - rounded).abs() > 1e-9 {
-        return Err(bad("frameRate", format!("{source_hz} is not a positive whole number of frames per second")));
+        return Err(bad(
+            "frameRate",
+            format!("{source_hz} is not a positive whole number of frames per second"),
+        ));
     }
     let source = rounded as i64;
     if i64::from(hz) > source || source % i64::from(hz) != 0 {
@@ -282,20 +310,37 @@ pub fn read_recording_meta(path: &Path, id: &str, hz: u32) -> Result<(RecordingM
     }
     let markings = |name: &str| -> Result<Vec<f64>> {
         let t = text(name)?;
-        let values: Option<Vec<f64>> = t.split(';').map(|v| v.trim().parse::<f64>().ok().filter(|v| v.is_finite())).collect();
-        let values = values.filter(|v| v.len() >= 2 && v.windows(2).all(|w| w[0] < w[1]))
-            .ok_or_else(|| bad(name, format!("`{t}` is not an increasing `;`-separated list of at least two y positions")))?;
+        let values: Option<Vec<f64>> = t
+            .split(';')
+            .map(|v| v.trim().parse::<f64>().ok().filter(|v| v.is_finite()))
+            .collect();
+        let values = values
+            .filter(|v| v.len() >= 2 && v.windows(2).all(|w| w[0] < w[1]))
+            .ok_or_else(|| {
+                bad(
+                    name,
+                    format!(
+                        "`{t}` is not an increasing `;`-separated list of at least two y positions"
+                    ),
+                )
+            })?;
         Ok(values)
     };
     let speed_limit = float("speedLimit")?;
     let file_id = int("id")?;
     if normalise_id(&file_id.to_string()) != id {
-        return Err(bad("id", format!("recording id {file_id} does not match the file name `{id}`")));
+        return Err(bad(
+            "id",
+            format!("recording id {file_id} does not match the file name `{id}`"),
+        ));
     }
     // Direction 1 keeps image y (its driver's left is image-down); direction 2 flips it.
     let mut road1: Vec<f64> = markings("upperLaneMarkings")?;
     road1.reverse();
-    let road2: Vec<f64> = markings("lowerLaneMarkings")?.into_iter().map(|y| -y).collect();
+    let road2: Vec<f64> = markings("lowerLaneMarkings")?
+        .into_iter()
+        .map(|y| -y)
+        .collect();
     let meta = RecordingMeta {
         id: id.to_string(),
         source_hz,
@@ -342,15 +387,29 @@ fn read_tracks_meta(path: &Path) -> Result<HashMap<i64, Vehicle>> {
     let mut vehicles = HashMap::with_capacity(id.len());
     for i in 0..id.len() {
         let line = i as u64 + 2;
-        let bad = |column: &str, message: String| Error::input(path, Some(line), Some(column), message);
-        if !(width[i] > 0.0) {
-            return Err(bad("width", format!("{} is not a positive length", width[i])));
+        let bad =
+            |column: &str, message: String| Error::input(path, Some(line), Some(column), message);
+        // Fields are finite here (read_csv rejects NaN and inf).
+        if width[i] <= 0.0 {
+            return Err(bad(
+                "width",
+                format!("{} is not a positive length", width[i]),
+            ));
         }
-        if !(height[i] > 0.0) {
-            return Err(bad("height", format!("{} is not a positive width", height[i])));
+        if height[i] <= 0.0 {
+            return Err(bad(
+                "height",
+                format!("{} is not a positive width", height[i]),
+            ));
         }
         if fin[i] < initial[i] || num[i] != fin[i] - initial[i] + 1 {
-            return Err(bad("numFrames", format!("{} disagrees with initialFrame {} and finalFrame {}", num[i], initial[i], fin[i])));
+            return Err(bad(
+                "numFrames",
+                format!(
+                    "{} disagrees with initialFrame {} and finalFrame {}",
+                    num[i], initial[i], fin[i]
+                ),
+            ));
         }
         let class = match class[i].as_str() {
             "Car" => AgentClass::Car,
@@ -358,7 +417,10 @@ fn read_tracks_meta(path: &Path) -> Result<HashMap<i64, Vehicle>> {
             other => return Err(bad("class", format!("`{other}` is not Car or Truck"))),
         };
         if direction[i] != 1 && direction[i] != 2 {
-            return Err(bad("drivingDirection", format!("{} is not 1 or 2", direction[i])));
+            return Err(bad(
+                "drivingDirection",
+                format!("{} is not 1 or 2", direction[i]),
+            ));
         }
         let vehicle = Vehicle {
             line,
@@ -375,8 +437,15 @@ fn read_tracks_meta(path: &Path) -> Result<HashMap<i64, Vehicle>> {
     Ok(vehicles)
 }
 
-fn check_vehicle_totals(path: &Path, meta: &RecordingMeta, vehicles: &HashMap<i64, Vehicle>) -> Result<()> {
-    let cars = vehicles.values().filter(|v| v.class == AgentClass::Car).count() as i64;
+fn check_vehicle_totals(
+    path: &Path,
+    meta: &RecordingMeta,
+    vehicles: &HashMap<i64, Vehicle>,
+) -> Result<()> {
+    let cars = vehicles
+        .values()
+        .filter(|v| v.class == AgentClass::Car)
+        .count() as i64;
     let trucks = vehicles.len() as i64 - cars;
     for (column, stated, found) in [
         ("numVehicles", meta.num_vehicles, vehicles.len() as i64),
@@ -384,7 +453,12 @@ fn check_vehicle_totals(path: &Path, meta: &RecordingMeta, vehicles: &HashMap<i6
         ("numTrucks", meta.num_trucks, trucks),
     ] {
         if stated != found {
-            return Err(Error::input(path, Some(2), Some(column), format!("{stated} disagrees with the {found} found in tracksMeta")));
+            return Err(Error::input(
+                path,
+                Some(2),
+                Some(column),
+                format!("{stated} disagrees with the {found} found in tracksMeta"),
+            ));
         }
     }
     Ok(())
@@ -424,25 +498,53 @@ fn read_tracks(
             end += 1;
         }
         let Some(vehicle) = vehicles.get(&v) else {
-            return Err(Error::input(path, Some(line(order[start])), Some("id"), format!("vehicle {v} is not in {}", meta_path.display())));
+            return Err(Error::input(
+                path,
+                Some(line(order[start])),
+                Some("id"),
+                format!("vehicle {v} is not in {}", meta_path.display()),
+            ));
         };
         seen += 1;
         for k in start + 1..end {
             let (prev, cur) = (frame[order[k - 1]], frame[order[k]]);
             if cur == prev {
-                return Err(Error::input(path, Some(line(order[k])), Some("frame"), format!("duplicate row for vehicle {v} at frame {cur}")));
+                return Err(Error::input(
+                    path,
+                    Some(line(order[k])),
+                    Some("frame"),
+                    format!("duplicate row for vehicle {v} at frame {cur}"),
+                ));
             }
             if cur != prev + 1 {
-                return Err(Error::input(path, Some(line(order[k])), Some("frame"), format!("vehicle {v} jumps from frame {prev} to {cur} (a gap)")));
+                return Err(Error::input(
+                    path,
+                    Some(line(order[k])),
+                    Some("frame"),
+                    format!("vehicle {v} jumps from frame {prev} to {cur} (a gap)"),
+                ));
             }
         }
-        let (first, last, count) = (frame[order[start]], frame[order[end - 1]], (end - start) as i64);
-        if count != vehicle.num_frames || first != vehicle.initial_frame || last != vehicle.final_frame {
+        let (first, last, count) = (
+            frame[order[start]],
+            frame[order[end - 1]],
+            (end - start) as i64,
+        );
+        if count != vehicle.num_frames
+            || first != vehicle.initial_frame
+            || last != vehicle.final_frame
+        {
             return Err(Error::input(
                 meta_path,
                 Some(vehicle.line),
                 Some("numFrames"),
-                format!("vehicle {v}: {} frames {}..{} disagree with the {count} rows (frames {first}..{last}) in {}", vehicle.num_frames, vehicle.initial_frame, vehicle.final_frame, path.display()),
+                format!(
+                    "vehicle {v}: {} frames {}..{} disagree with the {count} rows (frames {first}..{last}) in {}",
+                    vehicle.num_frames,
+                    vehicle.initial_frame,
+                    vehicle.final_frame,
+                    path.display()
+                ),
             ));
         }
         start = end;
@@ -451,7 +553,12 @@ fn read_tracks(
         let mut missing: Vec<_> = vehicles.iter().filter(|(v, _)| !vid.contains(v)).collect();
         missing.sort_by_key(|(v, _)| **v);
         if let Some((v, vehicle)) = missing.first() {
-            return Err(Error::input(meta_path, Some(vehicle.line), Some("numFrames"), format!("vehicle {v} has no rows in {}", path.display())));
+            return Err(Error::input(
+                meta_path,
+                Some(vehicle.line),
+                Some("numFrames"),
+                format!("vehicle {v} has no rows in {}", path.display()),
+            ));
         }
     }
 
@@ -469,17 +576,33 @@ fn read_tracks(
         .map(|c| ints(&df, c, path))
         .collect::<Result<_>>()?;
 
-    let keep: Vec<usize> = order.iter().copied().filter(|&r| (frame[r] - 1) % stride == 0).collect();
+    let keep: Vec<usize> = order
+        .iter()
+        .copied()
+        .filter(|&r| (frame[r] - 1) % stride == 0)
+        .collect();
     let mut rows = TrackRows::with_capacity(keep.len());
     let dt = 1.0 / meta.source_hz;
     for &r in &keep {
         let vehicle = &vehicles[&vid[r]];
-        if !(w[r] > 0.0) || !(h[r] > 0.0) {
+        if w[r] <= 0.0 || h[r] <= 0.0 {
             let column = if w[r] > 0.0 { "height" } else { "width" };
-            return Err(Error::input(path, Some(line(r)), Some(column), format!("{} is not a positive size", if w[r] > 0.0 { h[r] } else { w[r] })));
+            return Err(Error::input(
+                path,
+                Some(line(r)),
+                Some(column),
+                format!(
+                    "{} is not a positive size",
+                    if w[r] > 0.0 { h[r] } else { w[r] }
+                ),
+            ));
         }
         let (xc, yc) = (x[r] + w[r] / 2.0, y[r] + h[r] / 2.0);
-        let (sx, sy) = if vehicle.direction == 2 { (1.0, -1.0) } else { (-1.0, 1.0) };
+        let (sx, sy) = if vehicle.direction == 2 {
+            (1.0, -1.0)
+        } else {
+            (-1.0, 1.0)
+        };
         let (vx, vy) = (sx * xv[r], sy * yv[r]);
         rows.dataset.push(Dataset::HighD);
         rows.recording.push(id.to_string());
@@ -494,7 +617,11 @@ fn read_tracks(
         rows.vy.push(vy);
         rows.ax.push(sx * xa[r]);
         rows.ay.push(sy * ya[r]);
-        rows.heading.push(if vx.hypot(vy) > 0.1 { vy.atan2(vx) } else { 0.0 });
+        rows.heading.push(if vx.hypot(vy) > 0.1 {
+            vy.atan2(vx)
+        } else {
+            0.0
+        });
         rows.length.push(w[r]);
         rows.width.push(h[r]);
         rows.class.push(vehicle.class);

@@ -23,7 +23,9 @@ use std::path::{Path, PathBuf};
 
 /// Options of `rhp-ingest synth highd`.
 #[derive(Debug, Clone, clap::Args)]
-#[command(after_help = "Example:\n  rhp-ingest synth highd --out raw/highD --recordings 3 --minutes 2 --seed 7 --truth")]
+#[command(
+    after_help = "Example:\n  rhp-ingest synth highd --out raw/highD --recordings 3 --minutes 2 --seed 7 --truth"
+)]
 pub struct SynthHighdArgs {
     /// Output folder (created).
     #[arg(long)]
@@ -77,17 +79,29 @@ pub struct Generated {
 /// Writes the recordings of `args` (deterministic for `args.seed`), in parallel.
 pub fn generate(args: &SynthHighdArgs) -> Result<Vec<Generated>> {
     if !(args.minutes > 0.0 && args.minutes.is_finite()) {
-        return Err(Error::Usage(format!("--minutes {} must be positive", args.minutes)));
+        return Err(Error::Usage(format!(
+            "--minutes {} must be positive",
+            args.minutes
+        )));
     }
-    if args.recordings == 0 || args.first_recording == 0 || args.first_recording + args.recordings > 100 {
-        return Err(Error::Usage("recordings must be numbered 01..99 (--first-recording, --recordings)".into()));
+    if args.recordings == 0
+        || args.first_recording == 0
+        || args.first_recording + args.recordings > 100
+    {
+        return Err(Error::Usage(
+            "recordings must be numbered 01..99 (--first-recording, --recordings)".into(),
+        ));
     }
     std::fs::create_dir_all(&args.out).map_err(|e| Error::io(&args.out, e))?;
     let frames = (args.minutes * 60.0 * f64::from(FRAME_RATE)).round() as i64;
     (args.first_recording..args.first_recording + args.recordings)
         .into_par_iter()
         .map(|number| {
-            let mut rng = ChaCha8Rng::seed_from_u64(args.seed.wrapping_mul(1_000_003).wrapping_add(u64::from(number)));
+            let mut rng = ChaCha8Rng::seed_from_u64(
+                args.seed
+                    .wrapping_mul(1_000_003)
+                    .wrapping_add(u64::from(number)),
+            );
             let simulation = simulate(&mut rng, frames);
             write_recording(&args.out, number, &simulation, &mut rng, args.truth)
         })
@@ -104,9 +118,19 @@ fn to_image(direction: i32, s: &sim::Sample) -> [f64; 6] {
     }
 }
 
-fn write_recording(out: &Path, number: u32, sim: &Simulation, rng: &mut ChaCha8Rng, truth: bool) -> Result<Generated> {
+fn write_recording(
+    out: &Path,
+    number: u32,
+    sim: &Simulation,
+    rng: &mut ChaCha8Rng,
+    truth: bool,
+) -> Result<Generated> {
     let id = format!("{number:02}");
-    let markings: Vec<f64> = sim.markings[0].iter().chain(&sim.markings[1]).copied().collect();
+    let markings: Vec<f64> = sim.markings[0]
+        .iter()
+        .chain(&sim.markings[1])
+        .copied()
+        .collect();
     let lane_id = |yc: f64| 1 + markings.iter().filter(|m| **m <= yc).count() as i64;
     let io = |p: &Path| {
         let p = p.to_path_buf();
@@ -117,7 +141,8 @@ fn write_recording(out: &Path, number: u32, sim: &Simulation, rng: &mut ChaCha8R
     let mut rows = 0u64;
     let mut line = Vec::with_capacity(256);
     write_atomic(&tracks_path, |w| {
-        w.write_all(crate::highd::format::TRACKS.header().as_bytes()).map_err(io(&tracks_path))?;
+        w.write_all(crate::highd::format::TRACKS.header().as_bytes())
+            .map_err(io(&tracks_path))?;
         w.write_all(b"\n").map_err(io(&tracks_path))?;
         for t in &sim.tracks {
             let direction = sim.roads[t.road].direction;
@@ -125,12 +150,39 @@ fn write_recording(out: &Path, number: u32, sim: &Simulation, rng: &mut ChaCha8R
             for s in &t.samples {
                 let [xc, yc, xv, yv, xa, ya] = to_image(direction, s);
                 let has_preceding = s.neighbours[0].is_some();
-                let thw = if has_preceding && s.vx > 0.0 { s.dhw / s.vx } else { 0.0 };
-                let ttc = if has_preceding && s.vx > s.preceding_v && s.dhw > 0.0 { s.dhw / (s.vx - s.preceding_v) } else { 0.0 };
+                let thw = if has_preceding && s.vx > 0.0 {
+                    s.dhw / s.vx
+                } else {
+                    0.0
+                };
+                let ttc = if has_preceding && s.vx > s.preceding_v && s.dhw > 0.0 {
+                    s.dhw / (s.vx - s.preceding_v)
+                } else {
+                    0.0
+                };
                 line.clear();
                 push_int(&mut line, s.frame);
                 push_int(&mut line, i64::from(t.id));
-                for v in [xc - t.length / 2.0, yc - t.width / 2.0, t.length, t.width, xv, yv, xa, ya, s.front_sight, s.back_sight, s.dhw, thw, ttc, if has_preceding { sign * s.preceding_v } else { 0.0 }] {
+                for v in [
+                    xc - t.length / 2.0,
+                    yc - t.width / 2.0,
+                    t.length,
+                    t.width,
+                    xv,
+                    yv,
+                    xa,
+                    ya,
+                    s.front_sight,
+                    s.back_sight,
+                    s.dhw,
+                    thw,
+                    ttc,
+                    if has_preceding {
+                        sign * s.preceding_v
+                    } else {
+                        0.0
+                    },
+                ] {
                     push_fixed2(&mut line, v);
                 }
                 for n in s.neighbours {
@@ -153,20 +205,44 @@ fn write_recording(out: &Path, number: u32, sim: &Simulation, rng: &mut ChaCha8R
         for t in &sim.tracks {
             let (first, last) = (&t.samples[0], &t.samples[t.samples.len() - 1]);
             let speeds = t.samples.iter().map(|s| s.vx.abs());
-            let (min_v, max_v) = speeds.clone().fold((f64::MAX, f64::MIN), |(a, b), v| (a.min(v), b.max(v)));
+            let (min_v, max_v) = speeds
+                .clone()
+                .fold((f64::MAX, f64::MIN), |(a, b), v| (a.min(v), b.max(v)));
             let mean_v = speeds.sum::<f64>() / t.samples.len() as f64;
             let with_preceding = t.samples.iter().filter(|s| s.neighbours[0].is_some());
-            let min_or = |it: &mut dyn Iterator<Item = f64>| it.fold(None, |m: Option<f64>, v| Some(m.map_or(v, |m| m.min(v)))).unwrap_or(-1.0);
+            let min_or = |it: &mut dyn Iterator<Item = f64>| {
+                it.fold(None, |m: Option<f64>, v| Some(m.map_or(v, |m| m.min(v))))
+                    .unwrap_or(-1.0)
+            };
             let min_dhw = min_or(&mut with_preceding.clone().map(|s| s.dhw));
-            let min_thw = min_or(&mut with_preceding.clone().filter(|s| s.vx > 0.0).map(|s| s.dhw / s.vx));
-            let min_ttc = min_or(&mut with_preceding.filter(|s| s.vx > s.preceding_v && s.dhw > 0.0).map(|s| s.dhw / (s.vx - s.preceding_v)));
-            let lane_changes = t.samples.windows(2).filter(|p| p[0].lane != p[1].lane).count();
+            let min_thw = min_or(
+                &mut with_preceding
+                    .clone()
+                    .filter(|s| s.vx > 0.0)
+                    .map(|s| s.dhw / s.vx),
+            );
+            let min_ttc = min_or(
+                &mut with_preceding
+                    .filter(|s| s.vx > s.preceding_v && s.dhw > 0.0)
+                    .map(|s| s.dhw / (s.vx - s.preceding_v)),
+            );
+            let lane_changes = t
+                .samples
+                .windows(2)
+                .filter(|p| p[0].lane != p[1].lane)
+                .count();
             let traveled = (last.x - first.x).abs();
             distance += traveled;
             time += t.samples.len() as f64 / f64::from(FRAME_RATE);
             let class = match t.class {
-                AgentClass::Truck => { trucks += 1; "Truck" }
-                _ => { cars += 1; "Car" }
+                AgentClass::Truck => {
+                    trucks += 1;
+                    "Truck"
+                }
+                _ => {
+                    cars += 1;
+                    "Car"
+                }
             };
             let mut row = Vec::new();
             push_int(&mut row, i64::from(t.id));
@@ -192,9 +268,17 @@ fn write_recording(out: &Path, number: u32, sim: &Simulation, rng: &mut ChaCha8R
     let rec_path = out.join(format!("{id}_recordingMeta.csv"));
     let location = rng.random_range(1..=6);
     let speed_limit = [-1.0, 33.33, 36.11][rng.random_range(0..3)];
-    let month = format!("{:02}.{}", rng.random_range(1..=12), rng.random_range(2017..=2018));
+    let month = format!(
+        "{:02}.{}",
+        rng.random_range(1..=12),
+        rng.random_range(2017..=2018)
+    );
     let weekday = ["Mon", "Tue", "Wed", "Thu", "Fri"][rng.random_range(0..5)];
-    let start = format!("{:02}:{:02}", rng.random_range(7..18), rng.random_range(0..60));
+    let start = format!(
+        "{:02}:{:02}",
+        rng.random_range(7..18),
+        rng.random_range(0..60)
+    );
     let join = |m: &[f64]| m.iter().map(|v| fixed2(*v)).collect::<Vec<_>>().join(";");
     let record = format!(
         "{},{},{location},{},{month},{weekday},{start},{},{},{},{},{cars},{trucks},{},{}\n",
@@ -208,25 +292,55 @@ fn write_recording(out: &Path, number: u32, sim: &Simulation, rng: &mut ChaCha8R
         join(&sim.markings[0]),
         join(&sim.markings[1]),
     );
-    let text = format!("{}\n{record}", crate::highd::format::RECORDING_META.header());
+    let text = format!(
+        "{}\n{record}",
+        crate::highd::format::RECORDING_META.header()
+    );
     rhp_schemas::atomic::write_bytes_atomic(&rec_path, text.as_bytes())?;
 
     if truth {
         let truth_path = out.join(format!("{id}_truth.csv"));
         write_atomic(&truth_path, |w| {
-            writeln!(w, "frame,id,x,y,vx,vy,ax,ay,lane_id,{}", rhp_schemas::tracks::NEIGHBOUR_ID_COLUMNS.join(",")).map_err(io(&truth_path))?;
+            writeln!(
+                w,
+                "frame,id,x,y,vx,vy,ax,ay,lane_id,{}",
+                rhp_schemas::tracks::NEIGHBOUR_ID_COLUMNS.join(",")
+            )
+            .map_err(io(&truth_path))?;
             for t in &sim.tracks {
                 let direction = sim.roads[t.road].direction;
                 for s in &t.samples {
                     let yc = to_image(direction, s)[1];
-                    let neighbours: Vec<String> = s.neighbours.iter().map(|n| n.map_or(0, |id| id).to_string()).collect();
-                    writeln!(w, "{},{},{},{},{},{},{},{},{},{}", s.frame, t.id, s.x, s.y, s.vx, s.vy, s.ax, s.ay, lane_id(yc), neighbours.join(",")).map_err(io(&truth_path))?;
+                    let neighbours: Vec<String> = s
+                        .neighbours
+                        .iter()
+                        .map(|n| n.map_or(0, |id| id).to_string())
+                        .collect();
+                    writeln!(
+                        w,
+                        "{},{},{},{},{},{},{},{},{},{}",
+                        s.frame,
+                        t.id,
+                        s.x,
+                        s.y,
+                        s.vx,
+                        s.vy,
+                        s.ax,
+                        s.ay,
+                        lane_id(yc),
+                        neighbours.join(",")
+                    )
+                    .map_err(io(&truth_path))?;
                 }
             }
             Ok(())
         })?;
     }
-    Ok(Generated { id, vehicles: sim.tracks.len() as u64, rows })
+    Ok(Generated {
+        id,
+        vehicles: sim.tracks.len() as u64,
+        rows,
+    })
 }
 
 fn push_int(buf: &mut Vec<u8>, v: i64) {
@@ -262,7 +376,11 @@ pub fn scientific(v: f64) -> String {
         mantissa /= 10.0;
         exp += 1;
     }
-    format!("{mantissa:.6}e{}{:02}", if exp < 0 { '-' } else { '+' }, exp.abs())
+    format!(
+        "{mantissa:.6}e{}{:02}",
+        if exp < 0 { '-' } else { '+' },
+        exp.abs()
+    )
 }
 
 #[cfg(test)]
@@ -275,7 +393,10 @@ mod tests {
         assert_eq!(scientific(0.0123), "1.230000e-02");
         assert_eq!(scientific(9.9999999), "1.000000e+01");
         assert_eq!(fixed2(-0.001), "0.00");
-        assert_eq!(fixed2(-1.005), "-1.00".replace("1.00", &format!("{:.2}", 1.005f64)));
+        assert_eq!(
+            fixed2(-1.005),
+            "-1.00".replace("1.00", &format!("{:.2}", 1.005f64))
+        );
         assert_eq!(fixed2(362.255), format!("{:.2}", 362.255f64 + 1e-9));
         assert_eq!(fixed2(40.85), "40.85");
     }

@@ -150,7 +150,8 @@ fn idm(v: f64, d: &Driver, leader: Option<(f64, f64)>) -> f64 {
     let interaction = match leader {
         Some((gap, lead_v)) => {
             let dv = v - lead_v;
-            let s_star = d.s0 + (v * d.time_gap + v * dv / (2.0 * (d.a_max * d.b_comf).sqrt())).max(0.0);
+            let s_star =
+                d.s0 + (v * d.time_gap + v * dv / (2.0 * (d.a_max * d.b_comf).sqrt())).max(0.0);
             (s_star / gap.max(0.1)).powi(2)
         }
         None => 0.0,
@@ -164,15 +165,25 @@ pub fn simulate(rng: &mut ChaCha8Rng, frames: i64) -> Simulation {
     let lane_width = round2(rng.random_range(3.6..4.1));
     let top = round2(rng.random_range(6.0..10.0));
     let median = rng.random_range(2.5..5.0);
-    let upper: Vec<f64> = (0..=lanes).map(|i| round2(top + i as f64 * lane_width)).collect();
+    let upper: Vec<f64> = (0..=lanes)
+        .map(|i| round2(top + i as f64 * lane_width))
+        .collect();
     let lower_top = upper[lanes] + median;
-    let lower: Vec<f64> = (0..=lanes).map(|i| round2(lower_top + i as f64 * lane_width)).collect();
+    let lower: Vec<f64> = (0..=lanes)
+        .map(|i| round2(lower_top + i as f64 * lane_width))
+        .collect();
     // Direction 1 keeps image y as road y; direction 2 negates it (FORMATS.md).
     let mut road2_bounds: Vec<f64> = lower.iter().map(|y| -y).collect();
     road2_bounds.reverse();
     let roads = [
-        Road { direction: 1, bounds: upper.clone() },
-        Road { direction: 2, bounds: road2_bounds },
+        Road {
+            direction: 1,
+            bounds: upper.clone(),
+        },
+        Road {
+            direction: 2,
+            bounds: road2_bounds,
+        },
     ];
     let flows = [rng.random_range(0.5..1.1), rng.random_range(0.5..1.1)];
     let truck_share = rng.random_range(0.12..0.25);
@@ -190,14 +201,14 @@ pub fn simulate(rng: &mut ChaCha8Rng, frames: i64) -> Simulation {
         let time = step as f64 * DT;
         // Arrivals, per lane, a Poisson process with more traffic on the right.
         for (r, road) in roads.iter().enumerate() {
-            for lane in 0..road.lanes() {
-                if time < next_arrival[r][lane] {
+            for (lane, next) in next_arrival[r].iter_mut().enumerate() {
+                if time < *next {
                     continue;
                 }
                 let weight = lane_weight(lane, road.lanes());
                 let rate = flows[r] * weight;
                 let gap = Exp::new(rate).map(|e| e.sample(rng)).unwrap_or(10.0);
-                next_arrival[r][lane] = time + gap.max(0.5);
+                *next = time + gap.max(0.5);
                 let is_truck = lane == 0 && rng.random_bool((truck_share * 2.0f64).min(0.9));
                 let (class, length, width, driver) = new_vehicle(rng, is_truck);
                 let leader = vehicles
@@ -239,11 +250,17 @@ pub fn simulate(rng: &mut ChaCha8Rng, frames: i64) -> Simulation {
 
         // Longitudinal accelerations from the current state.
         let buckets = Buckets::build(&vehicles, &roads, |v| v.lane);
-        let leaders: Vec<Option<usize>> = (0..vehicles.len()).map(|i| buckets.ahead(&vehicles, i, vehicles[i].lane)).collect();
+        let leaders: Vec<Option<usize>> = (0..vehicles.len())
+            .map(|i| buckets.ahead(&vehicles, i, vehicles[i].lane))
+            .collect();
         let mut accel = vec![0.0; vehicles.len()];
         for i in 0..vehicles.len() {
             let me = &vehicles[i];
-            let mut a = idm(me.v, &me.driver, leaders[i].map(|l| gap_and_speed(me, &vehicles[l])));
+            let mut a = idm(
+                me.v,
+                &me.driver,
+                leaders[i].map(|l| gap_and_speed(me, &vehicles[l])),
+            );
             if let Some(change) = &me.change {
                 // While changing lanes, also keep clear of the leader in the lane being left.
                 let from_lane = roads[me.road].lane_of(change.from_y);
@@ -261,13 +278,19 @@ pub fn simulate(rng: &mut ChaCha8Rng, frames: i64) -> Simulation {
         let mut starts: Vec<(usize, usize)> = Vec::new();
         for i in 0..vehicles.len() {
             let me = &vehicles[i];
-            if me.change.is_some() || me.brake.is_some() || (step as u32 % FRAME_RATE) != me.phase || me.s < 30.0 {
+            if me.change.is_some()
+                || me.brake.is_some()
+                || (step as u32 % FRAME_RATE) != me.phase
+                || me.s < 30.0
+            {
                 continue;
             }
             let road = &roads[me.road];
             let mut best: Option<(f64, usize)> = None;
             for (target, bias) in [(me.lane + 1, -0.1), (me.lane.wrapping_sub(1), 0.25)] {
-                if target >= road.lanes() || (me.class == AgentClass::Truck && road.lanes() == 3 && target == 2) {
+                if target >= road.lanes()
+                    || (me.class == AgentClass::Truck && road.lanes() == 3 && target == 2)
+                {
                     continue;
                 }
                 if let Some(gain) = mobil_gain(&vehicles, &buckets, i, target, accel[i]) {
@@ -285,7 +308,12 @@ pub fn simulate(rng: &mut ChaCha8Rng, frames: i64) -> Simulation {
             let centre = roads[vehicles[i].road].centre(target);
             let duration = rng.random_range(3.5..6.0);
             let v = &mut vehicles[i];
-            v.change = Some(LaneChange { from_y: v.y, to_y: centre, elapsed: 0.0, duration });
+            v.change = Some(LaneChange {
+                from_y: v.y,
+                to_y: centre,
+                elapsed: 0.0,
+                duration,
+            });
             v.lane = target;
         }
 
@@ -298,7 +326,11 @@ pub fn simulate(rng: &mut ChaCha8Rng, frames: i64) -> Simulation {
 
         // Integrate.
         for (i, v) in vehicles.iter_mut().enumerate() {
-            let a = if v.v + accel[i] * DT < 0.0 { -v.v / DT } else { accel[i] };
+            let a = if v.v + accel[i] * DT < 0.0 {
+                -v.v / DT
+            } else {
+                accel[i]
+            };
             v.s += v.v * DT + 0.5 * a * DT * DT;
             v.v = (v.v + a * DT).max(0.0);
             v.a = a;
@@ -312,8 +344,16 @@ pub fn simulate(rng: &mut ChaCha8Rng, frames: i64) -> Simulation {
                     let p = (c.elapsed / c.duration).min(1.0);
                     let span = c.to_y - c.from_y;
                     v.y = c.from_y + span * (1.0 - (std::f64::consts::PI * p).cos()) / 2.0;
-                    v.vy = if p < 1.0 { span * k / 2.0 * (k * c.elapsed).sin() } else { 0.0 };
-                    v.ay = if p < 1.0 { span * k * k / 2.0 * (k * c.elapsed).cos() } else { 0.0 };
+                    v.vy = if p < 1.0 {
+                        span * k / 2.0 * (k * c.elapsed).sin()
+                    } else {
+                        0.0
+                    };
+                    v.ay = if p < 1.0 {
+                        span * k * k / 2.0 * (k * c.elapsed).cos()
+                    } else {
+                        0.0
+                    };
                     if p >= 1.0 {
                         v.change = None;
                     }
@@ -343,7 +383,9 @@ pub fn simulate(rng: &mut ChaCha8Rng, frames: i64) -> Simulation {
         if frame < 1 {
             continue;
         }
-        let mut order: Vec<usize> = (0..vehicles.len()).filter(|&i| vehicles[i].track.is_none()).collect();
+        let mut order: Vec<usize> = (0..vehicles.len())
+            .filter(|&i| vehicles[i].track.is_none())
+            .collect();
         order.sort_by(|&a, &b| vehicles[b].s.total_cmp(&vehicles[a].s));
         for i in order {
             let v = &mut vehicles[i];
@@ -365,16 +407,27 @@ pub fn simulate(rng: &mut ChaCha8Rng, frames: i64) -> Simulation {
             }
         }
     }
-    Simulation { roads, markings: [upper, lower], tracks, frames }
+    Simulation {
+        roads,
+        markings: [upper, lower],
+        tracks,
+        frames,
+    }
 }
 
 fn lane_weight(lane: usize, lanes: usize) -> f64 {
-    let weights: &[f64] = if lanes == 2 { &[0.55, 0.45] } else { &[0.4, 0.35, 0.25] };
+    let weights: &[f64] = if lanes == 2 {
+        &[0.55, 0.45]
+    } else {
+        &[0.4, 0.35, 0.25]
+    };
     weights[lane]
 }
 
 fn new_vehicle(rng: &mut ChaCha8Rng, truck: bool) -> (AgentClass, f64, f64, Driver) {
-    let normal = |m: f64, s: f64, rng: &mut ChaCha8Rng| Normal::new(m, s).map(|n| n.sample(rng)).unwrap_or(m);
+    let normal = |m: f64, s: f64, rng: &mut ChaCha8Rng| {
+        Normal::new(m, s).map(|n| n.sample(rng)).unwrap_or(m)
+    };
     let aggressive = rng.random_bool(0.08);
     if truck {
         let length = normal(15.0, 2.5, rng).clamp(8.0, 18.75);
@@ -394,7 +447,11 @@ fn new_vehicle(rng: &mut ChaCha8Rng, truck: bool) -> (AgentClass, f64, f64, Driv
         let width = normal(1.92, 0.1, rng).clamp(1.6, 2.2);
         let driver = Driver {
             v0: normal(34.0, 4.0, rng).clamp(24.0, 46.0),
-            time_gap: if aggressive { rng.random_range(0.5..0.8) } else { normal(1.3, 0.25, rng).clamp(0.8, 2.2) },
+            time_gap: if aggressive {
+                rng.random_range(0.5..0.8)
+            } else {
+                normal(1.3, 0.25, rng).clamp(0.8, 2.2)
+            },
             a_max: if aggressive { 2.0 } else { 1.2 },
             b_comf: 2.0,
             s0: 2.0,
@@ -406,7 +463,10 @@ fn new_vehicle(rng: &mut ChaCha8Rng, truck: bool) -> (AgentClass, f64, f64, Driv
 }
 
 fn gap_and_speed(me: &Vehicle, leader: &Vehicle) -> (f64, f64) {
-    (leader.s - leader.length / 2.0 - (me.s + me.length / 2.0), leader.v)
+    (
+        leader.s - leader.length / 2.0 - (me.s + me.length / 2.0),
+        leader.v,
+    )
 }
 
 /// Vehicle indices per road and lane, sorted by position along the road, so neighbour look-ups
@@ -415,7 +475,8 @@ struct Buckets(Vec<Vec<Vec<usize>>>);
 
 impl Buckets {
     fn build(vehicles: &[Vehicle], roads: &[Road; 2], lane_of: impl Fn(&Vehicle) -> usize) -> Self {
-        let mut b: Vec<Vec<Vec<usize>>> = roads.iter().map(|r| vec![Vec::new(); r.lanes()]).collect();
+        let mut b: Vec<Vec<Vec<usize>>> =
+            roads.iter().map(|r| vec![Vec::new(); r.lanes()]).collect();
         for (i, v) in vehicles.iter().enumerate() {
             b[v.road][lane_of(v)].push(i);
         }
@@ -428,7 +489,10 @@ impl Buckets {
     }
 
     fn lane(&self, road: usize, lane: usize) -> &[usize] {
-        self.0.get(road).and_then(|r| r.get(lane)).map_or(&[], |l| l.as_slice())
+        self.0
+            .get(road)
+            .and_then(|r| r.get(lane))
+            .map_or(&[], |l| l.as_slice())
     }
 
     /// The nearest vehicle other than `i` ahead of `i` (larger s) in `lane` of its road.
@@ -450,11 +514,21 @@ impl Buckets {
 }
 
 /// MOBIL: the acceleration gain of moving `i` to `target`, or `None` when unsafe.
-fn mobil_gain(vehicles: &[Vehicle], buckets: &Buckets, i: usize, target: usize, current: f64) -> Option<f64> {
+fn mobil_gain(
+    vehicles: &[Vehicle],
+    buckets: &Buckets,
+    i: usize,
+    target: usize,
+    current: f64,
+) -> Option<f64> {
     let me = &vehicles[i];
     let leader = buckets.ahead(vehicles, i, target);
     let follower = buckets.behind(vehicles, i, target);
-    let new_me = idm(me.v, &me.driver, leader.map(|l| gap_and_speed(me, &vehicles[l])));
+    let new_me = idm(
+        me.v,
+        &me.driver,
+        leader.map(|l| gap_and_speed(me, &vehicles[l])),
+    );
     if let Some(l) = leader
         && gap_and_speed(me, &vehicles[l]).0 < 2.0
     {
@@ -471,13 +545,24 @@ fn mobil_gain(vehicles: &[Vehicle], buckets: &Buckets, i: usize, target: usize, 
         if with_me < -me.driver.b_safe {
             return None;
         }
-        let without = idm(fv.v, &fv.driver, leader.map(|l| gap_and_speed(fv, &vehicles[l])));
+        let without = idm(
+            fv.v,
+            &fv.driver,
+            leader.map(|l| gap_and_speed(fv, &vehicles[l])),
+        );
         follower_loss = without - with_me;
     }
     Some(new_me - current - me.driver.politeness * follower_loss)
 }
 
-fn sample_of(vehicles: &[Vehicle], buckets: &Buckets, roads: &[Road; 2], i: usize, frame: i64, tracks: &[Track]) -> Sample {
+fn sample_of(
+    vehicles: &[Vehicle],
+    buckets: &Buckets,
+    roads: &[Road; 2],
+    i: usize,
+    frame: i64,
+    tracks: &[Track],
+) -> Sample {
     let me = &vehicles[i];
     let road = &roads[me.road];
     let lane = road.lane_of(me.y);
@@ -491,15 +576,31 @@ fn sample_of(vehicles: &[Vehicle], buckets: &Buckets, roads: &[Road; 2], i: usiz
     neighbours[1] = behind.and_then(id_of);
     // Adjacent lanes: preceding (wholly ahead), alongside (overlapping), following (wholly behind).
     for (side, adjacent) in [(2usize, Some(lane + 1)), (5usize, lane.checked_sub(1))] {
-        let Some(adj) = adjacent.filter(|l| *l < road.lanes()) else { continue };
+        let Some(adj) = adjacent.filter(|l| *l < road.lanes()) else {
+            continue;
+        };
         let others = buckets.lane(me.road, adj);
-        let prec = others.iter().copied().find(|&j| vehicles[j].s - vehicles[j].length / 2.0 > front);
-        let foll = others.iter().rev().copied().find(|&j| vehicles[j].s + vehicles[j].length / 2.0 < rear);
+        let prec = others
+            .iter()
+            .copied()
+            .find(|&j| vehicles[j].s - vehicles[j].length / 2.0 > front);
+        let foll = others
+            .iter()
+            .rev()
+            .copied()
+            .find(|&j| vehicles[j].s + vehicles[j].length / 2.0 < rear);
         let along = others
             .iter()
             .copied()
-            .filter(|&j| vehicles[j].s - vehicles[j].length / 2.0 <= front && vehicles[j].s + vehicles[j].length / 2.0 >= rear)
-            .min_by(|&a, &b| (vehicles[a].s - me.s).abs().total_cmp(&(vehicles[b].s - me.s).abs()));
+            .filter(|&j| {
+                vehicles[j].s - vehicles[j].length / 2.0 <= front
+                    && vehicles[j].s + vehicles[j].length / 2.0 >= rear
+            })
+            .min_by(|&a, &b| {
+                (vehicles[a].s - me.s)
+                    .abs()
+                    .total_cmp(&(vehicles[b].s - me.s).abs())
+            });
         neighbours[side] = prec.and_then(id_of);
         neighbours[side + 1] = along.and_then(id_of);
         neighbours[side + 2] = foll.and_then(id_of);
@@ -508,7 +609,11 @@ fn sample_of(vehicles: &[Vehicle], buckets: &Buckets, roads: &[Road; 2], i: usiz
         Some(o) => ((o.s - o.length / 2.0 - front).max(0.0), o.v),
         None => (0.0, 0.0),
     };
-    let x = if road.direction == 2 { me.s } else { me.s - SECTION_LENGTH };
+    let x = if road.direction == 2 {
+        me.s
+    } else {
+        me.s - SECTION_LENGTH
+    };
     Sample {
         frame,
         x,
