@@ -92,6 +92,28 @@ string_enum!(
     }
 );
 
+/// The SHRP2 release's event categories, each with its scenario label.
+pub const SHRP2_CATEGORIES: [(&str, Scenario); 7] = [
+    ("SafeBaseline", Scenario::Safe),
+    ("Crash", Scenario::Crash),
+    ("NearCrash", Scenario::NearCrash),
+    ("NearCrash-NearCrash", Scenario::NearCrash),
+    ("SecondaryCrash", Scenario::Crash),
+    ("SecondaryNearCrash", Scenario::NearCrash),
+    ("Crash-CrashRelevant", Scenario::Crash),
+];
+
+impl Scenario {
+    /// The scenario label of an SHRP2 release category (`Crash` -> crash, `SafeBaseline` ->
+    /// safe, ...); `None` for a category the release does not have.
+    pub fn of_shrp2_category(category: &str) -> Option<Scenario> {
+        SHRP2_CATEGORIES
+            .iter()
+            .find(|(c, _)| *c == category)
+            .map(|(_, s)| *s)
+    }
+}
+
 impl AgentClass {
     /// The numeric code used in tensor features (car 0, truck 1, vehicle 2).
     pub fn code(self) -> f32 {
@@ -116,5 +138,7 @@ mod tests {
         let err = "Highd".parse::<Dataset>().unwrap_err();
         assert!(err.contains("highD, SHRP2"), "{err}");
         assert_eq!(serde_json::to_string(&Split::Val).unwrap(), "\"val\"");
+        assert_eq!(Scenario::of_shrp2_category("SecondaryNearCrash"), Some(Scenario::NearCrash));
+        assert_eq!(Scenario::of_shrp2_category("crash"), None);
     }
 }

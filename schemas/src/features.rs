@@ -58,26 +58,8 @@ pub const RISK_COLUMNS: [&str; 15] = [
 /// Positions, velocities and accelerations are in the window's agent-centric frame; the risk
 /// components are in the agent's own frame (front = along its heading, left = to its left).
 pub const STEP_FEATURES: [&str; 21] = [
-    "x",
-    "y",
-    "vx",
-    "vy",
-    "ax",
-    "ay",
-    "rs_total",
-    "rs_front",
-    "rs_rear",
-    "rs_left",
-    "rs_right",
-    "ro_total",
-    "ro_front",
-    "ro_rear",
-    "ro_left",
-    "ro_right",
-    "tca_s",
-    "dca_m",
-    "class",
-    "lane_id",
+    "x", "y", "vx", "vy", "ax", "ay", "rs_total", "rs_front", "rs_rear", "rs_left", "rs_right",
+    "ro_total", "ro_front", "ro_rear", "ro_left", "ro_right", "tca_s", "dca_m", "class", "lane_id",
     "valid",
 ];
 
@@ -180,33 +162,147 @@ pub fn window_tensors(n: usize) -> Vec<Tensor> {
 pub fn windows(n: usize) -> Artifact {
     use DataType::*;
     let mut columns: Vec<Column> = vec![
-        col("dataset", Utf8, false, "", "source dataset: `highD` or `SHRP2`"),
-        col("recording", Utf8, false, "", "highD recording id; SHRP2 event id"),
-        col("ego_id", Int64, false, "", "agent id of the ego (the predicted vehicle)"),
-        col("t0_frame", Int64, false, "", "source frame number of t0 (the last history step)"),
-        col("t0_s", Float64, false, "s", "time of t0 since the recording's first frame"),
-        col("road", Int32, false, "", "road of the ego (highD driving direction; SHRP2 0)"),
-        col("origin_x", Float64, false, "m", "road-frame x of the agent-centric origin (the ego at t0)"),
-        col("origin_y", Float64, false, "m", "road-frame y of the agent-centric origin"),
-        col("heading", Float64, false, "rad", "road-frame heading of the agent-centric x axis (the ego's heading at t0); road = origin + R(heading) * agent"),
-        col("split", Utf8, false, "", "`train`, `val` or `test` (METHOD.md, Splits)"),
-        col("scenario", Utf8, false, "", "the dataset's own label: `crash`, `near_crash`, `safe` (SHRP2) or `unlabelled` (highD)"),
-        col("collision_in_5s", Boolean, false, "", "at t0 some vehicle within the radius has 0 <= t_m <= 5 s and d_m <= d*"),
+        col(
+            "dataset",
+            Utf8,
+            false,
+            "",
+            "source dataset: `highD` or `SHRP2`",
+        ),
+        col(
+            "recording",
+            Utf8,
+            false,
+            "",
+            "highD recording id; SHRP2 event id",
+        ),
+        col(
+            "ego_id",
+            Int64,
+            false,
+            "",
+            "agent id of the ego (the predicted vehicle)",
+        ),
+        col(
+            "t0_frame",
+            Int64,
+            false,
+            "",
+            "source frame number of t0 (the last history step)",
+        ),
+        col(
+            "t0_s",
+            Float64,
+            false,
+            "s",
+            "time of t0 since the recording's first frame",
+        ),
+        col(
+            "road",
+            Int32,
+            false,
+            "",
+            "road of the ego (highD driving direction; SHRP2 0)",
+        ),
+        col(
+            "origin_x",
+            Float64,
+            false,
+            "m",
+            "road-frame x of the agent-centric origin (the ego at t0)",
+        ),
+        col(
+            "origin_y",
+            Float64,
+            false,
+            "m",
+            "road-frame y of the agent-centric origin",
+        ),
+        col(
+            "heading",
+            Float64,
+            false,
+            "rad",
+            "road-frame heading of the agent-centric x axis (the ego's heading at t0); road = origin + R(heading) * agent",
+        ),
+        col(
+            "split",
+            Utf8,
+            false,
+            "",
+            "`train`, `val` or `test` (METHOD.md, Splits)",
+        ),
+        col(
+            "scenario",
+            Utf8,
+            false,
+            "",
+            "the dataset's own label: `crash`, `near_crash`, `safe` (SHRP2) or `unlabelled` (highD)",
+        ),
+        col(
+            "collision_in_5s",
+            Boolean,
+            false,
+            "",
+            "at t0 some vehicle within the radius has 0 <= t_m <= 5 s and d_m <= d*",
+        ),
         col("collision_in_10s", Boolean, false, "", "the same with 10 s"),
-        col("num_neighbours", Int32, false, "", "filled neighbour slots (nearest first; the rest are padding)"),
-        col("nbr_ids", fsl(Int64, n), false, "", "agent ids of the neighbour slots, nearest at t0 first; -1 for an empty slot"),
+        col(
+            "num_neighbours",
+            Int32,
+            false,
+            "",
+            "filled neighbour slots (nearest first; the rest are padding)",
+        ),
+        col(
+            "nbr_ids",
+            fsl(Int64, n),
+            false,
+            "",
+            "agent ids of the neighbour slots, nearest at t0 first; -1 for an empty slot",
+        ),
     ];
     let docs: HashMap<&str, &'static str> = HashMap::from([
-        ("ego_hist", "ego history [16, F] at t0-3 s .. t0 (STEP_FEATURES; agent-centric frame)"),
-        ("nbr_hist", "neighbour histories [N, 16, F]; zeros where missing"),
-        ("nbr_hist_mask", "1 where the neighbour slot has a row at that history step, else 0 [N, 16]"),
-        ("ego_future", "ego future [25, 4] (x, y, vx, vy) at t0+0.2 s .. t0+5 s, agent-centric frame"),
-        ("nbr_endpoints", "neighbour states [N, 5, 4] at the horizon ends 1..5 s (coarse-endpoint targets)"),
-        ("nbr_endpoints_mask", "1 where the neighbour has a row at that horizon end, else 0 [N, 5]"),
-        ("classes", "class codes [N+1] (ego first; car 0, truck 1, vehicle 2; -1 empty slot)"),
-        ("lane_ids", "lane ids at t0 [N+1] (ego first; -1 where unknown or empty)"),
-        ("lengths", "vehicle lengths [N+1] in m (ego first; 0 empty slot)"),
-        ("widths", "vehicle widths [N+1] in m (ego first; 0 empty slot; d* = (w_i + w_j) / 2)"),
+        (
+            "ego_hist",
+            "ego history [16, F] at t0-3 s .. t0 (STEP_FEATURES; agent-centric frame)",
+        ),
+        (
+            "nbr_hist",
+            "neighbour histories [N, 16, F]; zeros where missing",
+        ),
+        (
+            "nbr_hist_mask",
+            "1 where the neighbour slot has a row at that history step, else 0 [N, 16]",
+        ),
+        (
+            "ego_future",
+            "ego future [25, 4] (x, y, vx, vy) at t0+0.2 s .. t0+5 s, agent-centric frame",
+        ),
+        (
+            "nbr_endpoints",
+            "neighbour states [N, 5, 4] at the horizon ends 1..5 s (coarse-endpoint targets)",
+        ),
+        (
+            "nbr_endpoints_mask",
+            "1 where the neighbour has a row at that horizon end, else 0 [N, 5]",
+        ),
+        (
+            "classes",
+            "class codes [N+1] (ego first; car 0, truck 1, vehicle 2; -1 empty slot)",
+        ),
+        (
+            "lane_ids",
+            "lane ids at t0 [N+1] (ego first; -1 where unknown or empty)",
+        ),
+        (
+            "lengths",
+            "vehicle lengths [N+1] in m (ego first; 0 empty slot)",
+        ),
+        (
+            "widths",
+            "vehicle widths [N+1] in m (ego first; 0 empty slot; d* = (w_i + w_j) / 2)",
+        ),
     ]);
     for t in window_tensors(n) {
         columns.push(col(t.name, fsl(Float32, t.len()), false, "", docs[t.name]));
@@ -257,7 +353,10 @@ mod tests {
     #[test]
     fn risk_extends_tracks_and_windows_carry_shapes() {
         let r = risk();
-        assert_eq!(r.columns.len(), crate::tracks::tracks().columns.len() + RISK_COLUMNS.len());
+        assert_eq!(
+            r.columns.len(),
+            crate::tracks::tracks().columns.len() + RISK_COLUMNS.len()
+        );
         for (c, name) in r.columns.iter().rev().zip(RISK_COLUMNS.iter().rev()) {
             assert_eq!(c.name, *name);
         }
@@ -271,7 +370,11 @@ mod tests {
         windows(8)
             .validate(std::path::Path::new("w"), Some("windows/1"), &s)
             .unwrap();
-        assert!(windows(30).validate(std::path::Path::new("w"), Some("windows/1"), &s).is_err());
+        assert!(
+            windows(30)
+                .validate(std::path::Path::new("w"), Some("windows/1"), &s)
+                .is_err()
+        );
         assert_eq!(step_feature_index("valid"), Some(20));
     }
 }

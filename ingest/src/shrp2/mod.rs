@@ -77,29 +77,17 @@ pub const SURROUNDING_COLUMNS: [&str; 8] = [
 
 /// The scenario label of a release category (`Crash` -> crash, ...); `None` for an unknown one.
 pub fn scenario_of(category: &str) -> Option<Scenario> {
-    match category {
-        "Crash" | "SecondaryCrash" | "Crash-CrashRelevant" => Some(Scenario::Crash),
-        "NearCrash" | "NearCrash-NearCrash" | "SecondaryNearCrash" => Some(Scenario::NearCrash),
-        "SafeBaseline" => Some(Scenario::Safe),
-        _ => None,
-    }
+    Scenario::of_shrp2_category(category)
 }
-
-/// The categories [`scenario_of`] knows.
-pub const CATEGORIES: [&str; 7] = [
-    "SafeBaseline",
-    "Crash",
-    "NearCrash",
-    "NearCrash-NearCrash",
-    "SecondaryCrash",
-    "SecondaryNearCrash",
-    "Crash-CrashRelevant",
-];
 
 fn unknown_category(category: &str) -> String {
     format!(
         "unknown event category `{category}` (known: {})",
-        CATEGORIES.join(", ")
+        rhp_schemas::enums::SHRP2_CATEGORIES
+            .iter()
+            .map(|(c, _)| *c)
+            .collect::<Vec<_>>()
+            .join(", ")
     )
 }
 
@@ -901,7 +889,11 @@ mod tests {
         assert_eq!(scenario_of("SecondaryNearCrash"), Some(Scenario::NearCrash));
         assert_eq!(scenario_of("SafeBaseline"), Some(Scenario::Safe));
         assert_eq!(scenario_of("crash"), None);
-        assert!(CATEGORIES.iter().all(|c| scenario_of(c).is_some()));
+        assert!(
+            rhp_schemas::enums::SHRP2_CATEGORIES
+                .iter()
+                .all(|(c, s)| scenario_of(c) == Some(*s))
+        );
     }
 
     #[test]

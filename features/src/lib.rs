@@ -1,0 +1,23 @@
+//! `rhp-features`: the risk potential field ([`risk`]), the per-step risk every agent perceives
+//! ([`perstep`], the `risk` artifact) and the training windows ([`windows`], the `windows`
+//! artifact) with splits and scenario labels ([`split`]); [`stage`] runs it all incrementally
+//! over a store.
+//!
+//! ```
+//! use rhp_features::risk::{RiskParams, closest_approach};
+//! // j 30 m behind i on the same line, closing at 6 m/s: d = p_i - p_j = (30, 0), w = (-6, 0).
+//! let (t_m, d_m) = closest_approach([30.0, 0.0], [-6.0, 0.0]).unwrap();
+//! assert_eq!((t_m, d_m), (5.0, 0.0));
+//! assert!(RiskParams::default().validate().is_ok());
+//! ```
+#![deny(missing_docs)]
+
+mod error;
+pub mod perstep;
+pub mod risk;
+pub mod split;
+pub mod stage;
+pub mod table;
+pub mod windows;
+
+pub use error::{Error, Result};

@@ -1,0 +1,103 @@
+//! `rhp-features`: per-step risk and training windows from the `tracks` of a store.
+use clap::Parser;
+use rhp_features::risk::RiskParams;
+use rhp_features::stage::{FeaturesConfig, run};
+use rhp_schemas::enums::Dataset;
+use rhp_schemas::stage::Shard;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+/// Risk potential field, per-step risk (`store/risk/`) and training windows (`store/windows/`)
+/// from `store/tracks/`. Incremental: unchanged inputs and configuration are skipped.
+///
+/// Example: rhp-features --store store --datasets highD --neighbours 8 --radius 60 --json
+#[derive(Parser, Debug)]
+#[command(version, about, long_about, verbatim_doc_comment)]
+struct Args {
+    /// The store root.
+    #[arg(long, default_value = "store")]
+    store: PathBuf,
+    /// Datasets to process, comma-separated (default: every dataset with tracks).
+    #[arg(long, value_delimiter = ',')]
+    datasets: Option<Vec<Dataset>>,
+    /// Neighbour slots N per window.
+    #[arg(long, default_value_t = 8)]
+    neighbours: usize,
+    /// Radius (m) of the per-step risk and of the window neighbours.
+    #[arg(long, default_value_t = 60.0, allow_negative_numbers = true)]
+    radius: f64,
+    /// A window every STRIDE steps.
+    #[arg(long, default_value_t = 1)]
+    stride: usize,
+    /// Risk field parameters (JSON, or TOML with a .toml extension); defaults otherwise.
+    #[arg(long)]
+    risk_params: Option<PathBuf>,
+    /// Only shard I of N (1-based), e.g. 2/8.
+    #[arg(long)]
+    shard: Option<Shard>,
+    /// Go on after a failed unit and report every failure at the end.
+    #[arg(long)]
+    keep_going: bool,
+    /// Threads of the rayon pool (default: all cores).
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Print the summary as JSON on stdout.
+    #[arg(long)]
+    json: bool,
+}
+
+fn main() -> ExitCode {
+    let args = Args::parse();
+    let code = match real_main(&args) {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("rhp-features: {e}");
+            if e.is_bad_input() { 2 } else { 1 }
+        }
+    };
+    ExitCode::from(code as u8)
+}
+
+fn real_main(args: &Args) -> rhp_features::Result<i32> {
+    let mut config = FeaturesConfig::new(&args.store);
+    if let Some(d) = &args.datasets {
+        config.datasets = d.clone();
+        config.datasets_explicit = true;
+    }
+    config.neighbours = args.neighbours;
+    config.radius_m = args.radius;
+    config.stride = args.stride;
+    config.shard = args.shard;
+    config.keep_going = args.keep_going;
+    if let Some(p) = &args.risk_params {
+        config.params = RiskParams::load(p)?;
+    }
+    config.validate()?;
+    let mut pool = rayon::ThreadPoolBuilder::new();
+    if let Some(t) = args.threads {
+        pool = pool.num_threads(t);
+    }
+    let pool = pool
+        .build()
+        .map_err(|e| rhp_features::Error::Usage(format!("--threads: {e}")))?;
+    let summary = pool.install(|| run(&config))?;
+    for line in summary.lines() {
+        eprintln!("{line}");
+    }
+    for f in summary
+        .risk
+        .iter()
+        .chain(&summary.windows)
+        .flat_map(|s| &s.failed)
+    {
+        eprintln!("failed: {}: {}", f.unit, f.error);
+    }
+    if args.json {
+        println!(
+            "{}",
+            serde_json::to_string(&summary)
+                .map_err(|e| rhp_features::Error::Usage(e.to_string()))?
+        );
+    }
+    Ok(summary.exit_code())
+}

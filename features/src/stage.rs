@@ -1,0 +1,391 @@
+//! The `rhp-features` stage: `tracks` -> `risk` -> `windows`, one unit per tracks file, each
+//! step incremental through its own manifest (`store/risk/_manifest.json` records the tracks
+//! file's hash, `store/windows/_manifest.json` the risk file's), so a changed tracks file redoes
+//! its risk and windows and changed parameters redo everything.
+use crate::perstep::{risk_batch, step_risk};
+use crate::risk::RiskParams;
+use crate::split::scenario_of;
+use crate::table::Table;
+use crate::windows::{BATCH_WINDOWS, RiskFeatures, WindowConfig, Windower};
+use crate::{Error, Result};
+use arrow::array::{Array, StringArray};
+use parquet::basic::Encoding;
+use parquet::file::properties::EnabledStatistics;
+use parquet::schema::types::ColumnPath;
+use rhp_schemas::enums::{Dataset, Scenario};
+use rhp_schemas::events::events;
+use rhp_schemas::features::{risk, window_tensors, windows};
+use rhp_schemas::parquet_io::{WriteOptions, write_batches, write_stream};
+use rhp_schemas::stage::{Output, Shard, StageOptions, Summary, Unit, run_units};
+use rhp_schemas::tracks::tracks;
+use serde::Serialize;
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+/// Configuration of a run.
+#[derive(Debug, Clone)]
+pub struct FeaturesConfig {
+    /// The store root.
+    pub store: PathBuf,
+    /// Datasets to process.
+    pub datasets: Vec<Dataset>,
+    /// Whether the datasets were named by the user (then a missing tracks folder is an error).
+    pub datasets_explicit: bool,
+    /// Neighbour slots N per window (> 0).
+    pub neighbours: usize,
+    /// Radius (m) of the per-step risk and of the window neighbours (> 0).
+    pub radius_m: f64,
+    /// A window every `stride` steps (> 0).
+    pub stride: usize,
+    /// Risk field parameters (validated).
+    pub params: RiskParams,
+    /// Only this shard's units.
+    pub shard: Option<Shard>,
+    /// Go on after a failed unit.
+    pub keep_going: bool,
+}
+
+impl FeaturesConfig {
+    /// A configuration with the documented defaults for `store`.
+    pub fn new(store: impl Into<PathBuf>) -> Self {
+        FeaturesConfig {
+            store: store.into(),
+            datasets: Dataset::ALL.to_vec(),
+            datasets_explicit: false,
+            neighbours: 8,
+            radius_m: 60.0,
+            stride: 1,
+            params: RiskParams::default(),
+            shard: None,
+            keep_going: false,
+        }
+    }
+
+    /// Checks the values: N > 0, a finite radius > 0, stride > 0, parameters in range.
+    pub fn validate(&self) -> Result<()> {
+        if self.neighbours == 0 {
+            return Err(Error::Usage("--neighbours must be at least 1".into()));
+        }
+        if !(self.radius_m.is_finite() && self.radius_m > 0.0) {
+            return Err(Error::Usage(format!(
+                "--radius must be a positive number of metres, got {}",
+                self.radius_m
+            )));
+        }
+        if self.stride == 0 {
+            return Err(Error::Usage("--stride must be at least 1".into()));
+        }
+        self.params.validate()
+    }
+
+    fn risk_config_json(&self) -> String {
+        serde_json::json!({
+            "stage": "risk",
+            "params": self.params,
+            "radius_m": self.radius_m,
+        })
+        .to_string()
+    }
+
+    fn windows_config_json(&self) -> String {
+        serde_json::json!({
+            "stage": "windows",
+            "params": self.params,
+            "radius_m": self.radius_m,
+            "neighbours": self.neighbours,
+            "stride": self.stride,
+            "history_steps": rhp_schemas::features::HISTORY_STEPS,
+            "future_steps": rhp_schemas::features::FUTURE_STEPS,
+            "hz": rhp_schemas::features::WINDOW_HZ,
+            "tca_cap_s": rhp_schemas::features::TCA_CAP_S,
+            "dca_cap_m": rhp_schemas::features::DCA_CAP_M,
+        })
+        .to_string()
+    }
+}
+
+/// What a run did: one summary per step and dataset.
+#[derive(Debug, Clone, Serialize)]
+pub struct FeaturesSummary {
+    /// The `risk` step, per dataset.
+    pub risk: Vec<Summary>,
+    /// The `windows` step, per dataset.
+    pub windows: Vec<Summary>,
+}
+
+impl FeaturesSummary {
+    /// Exit code: the worst of every step's.
+    pub fn exit_code(&self) -> i32 {
+        let codes = self
+            .risk
+            .iter()
+            .chain(&self.windows)
+            .map(Summary::exit_code);
+        if codes.clone().any(|c| c == 1) {
+            1
+        } else {
+            codes.max().unwrap_or(0)
+        }
+    }
+
+    /// One line per step and dataset.
+    pub fn lines(&self) -> Vec<String> {
+        self.risk
+            .iter()
+            .chain(&self.windows)
+            .map(Summary::line)
+            .collect()
+    }
+}
+
+/// The Parquet files directly in `dir` (no hidden or `_` files, no subfolders), sorted.
+fn parquet_files(dir: &Path) -> Result<Vec<PathBuf>> {
+    let mut out = Vec::new();
+    for entry in std::fs::read_dir(dir).map_err(|e| Error::io(dir, e))? {
+        let entry = entry.map_err(|e| Error::io(dir, e))?;
+        let path = entry.path();
+        let name = entry.file_name().to_string_lossy().into_owned();
+        if path.is_file()
+            && name.ends_with(".parquet")
+            && !name.starts_with('.')
+            && !name.starts_with('_')
+        {
+            out.push(path);
+        }
+    }
+    out.sort();
+    Ok(out)
+}
+
+fn stem(path: &Path) -> String {
+    path.file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default()
+}
+
+fn check_dataset(table: &Table, dataset: Dataset) -> Result<()> {
+    if let Some((row, d)) = table
+        .dataset
+        .iter()
+        .enumerate()
+        .find(|(_, d)| d.as_str() != dataset.as_str())
+    {
+        return Err(Error::Input {
+            path: table.path.clone(),
+            message: format!("row {row}: dataset is `{d}` in the `{dataset}` folder"),
+        });
+    }
+    Ok(())
+}
+
+/// The scenario label of each recording of `table` from the `events` table of its file.
+fn scenarios_from_events(path: &Path, table: &Table) -> Result<Vec<Scenario>> {
+    let batches = rhp_schemas::parquet_io::read_checked(path, &events())?;
+    let mut by_recording: HashMap<String, Scenario> = HashMap::new();
+    for b in &batches {
+        let strings = |name: &str| -> Result<StringArray> {
+            let c = b.column_by_name(name).ok_or_else(|| Error::Input {
+                path: path.to_path_buf(),
+                message: format!("missing column `{name}`"),
+            })?;
+            let c =
+                arrow::compute::cast(c, &arrow::datatypes::DataType::Utf8).map_err(|source| {
+                    Error::Arrow {
+                        context: path.display().to_string(),
+                        source,
+                    }
+                })?;
+            c.as_any()
+                .downcast_ref::<StringArray>()
+                .cloned()
+                .ok_or_else(|| Error::Input {
+                    path: path.to_path_buf(),
+                    message: format!("column `{name}` is not a string column"),
+                })
+        };
+        let (rec, scen) = (strings("recording")?, strings("scenario")?);
+        for r in 0..rec.len() {
+            let s: Scenario = scen.value(r).parse().map_err(|e| Error::Input {
+                path: path.to_path_buf(),
+                message: format!("row {r}: column `scenario`: {e}"),
+            })?;
+            by_recording.insert(rec.value(r).to_string(), s);
+        }
+    }
+    table
+        .recordings
+        .iter()
+        .map(|r| {
+            by_recording.get(r).copied().ok_or_else(|| Error::Input {
+                path: path.to_path_buf(),
+                message: format!(
+                    "event `{r}` of {} is not in the events table",
+                    table.path.display()
+                ),
+            })
+        })
+        .collect()
+}
+
+/// Runs the stage. Bad configuration is an error before anything is read or written.
+pub fn run(config: &FeaturesConfig) -> Result<FeaturesSummary> {
+    config.validate()?;
+    let mut summary = FeaturesSummary {
+        risk: Vec::new(),
+        windows: Vec::new(),
+    };
+    let stage = |name: &str, dataset: Dataset, json: String, tag: String| StageOptions {
+        store: config.store.clone(),
+        stage: name.to_string(),
+        scope: format!("{dataset}/"),
+        code_version: format!("rhp-features {} {tag}", env!("CARGO_PKG_VERSION")),
+        config_json: json,
+        shard: config.shard,
+        remove_missing: true,
+        keep_going: config.keep_going,
+        wait_for_lock: true,
+    };
+    for &dataset in &config.datasets {
+        let tracks_dir = config.store.join("tracks").join(dataset.as_str());
+        let tracks_files = if tracks_dir.is_dir() {
+            parquet_files(&tracks_dir)?
+        } else if config.datasets_explicit {
+            return Err(Error::Usage(format!(
+                "{}: no tracks of {dataset} (run rhp-ingest first)",
+                tracks_dir.display()
+            )));
+        } else {
+            continue;
+        };
+        // risk
+        let risk_json = config.risk_config_json();
+        let units: Vec<Unit> = tracks_files
+            .iter()
+            .map(|p| Unit {
+                name: format!("{dataset}/{}", stem(p)),
+                inputs: vec![(p.clone(), format!("tracks/{dataset}/{}.parquet", stem(p)))],
+            })
+            .collect();
+        let risk_dir = config.store.join("risk").join(dataset.as_str());
+        let options = stage("risk", dataset, risk_json.clone(), risk().tag());
+        let s = run_units(
+            &options,
+            units.clone(),
+            |unit: &Unit| -> Result<Vec<Output>> {
+                let input = &unit.inputs[0].0;
+                let table = Table::read(input, &tracks())?;
+                check_dataset(&table, dataset)?;
+                let r = step_risk(&table, &config.params, config.radius_m);
+                let batch = risk_batch(&table, &r)?;
+                let out = risk_dir.join(format!("{}.parquet", stem(input)));
+                let rows = write_batches(
+                    &out,
+                    &batch.schema(),
+                    &[batch],
+                    &WriteOptions {
+                        config_json: risk_json.clone(),
+                        ..WriteOptions::default()
+                    },
+                )?;
+                Ok(vec![Output { path: out, rows }])
+            },
+        )?;
+        summary.risk.push(s);
+        // windows, from the risk files of the current tracks files
+        let win_json = config.windows_config_json();
+        let events_dir = tracks_dir.join("events");
+        let win_units: Vec<Unit> = tracks_files
+            .iter()
+            .map(|p| risk_dir.join(format!("{}.parquet", stem(p))))
+            .filter(|p| p.is_file())
+            .map(|p| {
+                let mut inputs = vec![(p.clone(), format!("risk/{dataset}/{}.parquet", stem(&p)))];
+                let events = events_dir.join(format!("{}.parquet", stem(&p)));
+                if events.is_file() {
+                    inputs.push((
+                        events,
+                        format!("tracks/{dataset}/events/{}.parquet", stem(&p)),
+                    ));
+                }
+                Unit {
+                    name: format!("{dataset}/{}", stem(&p)),
+                    inputs,
+                }
+            })
+            .collect();
+        let win_dir = config.store.join("windows").join(dataset.as_str());
+        let options = stage(
+            "windows",
+            dataset,
+            win_json.clone(),
+            windows(config.neighbours).tag(),
+        );
+        let s = run_units(&options, win_units, |unit: &Unit| -> Result<Vec<Output>> {
+            let input = &unit.inputs[0].0;
+            let name = stem(input);
+            let table = Table::read(input, &risk())?;
+            check_dataset(&table, dataset)?;
+            let scenario = match unit.inputs.get(1) {
+                Some((events, _)) => scenarios_from_events(events, &table)?,
+                None => {
+                    let s = scenario_of(dataset, &name).ok_or_else(|| Error::Input {
+                        path: input.clone(),
+                        message: format!(
+                            "unknown SHRP2 category `{name}` in the file name (and no events table)"
+                        ),
+                    })?;
+                    vec![s; table.recordings.len()]
+                }
+            };
+            let rf = RiskFeatures::from_table(&table)?;
+            let wcfg = WindowConfig {
+                neighbours: config.neighbours,
+                radius_m: config.radius_m,
+                stride: config.stride,
+            };
+            let windower = Windower::new(&table, &rf, wcfg, dataset, scenario)?;
+            let out = win_dir.join(format!("{name}.parquet"));
+            let options = WriteOptions {
+                row_group_rows: BATCH_WINDOWS,
+                zstd_level: 1,
+                config_json: win_json.clone(),
+            };
+            let tensors = window_tensors(config.neighbours);
+            let tune = |mut p: parquet::file::properties::WriterPropertiesBuilder| {
+                for t in &tensors {
+                    let path =
+                        ColumnPath::from(vec![t.name.to_string(), "list".into(), "item".into()]);
+                    // Plain encoding without statistics: the fastest to write, and with zstd
+                    // smaller than BYTE_STREAM_SPLIT here (91 vs 113 MB on the same windows).
+                    p = p
+                        .set_column_dictionary_enabled(path.clone(), false)
+                        .set_column_encoding(path.clone(), Encoding::PLAIN)
+                        .set_column_statistics_enabled(path, EnabledStatistics::None);
+                }
+                p
+            };
+            let parallel = rayon::current_num_threads();
+            // A features error inside the write is kept aside and returned as itself.
+            let mut inner: Option<Error> = None;
+            let written = write_stream(&out, windower.schema(), &options, tune, |sink| {
+                windower
+                    .for_each_batch(parallel, |b| sink.write(&b).map_err(Error::from))
+                    .map_err(|e| match e {
+                        Error::Store(s) => s,
+                        other => {
+                            let text = other.to_string();
+                            inner = Some(other);
+                            rhp_schemas::Error::Usage(text)
+                        }
+                    })
+            });
+            let (rows, ()) = match (written, inner) {
+                (Err(_), Some(e)) => return Err(e),
+                (w, _) => w?,
+            };
+            Ok(vec![Output { path: out, rows }])
+        })?;
+        summary.windows.push(s);
+    }
+    Ok(summary)
+}

@@ -1,0 +1,283 @@
+//! A `tracks` (or `risk`) file in memory as plain column vectors, with the two orders the stage
+//! needs: by agent (runs of one agent's steps) and by step (every agent on one road at one frame).
+use crate::{Error, Result};
+use arrow::array::{
+    Array, ArrayRef, BooleanArray, Float64Array, Int32Array, Int64Array, RecordBatch, StringArray,
+};
+use arrow::compute::{cast, concat_batches};
+use rhp_schemas::artifact::Artifact;
+use rhp_schemas::enums::AgentClass;
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+/// The columns of a tracks file the features stage uses, one entry per row (file order).
+#[derive(Debug, Clone, Default)]
+pub struct Table {
+    /// The file read.
+    pub path: PathBuf,
+    /// All rows as one batch, cast to the artifact's documented types (for pass-through).
+    pub batch: Option<RecordBatch>,
+    /// The dataset of each row (`highD`, `SHRP2`), as written.
+    pub dataset: Vec<String>,
+    /// Distinct recording ids, in order of first appearance.
+    pub recordings: Vec<String>,
+    /// Index into `recordings` of each row.
+    pub rec: Vec<u32>,
+    /// Agent id.
+    pub agent_id: Vec<i64>,
+    /// Whether the row is the instrumented ego (SHRP2).
+    pub is_ego: Vec<bool>,
+    /// Source frame number.
+    pub frame: Vec<i64>,
+    /// Time (s).
+    pub t: Vec<f64>,
+    /// Road.
+    pub road: Vec<i32>,
+    /// Position x (m).
+    pub x: Vec<f64>,
+    /// Position y (m).
+    pub y: Vec<f64>,
+    /// Velocity x (m/s).
+    pub vx: Vec<f64>,
+    /// Velocity y (m/s).
+    pub vy: Vec<f64>,
+    /// Acceleration x (m/s^2).
+    pub ax: Vec<f64>,
+    /// Acceleration y (m/s^2).
+    pub ay: Vec<f64>,
+    /// Heading (rad).
+    pub heading: Vec<f64>,
+    /// Length (m).
+    pub length: Vec<f64>,
+    /// Width (m).
+    pub width: Vec<f64>,
+    /// Class code ([`AgentClass::code`]).
+    pub class: Vec<f32>,
+    /// Lane id, where known.
+    pub lane_id: Vec<Option<i32>>,
+}
+
+fn column<'a, T: 'static>(batch: &'a RecordBatch, name: &str, path: &Path) -> Result<&'a T> {
+    batch
+        .column_by_name(name)
+        .and_then(|c| c.as_any().downcast_ref::<T>())
+        .ok_or_else(|| Error::Input {
+            path: path.to_path_buf(),
+            message: format!("column `{name}` missing or of an unexpected type"),
+        })
+}
+
+fn no_nulls(a: &dyn Array, name: &str, path: &Path) -> Result<()> {
+    if a.null_count() > 0 {
+        let row = (0..a.len()).find(|&i| a.is_null(i)).unwrap_or(0);
+        return Err(Error::Input {
+            path: path.to_path_buf(),
+            message: format!("row {row}: column `{name}` is null"),
+        });
+    }
+    Ok(())
+}
+
+impl Table {
+    /// Reads `path`, checked against `artifact` (`tracks` or `risk`).
+    pub fn read(path: &Path, artifact: &Artifact) -> Result<Self> {
+        let batches = rhp_schemas::parquet_io::read_checked(path, artifact)?;
+        let schema = std::sync::Arc::new(artifact.schema());
+        let arrow_err = |source| Error::Arrow {
+            context: path.display().to_string(),
+            source,
+        };
+        // Cast every documented column to its documented type (Utf8View -> Utf8, ...).
+        let mut cast_batches = Vec::with_capacity(batches.len());
+        for b in &batches {
+            let mut cols: Vec<ArrayRef> = Vec::with_capacity(artifact.columns.len());
+            for c in &artifact.columns {
+                let a = b.column_by_name(c.name).ok_or_else(|| Error::Input {
+                    path: path.to_path_buf(),
+                    message: format!("missing column `{}`", c.name),
+                })?;
+                cols.push(if a.data_type() == &c.data_type {
+                    a.clone()
+                } else {
+                    cast(a, &c.data_type).map_err(arrow_err)?
+                });
+                if !c.nullable {
+                    no_nulls(
+                        cols.last().map(|a| a.as_ref()).unwrap_or(a.as_ref()),
+                        c.name,
+                        path,
+                    )?;
+                }
+            }
+            cast_batches.push(RecordBatch::try_new(schema.clone(), cols).map_err(arrow_err)?);
+        }
+        let batch = concat_batches(&schema, &cast_batches).map_err(arrow_err)?;
+        Self::from_batch(path, batch)
+    }
+
+    /// Builds the table from one batch holding the `tracks` columns with their documented types.
+    pub fn from_batch(path: &Path, batch: RecordBatch) -> Result<Self> {
+        let f64s = |name: &str| -> Result<Vec<f64>> {
+            Ok(column::<Float64Array>(&batch, name, path)?
+                .values()
+                .to_vec())
+        };
+        let mut t = Table {
+            path: path.to_path_buf(),
+            agent_id: column::<Int64Array>(&batch, "agent_id", path)?
+                .values()
+                .to_vec(),
+            frame: column::<Int64Array>(&batch, "frame", path)?
+                .values()
+                .to_vec(),
+            road: column::<Int32Array>(&batch, "road", path)?
+                .values()
+                .to_vec(),
+            t: f64s("t")?,
+            x: f64s("x")?,
+            y: f64s("y")?,
+            vx: f64s("vx")?,
+            vy: f64s("vy")?,
+            ax: f64s("ax")?,
+            ay: f64s("ay")?,
+            heading: f64s("heading")?,
+            length: f64s("length")?,
+            width: f64s("width")?,
+            ..Table::default()
+        };
+        let ego = column::<BooleanArray>(&batch, "is_ego", path)?;
+        t.is_ego = (0..ego.len()).map(|i| ego.value(i)).collect();
+        let lanes = column::<Int32Array>(&batch, "lane_id", path)?;
+        t.lane_id = (0..lanes.len())
+            .map(|i| lanes.is_valid(i).then(|| lanes.value(i)))
+            .collect();
+        let classes = column::<StringArray>(&batch, "class", path)?;
+        let mut class_cache: HashMap<&str, f32> = HashMap::new();
+        t.class = Vec::with_capacity(classes.len());
+        for i in 0..classes.len() {
+            let s = classes.value(i);
+            let code = match class_cache.get(s) {
+                Some(c) => *c,
+                None => {
+                    let c: AgentClass = s.parse().map_err(|e| Error::Input {
+                        path: path.to_path_buf(),
+                        message: format!("row {i}: column `class`: {e}"),
+                    })?;
+                    class_cache.insert(s, c.code());
+                    c.code()
+                }
+            };
+            t.class.push(code);
+        }
+        let recs = column::<StringArray>(&batch, "recording", path)?;
+        let mut rec_index: HashMap<&str, u32> = HashMap::new();
+        t.rec = Vec::with_capacity(recs.len());
+        for i in 0..recs.len() {
+            let s = recs.value(i);
+            let k = match rec_index.get(s) {
+                Some(k) => *k,
+                None => {
+                    let k = t.recordings.len() as u32;
+                    rec_index.insert(s, k);
+                    t.recordings.push(s.to_string());
+                    k
+                }
+            };
+            t.rec.push(k);
+        }
+        let ds = column::<StringArray>(&batch, "dataset", path)?;
+        t.dataset = (0..ds.len()).map(|i| ds.value(i).to_string()).collect();
+        for (name, v) in [
+            ("t", &t.t),
+            ("x", &t.x),
+            ("y", &t.y),
+            ("vx", &t.vx),
+            ("vy", &t.vy),
+            ("heading", &t.heading),
+            ("width", &t.width),
+        ] {
+            if let Some(row) = v.iter().position(|x| !x.is_finite()) {
+                return Err(Error::Input {
+                    path: path.to_path_buf(),
+                    message: format!("row {row}: column `{name}` is {}", v[row]),
+                });
+            }
+        }
+        t.batch = Some(batch);
+        Ok(t)
+    }
+
+    /// Number of rows.
+    pub fn len(&self) -> usize {
+        self.x.len()
+    }
+
+    /// Whether the table has no rows.
+    pub fn is_empty(&self) -> bool {
+        self.x.is_empty()
+    }
+
+    /// Row indices sorted by (recording, agent, frame), with the runs of one agent as ranges
+    /// into that order. A repeated (recording, agent, frame) is an error naming it.
+    pub fn agent_runs(&self) -> Result<(Vec<u32>, Vec<std::ops::Range<usize>>)> {
+        let mut order: Vec<u32> = (0..self.len() as u32).collect();
+        order.sort_unstable_by_key(|&r| {
+            let r = r as usize;
+            (self.rec[r], self.agent_id[r], self.frame[r])
+        });
+        let mut runs = Vec::new();
+        let mut start = 0;
+        for k in 1..=order.len() {
+            let same = k < order.len() && {
+                let (a, b) = (order[k - 1] as usize, order[k] as usize);
+                if (self.rec[a], self.agent_id[a], self.frame[a])
+                    == (self.rec[b], self.agent_id[b], self.frame[b])
+                {
+                    return Err(Error::Input {
+                        path: self.path.clone(),
+                        message: format!(
+                            "rows {a} and {b}: recording `{}`, agent {} has frame {} twice",
+                            self.recordings[self.rec[a] as usize], self.agent_id[a], self.frame[a]
+                        ),
+                    });
+                }
+                (self.rec[a], self.agent_id[a]) == (self.rec[b], self.agent_id[b])
+            };
+            if !same {
+                if start < k {
+                    runs.push(start..k);
+                }
+                start = k;
+            }
+        }
+        Ok((order, runs))
+    }
+
+    /// Row indices sorted by (recording, road, frame, x), with the groups of one
+    /// (recording, road, frame) as ranges into that order.
+    pub fn step_groups(&self) -> (Vec<u32>, Vec<std::ops::Range<usize>>) {
+        let mut order: Vec<u32> = (0..self.len() as u32).collect();
+        order.sort_unstable_by(|&a, &b| {
+            let (a, b) = (a as usize, b as usize);
+            (self.rec[a], self.road[a], self.frame[a])
+                .cmp(&(self.rec[b], self.road[b], self.frame[b]))
+                .then(self.x[a].total_cmp(&self.x[b]))
+        });
+        let mut groups = Vec::new();
+        let mut start = 0;
+        for k in 1..=order.len() {
+            let same = k < order.len() && {
+                let (a, b) = (order[k - 1] as usize, order[k] as usize);
+                (self.rec[a], self.road[a], self.frame[a])
+                    == (self.rec[b], self.road[b], self.frame[b])
+            };
+            if !same {
+                if start < k {
+                    groups.push(start..k);
+                }
+                start = k;
+            }
+        }
+        (order, groups)
+    }
+}
