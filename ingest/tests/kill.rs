@@ -64,38 +64,49 @@ fn killed_runs_converge_to_the_uninterrupted_store() {
             .unwrap()
     };
     let reference = dir.path().join("reference");
+    let started = std::time::Instant::now();
     assert!(run(&reference).wait().unwrap().success());
+    let full_ms = started.elapsed().as_millis().max(50) as u64;
+    let a = files(&reference);
 
-    let store = dir.path().join("killed");
+    // Fifteen trials from an empty store, each killed twice at a random moment of the run (the
+    // second kill hits the recovery run), then run to completion.
     let mut rng = ChaCha8Rng::seed_from_u64(99);
     let mut killed = 0;
-    for _ in 0..20 {
-        let mut child = run(&store);
-        std::thread::sleep(Duration::from_millis(rng.random_range(5..400)));
-        if child.try_wait().unwrap().is_none() {
-            child.kill().unwrap();
-            killed += 1;
+    for trial in 0..15 {
+        let store = dir.path().join(format!("killed-{trial}"));
+        for _ in 0..2 {
+            let mut child = run(&store);
+            std::thread::sleep(Duration::from_millis(rng.random_range(1..full_ms * 4 / 5)));
+            if child.try_wait().unwrap().is_none() {
+                child.kill().unwrap();
+                killed += 1;
+            }
+            child.wait().unwrap();
         }
-        child.wait().unwrap();
+        assert!(run(&store).wait().unwrap().success());
+        compare(&a, &files(&store), trial);
     }
+    eprintln!("{killed} of 30 runs were killed mid-run");
     assert!(
-        killed >= 5,
-        "only {killed} runs were still going when killed"
+        killed >= 15,
+        "only {killed} of 30 runs were still going when killed"
     );
-    assert!(run(&store).wait().unwrap().success());
-    let (a, b) = (files(&reference), files(&store));
+}
+
+fn compare(a: &BTreeMap<String, Vec<u8>>, b: &BTreeMap<String, Vec<u8>>, trial: usize) {
     let names = |m: &BTreeMap<String, Vec<u8>>| {
         m.keys()
             .filter(|k| !k.contains(".lock"))
             .cloned()
             .collect::<Vec<_>>()
     };
-    assert_eq!(names(&a), names(&b));
-    for (name, bytes) in &a {
+    assert_eq!(names(a), names(b), "trial {trial}");
+    for (name, bytes) in a {
         if !name.contains(".lock") {
             assert!(
                 &b[name] == bytes,
-                "{name} differs from the uninterrupted run"
+                "trial {trial}: {name} differs from the uninterrupted run"
             );
         }
     }

@@ -2,10 +2,7 @@
 //!
 //! `cargo run -p rhp-schemas --example print_schemas`
 fn main() {
-    for artifact in [
-        rhp_schemas::tracks::tracks(),
-        rhp_schemas::tracks::recordings(),
-    ] {
+    for artifact in rhp_schemas::artifacts() {
         println!("{}", artifact.markdown());
     }
 }

@@ -86,12 +86,7 @@ impl Artifact {
 
     /// Checks a file's schema tag and columns: every documented column present with its type
     /// and, when not nullable here, not nullable there. The error names the file and the column.
-    pub fn validate(
-        &self,
-        path: &Path,
-        tag: Option<&str>,
-        schema: &Schema,
-    ) -> Result<()> {
+    pub fn validate(&self, path: &Path, tag: Option<&str>, schema: &Schema) -> Result<()> {
         let fail = |message: String| Error::Schema {
             path: path.to_path_buf(),
             message,
@@ -113,7 +108,11 @@ impl Artifact {
         }
         for c in &self.columns {
             let field = schema.field_with_name(c.name).map_err(|_| {
-                fail(format!("missing column `{}` ({})", c.name, type_name(&c.data_type)))
+                fail(format!(
+                    "missing column `{}` ({})",
+                    c.name,
+                    type_name(&c.data_type)
+                ))
             })?;
             if !types_match(field.data_type(), &c.data_type) {
                 return Err(fail(format!(
@@ -198,13 +197,25 @@ mod tests {
         let path = Path::new("/s/t.parquet");
         a.validate(path, Some("tiny/2"), &a.schema()).unwrap();
         let wrong = Schema::new(vec![Field::new("x", DataType::Float32, false)]);
-        let err = a.validate(path, Some("tiny/2"), &wrong).unwrap_err().to_string();
+        let err = a
+            .validate(path, Some("tiny/2"), &wrong)
+            .unwrap_err()
+            .to_string();
         assert_eq!(err, "/s/t.parquet: column `x` is f32, expected f64");
         let missing = Schema::new(vec![Field::new("x", DataType::Float64, false)]);
-        let err = a.validate(path, Some("tiny/2"), &missing).unwrap_err().to_string();
+        let err = a
+            .validate(path, Some("tiny/2"), &missing)
+            .unwrap_err()
+            .to_string();
         assert_eq!(err, "/s/t.parquet: missing column `id` (i64)");
-        let err = a.validate(path, Some("tiny/1"), &a.schema()).unwrap_err().to_string();
-        assert!(err.contains("schema is `tiny/1`, expected `tiny/2`"), "{err}");
+        let err = a
+            .validate(path, Some("tiny/1"), &a.schema())
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("schema is `tiny/1`, expected `tiny/2`"),
+            "{err}"
+        );
     }
 
     #[test]
@@ -212,6 +223,10 @@ mod tests {
         let s = tiny().schema();
         assert_eq!(s.field(0).metadata()[UNIT_KEY], "m");
         assert!(!s.field(1).metadata().contains_key(UNIT_KEY));
-        assert!(tiny().markdown().contains("| `x` | f64 | m |  | position |"));
+        assert!(
+            tiny()
+                .markdown()
+                .contains("| `x` | f64 | m |  | position |")
+        );
     }
 }

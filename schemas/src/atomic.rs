@@ -158,7 +158,11 @@ mod tests {
         let dead_pid = dead.id();
         let mut dead = dead;
         dead.wait().unwrap();
-        fs::write(sub.join(format!(".f.parquet{TEMP_MARKER}{dead_pid}-0")), b"junk").unwrap();
+        fs::write(
+            sub.join(format!(".f.parquet{TEMP_MARKER}{dead_pid}-0")),
+            b"junk",
+        )
+        .unwrap();
         fs::write(temp_path_for(&sub.join("g.parquet")), b"live").unwrap();
         fs::write(sub.join("keep.parquet"), b"data").unwrap();
         assert_eq!(remove_stale_temps(dir.path()).unwrap(), 1);

@@ -134,11 +134,17 @@ mod tests {
         for d in Dataset::ALL {
             assert_eq!(d.as_str().parse::<Dataset>().unwrap(), *d);
         }
-        assert_eq!("near_crash".parse::<Scenario>().unwrap(), Scenario::NearCrash);
+        assert_eq!(
+            "near_crash".parse::<Scenario>().unwrap(),
+            Scenario::NearCrash
+        );
         let err = "Highd".parse::<Dataset>().unwrap_err();
         assert!(err.contains("highD, SHRP2"), "{err}");
         assert_eq!(serde_json::to_string(&Split::Val).unwrap(), "\"val\"");
-        assert_eq!(Scenario::of_shrp2_category("SecondaryNearCrash"), Some(Scenario::NearCrash));
+        assert_eq!(
+            Scenario::of_shrp2_category("SecondaryNearCrash"),
+            Some(Scenario::NearCrash)
+        );
         assert_eq!(Scenario::of_shrp2_category("crash"), None);
     }
 }

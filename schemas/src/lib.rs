@@ -22,9 +22,10 @@
 pub mod artifact;
 pub mod atomic;
 pub mod enums;
-pub mod events;
 mod error;
+pub mod events;
 pub mod features;
+pub mod intentions;
 pub mod lock;
 pub mod manifest;
 pub mod parquet_io;
@@ -32,3 +33,16 @@ pub mod stage;
 pub mod tracks;
 
 pub use error::{Error, Result};
+
+/// Every artifact of the store that this crate defines (`windows` with the default N = 8), in
+/// pipeline order: the README's column reference is generated from these.
+pub fn artifacts() -> Vec<artifact::Artifact> {
+    vec![
+        tracks::tracks(),
+        tracks::recordings(),
+        events::events(),
+        features::risk(),
+        features::windows(8),
+        intentions::intentions(),
+    ]
+}

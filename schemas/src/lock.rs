@@ -37,10 +37,7 @@ impl StageLock {
                         path.display()
                     )));
                 }
-                eprintln!(
-                    "waiting for {} (held by {holder})",
-                    path.display()
-                );
+                eprintln!("waiting for {} (held by {holder})", path.display());
                 file.lock().map_err(|e| Error::io(path, e))?;
             }
             Err(fs::TryLockError::Error(e)) => return Err(Error::io(path, e)),
@@ -70,7 +67,10 @@ mod tests {
         let first = StageLock::acquire(&path, false).unwrap();
         let err = StageLock::acquire(&path, false).unwrap_err().to_string();
         assert!(err.contains("holds the lock"), "{err}");
-        assert!(err.contains(&format!("pid {}", std::process::id())), "{err}");
+        assert!(
+            err.contains(&format!("pid {}", std::process::id())),
+            "{err}"
+        );
         drop(first);
         StageLock::acquire(&path, false).unwrap();
     }

@@ -166,7 +166,16 @@ impl Manifest {
             .units
             .iter()
             .filter(|(k, _)| k.starts_with(prefix))
-            .map(|(k, u)| (k, (&u.config_hash, &u.code_version, u.outputs.iter().map(|o| &o.blake3).collect::<Vec<_>>())))
+            .map(|(k, u)| {
+                (
+                    k,
+                    (
+                        &u.config_hash,
+                        &u.code_version,
+                        u.outputs.iter().map(|o| &o.blake3).collect::<Vec<_>>(),
+                    ),
+                )
+            })
             .collect();
         hash_str(&serde_json::to_string(&selected).unwrap_or_default())
     }
@@ -187,7 +196,12 @@ mod tests {
             blake3: "cached".into(),
             ..first.clone()
         };
-        assert_eq!(FileRecord::of(&p, "in.csv".into(), Some(&fake)).unwrap().blake3, "cached");
+        assert_eq!(
+            FileRecord::of(&p, "in.csv".into(), Some(&fake))
+                .unwrap()
+                .blake3,
+            "cached"
+        );
         std::fs::write(&p, b"abcd").unwrap();
         let changed = FileRecord::of(&p, "in.csv".into(), Some(&fake)).unwrap();
         assert_eq!(changed.blake3, hash_str("abcd"));

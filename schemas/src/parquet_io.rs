@@ -131,13 +131,15 @@ pub fn open_checked(
     artifact: &Artifact,
 ) -> Result<ParquetRecordBatchReaderBuilder<File>> {
     let file = File::open(path).map_err(|e| Error::io(path, e))?;
-    let builder = ParquetRecordBatchReaderBuilder::try_new(file).map_err(|source| {
-        Error::Parquet {
+    let builder =
+        ParquetRecordBatchReaderBuilder::try_new(file).map_err(|source| Error::Parquet {
             path: path.to_path_buf(),
             source,
-        }
-    })?;
-    let tag = key_value(builder.metadata().file_metadata().key_value_metadata(), SCHEMA_KEY);
+        })?;
+    let tag = key_value(
+        builder.metadata().file_metadata().key_value_metadata(),
+        SCHEMA_KEY,
+    );
     artifact.validate(path, tag.as_deref(), builder.schema())?;
     Ok(builder)
 }
@@ -199,7 +201,10 @@ mod tests {
             config_json: r#"{"hz":5}"#.into(),
             ..WriteOptions::default()
         };
-        assert_eq!(write_batches(&path, &schema, std::slice::from_ref(&batch), &options).unwrap(), 3);
+        assert_eq!(
+            write_batches(&path, &schema, std::slice::from_ref(&batch), &options).unwrap(),
+            3
+        );
         let builder = open_checked(&path, &artifact).unwrap();
         let kv = builder.metadata().file_metadata().key_value_metadata();
         assert_eq!(key_value(kv, CONFIG_KEY).unwrap(), r#"{"hz":5}"#);
@@ -210,6 +215,9 @@ mod tests {
             ..artifact
         };
         let err = open_checked(&path, &other).unwrap_err().to_string();
-        assert!(err.contains("d.parquet: schema is `demo/1`, expected `demo/2`"), "{err}");
+        assert!(
+            err.contains("d.parquet: schema is `demo/1`, expected `demo/2`"),
+            "{err}"
+        );
     }
 }

@@ -56,7 +56,8 @@ pub struct Unit {
     pub inputs: Vec<(PathBuf, String)>,
 }
 
-/// An output a unit wrote (already in place, written atomically).
+/// An output a unit wrote (already in place, written atomically). A unit's first output is its
+/// primary artifact (the summary's `rows` counts its rows).
 #[derive(Debug, Clone)]
 pub struct Output {
     /// Path on disk.
@@ -125,7 +126,7 @@ pub struct Summary {
     pub removed: usize,
     /// Units that failed.
     pub failed: Vec<Failure>,
-    /// Rows written by this run.
+    /// Rows of the primary artifact written by this run.
     pub rows: u64,
     /// Wall time of the run.
     pub seconds: f64,
@@ -239,11 +240,23 @@ where
                 }
             };
             if let Some(old) = old
-                && up_to_date(old, &inputs, &options.code_version, &config_hash, &options.store)
+                && up_to_date(
+                    old,
+                    &inputs,
+                    &options.code_version,
+                    &config_hash,
+                    &options.store,
+                )
             {
                 if inputs != old.inputs {
                     // Same content, newer mtime: remember it so the next run skips hashing.
-                    commit(&unit.name, Some(UnitRecord { inputs, ..old.clone() }))?;
+                    commit(
+                        &unit.name,
+                        Some(UnitRecord {
+                            inputs,
+                            ..old.clone()
+                        }),
+                    )?;
                 }
                 progress.skipped();
                 return Ok(Outcome::Skipped);
@@ -252,7 +265,9 @@ where
             match process(unit) {
                 Ok(outputs) => {
                     let mut records = Vec::with_capacity(outputs.len());
-                    let mut rows = 0;
+                    // The first output is the unit's primary artifact: its rows are the ones
+                    // the summary counts (side tables such as per-recording metadata are not).
+                    let rows = outputs.first().map_or(0, |o| o.rows);
                     for out in &outputs {
                         let relative = out
                             .path
@@ -265,12 +280,15 @@ where
                         // Outputs are identified by content alone, so manifests of equal runs
                         // are equal byte for byte.
                         rec.mtime_ns = None;
-                        rows += out.rows;
                         records.push(rec);
                     }
                     // Outputs the unit made before but no longer makes are stale.
                     if let Some(old) = old {
-                        for stale in old.outputs.iter().filter(|o| !records.iter().any(|r| r.path == o.path)) {
+                        for stale in old
+                            .outputs
+                            .iter()
+                            .filter(|o| !records.iter().any(|r| r.path == o.path))
+                        {
                             remove_file(&options.store.join(&stale.path))?;
                         }
                     }
@@ -342,10 +360,15 @@ fn up_to_date(
     old.code_version == code_version
         && old.config_hash == config_hash
         && old.inputs.len() == inputs.len()
-        && old.inputs.iter().zip(inputs).all(|(a, b)| a.same_content(b))
-        && old.outputs.iter().all(|o| {
-            std::fs::metadata(store.join(&o.path)).is_ok_and(|m| m.len() == o.size)
-        })
+        && old
+            .inputs
+            .iter()
+            .zip(inputs)
+            .all(|(a, b)| a.same_content(b))
+        && old
+            .outputs
+            .iter()
+            .all(|o| std::fs::metadata(store.join(&o.path)).is_ok_and(|m| m.len() == o.size))
 }
 
 fn record_failure<E: UnitError>(

@@ -6,10 +6,9 @@ use rhp_schemas::artifact::Artifact;
 use std::path::Path;
 
 fn documented_artifacts() -> Vec<Artifact> {
-    vec![
-        rhp_schemas::tracks::tracks(),
-        rhp_schemas::tracks::recordings(),
-    ]
+    let mut all = rhp_schemas::artifacts();
+    all.push(rhp_train::training::train_log());
+    all
 }
 
 #[test]
@@ -96,4 +95,92 @@ fn highd_tracks_scan_lazily_with_the_documented_types() {
         let recordings = frame.column("recording").unwrap().n_unique().unwrap();
         assert_eq!(recordings, 2, "{glob}");
     }
+}
+
+fn stage_args(store: &Path) -> StageArgs {
+    StageArgs {
+        store: store.to_path_buf(),
+        hz: 5,
+        shard: None,
+        keep_going: false,
+        threads: None,
+        json: false,
+        no_wait: false,
+    }
+}
+
+#[test]
+fn highd_and_shrp2_tracks_read_as_one_lazy_scan() {
+    let dir = tempfile::tempdir().unwrap();
+    let store = dir.path().join("store");
+    let (highd_raw, shrp2_raw) = (dir.path().join("highD"), dir.path().join("SHRP2"));
+    rhp_ingest::synth::highd::generate(&rhp_ingest::synth::highd::SynthHighdArgs {
+        out: highd_raw.clone(),
+        recordings: 1,
+        minutes: 0.2,
+        seed: 5,
+        first_recording: 1,
+        truth: false,
+        threads: None,
+    })
+    .unwrap();
+    rhp_ingest::synth::shrp2::run(&rhp_ingest::synth::shrp2::SynthShrp2Args {
+        out: shrp2_raw.clone(),
+        events: 12,
+        seed: 5,
+        truth: false,
+    })
+    .unwrap();
+    let highd = rhp_ingest::highd::run(&rhp_ingest::highd::HighdArgs {
+        raw: highd_raw,
+        recordings: None,
+        stage: stage_args(&store),
+    })
+    .unwrap();
+    let shrp2 = rhp_ingest::shrp2::run(&rhp_ingest::shrp2::Shrp2Args {
+        raw: shrp2_raw,
+        categories: None,
+        stage: stage_args(&store),
+    })
+    .unwrap();
+    assert!(highd.failed.is_empty() && shrp2.failed.is_empty());
+    assert!(highd.done == 1 && shrp2.done >= 1);
+    let pattern = store
+        .join("tracks/*/*.parquet")
+        .to_string_lossy()
+        .into_owned();
+    let frame = LazyFrame::scan_parquet(pattern.as_str().into(), ScanArgsParquet::default())
+        .unwrap()
+        .group_by([col("dataset")])
+        .agg([len().alias("rows"), col("is_ego").sum().alias("egos")])
+        .sort(["dataset"], SortMultipleOptions::default())
+        .collect()
+        .unwrap();
+    let datasets: Vec<String> = frame
+        .column("dataset")
+        .unwrap()
+        .str()
+        .unwrap()
+        .iter()
+        .map(|d| d.unwrap().to_string())
+        .collect();
+    assert_eq!(datasets, ["SHRP2", "highD"]);
+    let rows: u64 = frame
+        .column("rows")
+        .unwrap()
+        .cast(&DataType::UInt64)
+        .unwrap()
+        .u64()
+        .unwrap()
+        .sum()
+        .unwrap();
+    assert_eq!(rows, highd.rows + shrp2.rows);
+    let egos = frame
+        .column("egos")
+        .unwrap()
+        .cast(&DataType::UInt64)
+        .unwrap();
+    // Every SHRP2 event has one ego per step; highD has none.
+    assert!(egos.u64().unwrap().get(0).unwrap() > 0);
+    assert_eq!(egos.u64().unwrap().get(1), Some(0));
 }

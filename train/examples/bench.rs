@@ -1,0 +1,83 @@
+//! Benchmark of the model on generated batches: training windows/s (batch 128) and batch-1
+//! inference latency, for the highD configuration (D = 64, 1 + 1 layers, J = 100, c = 6).
+//! Prints one JSON line per measurement. Used by `bench/train/bench.sh`.
+//!
+//! `cargo run --release -p rhp-train --example bench -- [--neighbours 8] [--steps 20] [--device cpu]`
+use burn::optim::AdamConfig;
+use burn::prelude::*;
+use rhp_train::loss::LossConfig;
+use rhp_train::model::{OutputScales, RhpConfig};
+use rhp_train::risk::RiskFieldConfig;
+use rhp_train::synthetic;
+use rhp_train::training::train_step;
+use std::time::Instant;
+
+fn arg(name: &str, default: &str) -> String {
+    let args: Vec<String> = std::env::args().collect();
+    args.iter()
+        .position(|a| a == name)
+        .and_then(|i| args.get(i + 1).cloned())
+        .unwrap_or_else(|| default.to_string())
+}
+
+fn main() {
+    let n: usize = arg("--neighbours", "8").parse().expect("--neighbours N");
+    let steps: usize = arg("--steps", "20").parse().expect("--steps S");
+    let batch: usize = arg("--batch", "128").parse().expect("--batch B");
+    let runs: usize = arg("--latency-runs", "50")
+        .parse()
+        .expect("--latency-runs R");
+    let device = match arg("--device", "cpu").as_str() {
+        #[cfg(feature = "ndarray")]
+        "ndarray" => Device::ndarray(),
+        #[cfg(feature = "wgpu")]
+        "wgpu" => Device::wgpu(Default::default()),
+        #[cfg(feature = "cuda")]
+        "cuda" => Device::cuda(0),
+        _ => Device::flex(),
+    };
+    let f = rhp_schemas::features::STEP_FEATURES.len();
+    let cfg = RhpConfig::new(
+        f,
+        100,
+        RiskFieldConfig::defaults_at(30.0, 1.9),
+        OutputScales::ones(),
+    );
+    let ad = device.clone().autodiff();
+    ad.seed(0);
+    let intentions = synthetic::intentions(100, 0, &ad);
+    let mut model = cfg.init(intentions.clone(), &ad);
+    let data = synthetic::full_batch(batch, n, f, 1, &ad);
+    let loss = LossConfig::new();
+    let mut optim = AdamConfig::new().init();
+    for _ in 0..3 {
+        model = train_step(model, &mut optim, &data, 5e-4, &loss).0;
+    }
+    let t = Instant::now();
+    for _ in 0..steps {
+        model = train_step(model, &mut optim, &data, 5e-4, &loss).0;
+    }
+    let secs = t.elapsed().as_secs_f64();
+    let backend = arg("--device", "cpu");
+    println!(
+        "{{\"impl\": \"burn-{backend}\", \"what\": \"train\", \"neighbours\": {n}, \"batch\": {batch}, \"steps\": {steps}, \"samples_per_s\": {:.2}}}",
+        (steps * batch) as f64 / secs
+    );
+    let model = model.valid();
+    let one = synthetic::full_batch(1, n, f, 2, &device);
+    let mut times = Vec::new();
+    for k in 0..runs + 5 {
+        let t = Instant::now();
+        let p = model.forward(&one);
+        let _ = p.mu.into_data();
+        if k >= 5 {
+            times.push(t.elapsed().as_secs_f64() * 1e3);
+        }
+    }
+    times.sort_by(|a, b| a.total_cmp(b));
+    println!(
+        "{{\"impl\": \"burn-{backend}\", \"what\": \"infer\", \"neighbours\": {n}, \"batch\": 1, \"median_ms\": {:.3}, \"p90_ms\": {:.3}}}",
+        times[times.len() / 2],
+        times[times.len() * 9 / 10]
+    );
+}

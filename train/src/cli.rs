@@ -1,0 +1,253 @@
+//! The `rhp-train` command: arguments and the run it starts or resumes.
+use crate::data::WindowFiles;
+use crate::error::{Error, Result};
+use crate::loss::LossConfig;
+use crate::model::{FUTURE, InputNorm, OutputScales, RhpConfig};
+use crate::risk::RiskFieldConfig;
+use crate::training::{
+    RunDir, TrainConfig, TrainOptions, TrainState, TrainSummary, load_checkpoint, load_intentions,
+    save_intentions, train,
+};
+use crate::variant::Variant;
+use burn::config::Config;
+use burn::prelude::*;
+use std::path::{Path, PathBuf};
+
+/// Arguments of `rhp-train`.
+#[derive(Debug, Clone, clap::Parser)]
+#[command(
+    name = "rhp-train",
+    about = "Train the RHP trajectory-prediction model on the store's windows",
+    after_help = "Example:\n  rhp-train --store store --datasets highD --intentions highD-k100 --run rhp-highd --epochs 12\n  rhp-train --store store --run rhp-highd --resume    # continue a killed run"
+)]
+pub struct TrainArgs {
+    /// The store folder.
+    #[arg(long, default_value = "store")]
+    pub store: PathBuf,
+    /// Comma-separated datasets whose windows to train on.
+    #[arg(long, default_value = "highD", value_delimiter = ',')]
+    pub datasets: Vec<String>,
+    /// Intentions name (`store/intentions/<NAME>.parquet`); required for variants with endpoint risk.
+    #[arg(long)]
+    pub intentions: Option<String>,
+    /// Run name (`store/runs/<RUN>/`).
+    #[arg(long)]
+    pub run: String,
+    /// Ablation variant: a..h, rhp, i, ii, iii.
+    #[arg(long, default_value = "rhp")]
+    pub variant: Variant,
+    /// Epochs [default: 12; on --resume, the run's own unless given: more extends the run].
+    #[arg(long)]
+    pub epochs: Option<usize>,
+    /// Windows per batch.
+    #[arg(long, default_value_t = 128)]
+    pub batch: usize,
+    /// Initial learning rate.
+    #[arg(long, default_value_t = 5e-4)]
+    pub lr: f64,
+    /// Learning-rate factor applied after each epoch.
+    #[arg(long, default_value_t = 0.4)]
+    pub lr_decay: f64,
+    /// Encoder blocks.
+    #[arg(long, default_value_t = 1)]
+    pub encoder_layers: usize,
+    /// Decoder layers.
+    #[arg(long, default_value_t = 1)]
+    pub decoder_layers: usize,
+    /// Modes c.
+    #[arg(long, default_value_t = 6)]
+    pub modes: usize,
+    /// Hidden size D.
+    #[arg(long, default_value_t = 64)]
+    pub d_model: usize,
+    /// Seed of the initialisation and the data order.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Also checkpoint every this many steps (0: at epoch ends only).
+    #[arg(long, default_value_t = 0)]
+    pub checkpoint_every: usize,
+    /// Gradient clipping by global norm (0 = off).
+    #[arg(long, default_value_t = 5.0)]
+    pub grad_clip: f32,
+    /// Shuffle-buffer capacity in windows.
+    #[arg(long, default_value_t = 8192)]
+    pub shuffle_buffer: usize,
+    /// Continue the run from its latest checkpoint.
+    #[arg(long)]
+    pub resume: bool,
+    /// Backend: `cpu` (Flex, the default), `wgpu` or `cuda` (with the cargo feature of the same name).
+    #[arg(long, default_value = "cpu")]
+    pub device: String,
+    /// Print the summary as JSON on stdout.
+    #[arg(long)]
+    pub json: bool,
+    /// Worker threads of the CPU backend (default: one per core).
+    #[arg(long)]
+    pub threads: Option<usize>,
+}
+
+/// The Burn device for a `--device` name (with autodiff).
+pub fn device(name: &str) -> Result<Device> {
+    let d = match name {
+        "cpu" | "flex" => Device::flex(),
+        #[cfg(feature = "ndarray")]
+        "ndarray" => Device::ndarray(),
+        #[cfg(feature = "wgpu")]
+        "wgpu" => Device::wgpu(Default::default()),
+        #[cfg(feature = "cuda")]
+        "cuda" => Device::cuda(0),
+        other => {
+            return Err(Error::Input(format!(
+                "unknown or not compiled-in device `{other}` (cpu{}{})",
+                if cfg!(feature = "wgpu") { ", wgpu" } else { "" },
+                if cfg!(feature = "cuda") { ", cuda" } else { "" },
+            )));
+        }
+    };
+    Ok(d.autodiff())
+}
+
+/// Reads the J x 5 x 4 intention endpoints of `store/intentions/<name>.parquet` (the
+/// `intentions` artifact of `rhp-cluster`, schema checked), row-major `[J, 5, 4]`.
+pub fn read_intentions(path: &Path) -> Result<Vec<f32>> {
+    if !path.exists() {
+        return Err(Error::Input(format!(
+            "{}: no such intentions file (run rhp-cluster first)",
+            path.display()
+        )));
+    }
+    let (j, v) = rhp_schemas::intentions::read_endpoints(path)?;
+    if j == 0 || v.len() != j * 20 || v.iter().any(|x| !x.is_finite()) {
+        return Err(Error::Read {
+            path: path.to_path_buf(),
+            message: "no intentions, or non-finite endpoints".into(),
+        });
+    }
+    Ok(v)
+}
+
+/// Runs `rhp-train`: a fresh run or, with `--resume`, the continuation of one.
+pub fn run(args: &TrainArgs) -> Result<TrainSummary> {
+    if let Some(t) = args.threads {
+        // Only the first call in a process sets the pool; later ones keep it.
+        let _ = rayon::ThreadPoolBuilder::new()
+            .num_threads(t.max(1))
+            .build_global();
+    }
+    let device = device(&args.device)?;
+    let run = RunDir::new(&args.store, &args.run);
+    let progress = std::io::IsTerminal::is_terminal(&std::io::stderr());
+    let opts = TrainOptions {
+        max_steps: None,
+        progress,
+    };
+    if args.resume {
+        let Some(ckpt) = run.latest_checkpoint()? else {
+            return Err(Error::Input(format!(
+                "{}: no checkpoint to resume from",
+                run.root.display()
+            )));
+        };
+        let mut cfg = TrainConfig::load(run.config())
+            .map_err(|e| Error::Input(format!("{}: {e}", run.config().display())))?;
+        if let Some(e) = args.epochs {
+            cfg.epochs = e.max(1);
+        }
+        let intentions = load_intentions(&run.intentions(), &device)?;
+        let files = WindowFiles::discover(&args.store, &cfg.datasets)?;
+        let start = load_checkpoint(&ckpt, &cfg, intentions, &device)?;
+        return Ok(train(&run, &cfg, &files, start, &device, &opts)?.1);
+    }
+    if run.latest().exists() {
+        return Err(Error::Input(format!(
+            "{}: the run exists; pass --resume to continue it or choose another --run",
+            run.root.display()
+        )));
+    }
+    let files = WindowFiles::discover(&args.store, &args.datasets)?;
+    let (cfg, intentions) = new_config(args, &files)?;
+    std::fs::create_dir_all(&run.root).map_err(|source| Error::Io {
+        path: run.root.clone(),
+        source,
+    })?;
+    cfg.save(run.config()).map_err(|source| Error::Io {
+        path: run.config(),
+        source,
+    })?;
+    save_intentions(&run.intentions(), &intentions)?;
+    let start = fresh(&cfg, &intentions, &device);
+    Ok(train(&run, &cfg, &files, start, &device, &opts)?.1)
+}
+
+/// A fresh model, optimiser and state for `cfg` (seeded).
+pub fn fresh(
+    cfg: &TrainConfig,
+    intentions: &[f32],
+    device: &Device,
+) -> (
+    crate::model::RhpModel,
+    burn::optim::ModuleOptimizer,
+    TrainState,
+) {
+    device.seed(cfg.seed);
+    let j = intentions.len() / 20;
+    let t = Tensor::<3>::from_data(TensorData::new(intentions.to_vec(), [j, 5, 4]), device);
+    let model = cfg.model.init(t, device);
+    let state = TrainState {
+        epoch: 0,
+        batch_in_epoch: 0,
+        step: 0,
+        lr: cfg.lr,
+        best_val: None,
+        best_epoch: None,
+    };
+    (model, cfg.optimizer(), state)
+}
+
+fn new_config(args: &TrainArgs, files: &WindowFiles) -> Result<(TrainConfig, Vec<f32>)> {
+    let needs = args.variant.risk_source() != crate::variant::RiskSource::None;
+    let (name, intentions) = match (&args.intentions, needs) {
+        (Some(n), _) => (
+            n.clone(),
+            read_intentions(&args.store.join("intentions").join(format!("{n}.parquet")))?,
+        ),
+        (None, false) => (String::new(), Vec::new()),
+        (None, true) => {
+            return Err(Error::Input(format!(
+                "variant {} needs --intentions NAME",
+                args.variant
+            )));
+        }
+    };
+    let stats_windows = 200_000;
+    let stats = files.statistics("train", stats_windows)?;
+    let risk = RiskFieldConfig::defaults_at(stats.mean_speed_mps, stats.mean_width_m.max(0.5));
+    debug_assert_eq!(stats.pos_scale.len(), FUTURE * 2);
+    let model = RhpConfig::new(
+        files.features,
+        intentions.len() / 20,
+        risk,
+        OutputScales::new(stats.pos_scale.clone(), stats.vel_scale.clone()),
+    )
+    .with_variant(args.variant)
+    .with_d_model(args.d_model)
+    .with_encoder_layers(args.encoder_layers)
+    .with_decoder_layers(args.decoder_layers)
+    .with_modes(args.modes)
+    .with_input_norm(InputNorm::new(
+        stats.feature_mean.clone(),
+        stats.feature_std.clone(),
+    ));
+    let cfg = TrainConfig::new(model, LossConfig::new(), args.datasets.clone(), name)
+        .with_epochs(args.epochs.unwrap_or(12))
+        .with_batch(args.batch)
+        .with_lr(args.lr)
+        .with_lr_decay(args.lr_decay)
+        .with_grad_clip(args.grad_clip)
+        .with_seed(args.seed)
+        .with_checkpoint_every(args.checkpoint_every)
+        .with_shuffle_buffer(args.shuffle_buffer)
+        .with_stats_windows(stats_windows);
+    cfg.validate()?;
+    Ok((cfg, intentions))
+}

@@ -1,0 +1,603 @@
+//! Streaming the `windows` files into batches.
+//!
+//! An epoch visits every row group of every file once, in an order drawn from the seed and the
+//! epoch. A background thread reads the row groups in that order (arrow-rs, only the columns
+//! the model needs), keeps the rows of the wanted split and hands them over through a bounded
+//! channel; the main thread draws windows at random from a shuffle buffer of bounded size and
+//! copies their contiguous `f32` slices into batch buffers, which become tensors in one
+//! `TensorData` each. Memory is bounded by the buffer, the channel and one row group, whatever
+//! the dataset's size. The stream is a pure function of (files, split, seed, epoch), so a
+//! resumed run skips the batches it already trained on and continues exactly.
+use crate::error::{Error, Result};
+use crate::model::{Batch, FUTURE, HISTORY, HORIZON_IDX, HORIZONS};
+use arrow::array::{Array, AsArray, RecordBatch};
+use arrow::datatypes::Float32Type;
+use parquet::arrow::ProjectionMask;
+use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
+use rand::seq::SliceRandom;
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rhp_schemas::features::{STATE_FEATURES, STEP_FEATURES, windows, windows_neighbours};
+use rhp_schemas::parquet_io::open_checked;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
+use std::thread::JoinHandle;
+
+use burn::prelude::*;
+
+/// Columns the loader reads.
+const COLUMNS: [&str; 8] = [
+    "split",
+    "widths",
+    "ego_hist",
+    "nbr_hist",
+    "nbr_hist_mask",
+    "ego_future",
+    "nbr_endpoints",
+    "nbr_endpoints_mask",
+];
+
+/// The `windows` files of a training run and their row groups.
+#[derive(Debug, Clone)]
+pub struct WindowFiles {
+    /// The files, sorted by path.
+    pub files: Vec<PathBuf>,
+    /// (file index, row group index, rows) of every row group.
+    pub row_groups: Vec<(usize, usize, usize)>,
+    /// Neighbour slots N (the same in every file).
+    pub neighbours: usize,
+    /// Per-step features F.
+    pub features: usize,
+}
+
+impl WindowFiles {
+    /// Finds `store/windows/<dataset>/*.parquet` for each dataset and checks every file's
+    /// schema (the `windows` artifact, the same N everywhere, x, y, vx, vy first).
+    pub fn discover(store: &Path, datasets: &[String]) -> Result<Self> {
+        let mut files = Vec::new();
+        for ds in datasets {
+            let dir = store.join("windows").join(ds);
+            let entries = std::fs::read_dir(&dir).map_err(|e| {
+                Error::Input(format!(
+                    "{}: {e} (run rhp-features for {ds} first)",
+                    dir.display()
+                ))
+            })?;
+            let mut found: Vec<PathBuf> = entries
+                .filter_map(|e| e.ok().map(|e| e.path()))
+                .filter(|p| p.extension().is_some_and(|x| x == "parquet"))
+                .collect();
+            found.sort();
+            if found.is_empty() {
+                return Err(Error::Input(format!("{}: no windows files", dir.display())));
+            }
+            files.extend(found);
+        }
+        Self::open(files)
+    }
+
+    /// Opens the given files (checked like [`discover`](Self::discover)).
+    pub fn open(files: Vec<PathBuf>) -> Result<Self> {
+        let mut row_groups = Vec::new();
+        let mut neighbours = None;
+        for (k, path) in files.iter().enumerate() {
+            let file = std::fs::File::open(path).map_err(|source| Error::Io {
+                path: path.clone(),
+                source,
+            })?;
+            let b = ParquetRecordBatchReaderBuilder::try_new(file).map_err(|e| Error::Read {
+                path: path.clone(),
+                message: e.to_string(),
+            })?;
+            let n = windows_neighbours(b.schema()).ok_or_else(|| Error::Read {
+                path: path.clone(),
+                message: "no `nbr_ids` fixed-size-list column: not a windows file".into(),
+            })?;
+            drop(b);
+            // Full schema check (tag, version, columns) with this file's N.
+            let b = open_checked(path, &windows(n))?;
+            match neighbours {
+                None => neighbours = Some(n),
+                Some(m) if m != n => {
+                    return Err(Error::Input(format!(
+                        "{}: {n} neighbour slots, but earlier files have {m}",
+                        path.display()
+                    )));
+                }
+                _ => {}
+            }
+            check_features(path, b.schema())?;
+            for (g, rg) in b.metadata().row_groups().iter().enumerate() {
+                row_groups.push((k, g, rg.num_rows() as usize));
+            }
+        }
+        Ok(Self {
+            files,
+            row_groups,
+            neighbours: neighbours.ok_or_else(|| Error::Input("no windows files".into()))?,
+            features: STEP_FEATURES.len(),
+        })
+    }
+
+    /// Total rows over all files (every split).
+    pub fn rows(&self) -> usize {
+        self.row_groups.iter().map(|r| r.2).sum()
+    }
+}
+
+fn check_features(path: &Path, schema: &arrow::datatypes::Schema) -> Result<()> {
+    let want = STEP_FEATURES.join(",");
+    for name in ["ego_hist", "nbr_hist"] {
+        let f = schema.field_with_name(name).map_err(|e| Error::Read {
+            path: path.to_path_buf(),
+            message: e.to_string(),
+        })?;
+        if let Some(got) = f.metadata().get(rhp_schemas::features::FEATURES_KEY)
+            && *got != want
+        {
+            return Err(Error::Read {
+                path: path.to_path_buf(),
+                message: format!("column `{name}` has features `{got}`, expected `{want}`"),
+            });
+        }
+    }
+    debug_assert_eq!(&STEP_FEATURES[..4], &STATE_FEATURES[..]);
+    Ok(())
+}
+
+/// The windows of one split read from one row group: contiguous `f32` columns.
+#[derive(Debug)]
+pub struct Chunk {
+    /// Rows.
+    pub rows: usize,
+    ego_hist: Vec<f32>,
+    nbr_hist: Vec<f32>,
+    nbr_hist_mask: Vec<f32>,
+    ego_future: Vec<f32>,
+    nbr_endpoints: Vec<f32>,
+    nbr_endpoints_mask: Vec<f32>,
+    widths: Vec<f32>,
+}
+
+fn read_chunk(path: &Path, row_group: usize, split: &str, n: usize) -> Result<Chunk> {
+    let read_err = |e: String| Error::Read {
+        path: path.to_path_buf(),
+        message: e,
+    };
+    let file = std::fs::File::open(path).map_err(|source| Error::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    let b = ParquetRecordBatchReaderBuilder::try_new(file).map_err(|e| read_err(e.to_string()))?;
+    let schema = b.parquet_schema();
+    let roots: Vec<usize> = COLUMNS
+        .iter()
+        .map(|c| {
+            b.schema()
+                .index_of(c)
+                .map_err(|e| read_err(format!("column `{c}`: {e}")))
+        })
+        .collect::<Result<_>>()?;
+    let mask = ProjectionMask::roots(schema, roots);
+    let reader = b
+        .with_projection(mask)
+        .with_row_groups(vec![row_group])
+        .with_batch_size(64 * 1024)
+        .build()
+        .map_err(|e| read_err(e.to_string()))?;
+    let f = STEP_FEATURES.len();
+    let mut chunk = Chunk {
+        rows: 0,
+        ego_hist: Vec::new(),
+        nbr_hist: Vec::new(),
+        nbr_hist_mask: Vec::new(),
+        ego_future: Vec::new(),
+        nbr_endpoints: Vec::new(),
+        nbr_endpoints_mask: Vec::new(),
+        widths: Vec::new(),
+    };
+    for batch in reader {
+        let batch = batch.map_err(|e| read_err(e.to_string()))?;
+        append(&mut chunk, &batch, split, n, f).map_err(read_err)?;
+    }
+    Ok(chunk)
+}
+
+fn append(
+    chunk: &mut Chunk,
+    batch: &RecordBatch,
+    split: &str,
+    n: usize,
+    f: usize,
+) -> std::result::Result<(), String> {
+    let splits = batch
+        .column_by_name("split")
+        .ok_or("no split column")?
+        .as_string_opt::<i32>()
+        .ok_or("split is not Utf8")?;
+    let keep: Vec<usize> = (0..batch.num_rows())
+        .filter(|r| splits.value(*r) == split)
+        .collect();
+    let sizes = [
+        ("ego_hist", HISTORY * f),
+        ("nbr_hist", n * HISTORY * f),
+        ("nbr_hist_mask", n * HISTORY),
+        ("ego_future", FUTURE * 4),
+        ("nbr_endpoints", n * HORIZONS * 4),
+        ("nbr_endpoints_mask", n * HORIZONS),
+        ("widths", n + 1),
+    ];
+    let mut outs = [
+        &mut chunk.ego_hist,
+        &mut chunk.nbr_hist,
+        &mut chunk.nbr_hist_mask,
+        &mut chunk.ego_future,
+        &mut chunk.nbr_endpoints,
+        &mut chunk.nbr_endpoints_mask,
+        &mut chunk.widths,
+    ];
+    for ((name, size), out) in sizes.iter().zip(outs.iter_mut()) {
+        let col = batch
+            .column_by_name(name)
+            .ok_or_else(|| format!("no column `{name}`"))?
+            .as_fixed_size_list_opt()
+            .ok_or_else(|| format!("`{name}` is not a fixed-size list"))?;
+        if col.value_length() as usize != *size {
+            return Err(format!(
+                "`{name}` holds {} values per row, expected {size}",
+                col.value_length()
+            ));
+        }
+        let values = col
+            .values()
+            .as_primitive_opt::<Float32Type>()
+            .ok_or_else(|| format!("`{name}` is not a list of f32"))?
+            .values();
+        out.reserve(keep.len() * size);
+        for r in &keep {
+            let start = col.value_offset_at(*r);
+            out.extend_from_slice(&values[start..start + size]);
+        }
+        if col.null_count() > 0 {
+            return Err(format!("`{name}` has null rows"));
+        }
+    }
+    chunk.rows += keep.len();
+    Ok(())
+}
+
+/// Host-side batch buffers, filled by copying whole per-window slices.
+#[derive(Debug, Default)]
+pub struct HostBatch {
+    /// Windows in the batch.
+    pub rows: usize,
+    hist: Vec<f32>,
+    nbr_hist_mask: Vec<f32>,
+    ego_future: Vec<f32>,
+    nbr_endpoints: Vec<f32>,
+    nbr_endpoints_mask: Vec<f32>,
+}
+
+impl HostBatch {
+    fn push(&mut self, c: &Chunk, r: usize, n: usize, f: usize) {
+        let s = |v: &Vec<f32>, size: usize| v[r * size..(r + 1) * size].to_vec();
+        // Ego first, then the neighbours: [A, 16, F] per window.
+        self.hist
+            .extend_from_slice(&c.ego_hist[r * HISTORY * f..(r + 1) * HISTORY * f]);
+        self.hist
+            .extend_from_slice(&c.nbr_hist[r * n * HISTORY * f..(r + 1) * n * HISTORY * f]);
+        self.nbr_hist_mask.extend(s(&c.nbr_hist_mask, n * HISTORY));
+        self.ego_future
+            .extend_from_slice(&c.ego_future[r * FUTURE * 4..(r + 1) * FUTURE * 4]);
+        self.nbr_endpoints
+            .extend_from_slice(&c.nbr_endpoints[r * n * HORIZONS * 4..(r + 1) * n * HORIZONS * 4]);
+        self.nbr_endpoints_mask
+            .extend_from_slice(&c.nbr_endpoints_mask[r * n * HORIZONS..(r + 1) * n * HORIZONS]);
+        self.rows += 1;
+    }
+
+    /// Moves the buffers to `device` as a [`Batch`] (raw features; the model normalises).
+    pub fn into_batch(self, n: usize, f: usize, device: &Device) -> Batch {
+        let b = self.rows;
+        let a = n + 1;
+        let hist = Tensor::<4>::from_data(TensorData::new(self.hist, [b, a, HISTORY, f]), device);
+        let nbr_mask =
+            Tensor::<3>::from_data(TensorData::new(self.nbr_hist_mask, [b, n, HISTORY]), device);
+        let ego_mask = Tensor::<3>::ones([b, 1, HISTORY], device);
+        let hist_valid = Tensor::cat(vec![ego_mask, nbr_mask], 1).greater_elem(0.5);
+        let last_state = hist
+            .clone()
+            .slice([0..b, 0..a, HISTORY - 1..HISTORY, 0..4])
+            .reshape([b, a, 4]);
+        let ego_future =
+            Tensor::<3>::from_data(TensorData::new(self.ego_future, [b, FUTURE, 4]), device);
+        let idx: Vec<i64> = HORIZON_IDX.iter().map(|i| *i as i64).collect();
+        let idx = Tensor::<1, Int>::from_data(TensorData::new(idx, [HORIZONS]), device);
+        let ego_end = ego_future
+            .clone()
+            .select(1, idx)
+            .reshape([b, 1, HORIZONS, 4]);
+        let nbr_end = Tensor::<4>::from_data(
+            TensorData::new(self.nbr_endpoints, [b, n, HORIZONS, 4]),
+            device,
+        );
+        let end_mask = Tensor::<3>::from_data(
+            TensorData::new(self.nbr_endpoints_mask, [b, n, HORIZONS]),
+            device,
+        );
+        let ego_end_mask = Tensor::<3>::ones([b, 1, HORIZONS], device);
+        Batch {
+            hist,
+            hist_valid,
+            last_state,
+            ego_future,
+            endpoints: Tensor::cat(vec![ego_end, nbr_end], 1),
+            endpoints_valid: Tensor::cat(vec![ego_end_mask, end_mask], 1).greater_elem(0.5),
+        }
+    }
+}
+
+/// Options of an epoch stream.
+#[derive(Debug, Clone)]
+pub struct StreamOptions {
+    /// Split to read (`train`, `val`, `test`).
+    pub split: String,
+    /// Windows per batch.
+    pub batch: usize,
+    /// Shuffle-buffer capacity in windows (0 or 1: no shuffling, file order).
+    pub shuffle_buffer: usize,
+    /// Seed of the run.
+    pub seed: u64,
+    /// Epoch (the order depends on it).
+    pub epoch: usize,
+    /// Row groups read ahead by the background thread.
+    pub prefetch: usize,
+    /// Whether to shuffle the row-group order and the windows (training) or keep file order.
+    pub shuffle: bool,
+    /// Whether to emit a final batch smaller than `batch`.
+    pub keep_last: bool,
+}
+
+/// One epoch's batches, read by a background thread.
+pub struct EpochStream {
+    rx: Receiver<Result<Arc<Chunk>>>,
+    handle: Option<JoinHandle<()>>,
+    buffer: Vec<(Arc<Chunk>, usize)>,
+    pending: Option<(Arc<Chunk>, usize)>,
+    rng: ChaCha8Rng,
+    opts: StreamOptions,
+    n: usize,
+    f: usize,
+    done: bool,
+}
+
+impl WindowFiles {
+    /// Starts streaming one epoch.
+    pub fn stream(&self, opts: StreamOptions) -> EpochStream {
+        let mut rng = ChaCha8Rng::seed_from_u64(
+            opts.seed ^ (opts.epoch as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15),
+        );
+        let mut order: Vec<(PathBuf, usize)> = self
+            .row_groups
+            .iter()
+            .map(|(k, g, _)| (self.files[*k].clone(), *g))
+            .collect();
+        if opts.shuffle {
+            order.shuffle(&mut rng);
+        }
+        let (tx, rx): (SyncSender<Result<Arc<Chunk>>>, _) = sync_channel(opts.prefetch.max(1));
+        let split = opts.split.clone();
+        let n = self.neighbours;
+        let handle = std::thread::spawn(move || {
+            for (path, g) in order {
+                let chunk = read_chunk(&path, g, &split, n).map(Arc::new);
+                let failed = chunk.is_err();
+                if tx.send(chunk).is_err() || failed {
+                    return;
+                }
+            }
+        });
+        EpochStream {
+            rx,
+            handle: Some(handle),
+            buffer: Vec::new(),
+            pending: None,
+            rng,
+            opts,
+            n,
+            f: self.features,
+            done: false,
+        }
+    }
+}
+
+impl EpochStream {
+    /// Fills the shuffle buffer from the reader; false when the reader is exhausted.
+    fn refill(&mut self) -> Result<()> {
+        let cap = self.opts.shuffle_buffer.max(1);
+        while self.buffer.len() < cap && !self.done {
+            if let Some((chunk, next)) = self.pending.take() {
+                let take = (cap - self.buffer.len()).min(chunk.rows - next);
+                self.buffer
+                    .extend((next..next + take).map(|r| (chunk.clone(), r)));
+                if next + take < chunk.rows {
+                    self.pending = Some((chunk, next + take));
+                }
+                continue;
+            }
+            match self.rx.recv() {
+                Ok(Ok(chunk)) => {
+                    if chunk.rows > 0 {
+                        self.pending = Some((chunk, 0));
+                    }
+                }
+                Ok(Err(e)) => return Err(e),
+                Err(_) => self.done = true,
+            }
+        }
+        Ok(())
+    }
+
+    /// The next batch on the host, or `None` at the end of the epoch.
+    pub fn next_host(&mut self) -> Result<Option<HostBatch>> {
+        let mut out = HostBatch::default();
+        while out.rows < self.opts.batch {
+            self.refill()?;
+            if self.buffer.is_empty() {
+                break;
+            }
+            let k = if self.opts.shuffle {
+                self.rng.random_range(0..self.buffer.len())
+            } else {
+                0
+            };
+            let (chunk, r) = if self.opts.shuffle {
+                self.buffer.swap_remove(k)
+            } else {
+                self.buffer.remove(0)
+            };
+            out.push(&chunk, r, self.n, self.f);
+        }
+        if out.rows == 0 || (out.rows < self.opts.batch && !self.opts.keep_last) {
+            return Ok(None);
+        }
+        Ok(Some(out))
+    }
+
+    /// The next batch on `device`.
+    pub fn next_batch(&mut self, device: &Device) -> Result<Option<Batch>> {
+        Ok(self
+            .next_host()?
+            .map(|h| h.into_batch(self.n, self.f, device)))
+    }
+
+    /// Skips `k` batches (resuming inside an epoch).
+    pub fn skip(&mut self, k: usize) -> Result<()> {
+        for _ in 0..k {
+            if self.next_host()?.is_none() {
+                break;
+            }
+        }
+        Ok(())
+    }
+}
+
+impl Drop for EpochStream {
+    fn drop(&mut self) {
+        // Unblock and end the reader thread.
+        let (_, dummy) = sync_channel(0);
+        drop(std::mem::replace(&mut self.rx, dummy));
+        if let Some(h) = self.handle.take() {
+            let _ = h.join();
+        }
+    }
+}
+
+/// Statistics of the training split that the run saves: input normalisation, output scales,
+/// and the typical speed and width the risk field starts from.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Stats {
+    /// Windows measured.
+    pub windows: usize,
+    /// Mean of each step feature over present steps of every agent.
+    pub feature_mean: Vec<f32>,
+    /// Standard deviation of each step feature (floored at 1e-3).
+    pub feature_std: Vec<f32>,
+    /// RMS of the ego future minus its constant-velocity extrapolation (m), [25 * 2].
+    pub pos_scale: Vec<f32>,
+    /// The same for the velocity (m/s), [25 * 2].
+    pub vel_scale: Vec<f32>,
+    /// Mean ego speed at t0 (m/s).
+    pub mean_speed_mps: f64,
+    /// Mean ego width (m).
+    pub mean_width_m: f64,
+}
+
+/// Floor of the output scales (m and m/s): a split without motion still trains.
+pub const MIN_SCALE: f32 = 0.05;
+
+impl WindowFiles {
+    /// Measures [`Stats`] on `split`, over at most `max_windows` windows in file order.
+    pub fn statistics(&self, split: &str, max_windows: usize) -> Result<Stats> {
+        let f = self.features;
+        let n = self.neighbours;
+        let mut sum = vec![0f64; f];
+        let mut sq = vec![0f64; f];
+        let mut count = 0f64;
+        let mut res = vec![0f64; FUTURE * 4];
+        let (mut speed, mut width, mut windows) = (0f64, 0f64, 0usize);
+        'outer: for (k, g, _) in &self.row_groups {
+            let c = read_chunk(&self.files[*k], *g, split, n)?;
+            for r in 0..c.rows {
+                if windows >= max_windows {
+                    break 'outer;
+                }
+                windows += 1;
+                let mut add = |step: &[f32]| {
+                    for (i, v) in step.iter().enumerate() {
+                        sum[i] += *v as f64;
+                        sq[i] += (*v as f64) * (*v as f64);
+                    }
+                    count += 1.0;
+                };
+                let ego = &c.ego_hist[r * HISTORY * f..(r + 1) * HISTORY * f];
+                for h in 0..HISTORY {
+                    add(&ego[h * f..(h + 1) * f]);
+                }
+                let nb = &c.nbr_hist[r * n * HISTORY * f..(r + 1) * n * HISTORY * f];
+                let mask = &c.nbr_hist_mask[r * n * HISTORY..(r + 1) * n * HISTORY];
+                for (s, m) in mask.iter().enumerate() {
+                    if *m > 0.5 {
+                        add(&nb[s * f..(s + 1) * f]);
+                    }
+                }
+                let last = &ego[(HISTORY - 1) * f..(HISTORY - 1) * f + 4];
+                let (x, y, vx, vy) = (
+                    last[0] as f64,
+                    last[1] as f64,
+                    last[2] as f64,
+                    last[3] as f64,
+                );
+                speed += vx.hypot(vy);
+                width += c.widths[r * (n + 1)] as f64;
+                let fut = &c.ego_future[r * FUTURE * 4..(r + 1) * FUTURE * 4];
+                for t in 0..FUTURE {
+                    let dt = (t + 1) as f64 * crate::model::DT_S;
+                    let cv = [x + vx * dt, y + vy * dt, vx, vy];
+                    for comp in 0..4 {
+                        let d = fut[t * 4 + comp] as f64 - cv[comp];
+                        res[t * 4 + comp] += d * d;
+                    }
+                }
+            }
+        }
+        if windows == 0 {
+            return Err(Error::Input(format!(
+                "no `{split}` windows in the windows files"
+            )));
+        }
+        let w = windows as f64;
+        let mean: Vec<f64> = sum.iter().map(|s| s / count).collect();
+        let std: Vec<f32> = sq
+            .iter()
+            .zip(&mean)
+            .map(|(q, m)| ((q / count - m * m).max(0.0).sqrt() as f32).max(1e-3))
+            .collect();
+        let rms = |comp: std::ops::Range<usize>| -> Vec<f32> {
+            (0..FUTURE)
+                .flat_map(|t| comp.clone().map(move |c| (t, c)))
+                .map(|(t, c)| ((res[t * 4 + c] / w).sqrt() as f32).max(MIN_SCALE))
+                .collect()
+        };
+        Ok(Stats {
+            windows,
+            feature_mean: mean.iter().map(|m| *m as f32).collect(),
+            feature_std: std,
+            pos_scale: rms(0..2),
+            vel_scale: rms(2..4),
+            mean_speed_mps: speed / w,
+            mean_width_m: width / w,
+        })
+    }
+}

@@ -1,0 +1,55 @@
+//! The crate's error type.
+use std::path::PathBuf;
+
+/// Errors of the training stage.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum Error {
+    /// Bad input or usage (exit code 2): a wrong argument, a missing or malformed input file.
+    #[error("{0}")]
+    Input(String),
+    /// An I/O error on a file.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The cause.
+        source: std::io::Error,
+    },
+    /// A Parquet or Arrow error reading a file.
+    #[error("{path}: {message}")]
+    Read {
+        /// The file.
+        path: PathBuf,
+        /// What went wrong.
+        message: String,
+    },
+    /// An error from the shared schemas crate.
+    #[error(transparent)]
+    Schemas(#[from] rhp_schemas::Error),
+    /// Saving or loading a checkpoint failed.
+    #[error("checkpoint {path}: {message}")]
+    Checkpoint {
+        /// The file.
+        path: PathBuf,
+        /// What went wrong.
+        message: String,
+    },
+    /// Training diverged (a non-finite loss) or another internal failure (exit code 1).
+    #[error("{0}")]
+    Internal(String),
+}
+
+impl Error {
+    /// The process exit code: 2 for bad input or usage, 1 otherwise.
+    pub fn exit_code(&self) -> i32 {
+        match self {
+            Error::Input(_) | Error::Read { .. } => 2,
+            Error::Schemas(_) => 2,
+            _ => 1,
+        }
+    }
+}
+
+/// Result alias of the crate.
+pub type Result<T> = std::result::Result<T, Error>;

@@ -1,0 +1,71 @@
+//! Predicting with a trained model, and the displacement metrics used by validation.
+use crate::model::{Batch, Prediction, RhpModel};
+use burn::module::Module;
+use burn::prelude::*;
+
+/// minADE over the full 5 s and minFDE at 5 s of a prediction (mean over samples, metres).
+pub fn min_ade_fde(pred: &Prediction, ego_future: &Tensor<3>) -> (f64, f64) {
+    let [b, c, t, _] = pred.mu.dims();
+    let u = ego_future.clone().narrow(2, 0, 2).unsqueeze_dim::<4>(1);
+    let err = (pred.mu.clone() - u)
+        .square()
+        .sum_dim(3)
+        .sqrt()
+        .reshape([b, c, t]);
+    let ade = err.clone().mean_dim(2).reshape([b, c]).min_dim(1).mean();
+    let fde = err.narrow(2, t - 1, 1).reshape([b, c]).min_dim(1).mean();
+    let v = |x: Tensor<1>| x.into_scalar::<f32>() as f64;
+    (v(ade), v(fde))
+}
+
+/// Predicts a batch without tracking gradients (the model's inference copy).
+pub fn predict(model: &RhpModel, batch: &Batch) -> Prediction {
+    model.valid().forward(batch)
+}
+
+/// Which saved model of a run to load.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Checkpoint {
+    /// The model with the lowest validation loss (`best/model.bpk`).
+    Best,
+    /// The newest checkpoint (`checkpoints/latest.json`).
+    Last,
+}
+
+/// Loads a run's configuration and model (for evaluation) on `device` (without autodiff).
+pub fn load_run(
+    store: &std::path::Path,
+    run: &str,
+    which: Checkpoint,
+    device: &Device,
+) -> crate::Result<(crate::training::TrainConfig, RhpModel)> {
+    use crate::Error;
+    use crate::training::{RunDir, TrainConfig, load_intentions};
+    use burn::config::Config;
+    let dir = RunDir::new(store, run);
+    let cfg = TrainConfig::load(dir.config())
+        .map_err(|e| Error::Input(format!("{}: {e}", dir.config().display())))?;
+    let intentions = load_intentions(&dir.intentions(), device)?;
+    let path = match which {
+        Checkpoint::Best => dir.best().join("model.bpk"),
+        Checkpoint::Last => dir
+            .latest_checkpoint()?
+            .ok_or_else(|| Error::Input(format!("{}: no checkpoint", dir.root.display())))?
+            .join("model.bpk"),
+    };
+    if !path.exists() {
+        return Err(Error::Input(format!(
+            "{}: no such model file",
+            path.display()
+        )));
+    }
+    let model = cfg
+        .model
+        .init(intentions, device)
+        .try_load_file(&path)
+        .map_err(|e| Error::Checkpoint {
+            path: path.clone(),
+            message: e.to_string(),
+        })?;
+    Ok((cfg, model))
+}

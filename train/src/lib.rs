@@ -1,0 +1,20 @@
+#![deny(missing_docs)]
+//! `rhp-train`: the Risk Horizon Profiling (RHP) trajectory-prediction model in Burn, its
+//! losses, the streaming `windows` loader, and the training stage with checkpoints and resume.
+//!
+//! Layout (Burn-examples style): [`model`] (the network, one module per part), [`risk`] (the
+//! learnable risk field), [`variant`] (the ablations), [`loss`], [`data`] (the streaming
+//! loader), [`training`] (the training loop and checkpoints), [`inference`] (loading a run and
+//! predicting).
+pub mod cli;
+pub mod data;
+pub mod error;
+pub mod inference;
+pub mod loss;
+pub mod model;
+pub mod risk;
+pub mod synthetic;
+pub mod training;
+pub mod variant;
+
+pub use error::{Error, Result};

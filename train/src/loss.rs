@@ -1,0 +1,160 @@
+//! The losses (METHOD.md, "Loss"):
+//! `a = argmin_c mean_t ||mu_t^c - u_t||`,
+//! `L_traj = mean_t (MSE(v^a_t, v_t) + NLL(Y^a_t, u_t)) + g0 * CE(p, a)`,
+//! `L = g1 * L_coarse + g2 * L_traj`.
+//!
+//! The velocity MSE and the coarse MSE are taken in units of the training split's output
+//! scales ([`crate::model::OutputScales`]), so the terms are of comparable size whatever the
+//! dataset; the NLL is that of the bivariate Gaussian in metres.
+use crate::model::{Batch, FUTURE, HORIZON_IDX, HORIZONS, Prediction, RhpModel};
+use burn::config::Config;
+use burn::prelude::*;
+
+/// Weights of the loss terms.
+#[derive(Config, Debug)]
+pub struct LossConfig {
+    /// g0: weight of the mode cross-entropy.
+    #[config(default = 1.0)]
+    pub g0: f64,
+    /// g1: weight of the coarse-endpoint loss.
+    #[config(default = 1.0)]
+    pub g1: f64,
+    /// g2: weight of the trajectory loss.
+    #[config(default = 1.0)]
+    pub g2: f64,
+}
+
+/// The loss and its terms, each a tensor of shape [1].
+#[derive(Debug, Clone)]
+pub struct LossTerms {
+    /// The total loss L.
+    pub total: Tensor<1>,
+    /// L_coarse (0 for variants without the coarse head).
+    pub coarse: Tensor<1>,
+    /// Mean Gaussian NLL of the best mode.
+    pub nll: Tensor<1>,
+    /// Mean (scaled) velocity MSE of the best mode.
+    pub vel: Tensor<1>,
+    /// Mode cross-entropy.
+    pub ce: Tensor<1>,
+}
+
+impl LossTerms {
+    /// The five terms as f64 (total, coarse, nll, vel, ce); reads them off the device.
+    pub fn values(&self) -> [f64; 5] {
+        let v = |t: &Tensor<1>| t.clone().into_scalar::<f32>() as f64;
+        [
+            v(&self.total),
+            v(&self.coarse),
+            v(&self.nll),
+            v(&self.vel),
+            v(&self.ce),
+        ]
+    }
+}
+
+/// Index of the best mode per sample [B] (argmin over modes of the mean L2 error); no gradient.
+pub fn best_mode(pred: &Prediction, ego_future: &Tensor<3>) -> Tensor<1, Int> {
+    let [b, c, t, _] = pred.mu.dims();
+    let u = ego_future.clone().narrow(2, 0, 2).unsqueeze_dim::<4>(1);
+    let err = (pred.mu.clone().detach() - u).square().sum_dim(3).sqrt(); // [B, c, T, 1]
+    err.reshape([b, c, t])
+        .mean_dim(2)
+        .reshape([b, c])
+        .argmin(1)
+        .reshape([b])
+}
+
+/// Negative log-likelihood of `u` under bivariate Gaussians, element-wise:
+/// `mu, sigma, u` [.., 2], `rho` [..] -> [..].
+pub fn bivariate_nll<const D: usize, const E: usize>(
+    mu: Tensor<D>,
+    sigma: Tensor<D>,
+    rho: Tensor<E>,
+    u: Tensor<D>,
+) -> Tensor<E> {
+    let dims = rho.dims();
+    let z = (u - mu) / sigma.clone();
+    let zx: Tensor<E> = z.clone().narrow(D - 1, 0, 1).reshape(dims);
+    let zy: Tensor<E> = z.narrow(D - 1, 1, 1).reshape(dims);
+    let log_sigma: Tensor<E> = sigma.log().sum_dim(D - 1).reshape(dims);
+    let one_m = rho.clone().square().neg().add_scalar(1.0);
+    let quad = (zx.clone().square() + zy.clone().square() - zx * zy * rho.mul_scalar(2.0))
+        / one_m.clone().mul_scalar(2.0);
+    log_sigma + one_m.log().mul_scalar(0.5) + quad + (2.0 * std::f64::consts::PI).ln()
+}
+
+impl LossConfig {
+    /// The loss of `pred` on `batch` for `model` (whose variant decides whether the coarse
+    /// term counts and whose scales normalise the MSE terms).
+    pub fn forward(&self, model: &RhpModel, pred: &Prediction, batch: &Batch) -> LossTerms {
+        let [b, c, _, _] = pred.mu.dims();
+        let device = pred.mu.device();
+        let a = best_mode(pred, &batch.ego_future);
+        let onehot = a.clone().one_hot::<2>(c).float(); // [B, c]
+        let pick4 = |x: Tensor<4>| -> Tensor<3> {
+            let [_, _, t, k] = x.dims();
+            (x * onehot.clone().reshape([b, c, 1, 1]))
+                .sum_dim(1)
+                .reshape([b, t, k])
+        };
+        let mu = pick4(pred.mu.clone());
+        let sigma = pick4(pred.sigma.clone());
+        let vel = pick4(pred.vel.clone());
+        let rho = (pred.rho.clone() * onehot.clone().reshape([b, c, 1]))
+            .sum_dim(1)
+            .reshape([b, FUTURE]);
+        let u = batch.ego_future.clone().narrow(2, 0, 2);
+        let v = batch.ego_future.clone().narrow(2, 2, 2);
+        let nll = bivariate_nll(mu, sigma, rho, u).mean().reshape([1]);
+        let vel_scale = model.vel_scale.clone().reshape([1, FUTURE, 2]);
+        let vel_mse = ((vel - v) / vel_scale)
+            .square()
+            .sum_dim(2)
+            .mean()
+            .reshape([1]);
+        let ce = -(pred.log_probs.clone() * onehot)
+            .sum_dim(1)
+            .mean()
+            .reshape([1]);
+        let traj = nll.clone() + vel_mse.clone() + ce.clone().mul_scalar(self.g0);
+        let coarse = match (&pred.coarse, model.variant.coarse_endpoints()) {
+            (Some(coarse), true) => coarse_loss(model, coarse.clone(), batch),
+            _ => Tensor::zeros([1], &device),
+        };
+        let total = coarse.clone().mul_scalar(self.g1) + traj.mul_scalar(self.g2);
+        LossTerms {
+            total,
+            coarse,
+            nll,
+            vel: vel_mse,
+            ce,
+        }
+    }
+}
+
+/// Masked MSE of the coarse endpoints [B, A, 5, 4] in output-scale units, averaged over the
+/// (agent, horizon) pairs that have a ground truth and over the 4 components.
+pub fn coarse_loss(model: &RhpModel, coarse: Tensor<4>, batch: &Batch) -> Tensor<1> {
+    let device = coarse.device();
+    let idx: Vec<i64> = HORIZON_IDX.iter().map(|i| *i as i64).collect();
+    let idx = Tensor::<1, Int>::from_data(TensorData::new(idx, [HORIZONS]), &device);
+    let scale = Tensor::cat(
+        vec![
+            model.pos_scale.clone().select(0, idx.clone()),
+            model.vel_scale.clone().select(0, idx),
+        ],
+        1,
+    )
+    .reshape([1, 1, HORIZONS, 4]);
+    let valid = batch.endpoints_valid.clone().bool_and(
+        batch
+            .agent_valid()
+            .unsqueeze_dim::<3>(2)
+            .expand(batch.endpoints_valid.dims()),
+    );
+    let w = valid.float().unsqueeze_dim::<4>(3); // [B, A, 5, 1]
+    let se = ((coarse - batch.endpoints.clone()) / scale).square() * w.clone();
+    let n = w.sum().mul_scalar(4.0).clamp_min(1.0);
+    se.sum() / n
+}

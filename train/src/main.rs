@@ -1,0 +1,26 @@
+//! `rhp-train`: parses the arguments and runs the training stage.
+use clap::Parser;
+use rhp_train::cli::{TrainArgs, run};
+
+fn main() {
+    let args = TrainArgs::parse();
+    match run(&args) {
+        Ok(summary) => {
+            eprintln!(
+                "done: {} steps, {} epochs, best val loss {}, {:.1} windows/s, {:.1} s",
+                summary.steps,
+                summary.epochs,
+                summary.best_val.map_or("-".into(), |v| format!("{v:.4}")),
+                summary.samples_per_s,
+                summary.seconds
+            );
+            if args.json {
+                println!("{}", serde_json::to_string(&summary).unwrap_or_default());
+            }
+        }
+        Err(e) => {
+            eprintln!("rhp-train: {e}");
+            std::process::exit(e.exit_code());
+        }
+    }
+}

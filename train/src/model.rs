@@ -1,0 +1,1142 @@
+//! The RHP model (METHOD.md, "Model"): spatial-temporal encoder, coarse-endpoint head,
+//! risk-horizon profiler, AutoBots-style decoder and mode head, one Burn module per part.
+//!
+//! Conventions:
+//! - Agents: axis `A = N + 1`, the ego first, then the N neighbour slots (padding masked).
+//! - All positions and velocities are in the window's agent-centric frame (m, m/s).
+//! - Trajectory outputs and coarse endpoints are residuals over the constant-velocity
+//!   extrapolation of each agent's state at t0, scaled by per-step scales measured on the
+//!   training split ([`OutputScales`]); this keeps the network's outputs of order one.
+use crate::risk::{RiskField, RiskFieldConfig, pair_risk};
+use crate::variant::{RiskQuery, RiskSource, Variant};
+use burn::config::Config;
+use burn::module::{Initializer, Module, Param};
+use burn::nn::attention::{MhaInput, MultiHeadAttention, MultiHeadAttentionConfig};
+use burn::nn::transformer::{
+    TransformerDecoder, TransformerDecoderConfig, TransformerDecoderInput,
+};
+use burn::nn::{
+    LayerNorm, LayerNormConfig, Linear, LinearConfig, Lstm, LstmConfig, PositionalEncoding,
+    PositionalEncodingConfig,
+};
+use burn::prelude::*;
+use burn::tensor::activation::{glu, log_softmax, relu, softplus};
+
+/// History steps per window (t0 included).
+pub const HISTORY: usize = 16;
+/// Future steps per window.
+pub const FUTURE: usize = 25;
+/// Horizon ends (1..5 s) as 0-based future step indices.
+pub const HORIZON_IDX: [usize; 5] = [4, 9, 14, 19, 24];
+/// Number of horizons.
+pub const HORIZONS: usize = 5;
+/// Time step (s).
+pub const DT_S: f64 = 0.2;
+/// Smallest sigma relative to its scale (keeps the Gaussian NLL finite).
+const SIGMA_FLOOR: f64 = 1e-3;
+/// Largest |rho| (keeps `1 - rho^2` away from 0 in f32).
+pub const RHO_MAX: f64 = 0.99;
+
+/// Which of the two fields enter the endpoint risks of the profiler.
+#[derive(Config, Debug, Copy, PartialEq, Eq)]
+pub enum RiskFields {
+    /// Subjective and objective (two risk values per intention and horizon).
+    Both,
+    /// Subjective only.
+    Subjective,
+    /// Objective only.
+    Objective,
+}
+
+/// Per-step output scales measured on the training split: RMS of the ego's future minus its
+/// constant-velocity extrapolation, per future step and component.
+#[derive(Config, Debug, PartialEq)]
+pub struct OutputScales {
+    /// Position scale (m), [FUTURE * 2] row-major (step, x/y).
+    pub pos: Vec<f32>,
+    /// Velocity scale (m/s), [FUTURE * 2] row-major (step, vx/vy).
+    pub vel: Vec<f32>,
+}
+
+impl OutputScales {
+    /// Unit scales (1 m, 1 m/s) everywhere.
+    pub fn ones() -> Self {
+        Self::new(vec![1.0; FUTURE * 2], vec![1.0; FUTURE * 2])
+    }
+}
+
+/// Normalisation of the per-step input features: `(x - mean) / std`, measured on the
+/// training split. Empty vectors mean no normalisation.
+#[derive(Config, Debug, PartialEq)]
+pub struct InputNorm {
+    /// Mean per feature.
+    pub mean: Vec<f32>,
+    /// Standard deviation per feature (> 0).
+    pub std: Vec<f32>,
+}
+
+impl InputNorm {
+    /// No normalisation.
+    pub fn identity() -> Self {
+        Self::new(Vec::new(), Vec::new())
+    }
+}
+
+/// Configuration of the whole model.
+#[derive(Config, Debug)]
+pub struct RhpConfig {
+    /// Per-step input features F (the windows' `STEP_FEATURES`).
+    pub n_features: usize,
+    /// Intention trajectories J.
+    pub n_intentions: usize,
+    /// Risk field initial parameters.
+    pub risk: RiskFieldConfig,
+    /// Output scales from the training split.
+    pub scales: OutputScales,
+    /// Ablation variant.
+    #[config(default = "Variant::Rhp")]
+    pub variant: Variant,
+    /// Hidden size D.
+    #[config(default = 64)]
+    pub d_model: usize,
+    /// Attention heads.
+    #[config(default = 4)]
+    pub n_heads: usize,
+    /// Feed-forward size of the decoder's transformer layers.
+    #[config(default = 128)]
+    pub d_ff: usize,
+    /// Encoder blocks N_enc (spatial + temporal).
+    #[config(default = 1)]
+    pub encoder_layers: usize,
+    /// Decoder layers M.
+    #[config(default = 1)]
+    pub decoder_layers: usize,
+    /// Modes c.
+    #[config(default = 6)]
+    pub modes: usize,
+    /// Dropout in attention and the decoder (0 keeps training deterministic).
+    #[config(default = 0.0)]
+    pub dropout: f64,
+    /// Fields used for the endpoint risks.
+    #[config(default = "RiskFields::Both")]
+    pub risk_fields: RiskFields,
+    /// Input normalisation.
+    #[config(default = "InputNorm::identity()")]
+    pub input_norm: InputNorm,
+}
+
+impl RhpConfig {
+    /// Checks sizes (D divisible by the heads, at least one mode, ...).
+    pub fn validate(&self) -> Result<(), String> {
+        if self.d_model == 0 || self.n_heads == 0 || !self.d_model.is_multiple_of(self.n_heads) {
+            return Err(format!(
+                "d_model {} must be a positive multiple of n_heads {}",
+                self.d_model, self.n_heads
+            ));
+        }
+        if self.modes == 0 || self.n_features == 0 || self.decoder_layers == 0 {
+            return Err("modes, n_features and decoder_layers must be >= 1".into());
+        }
+        if self.variant.risk_source() != RiskSource::None && self.n_intentions == 0 {
+            return Err(format!(
+                "variant {} needs intentions (J >= 1)",
+                self.variant
+            ));
+        }
+        if self.scales.pos.len() != FUTURE * 2 || self.scales.vel.len() != FUTURE * 2 {
+            return Err("output scales must hold 25 x 2 values each".into());
+        }
+        if self
+            .scales
+            .pos
+            .iter()
+            .chain(&self.scales.vel)
+            .any(|s| s.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater) || !s.is_finite())
+        {
+            return Err("output scales must be finite and > 0".into());
+        }
+        let norm = &self.input_norm;
+        if !(norm.mean.is_empty() && norm.std.is_empty())
+            && (norm.mean.len() != self.n_features
+                || norm.std.len() != self.n_features
+                || norm
+                    .std
+                    .iter()
+                    .any(|s| s.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater)))
+        {
+            return Err(format!(
+                "input normalisation must hold {} means and positive stds",
+                self.n_features
+            ));
+        }
+        self.risk.validate()
+    }
+
+    /// Builds the model. `intentions` is [J, 5, 4] (x, y, vx, vy at the horizon ends 1..5 s,
+    /// agent-centric frame); ignored (may be empty, J = 0) by variants without endpoint risk.
+    pub fn init(&self, intentions: Tensor<3>, device: &Device) -> RhpModel {
+        let d = self.d_model;
+        let encoder = EncoderConfig::new(self.n_features, d, self.n_heads, self.encoder_layers)
+            .with_dropout(self.dropout)
+            .init(device);
+        let coarse = self
+            .variant
+            .coarse_endpoints()
+            .then(|| CoarseHeadConfig::new(d).init(device));
+        let profiler = (self.variant.risk_source() != RiskSource::None).then(|| {
+            ProfilerConfig::new(d, self.n_heads, self.n_risk_values())
+                .with_query(self.variant.query())
+                .with_dropout(self.dropout)
+                .init(intentions.clone(), device)
+        });
+        let decoder =
+            DecoderConfig::new(d, self.n_heads, self.d_ff, self.decoder_layers, self.modes)
+                .with_dropout(self.dropout)
+                .with_risk_memory(profiler.is_some())
+                .init(device);
+        let scale =
+            |v: &Vec<f32>| Tensor::<2>::from_data(TensorData::new(v.clone(), [FUTURE, 2]), device);
+        let steps: Vec<f32> = (1..=FUTURE).map(|k| (k as f64 * DT_S) as f32).collect();
+        let (mean, std) = if self.input_norm.mean.is_empty() {
+            (vec![0.0; self.n_features], vec![1.0; self.n_features])
+        } else {
+            (self.input_norm.mean.clone(), self.input_norm.std.clone())
+        };
+        let feat =
+            |v: Vec<f32>| Tensor::<1>::from_data(TensorData::new(v, [self.n_features]), device);
+        RhpModel {
+            feature_mean: feat(mean),
+            feature_std: feat(std),
+            risk: self.risk.init(device),
+            encoder,
+            coarse,
+            profiler,
+            decoder,
+            pos_scale: scale(&self.scales.pos),
+            vel_scale: scale(&self.scales.vel),
+            future_t: Tensor::from_data(TensorData::new(steps, [FUTURE]), device),
+            variant: self.variant,
+            risk_fields: self.risk_fields,
+        }
+    }
+
+    /// Risk values per intention and horizon (2 for both fields).
+    pub fn n_risk_values(&self) -> usize {
+        match self.risk_fields {
+            RiskFields::Both => 2,
+            _ => 1,
+        }
+    }
+}
+
+/// One batch of windows as tensors, every agent axis `A = N + 1` with the ego first.
+#[derive(Debug, Clone)]
+pub struct Batch {
+    /// Raw per-step features [B, A, 16, F] (the model normalises them); values at missing
+    /// steps are ignored.
+    pub hist: Tensor<4>,
+    /// Presence of each agent at each history step [B, A, 16] (ego always present).
+    pub hist_valid: Tensor<3, Bool>,
+    /// Raw state (x, y, vx, vy) of each agent at t0 [B, A, 4] (m, m/s), zero for padding.
+    pub last_state: Tensor<3>,
+    /// Ego future (x, y, vx, vy) [B, 25, 4] (m, m/s).
+    pub ego_future: Tensor<3>,
+    /// Ground-truth states at the horizon ends [B, A, 5, 4] (the ego's from its future).
+    pub endpoints: Tensor<4>,
+    /// Where `endpoints` exist [B, A, 5].
+    pub endpoints_valid: Tensor<3, Bool>,
+}
+
+impl Batch {
+    /// Batch size.
+    pub fn len(&self) -> usize {
+        self.hist.dims()[0]
+    }
+
+    /// Whether the batch holds no window.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Presence of each agent at t0 [B, A] (a filled slot).
+    pub fn agent_valid(&self) -> Tensor<2, Bool> {
+        let [b, a, t] = self.hist_valid.dims();
+        self.hist_valid
+            .clone()
+            .slice([0..b, 0..a, t - 1..t])
+            .reshape([b, a])
+    }
+
+    /// Moves every tensor to `device`.
+    pub fn to_device(self, device: &Device) -> Self {
+        Self {
+            hist: self.hist.to_device(device),
+            hist_valid: self.hist_valid.to_device(device),
+            last_state: self.last_state.to_device(device),
+            ego_future: self.ego_future.to_device(device),
+            endpoints: self.endpoints.to_device(device),
+            endpoints_valid: self.endpoints_valid.to_device(device),
+        }
+    }
+}
+
+/// The model's outputs for a batch.
+#[derive(Debug, Clone)]
+pub struct Prediction {
+    /// Position means [B, c, 25, 2] (m).
+    pub mu: Tensor<4>,
+    /// Position standard deviations [B, c, 25, 2] (m), > 0.
+    pub sigma: Tensor<4>,
+    /// Correlation of x and y [B, c, 25], |rho| < 1.
+    pub rho: Tensor<3>,
+    /// Velocities [B, c, 25, 2] (m/s).
+    pub vel: Tensor<4>,
+    /// Log mode probabilities [B, c] (log-softmax).
+    pub log_probs: Tensor<2>,
+    /// Coarse endpoints of every agent [B, A, 5, 4] (variants with the coarse head).
+    pub coarse: Option<Tensor<4>>,
+    /// Endpoint risks [B, J, 5, R] (R = 1 or 2 fields; variants with endpoint risk).
+    pub endpoint_risk: Option<Tensor<4>>,
+    /// Horizon-importance weights [B, 5], averaged over intentions and heads (variants with
+    /// the horizon attention).
+    pub horizon_weights: Option<Tensor<2>>,
+}
+
+impl Prediction {
+    /// Mode probabilities [B, c] (sum to 1).
+    pub fn probs(&self) -> Tensor<2> {
+        self.log_probs.clone().exp()
+    }
+}
+
+/// The RHP model.
+#[derive(Module, Debug)]
+pub struct RhpModel {
+    /// Input feature means [F] (constant).
+    pub feature_mean: Tensor<1>,
+    /// Input feature standard deviations [F] (constant).
+    pub feature_std: Tensor<1>,
+    /// Learnable risk field.
+    pub risk: RiskField,
+    /// Spatial-temporal encoder.
+    pub encoder: Encoder,
+    /// Coarse-endpoint head (variants with coarse endpoints).
+    pub coarse: Option<CoarseHead>,
+    /// Risk-horizon profiler (variants with endpoint risk).
+    pub profiler: Option<Profiler>,
+    /// Decoder and mode head.
+    pub decoder: Decoder,
+    /// Position scales [25, 2] (constant).
+    pub pos_scale: Tensor<2>,
+    /// Velocity scales [25, 2] (constant).
+    pub vel_scale: Tensor<2>,
+    /// Time of each future step after t0 [25] (s, constant).
+    pub future_t: Tensor<1>,
+    /// Ablation variant.
+    #[module(skip)]
+    pub variant: Variant,
+    /// Fields used for the endpoint risks.
+    #[module(skip)]
+    pub risk_fields: RiskFields,
+}
+
+impl RhpModel {
+    /// Forward pass.
+    pub fn forward(&self, batch: &Batch) -> Prediction {
+        let [b, a, _, f] = batch.hist.dims();
+        let hist = (batch.hist.clone() - self.feature_mean.clone().reshape([1, 1, 1, f]))
+            / self.feature_std.clone().reshape([1, 1, 1, f]);
+        let ctx = self.encoder.forward(hist, batch.hist_valid.clone());
+        let d = ctx.dims()[3];
+        let last = ctx
+            .clone()
+            .slice([0..b, 0..a, HISTORY - 1..HISTORY, 0..d])
+            .reshape([b, a, d]);
+
+        let horizon_t = self.future_t.clone().select(0, self.index(&HORIZON_IDX));
+        let cv = |state: Tensor<3>, t: Tensor<1>, n: usize| -> Tensor<4> {
+            // [B, A, 4] -> constant-velocity states at times t [n]: [B, A, n, 4].
+            let k = state.dims()[1];
+            let pos = state.clone().narrow(2, 0, 2).unsqueeze_dim::<4>(2);
+            let vel = state.narrow(2, 2, 2).unsqueeze_dim::<4>(2);
+            let tt = t.reshape([1, 1, n, 1]);
+            let p = pos + vel.clone() * tt;
+            let v = vel.expand([b as i64, k as i64, n as i64, 2]);
+            Tensor::cat(vec![p, v], 3)
+        };
+        let cv_end = cv(batch.last_state.clone(), horizon_t, HORIZONS);
+        let end_scale = Tensor::cat(
+            vec![
+                self.pos_scale.clone().select(0, self.index(&HORIZON_IDX)),
+                self.vel_scale.clone().select(0, self.index(&HORIZON_IDX)),
+            ],
+            1,
+        )
+        .reshape([1, 1, HORIZONS, 4]);
+        let coarse = self
+            .coarse
+            .as_ref()
+            .map(|h| cv_end.clone() + h.forward(last) * end_scale);
+
+        let agent_valid = batch.agent_valid();
+        let (memory, endpoint_risk, horizon_weights) = match &self.profiler {
+            None => (None, None, None),
+            Some(profiler) => {
+                let (ends, ends_valid) = match self.variant.risk_source() {
+                    RiskSource::Predicted => (
+                        coarse
+                            .clone()
+                            .expect("variants with predicted endpoints have the coarse head"),
+                        agent_valid.clone().unsqueeze_dim::<3>(2).expand([
+                            b as i64,
+                            a as i64,
+                            HORIZONS as i64,
+                        ]),
+                    ),
+                    RiskSource::ConstantVelocity => (
+                        cv_end.clone(),
+                        agent_valid.clone().unsqueeze_dim::<3>(2).expand([
+                            b as i64,
+                            a as i64,
+                            HORIZONS as i64,
+                        ]),
+                    ),
+                    RiskSource::GroundTruth => (
+                        batch.endpoints.clone(),
+                        batch.endpoints_valid.clone().bool_and(
+                            agent_valid.clone().unsqueeze_dim::<3>(2).expand([
+                                b as i64,
+                                a as i64,
+                                HORIZONS as i64,
+                            ]),
+                        ),
+                    ),
+                    RiskSource::None => unreachable!("no profiler without endpoint risk"),
+                };
+                // Neighbours only (the ego is the intention).
+                let nbr = ends.slice([0..b, 1..a, 0..HORIZONS, 0..4]);
+                let nbr_valid = ends_valid.slice([0..b, 1..a, 0..HORIZONS]);
+                let risk = profiler.endpoint_risk(&self.risk, nbr, nbr_valid, self.risk_fields);
+                let (p, w) = profiler.forward(risk.clone());
+                (Some(p), Some(risk), w)
+            }
+        };
+
+        let ego_ctx = ctx
+            .slice([0..b, 0..1, 0..HISTORY, 0..d])
+            .reshape([b, HISTORY, d]);
+        let (raw, logits) = self.decoder.forward(ego_ctx, memory);
+        let c = logits.dims()[1];
+        // raw: [B, c, 25, 7] = mu (2), sigma (2), rho, v (2).
+        let ego_state = batch.last_state.clone().slice([0..b, 0..1, 0..4]);
+        let cv_ego = cv(ego_state, self.future_t.clone(), FUTURE).reshape([b, 1, FUTURE, 4]);
+        let pos_scale = self.pos_scale.clone().reshape([1, 1, FUTURE, 2]);
+        let vel_scale = self.vel_scale.clone().reshape([1, 1, FUTURE, 2]);
+        let mu = cv_ego.clone().narrow(3, 0, 2) + raw.clone().narrow(3, 0, 2) * pos_scale.clone();
+        let sigma = (softplus(raw.clone().narrow(3, 2, 2), 1.0) + SIGMA_FLOOR) * pos_scale;
+        let rho = raw
+            .clone()
+            .narrow(3, 4, 1)
+            .tanh()
+            .mul_scalar(RHO_MAX)
+            .reshape([b, c, FUTURE]);
+        let vel = cv_ego.narrow(3, 2, 2) + raw.narrow(3, 5, 2) * vel_scale;
+        Prediction {
+            mu,
+            sigma,
+            rho,
+            vel,
+            log_probs: log_softmax(logits, 1),
+            coarse,
+            endpoint_risk,
+            horizon_weights,
+        }
+    }
+
+    fn index(&self, idx: &[usize]) -> Tensor<1, Int> {
+        let v: Vec<i64> = idx.iter().map(|i| *i as i64).collect();
+        Tensor::from_data(TensorData::new(v, [idx.len()]), &self.future_t.device())
+    }
+}
+
+/// Configuration of one attention + GLU + residual LayerNorm block.
+#[derive(Config, Debug)]
+pub struct AttnGluConfig {
+    /// Hidden size.
+    pub d_model: usize,
+    /// Heads.
+    pub n_heads: usize,
+    /// Attention dropout.
+    #[config(default = 0.0)]
+    pub dropout: f64,
+}
+
+impl AttnGluConfig {
+    /// Builds the block.
+    pub fn init(&self, device: &Device) -> AttnGlu {
+        AttnGlu {
+            attn: MultiHeadAttentionConfig::new(self.d_model, self.n_heads)
+                .with_dropout(self.dropout)
+                .init(device),
+            gate: LinearConfig::new(self.d_model, 2 * self.d_model).init(device),
+            norm: LayerNormConfig::new(self.d_model).init(device),
+        }
+    }
+}
+
+/// Multi-head self-attention, then a GLU, then a residual connection and LayerNorm.
+#[derive(Module, Debug)]
+pub struct AttnGlu {
+    /// Self-attention.
+    pub attn: MultiHeadAttention,
+    /// Linear layer feeding the GLU (D -> 2D).
+    pub gate: Linear,
+    /// Residual LayerNorm.
+    pub norm: LayerNorm,
+}
+
+impl AttnGlu {
+    /// `x` [S, L, D] with `pad` [S, L] (true = missing, never attended to).
+    pub fn forward(&self, x: Tensor<3>, pad: Tensor<2, Bool>) -> Tensor<3> {
+        let att = self
+            .attn
+            .forward(MhaInput::self_attn(x.clone()).mask_pad(pad))
+            .context;
+        self.norm.forward(x + glu(self.gate.forward(att), 2))
+    }
+}
+
+/// Configuration of the spatial-temporal encoder.
+#[derive(Config, Debug)]
+pub struct EncoderConfig {
+    /// Input features F.
+    pub n_features: usize,
+    /// Hidden size D.
+    pub d_model: usize,
+    /// Heads.
+    pub n_heads: usize,
+    /// Spatial + temporal blocks.
+    pub n_layers: usize,
+    /// Attention dropout.
+    #[config(default = 0.0)]
+    pub dropout: f64,
+}
+
+impl EncoderConfig {
+    /// Builds the encoder.
+    pub fn init(&self, device: &Device) -> Encoder {
+        let block = || AttnGluConfig::new(self.d_model, self.n_heads).with_dropout(self.dropout);
+        Encoder {
+            embed: LinearConfig::new(self.n_features, self.d_model).init(device),
+            lstm: LstmConfig::new(self.d_model, self.d_model, true).init(device),
+            spatial: (0..self.n_layers).map(|_| block().init(device)).collect(),
+            temporal: (0..self.n_layers).map(|_| block().init(device)).collect(),
+            pos: PositionalEncodingConfig::new(self.d_model)
+                .with_max_sequence_size(HISTORY)
+                .init(device),
+        }
+    }
+}
+
+/// Per-agent MLP + LSTM, then blocks of spatial (across agents, per step) and temporal
+/// (across steps, per agent, with positional encoding) attention.
+#[derive(Module, Debug)]
+pub struct Encoder {
+    /// Per-agent, per-step embedding (F -> D, ReLU).
+    pub embed: Linear,
+    /// LSTM over the history of each agent.
+    pub lstm: Lstm,
+    /// Spatial blocks.
+    pub spatial: Vec<AttnGlu>,
+    /// Temporal blocks.
+    pub temporal: Vec<AttnGlu>,
+    /// Sinusoidal positional encoding of the history steps.
+    pub pos: PositionalEncoding,
+}
+
+impl Encoder {
+    /// `hist` [B, A, T, F], `valid` [B, A, T] -> context [B, A, T, D].
+    pub fn forward(&self, hist: Tensor<4>, valid: Tensor<3, Bool>) -> Tensor<4> {
+        let [b, a, t, f] = hist.dims();
+        let mask = valid.clone().float().unsqueeze_dim::<4>(3);
+        // Whatever a missing step holds never enters the network.
+        let missing = valid
+            .clone()
+            .bool_not()
+            .unsqueeze_dim::<4>(3)
+            .expand([b, a, t, f]);
+        let hist = hist.mask_fill(missing, 0.0);
+        let x = relu(self.embed.forward(hist.reshape([b * a, t, f])));
+        let d = x.dims()[2];
+        let (x, _) = self.lstm.forward(x, None);
+        // Missing steps carry no information forward.
+        let mut x = x.reshape([b, a, t, d]) * mask.clone();
+        let pad = valid.bool_not(); // [B, A, T]
+        let pad_spatial = pad.clone().swap_dims(1, 2).reshape([b * t, a]);
+        let pad_temporal = pad.reshape([b * a, t]);
+        for (sp, tp) in self.spatial.iter().zip(&self.temporal) {
+            let s = x.swap_dims(1, 2).reshape([b * t, a, d]);
+            let s = sp.forward(s, pad_spatial.clone());
+            let s = s
+                .reshape([b, t, a, d])
+                .swap_dims(1, 2)
+                .reshape([b * a, t, d]);
+            let s = tp.forward(self.pos.forward(s), pad_temporal.clone());
+            x = s.reshape([b, a, t, d]) * mask.clone();
+        }
+        x
+    }
+}
+
+/// Configuration of the coarse-endpoint head.
+#[derive(Config, Debug)]
+pub struct CoarseHeadConfig {
+    /// Hidden size D.
+    pub d_model: usize,
+}
+
+impl CoarseHeadConfig {
+    /// Builds the head.
+    pub fn init(&self, device: &Device) -> CoarseHead {
+        CoarseHead {
+            hidden: LinearConfig::new(self.d_model, self.d_model).init(device),
+            out: LinearConfig::new(self.d_model, HORIZONS * 4).init(device),
+        }
+    }
+}
+
+/// A light MLP predicting every agent's (x, y, vx, vy) at the 5 horizon ends, as scaled
+/// residuals over constant velocity.
+#[derive(Module, Debug)]
+pub struct CoarseHead {
+    /// Hidden layer.
+    pub hidden: Linear,
+    /// Output layer (D -> 5 * 4).
+    pub out: Linear,
+}
+
+impl CoarseHead {
+    /// `ctx` [B, A, D] (the context at t0) -> scaled residuals [B, A, 5, 4].
+    pub fn forward(&self, ctx: Tensor<3>) -> Tensor<4> {
+        let [b, a, _] = ctx.dims();
+        self.out
+            .forward(relu(self.hidden.forward(ctx)))
+            .reshape([b, a, HORIZONS, 4])
+    }
+}
+
+/// Configuration of the risk-horizon profiler.
+#[derive(Config, Debug)]
+pub struct ProfilerConfig {
+    /// Hidden size D.
+    pub d_model: usize,
+    /// Heads of the horizon attention.
+    pub n_heads: usize,
+    /// Risk values per intention and horizon (1 or 2).
+    pub n_risk: usize,
+    /// How the horizon attention is queried (or bypassed).
+    #[config(default = "RiskQuery::Horizon(0)")]
+    pub query: RiskQuery,
+    /// Attention dropout.
+    #[config(default = 0.0)]
+    pub dropout: f64,
+}
+
+impl ProfilerConfig {
+    /// Builds the profiler around the intentions [J, 5, 4].
+    pub fn init(&self, intentions: Tensor<3>, device: &Device) -> Profiler {
+        let d = self.d_model;
+        // Fixed per-component scale of the intention states: the largest magnitude (>= 1).
+        let scale = intentions
+            .clone()
+            .abs()
+            .max_dims(&[0, 1])
+            .clamp_min(1.0)
+            .reshape([1, 1, 4]);
+        Profiler {
+            embed_in: LinearConfig::new(4 + self.n_risk, d).init(device),
+            embed_out: LinearConfig::new(d, d).init(device),
+            horizon: Initializer::Normal {
+                mean: 0.0,
+                std: 0.1,
+            }
+            .init([HORIZONS, d], device),
+            learned_query: matches!(self.query, RiskQuery::Learned).then(|| {
+                Initializer::Normal {
+                    mean: 0.0,
+                    std: 1.0,
+                }
+                .init([1, d], device)
+            }),
+            attn: MultiHeadAttentionConfig::new(d, self.n_heads)
+                .with_dropout(self.dropout)
+                .init(device),
+            norm: LayerNormConfig::new(d).init(device),
+            intentions_scaled: intentions.clone() / scale,
+            intentions,
+            query: self.query,
+        }
+    }
+}
+
+/// Endpoint risks of the J intentions, risk embeddings, and the horizon attention.
+#[derive(Module, Debug)]
+pub struct Profiler {
+    /// Embedding MLP input layer ((x, y, vx, vy) scaled + risks -> D).
+    pub embed_in: Linear,
+    /// Embedding MLP output layer.
+    pub embed_out: Linear,
+    /// Learned horizon embedding [5, D].
+    pub horizon: Param<Tensor<2>>,
+    /// Learned query [1, D] (variant E).
+    pub learned_query: Option<Param<Tensor<2>>>,
+    /// Horizon cross-attention.
+    pub attn: MultiHeadAttention,
+    /// LayerNorm of the aggregated risk features.
+    pub norm: LayerNorm,
+    /// Intentions [J, 5, 4] (m, m/s; constant).
+    pub intentions: Tensor<3>,
+    /// Intentions scaled per component for the embedding [J, 5, 4] (constant).
+    pub intentions_scaled: Tensor<3>,
+    /// Query mode.
+    #[module(skip)]
+    pub query: RiskQuery,
+}
+
+impl Profiler {
+    /// `R_t^j = sum_i F(I_t^j, G_t^i)` over valid neighbours: `nbr` [B, N, 5, 4] with
+    /// `valid` [B, N, 5] -> [B, J, 5, R].
+    pub fn endpoint_risk(
+        &self,
+        field: &RiskField,
+        nbr: Tensor<4>,
+        valid: Tensor<3, Bool>,
+        fields: RiskFields,
+    ) -> Tensor<4> {
+        let [b, n, e, _] = nbr.dims();
+        let j = self.intentions.dims()[0];
+        let r = match fields {
+            RiskFields::Both => 2,
+            _ => 1,
+        };
+        if n == 0 {
+            // No neighbour slot at all: no risk (zero-sized tensors are avoided on purpose).
+            return Tensor::zeros([b, j, e, r], &nbr.device());
+        }
+        let ego = self.intentions.clone().reshape([1, j, 1, e, 4]);
+        let other = nbr.reshape([b, 1, n, e, 4]);
+        let (rs, ro) = pair_risk(&field.params(), ego, other); // [B, J, N, 5, 1]
+        let pad = valid
+            .bool_not()
+            .reshape([b, 1, n, e, 1])
+            .expand([b as i64, j as i64, n as i64, e as i64, 1]);
+        let sum = |r: Tensor<5>| -> Tensor<4> {
+            r.mask_fill(pad.clone(), 0.0)
+                .sum_dim(2)
+                .reshape([b, j, e, 1])
+        };
+        match fields {
+            RiskFields::Both => Tensor::cat(vec![sum(rs), sum(ro)], 3),
+            RiskFields::Subjective => sum(rs),
+            RiskFields::Objective => sum(ro),
+        }
+    }
+
+    /// Risk embeddings and the horizon attention: `risk` [B, J, 5, R] -> (P [B, L, D] memory for
+    /// the decoder, horizon-importance weights [B, 5] where the attention is used).
+    pub fn forward(&self, risk: Tensor<4>) -> (Tensor<3>, Option<Tensor<2>>) {
+        let [b, j, e, _] = risk.dims();
+        let inten = self
+            .intentions_scaled
+            .clone()
+            .unsqueeze_dim::<4>(0)
+            .expand([b as i64, j as i64, e as i64, 4]);
+        let x = Tensor::cat(vec![inten, risk], 3);
+        let emb = self.embed_out.forward(relu(self.embed_in.forward(x)));
+        let d = emb.dims()[3];
+        let emb = emb + self.horizon.val().reshape([1, 1, e, d]);
+        let keys = emb.clone().reshape([b * j, e, d]);
+        let query = match self.query {
+            RiskQuery::Direct => return (self.norm.forward(keys.reshape([b, j * e, d])), None),
+            RiskQuery::LastOnly => {
+                let p = keys.slice([0..b * j, e - 1..e, 0..d]).reshape([b, j, d]);
+                return (self.norm.forward(p), None);
+            }
+            RiskQuery::Horizon(k) => keys.clone().slice([0..b * j, k..k + 1, 0..d]),
+            RiskQuery::Mean => keys.clone().mean_dim(1),
+            RiskQuery::Learned => self
+                .learned_query
+                .as_ref()
+                .expect("learned query exists for RiskQuery::Learned")
+                .val()
+                .reshape([1, 1, d])
+                .expand([(b * j) as i64, 1, d as i64]),
+        };
+        let out = self.attn.forward(MhaInput::new(query, keys.clone(), keys));
+        let p = self.norm.forward(out.context.reshape([b, j, d]));
+        // weights [B*J, H, 1, 5] -> mean over heads and intentions -> [B, 5].
+        let h = out.weights.dims()[1];
+        let w = out
+            .weights
+            .reshape([b, j * h, e])
+            .mean_dim(1)
+            .reshape([b, e]);
+        (p, Some(w))
+    }
+}
+
+/// Configuration of the decoder and mode head.
+#[derive(Config, Debug)]
+pub struct DecoderConfig {
+    /// Hidden size D.
+    pub d_model: usize,
+    /// Heads.
+    pub n_heads: usize,
+    /// Feed-forward size.
+    pub d_ff: usize,
+    /// Layers M.
+    pub n_layers: usize,
+    /// Modes c.
+    pub modes: usize,
+    /// Whether each layer first cross-attends over the risk features P.
+    #[config(default = true)]
+    pub risk_memory: bool,
+    /// Dropout.
+    #[config(default = 0.0)]
+    pub dropout: f64,
+}
+
+impl DecoderConfig {
+    /// Builds the decoder.
+    pub fn init(&self, device: &Device) -> Decoder {
+        let d = self.d_model;
+        Decoder {
+            queries: Initializer::XavierUniform { gain: 1.0 }.init_with(
+                [self.modes, FUTURE, d],
+                Some(FUTURE * d),
+                Some(self.modes * d),
+                device,
+            ),
+            risk_attn: if self.risk_memory {
+                (0..self.n_layers)
+                    .map(|_| {
+                        MultiHeadAttentionConfig::new(d, self.n_heads)
+                            .with_dropout(self.dropout)
+                            .init(device)
+                    })
+                    .collect()
+            } else {
+                Vec::new()
+            },
+            risk_norm: if self.risk_memory {
+                (0..self.n_layers)
+                    .map(|_| LayerNormConfig::new(d).init(device))
+                    .collect()
+            } else {
+                Vec::new()
+            },
+            layers: (0..self.n_layers)
+                .map(|_| {
+                    TransformerDecoderConfig::new(d, self.d_ff, self.n_heads, 1)
+                        .with_dropout(self.dropout)
+                        .init(device)
+                })
+                .collect(),
+            out_hidden: LinearConfig::new(d, d).init(device),
+            out: LinearConfig::new(d, 7).init(device),
+            mode_hidden: LinearConfig::new(d, d).init(device),
+            mode_out: LinearConfig::new(d, 1).init(device),
+        }
+    }
+}
+
+/// AutoBots-style decoder: c learnable queries [c, 25, D]; each layer cross-attends over the
+/// risk features P, then a transformer decoder layer (self-attention over the steps of a mode,
+/// cross-attention over the ego's encoded history, feed-forward). An MLP maps the queries to
+/// 7 values per mode and step; another MLP + softmax gives the mode probabilities.
+#[derive(Module, Debug)]
+pub struct Decoder {
+    /// Learnable trajectory queries [c, 25, D] (Xavier uniform).
+    pub queries: Param<Tensor<3>>,
+    /// Cross-attention over P, one per layer (empty without risk features).
+    pub risk_attn: Vec<MultiHeadAttention>,
+    /// Residual LayerNorm after the risk cross-attention.
+    pub risk_norm: Vec<LayerNorm>,
+    /// Transformer decoder layers.
+    pub layers: Vec<TransformerDecoder>,
+    /// Output MLP hidden layer.
+    pub out_hidden: Linear,
+    /// Output layer (D -> 7).
+    pub out: Linear,
+    /// Mode head hidden layer.
+    pub mode_hidden: Linear,
+    /// Mode head output (D -> 1 logit per mode).
+    pub mode_out: Linear,
+}
+
+impl Decoder {
+    /// `ego_ctx` [B, 16, D], `memory` P [B, L, D] -> (raw outputs [B, c, 25, 7], logits [B, c]).
+    pub fn forward(&self, ego_ctx: Tensor<3>, memory: Option<Tensor<3>>) -> (Tensor<4>, Tensor<2>) {
+        let [b, t_h, d] = ego_ctx.dims();
+        let q0 = self.queries.val();
+        let c = q0.dims()[0];
+        let mut q = q0
+            .unsqueeze_dim::<4>(0)
+            .expand([b as i64, c as i64, FUTURE as i64, d as i64]);
+        let ctx = ego_ctx
+            .unsqueeze_dim::<4>(1)
+            .expand([b as i64, c as i64, t_h as i64, d as i64])
+            .reshape([b * c, t_h, d]);
+        for (m, layer) in self.layers.iter().enumerate() {
+            if let (Some(p), Some(attn)) = (&memory, self.risk_attn.get(m)) {
+                // Cross-attention is independent per query token, so the c * 25 queries of a
+                // sample attend over its P at once (the same as copying P per mode).
+                let flat = q.clone().reshape([b, c * FUTURE, d]);
+                let att = attn
+                    .forward(MhaInput::new(flat.clone(), p.clone(), p.clone()))
+                    .context;
+                q = self.risk_norm[m]
+                    .forward(flat + att)
+                    .reshape([b, c, FUTURE, d]);
+            }
+            let target = q.reshape([b * c, FUTURE, d]);
+            q = layer
+                .forward(TransformerDecoderInput::new(target, ctx.clone()))
+                .reshape([b, c, FUTURE, d]);
+        }
+        let raw = self.out.forward(relu(self.out_hidden.forward(q.clone())));
+        let pooled = q.mean_dim(2).reshape([b, c, d]);
+        let logits = self
+            .mode_out
+            .forward(relu(self.mode_hidden.forward(pooled)))
+            .reshape([b, c]);
+        (raw, logits)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::loss::LossConfig;
+    use crate::synthetic;
+
+    const F: usize = 6;
+
+    fn config(variant: Variant, j: usize) -> RhpConfig {
+        RhpConfig::new(
+            F,
+            j,
+            RiskFieldConfig::defaults_at(28.0, 1.9),
+            OutputScales::ones(),
+        )
+        .with_variant(variant)
+        .with_d_model(16)
+        .with_n_heads(2)
+        .with_d_ff(32)
+        .with_modes(3)
+    }
+
+    fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+        t.into_data().try_to_vec::<f32>().unwrap()
+    }
+
+    fn max_abs_diff(a: &Prediction, b: &Prediction) -> f32 {
+        let d = |x: Tensor<4>, y: Tensor<4>| values((x - y).abs().max());
+        [
+            d(a.mu.clone(), b.mu.clone()),
+            d(a.sigma.clone(), b.sigma.clone()),
+            d(a.vel.clone(), b.vel.clone()),
+            values((a.rho.clone() - b.rho.clone()).abs().max()),
+            values((a.log_probs.clone() - b.log_probs.clone()).abs().max()),
+        ]
+        .iter()
+        .flatten()
+        .fold(0.0f32, |m, v| m.max(*v))
+    }
+
+    #[test]
+    fn shapes_probabilities_and_ranges() {
+        let device = Device::flex();
+        device.seed(1);
+        let cfg = config(Variant::Rhp, 7);
+        cfg.validate().unwrap();
+        let model = cfg.init(synthetic::intentions(7, 1, &device), &device);
+        let batch = synthetic::batch(3, 4, F, 2, &device);
+        let p = model.forward(&batch);
+        assert_eq!(p.mu.dims(), [3, 3, FUTURE, 2]);
+        assert_eq!(p.sigma.dims(), [3, 3, FUTURE, 2]);
+        assert_eq!(p.rho.dims(), [3, 3, FUTURE]);
+        assert_eq!(p.vel.dims(), [3, 3, FUTURE, 2]);
+        assert_eq!(p.coarse.as_ref().unwrap().dims(), [3, 5, HORIZONS, 4]);
+        assert_eq!(
+            p.endpoint_risk.as_ref().unwrap().dims(),
+            [3, 7, HORIZONS, 2]
+        );
+        let probs = values(p.probs().sum_dim(1));
+        assert!(probs.iter().all(|s| (s - 1.0).abs() < 1e-5), "{probs:?}");
+        let w = values(p.horizon_weights.clone().unwrap().sum_dim(1));
+        assert!(w.iter().all(|s| (s - 1.0).abs() < 1e-5), "{w:?}");
+        assert!(values(p.sigma.clone()).iter().all(|s| *s > 0.0));
+        assert!(values(p.rho.clone()).iter().all(|r| r.abs() < 1.0));
+        assert!(values(p.mu.clone()).iter().all(|m| m.is_finite()));
+    }
+
+    #[test]
+    fn extreme_outputs_keep_sigma_positive_and_rho_inside() {
+        // Push the decoder's raw outputs far out by scaling its output layer.
+        let device = Device::flex();
+        device.seed(3);
+        let mut model =
+            config(Variant::A, 0).init(Tensor::zeros([0, HORIZONS, 4], &device), &device);
+        let w = model.decoder.out.weight.val().mul_scalar(1e4);
+        model.decoder.out.weight = Param::from_tensor(w);
+        let p = model.forward(&synthetic::batch(4, 2, F, 4, &device));
+        assert!(
+            values(p.sigma.clone())
+                .iter()
+                .all(|s| *s > 0.0 && s.is_finite())
+        );
+        assert!(values(p.rho.clone()).iter().all(|r| r.abs() < 1.0));
+    }
+
+    #[test]
+    fn no_neighbours_and_empty_slots_work() {
+        let device = Device::flex();
+        device.seed(5);
+        let model = config(Variant::Rhp, 4).init(synthetic::intentions(4, 2, &device), &device);
+        // N = 0: the ego alone.
+        let p = model.forward(&synthetic::batch(2, 0, F, 6, &device));
+        assert!(values(p.mu.clone()).iter().all(|m| m.is_finite()));
+        let risk = values(p.endpoint_risk.clone().unwrap());
+        assert!(
+            risk.iter().all(|r| *r == 0.0),
+            "no neighbour, no endpoint risk"
+        );
+        // N = 5 slots, all empty: the same prediction as N = 0.
+        let mut rng_batch = synthetic::batch(2, 0, F, 6, &device);
+        let pad = |t: Tensor<4>, n: usize| {
+            let [b, _, x, y] = t.dims();
+            Tensor::cat(vec![t, Tensor::zeros([b, n, x, y], &device)], 1)
+        };
+        let [b, _, h] = rng_batch.hist_valid.dims();
+        rng_batch.hist = pad(rng_batch.hist, 5);
+        rng_batch.endpoints = pad(rng_batch.endpoints, 5);
+        let none = Tensor::<3>::zeros([b, 5, h], &device).greater_elem(0.5);
+        rng_batch.hist_valid = Tensor::cat(vec![rng_batch.hist_valid, none], 1);
+        let [_, _, e] = rng_batch.endpoints_valid.dims();
+        rng_batch.endpoints_valid = Tensor::cat(
+            vec![
+                rng_batch.endpoints_valid,
+                Tensor::<3>::zeros([b, 5, e], &device).greater_elem(0.5),
+            ],
+            1,
+        );
+        rng_batch.last_state = Tensor::cat(
+            vec![rng_batch.last_state, Tensor::zeros([b, 5, 4], &device)],
+            1,
+        );
+        let q = model.forward(&rng_batch);
+        assert!(max_abs_diff(&p, &q) < 1e-5, "diff {}", max_abs_diff(&p, &q));
+    }
+
+    #[test]
+    fn padded_slots_do_not_change_the_output() {
+        let device = Device::flex();
+        device.seed(7);
+        for variant in [Variant::Rhp, Variant::II, Variant::III, Variant::D] {
+            let model = config(variant, 5).init(synthetic::intentions(5, 3, &device), &device);
+            let batch = synthetic::batch(4, 6, F, 8, &device);
+            let p = model.forward(&batch);
+            // Garbage wherever a slot or step is missing.
+            let garbage = |t: Tensor<4>, keep: Tensor<4, Bool>| {
+                let noise = Tensor::<4>::random(
+                    t.dims(),
+                    burn::tensor::Distribution::Uniform(-50.0, 50.0),
+                    &device,
+                );
+                t.mask_where(keep.bool_not(), noise)
+            };
+            let mut g = batch.clone();
+            let dims = batch.hist.dims();
+            g.hist = garbage(
+                batch.hist.clone(),
+                batch.hist_valid.clone().unsqueeze_dim::<4>(3).expand(dims),
+            );
+            let dims = batch.endpoints.dims();
+            g.endpoints = garbage(
+                batch.endpoints.clone(),
+                batch
+                    .endpoints_valid
+                    .clone()
+                    .unsqueeze_dim::<4>(3)
+                    .expand(dims),
+            );
+            let [b, a, _] = batch.last_state.dims();
+            let keep = batch
+                .agent_valid()
+                .unsqueeze_dim::<3>(2)
+                .expand([b, a, 4])
+                .unsqueeze_dim::<4>(3);
+            g.last_state =
+                garbage(batch.last_state.clone().unsqueeze_dim::<4>(3), keep).reshape([b, a, 4]);
+            let q = model.forward(&g);
+            assert_eq!(max_abs_diff(&p, &q), 0.0, "variant {variant}");
+        }
+    }
+
+    #[test]
+    fn every_variant_runs_and_differentiates() {
+        let device = Device::flex().autodiff();
+        device.seed(9);
+        let batch = synthetic::batch(3, 3, F, 10, &device);
+        for variant in Variant::ALL {
+            let cfg = config(variant, 4);
+            let model = cfg.init(synthetic::intentions(4, 4, &device), &device);
+            assert_eq!(
+                model.coarse.is_some(),
+                variant.coarse_endpoints(),
+                "{variant}"
+            );
+            assert_eq!(
+                model.profiler.is_some(),
+                variant.risk_source() != RiskSource::None,
+                "{variant}"
+            );
+            let p = model.forward(&batch);
+            let with_attention = matches!(
+                variant.query(),
+                RiskQuery::Learned | RiskQuery::Mean | RiskQuery::Horizon(_)
+            ) && model.profiler.is_some();
+            assert_eq!(p.horizon_weights.is_some(), with_attention, "{variant}");
+            let loss = LossConfig::new().forward(&model, &p, &batch);
+            let v = loss.values();
+            assert!(v.iter().all(|x| x.is_finite()), "{variant}: {v:?}");
+            assert_eq!(
+                v[1] == 0.0,
+                !variant.coarse_endpoints(),
+                "{variant}: coarse term {}",
+                v[1]
+            );
+            let grads = loss.total.backward();
+            let g = model
+                .decoder
+                .queries
+                .val()
+                .grad(&grads)
+                .expect("decoder queries get a gradient");
+            assert!(values(g.abs().sum())[0] > 0.0, "{variant}");
+            if variant.risk_source() == RiskSource::Predicted {
+                let g = model
+                    .risk
+                    .raw
+                    .val()
+                    .grad(&grads)
+                    .expect("risk field gets a gradient");
+                assert!(
+                    values(g.abs().sum())[0] > 0.0,
+                    "{variant}: risk field learns"
+                );
+            }
+        }
+    }
+}

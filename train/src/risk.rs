@@ -1,0 +1,534 @@
+//! The learnable risk potential field (METHOD.md, "Risk potential field").
+//!
+//! The eight parameters are kept in range by a softplus reparametrisation:
+//! `gx, gy, d*, t* = softplus(raw)` (> 0) and `bx, by, bp, bt = 2 + softplus(raw)` (>= 2), with
+//! `raw` initialised so that the field starts at the features stage's defaults. A default on the
+//! bound (`bt = 2`) starts at `2 + 1e-6`, since the softplus reaches its bound only at `-inf`.
+//!
+//! The f64 reference of the same field is `rhp_features::risk`; this module is tested against it.
+use burn::config::Config;
+use burn::module::{Module, Param};
+use burn::prelude::*;
+use burn::tensor::activation::softplus;
+
+/// Names of the eight parameters, in storage order.
+pub const RISK_PARAM_NAMES: [&str; 8] = ["gx", "gy", "bx", "by", "bp", "bt", "d_star", "t_star"];
+/// Lower bound of each parameter under the reparametrisation (in storage order).
+const OFFSETS: [f64; 8] = [0.0, 0.0, 2.0, 2.0, 2.0, 2.0, 0.0, 0.0];
+/// Smallest initial distance to the bound (a default on the bound starts this far above it).
+const MIN_INIT_MARGIN: f64 = 1e-6;
+/// Squared relative speed (m^2/s^2) below which two vehicles have "no relative motion".
+pub const MIN_REL_SPEED_SQ: f64 = 1e-6;
+/// Floor of a base raised to a learnable power, so that `0^b` has a finite gradient in `b`.
+const POW_FLOOR: f64 = 1e-12;
+
+/// Initial values of the risk-field parameters (units: m for gx, gy, d*; s for t*; the shape
+/// parameters bx, by, bp, bt are dimensionless).
+#[derive(Config, Debug, PartialEq)]
+pub struct RiskFieldConfig {
+    /// Longitudinal scale gx (m), the default polynomial at a typical speed of the dataset.
+    pub gx: f64,
+    /// Lateral scale gy (m).
+    #[config(default = 1.4310)]
+    pub gy: f64,
+    /// Longitudinal shape bx (>= 2), the default polynomial at a typical speed.
+    pub bx: f64,
+    /// Lateral shape by (>= 2).
+    #[config(default = 4.9956)]
+    pub by: f64,
+    /// Closest-approach-distance shape bp (>= 2).
+    #[config(default = 10.0)]
+    pub bp: f64,
+    /// Closest-approach-time shape bt (>= 2).
+    #[config(default = 2.0)]
+    pub bt: f64,
+    /// Collision distance d* (m), the default `(w_i + w_j) / 2` at a typical width.
+    pub d_star: f64,
+    /// Time scale t* (s).
+    #[config(default = 7.5)]
+    pub t_star: f64,
+}
+
+impl RiskFieldConfig {
+    /// The features stage's parameters `params` resolved at a typical ego speed `speed_mps`
+    /// (m/s; for gx and bx) and a typical vehicle width `width_m` (m; d* of two such vehicles).
+    pub fn from_features(
+        params: &rhp_features::risk::RiskParams,
+        speed_mps: f64,
+        width_m: f64,
+    ) -> Self {
+        let p = params.resolve(speed_mps, width_m, width_m);
+        Self {
+            gx: p.gx,
+            gy: p.gy,
+            bx: p.bx,
+            by: p.by,
+            bp: p.bp,
+            bt: p.bt,
+            d_star: p.d_star,
+            t_star: p.t_star,
+        }
+    }
+
+    /// The METHOD.md defaults (the features stage's) at `speed_mps` and `width_m`.
+    pub fn defaults_at(speed_mps: f64, width_m: f64) -> Self {
+        Self::from_features(
+            &rhp_features::risk::RiskParams::default(),
+            speed_mps,
+            width_m,
+        )
+    }
+
+    /// The eight values in storage order ([`RISK_PARAM_NAMES`]).
+    pub fn values(&self) -> [f64; 8] {
+        [
+            self.gx,
+            self.gy,
+            self.bx,
+            self.by,
+            self.bp,
+            self.bt,
+            self.d_star,
+            self.t_star,
+        ]
+    }
+
+    /// Checks that every value is finite and in range (gx, gy, d*, t* > 0; shapes >= 2).
+    pub fn validate(&self) -> Result<(), String> {
+        for ((name, v), lo) in RISK_PARAM_NAMES.iter().zip(self.values()).zip(OFFSETS) {
+            let ok = v.is_finite() && if lo > 0.0 { v >= lo } else { v > 0.0 };
+            if !ok {
+                let bound = if lo > 0.0 { ">= 2" } else { "> 0" };
+                return Err(format!(
+                    "risk parameter {name} = {v} must be finite and {bound}"
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// Builds the field on `device` (call [`validate`](Self::validate) first for user input).
+    pub fn init(&self, device: &Device) -> RiskField {
+        let raw: Vec<f32> = self
+            .values()
+            .iter()
+            .zip(OFFSETS)
+            .map(|(v, lo)| inv_softplus((v - lo).max(MIN_INIT_MARGIN)) as f32)
+            .collect();
+        RiskField {
+            raw: Param::from_tensor(Tensor::from_data(TensorData::new(raw, [8]), device)),
+        }
+    }
+}
+
+/// `softplus^-1(y) = y + ln(1 - exp(-y))`, for y > 0.
+fn inv_softplus(y: f64) -> f64 {
+    y + (-(-y).exp_m1()).ln()
+}
+
+/// The learnable risk field: eight raw parameters, reparametrised on use.
+#[derive(Module, Debug)]
+pub struct RiskField {
+    /// Raw (unconstrained) parameters in [`RISK_PARAM_NAMES`] order, shape [8].
+    pub raw: Param<Tensor<1>>,
+}
+
+/// The eight constrained parameters as tensors of shape [1] (broadcastable scalars).
+#[derive(Debug, Clone)]
+pub struct RiskParams {
+    /// gx (m).
+    pub gx: Tensor<1>,
+    /// gy (m).
+    pub gy: Tensor<1>,
+    /// bx.
+    pub bx: Tensor<1>,
+    /// by.
+    pub by: Tensor<1>,
+    /// bp.
+    pub bp: Tensor<1>,
+    /// bt.
+    pub bt: Tensor<1>,
+    /// d* (m).
+    pub d_star: Tensor<1>,
+    /// t* (s).
+    pub t_star: Tensor<1>,
+}
+
+impl RiskField {
+    /// The constrained parameters, shape [8], in [`RISK_PARAM_NAMES`] order.
+    pub fn values(&self) -> Tensor<1> {
+        let raw = self.raw.val();
+        let offsets = Tensor::<1>::from_data(
+            TensorData::new(OFFSETS.iter().map(|v| *v as f32).collect(), [8]),
+            &raw.device(),
+        )
+        .cast(raw.dtype());
+        softplus(raw, 1.0) + offsets
+    }
+
+    /// The constrained parameters as named scalars.
+    pub fn params(&self) -> RiskParams {
+        let v = self.values();
+        let p = |i: usize| v.clone().narrow(0, i, 1);
+        RiskParams {
+            gx: p(0),
+            gy: p(1),
+            bx: p(2),
+            by: p(3),
+            bp: p(4),
+            bt: p(5),
+            d_star: p(6),
+            t_star: p(7),
+        }
+    }
+
+    /// Subjective and objective risk that vehicle j causes ego i, element-wise over any shape.
+    ///
+    /// Inputs are `[.., 4]` states `(x, y, vx, vy)` of i and j in one frame (m, m/s), broadcast
+    /// against each other. The longitudinal axis of i is its velocity direction (the frame's x
+    /// axis when i stands still). Returns `(r_s, r_o)` with the last axis removed.
+    pub fn forward<const D: usize>(
+        &self,
+        ego: Tensor<D>,
+        other: Tensor<D>,
+    ) -> (Tensor<D>, Tensor<D>) {
+        pair_risk(&self.params(), ego, other)
+    }
+}
+
+fn bcast<const D: usize>(p: &Tensor<1>) -> Tensor<D> {
+    p.clone().reshape([1; D])
+}
+
+fn pow<const D: usize>(base: Tensor<D>, exponent: &Tensor<1>) -> Tensor<D> {
+    base.clamp_min(POW_FLOOR).powf(bcast::<D>(exponent))
+}
+
+/// [`RiskField::forward`] with explicit parameters; the last axis of the result has size 1.
+pub fn pair_risk<const D: usize>(
+    p: &RiskParams,
+    ego: Tensor<D>,
+    other: Tensor<D>,
+) -> (Tensor<D>, Tensor<D>) {
+    let comp = |t: &Tensor<D>, k: usize| t.clone().narrow(D - 1, k, 1);
+    let (xi, yi, vxi, vyi) = (comp(&ego, 0), comp(&ego, 1), comp(&ego, 2), comp(&ego, 3));
+    let (xj, yj, vxj, vyj) = (
+        comp(&other, 0),
+        comp(&other, 1),
+        comp(&other, 2),
+        comp(&other, 3),
+    );
+    // d = p_i - p_j, w = v_i - v_j.
+    let dx = xi - xj;
+    let dy = yi - yj;
+    let wx = vxi.clone() - vxj;
+    let wy = vyi.clone() - vyj;
+
+    // i's axes from its velocity (frame x axis when it stands still).
+    let speed_sq = vxi.clone().square() + vyi.clone().square();
+    let still = speed_sq.clone().lower_elem(MIN_REL_SPEED_SQ);
+    let speed = speed_sq.mask_fill(still.clone(), 1.0).sqrt();
+    let cos = (vxi / speed.clone()).mask_fill(still.clone(), 1.0);
+    let sin = (vyi / speed).mask_fill(still, 0.0);
+    let d_lon = dx.clone() * cos.clone() + dy.clone() * sin.clone();
+    let d_lat = dy.clone() * cos - dx.clone() * sin;
+
+    let rs = (-(pow((d_lon / bcast::<D>(&p.gx)).abs(), &p.bx)
+        + pow((d_lat / bcast::<D>(&p.gy)).abs(), &p.by)))
+    .exp();
+
+    let w_sq = wx.clone().square() + wy.clone().square();
+    let no_motion = w_sq.clone().lower_elem(MIN_REL_SPEED_SQ);
+    let w_sq_safe = w_sq.mask_fill(no_motion.clone(), 1.0);
+    let t_m = -(dx.clone() * wx.clone() + dy.clone() * wy.clone()) / w_sq_safe.clone();
+    let d_m = (dx * wy - dy * wx).abs() / w_sq_safe.sqrt();
+    let diverging = t_m.clone().lower_elem(0.0);
+    let ro = (-(pow(d_m / bcast::<D>(&p.d_star), &p.bp)
+        + pow(t_m.clamp_min(0.0) / bcast::<D>(&p.t_star), &p.bt)))
+    .exp();
+    let ro = ro.mask_fill(no_motion.bool_or(diverging), 0.0);
+    (rs, ro)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use burn::tensor::{DType, FloatDType, TensorCreationOptions};
+
+    fn f64_tensor<const D: usize>(v: Vec<f64>, shape: [usize; D], device: &Device) -> Tensor<D> {
+        let opts = TensorCreationOptions::new(device.clone()).with_dtype(DType::F64);
+        Tensor::from_data(TensorData::new(v, shape), opts)
+    }
+    use rand::{RngExt, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+    use rhp_features::risk::{AgentState, FieldParams, pair_risk_with};
+
+    /// Random (ego, other) pairs in a range where both fields are far from 0 and 1.
+    fn random_pairs(n: usize, seed: u64) -> Vec<([f64; 4], [f64; 4])> {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        (0..n)
+            .map(|_| {
+                let ego = [
+                    rng.random_range(-5.0..5.0),
+                    rng.random_range(-2.0..2.0),
+                    rng.random_range(15.0..35.0),
+                    rng.random_range(-2.0..2.0),
+                ];
+                let other = [
+                    ego[0] + rng.random_range(-30.0..30.0),
+                    ego[1] + rng.random_range(-4.0..4.0),
+                    rng.random_range(15.0..35.0),
+                    rng.random_range(-2.0..2.0),
+                ];
+                (ego, other)
+            })
+            .collect()
+    }
+
+    fn reference(cfg: &RiskFieldConfig, ego: [f64; 4], other: [f64; 4]) -> (f64, f64) {
+        let p = FieldParams {
+            gx: cfg.gx,
+            gy: cfg.gy,
+            bx: cfg.bx,
+            by: cfg.by,
+            d_star: cfg.d_star,
+            t_star: cfg.t_star,
+            bp: cfg.bp,
+            bt: cfg.bt,
+        };
+        let i = AgentState {
+            x: ego[0],
+            y: ego[1],
+            vx: ego[2],
+            vy: ego[3],
+            heading: ego[3].atan2(ego[2]),
+            width: 1.9,
+        };
+        let j = AgentState {
+            x: other[0],
+            y: other[1],
+            vx: other[2],
+            vy: other[3],
+            heading: other[3].atan2(other[2]),
+            width: 1.9,
+        };
+        let r = pair_risk_with(&i, &j, &p);
+        (r.subjective, r.objective)
+    }
+
+    fn tensors(
+        pairs: &[([f64; 4], [f64; 4])],
+        device: &Device,
+        f64_: bool,
+    ) -> (Tensor<2>, Tensor<2>) {
+        let n = pairs.len();
+        let ego: Vec<f64> = pairs.iter().flat_map(|p| p.0).collect();
+        let other: Vec<f64> = pairs.iter().flat_map(|p| p.1).collect();
+        let mk = |v: Vec<f64>| {
+            let t = f64_tensor(v, [n, 4], device);
+            if f64_ { t } else { t.cast(FloatDType::F32) }
+        };
+        (mk(ego), mk(other))
+    }
+
+    fn to_vec(t: Tensor<2>) -> Vec<f64> {
+        t.cast(FloatDType::F64)
+            .into_data()
+            .try_to_vec::<f64>()
+            .unwrap()
+    }
+
+    fn assert_close(got: &[f64], want: &[f64], rel: f64, what: &str) {
+        let mut nonzero = 0;
+        for (k, (g, w)) in got.iter().zip(want).enumerate() {
+            assert!(
+                (g - w).abs() <= rel * w.abs() + 1e-30,
+                "{what}[{k}]: burn {g} vs reference {w} (rel {})",
+                (g - w).abs() / w.abs()
+            );
+            nonzero += usize::from(*w > 1e-6);
+        }
+        // The random pairs must exercise the field, not only its zeros.
+        assert!(
+            nonzero > got.len() / 10,
+            "{what}: only {nonzero} values above 1e-6"
+        );
+    }
+
+    #[test]
+    fn initial_values_are_the_defaults() {
+        let cfg = RiskFieldConfig::defaults_at(30.0, 1.9);
+        let field = cfg.init(&Device::flex());
+        let got = field
+            .values()
+            .cast(FloatDType::F64)
+            .into_data()
+            .try_to_vec::<f64>()
+            .unwrap();
+        for ((g, w), name) in got.iter().zip(cfg.values()).zip(RISK_PARAM_NAMES) {
+            assert!((g - w).abs() <= 2e-6 * w.abs(), "{name}: {g} vs {w}");
+        }
+        // gx(30) from the cubic by hand.
+        let gx = 5.1053e-4 * 27000.0 - 3.7051e-2 * 900.0 + 1.0621 * 30.0 + 1.2925;
+        assert!((cfg.gx - gx).abs() < 1e-9);
+        assert!((cfg.d_star - 1.9).abs() < 1e-12);
+        assert!(RiskFieldConfig::new(1.0, 1.5, 1.0).validate().is_err());
+        assert!(RiskFieldConfig::new(-1.0, 3.0, 1.0).validate().is_err());
+        assert!(cfg.validate().is_ok());
+    }
+
+    #[test]
+    fn burn_field_equals_reference_field() {
+        let cfg = RiskFieldConfig::defaults_at(27.0, 1.9);
+        let device = Device::flex();
+        let field = cfg.init(&device);
+        let pairs = random_pairs(2000, 7);
+        // The reference at the parameters the module holds (within 2e-6 of the defaults, see
+        // `initial_values_are_the_defaults`): the f32 rounding of the stored parameters is
+        // amplified by the exponents (up to ~35 here) and is not what this test is about.
+        let raw64 = field.raw.val().cast(FloatDType::F64);
+        let field64 = RiskField {
+            raw: Param::from_tensor(raw64),
+        };
+        let held = field64.values().into_data().try_to_vec::<f64>().unwrap();
+        let held = RiskFieldConfig {
+            gx: held[0],
+            gy: held[1],
+            bx: held[2],
+            by: held[3],
+            bp: held[4],
+            bt: held[5],
+            d_star: held[6],
+            t_star: held[7],
+        };
+        let (want_s, want_o): (Vec<f64>, Vec<f64>) =
+            pairs.iter().map(|(e, o)| reference(&held, *e, *o)).unzip();
+        // f64 evaluation of the initialised (f32-stored) parameters.
+        let (e, o) = tensors(&pairs, &device, true);
+        let (rs, ro) = field64.forward(e, o);
+        assert_close(&to_vec(rs), &want_s, 1e-5, "subjective f64");
+        assert_close(&to_vec(ro), &want_o, 1e-5, "objective f64");
+        // The f32 path the model trains with: f32 rounding (~1e-7) amplified by the exponents
+        // (bp = 10) allows about 1e-4 relative on the values that matter (above 1e-3).
+        let (e, o) = tensors(&pairs, &device, false);
+        let (rs, ro) = field.forward(e, o);
+        for (got, want, what) in [
+            (to_vec(rs), &want_s, "subjective f32"),
+            (to_vec(ro), &want_o, "objective f32"),
+        ] {
+            for (k, (g, w)) in got.iter().zip(want.iter()).enumerate() {
+                if *w > 1e-3 {
+                    assert!((g - w).abs() <= 1e-4 * w, "{what}[{k}]: {g} vs {w}");
+                } else {
+                    assert!((g - w).abs() <= 1e-6, "{what}[{k}]: {g} vs {w}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn special_cases_match_reference() {
+        // Receding (t_m < 0), no relative motion, coincident positions, a standing ego.
+        let cfg = RiskFieldConfig::defaults_at(25.0, 1.8);
+        let device = Device::flex();
+        let field = cfg.init(&device);
+        let pairs = vec![
+            ([0.0, 0.0, 20.0, 0.0], [10.0, 0.0, 25.0, 0.0]),
+            ([0.0, 0.0, 20.0, 0.0], [10.0, 1.0, 20.0, 0.0]),
+            ([0.0, 0.0, 20.0, 0.0], [0.0, 0.0, 10.0, 0.0]),
+            ([0.0, 0.0, 0.0, 0.0], [5.0, 0.5, -1.0, 0.0]),
+            ([0.0, 0.0, 20.0, 0.0], [15.0, 0.0, 15.0, 0.0]),
+        ];
+        let (e, o) = tensors(&pairs, &device, true);
+        let raw64 = field.raw.val().cast(FloatDType::F64);
+        let (rs, ro) = RiskField {
+            raw: Param::from_tensor(raw64),
+        }
+        .forward(e, o);
+        let (rs, ro) = (to_vec(rs), to_vec(ro));
+        for (k, (e, o)) in pairs.iter().enumerate() {
+            let (ws, wo) = reference(&cfg, *e, *o);
+            assert!(
+                (rs[k] - ws).abs() <= 1e-5 * ws + 1e-30,
+                "rs[{k}] {} vs {ws}",
+                rs[k]
+            );
+            assert!(
+                (ro[k] - wo).abs() <= 1e-5 * wo + 1e-30,
+                "ro[{k}] {} vs {wo}",
+                ro[k]
+            );
+        }
+        assert_eq!(ro[0], 0.0); // receding
+        assert_eq!(ro[1], 0.0); // no relative motion
+        assert!(rs[2] > 0.999_99 && ro[2] > 0.999_99); // coincident, approaching at t_m = 0
+    }
+
+    #[test]
+    fn gradients_match_finite_differences() {
+        let cfg = RiskFieldConfig::defaults_at(28.0, 1.9);
+        let device = Device::flex().autodiff();
+        let pairs = random_pairs(64, 11);
+        let raw0: Vec<f64> = cfg
+            .init(&Device::flex())
+            .raw
+            .val()
+            .cast(FloatDType::F64)
+            .into_data()
+            .try_to_vec::<f64>()
+            .unwrap();
+        // Scalar objective: sum of both fields over the pairs, as a function of raw and inputs.
+        type Grads = Option<(Vec<f64>, Vec<f64>)>;
+        let eval = |raw: &[f64], ego_shift: f64, grad: bool| -> (f64, Grads) {
+            let raw_t = f64_tensor(raw.to_vec(), [8], &device);
+            let raw_t = if grad { raw_t.require_grad() } else { raw_t };
+            let field = RiskField {
+                raw: Param::from_tensor(raw_t.clone()),
+            };
+            let (e, o) = tensors(&pairs, &device, true);
+            let e = e.add_scalar(0.0);
+            let shift = f64_tensor(vec![ego_shift, 0.0, 0.0, 0.0], [1, 4], &device);
+            let e = if grad { e.require_grad() } else { e };
+            let (rs, ro) = field.forward(e.clone() + shift, o);
+            let total = rs.sum() + ro.sum();
+            let v = total.clone().into_scalar::<f64>();
+            if !grad {
+                return (v, None);
+            }
+            let g = total.backward();
+            let g_raw = raw_t
+                .grad(&g)
+                .unwrap()
+                .into_data()
+                .try_to_vec::<f64>()
+                .unwrap();
+            let g_e = e.grad(&g).unwrap().into_data().try_to_vec::<f64>().unwrap();
+            (v, Some((g_raw, g_e)))
+        };
+        let (_, grads) = eval(&raw0, 0.0, true);
+        let (g_raw, g_e) = grads.unwrap();
+        let h = 1e-6;
+        let mut bad = Vec::new();
+        for k in 0..8 {
+            let mut up = raw0.clone();
+            let mut dn = raw0.clone();
+            up[k] += h;
+            dn[k] -= h;
+            let fd = (eval(&up, 0.0, false).0 - eval(&dn, 0.0, false).0) / (2.0 * h);
+            if (fd - g_raw[k]).abs() > 1e-5 * fd.abs().max(1e-3) {
+                bad.push(format!(
+                    "{}: autodiff {} vs finite difference {fd}",
+                    RISK_PARAM_NAMES[k], g_raw[k]
+                ));
+            }
+        }
+        assert!(bad.is_empty(), "{bad:?}");
+        // Input gradient: shifting every ego x by h moves the sum by the sum of d/dx_i.
+        let fd = (eval(&raw0, h, false).0 - eval(&raw0, -h, false).0) / (2.0 * h);
+        let ad: f64 = g_e.iter().step_by(4).sum();
+        assert!(
+            (fd - ad).abs() <= 1e-5 * fd.abs().max(1e-3),
+            "d/dx: autodiff {ad} vs fd {fd}"
+        );
+    }
+}

@@ -1,0 +1,742 @@
+//! The training loop: Adam, per-epoch learning-rate decay, gradient clipping, validation
+//! after each epoch, checkpoints (model, optimiser, scheduler and data position) and resume.
+//!
+//! `store/runs/RUN/` holds:
+//! - `config.json`: the [`TrainConfig`] (model configuration with the training split's
+//!   statistics, loss weights, optimiser settings, seed);
+//! - `intentions.json`: the J x 5 x 4 intention endpoints the model was built with;
+//! - `checkpoints/step-<S>/{model.bpk, optim.bpk, state.json}` and `checkpoints/latest.json`
+//!   (the newest complete checkpoint; written last, atomically);
+//! - `best/{model.bpk, state.json}`: the model with the lowest validation loss;
+//! - `train_log.parquet`: one row per step (`kind = train`) and per validation (`kind = val`).
+use crate::data::{StreamOptions, WindowFiles};
+use crate::error::Error;
+
+/// The crate's result (named so that `#[derive(Config)]`, which says `Result`, keeps serde's).
+type Res<T> = crate::error::Result<T>;
+use crate::inference::min_ade_fde;
+use crate::loss::LossConfig;
+use crate::model::{Batch, RhpConfig, RhpModel};
+use arrow::array::{ArrayRef, Float64Array, Int64Array, RecordBatch, StringArray};
+use arrow::datatypes::DataType;
+use burn::config::Config;
+use burn::grad_clipping::GradientClippingConfig;
+use burn::module::Module;
+use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::prelude::*;
+use rhp_schemas::artifact::{Artifact, col};
+use rhp_schemas::atomic::write_bytes_atomic;
+use rhp_schemas::parquet_io::{WriteOptions, read_checked, write_batches};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Instant;
+
+/// One optimisation step on `batch` at learning rate `lr`: returns the updated model and the
+/// loss terms before the step (total, coarse, nll, vel, ce).
+pub fn train_step(
+    model: RhpModel,
+    optim: &mut ModuleOptimizer,
+    batch: &Batch,
+    lr: f64,
+    loss: &LossConfig,
+) -> (RhpModel, [f64; 5]) {
+    let pred = model.forward(batch);
+    let terms = loss.forward(&model, &pred, batch);
+    let values = terms.values();
+    let grads = GradientsParams::from_grads(terms.total.backward(), &model);
+    (optim.step(lr, model, grads), values)
+}
+
+/// Everything a run is configured with (saved as `config.json`).
+#[derive(Config, Debug)]
+pub struct TrainConfig {
+    /// The model (with the training split's statistics in it).
+    pub model: RhpConfig,
+    /// Loss weights.
+    pub loss: LossConfig,
+    /// Datasets whose windows the run trains on.
+    pub datasets: Vec<String>,
+    /// Name of the intentions (`store/intentions/<name>.parquet`).
+    pub intentions: String,
+    /// Epochs.
+    #[config(default = 12)]
+    pub epochs: usize,
+    /// Windows per batch.
+    #[config(default = 128)]
+    pub batch: usize,
+    /// Initial learning rate.
+    #[config(default = 5e-4)]
+    pub lr: f64,
+    /// Factor applied to the learning rate after each epoch.
+    #[config(default = 0.4)]
+    pub lr_decay: f64,
+    /// Gradient clipping by global norm (0 = off).
+    #[config(default = 5.0)]
+    pub grad_clip: f32,
+    /// Adam epsilon.
+    #[config(default = 1e-8)]
+    pub adam_epsilon: f32,
+    /// Seed of the initialisation and the data order.
+    #[config(default = 0)]
+    pub seed: u64,
+    /// A checkpoint every this many steps inside an epoch (0 = at epoch ends only).
+    #[config(default = 0)]
+    pub checkpoint_every: usize,
+    /// Shuffle-buffer capacity (windows).
+    #[config(default = 8192)]
+    pub shuffle_buffer: usize,
+    /// Windows the statistics were measured on at most.
+    #[config(default = 200000)]
+    pub stats_windows: usize,
+}
+
+impl TrainConfig {
+    /// Learning rate during `epoch` (0-based): `lr * lr_decay^epoch`.
+    pub fn lr_at(&self, epoch: usize) -> f64 {
+        self.lr * self.lr_decay.powi(epoch as i32)
+    }
+
+    /// Checks the training settings and the model configuration.
+    pub fn validate(&self) -> Res<()> {
+        if self.epochs == 0 || self.batch == 0 {
+            return Err(Error::Input("--epochs and --batch must be >= 1".into()));
+        }
+        if !(self.lr > 0.0 && self.lr.is_finite() && self.lr_decay > 0.0 && self.lr_decay <= 1.0) {
+            return Err(Error::Input(format!(
+                "--lr must be > 0 and --lr-decay in (0, 1] (got {} and {})",
+                self.lr, self.lr_decay
+            )));
+        }
+        self.model.validate().map_err(Error::Input)
+    }
+
+    /// The optimiser.
+    pub fn optimizer(&self) -> ModuleOptimizer {
+        let clip = (self.grad_clip > 0.0).then_some(GradientClippingConfig::Norm(self.grad_clip));
+        AdamConfig::new()
+            .with_epsilon(self.adam_epsilon)
+            .with_grad_clipping(clip)
+            .init()
+    }
+}
+
+/// Where a run stands (`state.json` of a checkpoint).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrainState {
+    /// Epoch to continue in (0-based).
+    pub epoch: usize,
+    /// Batches of that epoch already trained on.
+    pub batch_in_epoch: usize,
+    /// Optimisation steps so far.
+    pub step: u64,
+    /// Learning rate of the epoch (the scheduler's state: `lr * lr_decay^epoch`).
+    pub lr: f64,
+    /// Best validation loss so far.
+    pub best_val: Option<f64>,
+    /// Epoch of the best validation loss.
+    pub best_epoch: Option<usize>,
+}
+
+/// One row of `train_log.parquet`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LogRow {
+    /// `train` (one step) or `val` (one validation pass).
+    pub kind: &'static str,
+    /// Step after which the row was taken.
+    pub step: u64,
+    /// Epoch (0-based).
+    pub epoch: usize,
+    /// Loss terms: total, coarse, nll, vel, ce.
+    pub terms: [f64; 5],
+    /// Learning rate.
+    pub lr: f64,
+    /// Training throughput of the step (windows/s; null for validation).
+    pub samples_per_s: Option<f64>,
+    /// Validation minADE over 5 s (m; null for training rows).
+    pub min_ade_m: Option<f64>,
+    /// Validation minFDE at 5 s (m; null for training rows).
+    pub min_fde_m: Option<f64>,
+}
+
+/// The `train_log` artifact.
+pub fn train_log() -> Artifact {
+    use DataType::*;
+    let f = |name, doc| col(name, Float64, false, "", doc);
+    Artifact {
+        name: "train_log",
+        version: 1,
+        columns: vec![
+            col(
+                "kind",
+                Utf8,
+                false,
+                "",
+                "`train`: one optimisation step; `val`: one validation pass after an epoch",
+            ),
+            col(
+                "step",
+                Int64,
+                false,
+                "",
+                "optimisation steps done when the row was taken",
+            ),
+            col("epoch", Int64, false, "", "epoch (0-based)"),
+            f(
+                "loss",
+                "total loss L = g1 L_coarse + g2 L_traj (mean over the batch or the split)",
+            ),
+            f(
+                "loss_coarse",
+                "coarse-endpoint MSE in output-scale units (0 without the coarse head)",
+            ),
+            f(
+                "loss_nll",
+                "bivariate Gaussian NLL of the best mode (metres)",
+            ),
+            f(
+                "loss_vel",
+                "velocity MSE of the best mode in output-scale units",
+            ),
+            f("loss_ce", "mode cross-entropy"),
+            f("lr", "learning rate"),
+            col(
+                "samples_per_s",
+                Float64,
+                true,
+                "1/s",
+                "training windows per second of the step",
+            ),
+            col(
+                "min_ade_m",
+                Float64,
+                true,
+                "m",
+                "validation minADE over 5 s",
+            ),
+            col("min_fde_m", Float64, true, "m", "validation minFDE at 5 s"),
+        ],
+    }
+}
+
+fn write_log(path: &Path, rows: &[LogRow]) -> Res<()> {
+    let schema = Arc::new(train_log().schema());
+    let fcol = |k: usize| -> ArrayRef {
+        Arc::new(Float64Array::from_iter_values(
+            rows.iter().map(|r| r.terms[k]),
+        ))
+    };
+    let opt = |f: fn(&LogRow) -> Option<f64>| -> ArrayRef {
+        Arc::new(rows.iter().map(f).collect::<Float64Array>())
+    };
+    let columns: Vec<ArrayRef> = vec![
+        Arc::new(StringArray::from_iter_values(rows.iter().map(|r| r.kind))),
+        Arc::new(Int64Array::from_iter_values(
+            rows.iter().map(|r| r.step as i64),
+        )),
+        Arc::new(Int64Array::from_iter_values(
+            rows.iter().map(|r| r.epoch as i64),
+        )),
+        fcol(0),
+        fcol(1),
+        fcol(2),
+        fcol(3),
+        fcol(4),
+        Arc::new(Float64Array::from_iter_values(rows.iter().map(|r| r.lr))),
+        opt(|r| r.samples_per_s),
+        opt(|r| r.min_ade_m),
+        opt(|r| r.min_fde_m),
+    ];
+    let batch = RecordBatch::try_new(schema.clone(), columns)
+        .map_err(|e| Error::Internal(e.to_string()))?;
+    write_batches(path, &schema, &[batch], &WriteOptions::default())?;
+    Ok(())
+}
+
+/// Reads `train_log.parquet` back (for resuming).
+pub fn read_log(path: &Path) -> Res<Vec<LogRow>> {
+    let mut rows = Vec::new();
+    for b in read_checked(path, &train_log())? {
+        let s = |name: &str| {
+            b.column_by_name(name)
+                .and_then(|c| c.as_any().downcast_ref::<StringArray>().cloned())
+        };
+        let i = |name: &str| {
+            b.column_by_name(name)
+                .and_then(|c| c.as_any().downcast_ref::<Int64Array>().cloned())
+        };
+        let f = |name: &str| {
+            b.column_by_name(name)
+                .and_then(|c| c.as_any().downcast_ref::<Float64Array>().cloned())
+        };
+        let bad = || Error::Read {
+            path: path.to_path_buf(),
+            message: "unexpected column types".into(),
+        };
+        let kind = s("kind").ok_or_else(bad)?;
+        let step = i("step").ok_or_else(bad)?;
+        let epoch = i("epoch").ok_or_else(bad)?;
+        let names = [
+            "loss",
+            "loss_coarse",
+            "loss_nll",
+            "loss_vel",
+            "loss_ce",
+            "lr",
+            "samples_per_s",
+            "min_ade_m",
+            "min_fde_m",
+        ];
+        let cols: Vec<Float64Array> = names
+            .iter()
+            .map(|n| f(n).ok_or_else(bad))
+            .collect::<Res<_>>()?;
+        let get = |c: &Float64Array, r: usize| (!c.is_null(r)).then(|| c.value(r));
+        use arrow::array::Array;
+        for r in 0..b.num_rows() {
+            rows.push(LogRow {
+                kind: if kind.value(r) == "val" {
+                    "val"
+                } else {
+                    "train"
+                },
+                step: step.value(r) as u64,
+                epoch: epoch.value(r) as usize,
+                terms: [
+                    cols[0].value(r),
+                    cols[1].value(r),
+                    cols[2].value(r),
+                    cols[3].value(r),
+                    cols[4].value(r),
+                ],
+                lr: cols[5].value(r),
+                samples_per_s: get(&cols[6], r),
+                min_ade_m: get(&cols[7], r),
+                min_fde_m: get(&cols[8], r),
+            });
+        }
+    }
+    Ok(rows)
+}
+
+/// The files of a run directory.
+#[derive(Debug, Clone)]
+pub struct RunDir {
+    /// `store/runs/RUN`.
+    pub root: PathBuf,
+}
+
+impl RunDir {
+    /// `store/runs/<run>`.
+    pub fn new(store: &Path, run: &str) -> Self {
+        Self {
+            root: store.join("runs").join(run),
+        }
+    }
+    /// `config.json`.
+    pub fn config(&self) -> PathBuf {
+        self.root.join("config.json")
+    }
+    /// `intentions.json`.
+    pub fn intentions(&self) -> PathBuf {
+        self.root.join("intentions.json")
+    }
+    /// `train_log.parquet`.
+    pub fn log(&self) -> PathBuf {
+        self.root.join("train_log.parquet")
+    }
+    /// `checkpoints/`.
+    pub fn checkpoints(&self) -> PathBuf {
+        self.root.join("checkpoints")
+    }
+    /// `checkpoints/latest.json`.
+    pub fn latest(&self) -> PathBuf {
+        self.checkpoints().join("latest.json")
+    }
+    /// `best/`.
+    pub fn best(&self) -> PathBuf {
+        self.root.join("best")
+    }
+
+    /// The newest complete checkpoint's folder, if any.
+    pub fn latest_checkpoint(&self) -> Res<Option<PathBuf>> {
+        let p = self.latest();
+        if !p.exists() {
+            return Ok(None);
+        }
+        let text = std::fs::read_to_string(&p).map_err(|source| Error::Io {
+            path: p.clone(),
+            source,
+        })?;
+        let v: serde_json::Value = serde_json::from_str(&text).map_err(|e| Error::Checkpoint {
+            path: p.clone(),
+            message: e.to_string(),
+        })?;
+        let dir = v["dir"].as_str().ok_or_else(|| Error::Checkpoint {
+            path: p.clone(),
+            message: "no `dir`".into(),
+        })?;
+        Ok(Some(self.checkpoints().join(dir)))
+    }
+}
+
+fn io<T>(path: &Path, r: std::io::Result<T>) -> Res<T> {
+    r.map_err(|source| Error::Io {
+        path: path.to_path_buf(),
+        source,
+    })
+}
+
+fn record_err(path: &Path, e: impl std::fmt::Display) -> Error {
+    Error::Checkpoint {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    }
+}
+
+/// Saves the intention endpoints [J, 5, 4] as JSON.
+pub fn save_intentions(path: &Path, values: &[f32]) -> Res<()> {
+    let json = serde_json::to_vec(values).map_err(|e| Error::Internal(e.to_string()))?;
+    Ok(write_bytes_atomic(path, &json)?)
+}
+
+/// Loads the intention endpoints saved by [`save_intentions`] as a tensor [J, 5, 4].
+pub fn load_intentions(path: &Path, device: &Device) -> Res<Tensor<3>> {
+    let text = io(path, std::fs::read_to_string(path))?;
+    let v: Vec<f32> = serde_json::from_str(&text).map_err(|e| record_err(path, e))?;
+    if !v.len().is_multiple_of(20) {
+        return Err(record_err(path, "intentions must hold J x 5 x 4 values"));
+    }
+    let j = v.len() / 20;
+    Ok(Tensor::from_data(TensorData::new(v, [j, 5, 4]), device))
+}
+
+/// Writes one checkpoint (model, optimiser, state) and points `latest.json` at it; removes
+/// older step checkpoints.
+pub fn save_checkpoint(
+    run: &RunDir,
+    model: &RhpModel,
+    optim: &ModuleOptimizer,
+    state: &TrainState,
+) -> Res<()> {
+    let name = format!("step-{:09}", state.step);
+    let dir = run.checkpoints().join(&name);
+    io(&dir, std::fs::create_dir_all(&dir))?;
+    let m = dir.join("model.bpk");
+    model.clone().save_file(&m).map_err(|e| record_err(&m, e))?;
+    let o = dir.join("optim.bpk");
+    optim.save(&o).map_err(|e| record_err(&o, e))?;
+    let s = dir.join("state.json");
+    let json = serde_json::to_vec_pretty(state).map_err(|e| Error::Internal(e.to_string()))?;
+    write_bytes_atomic(&s, &json)?;
+    write_bytes_atomic(&run.latest(), format!("{{\"dir\": \"{name}\"}}").as_bytes())?;
+    // Only the newest checkpoint is kept.
+    for e in io(&run.checkpoints(), std::fs::read_dir(run.checkpoints()))?.flatten() {
+        let p = e.path();
+        if p.is_dir() && p.file_name().is_some_and(|f| f != name.as_str()) {
+            let _ = std::fs::remove_dir_all(&p);
+        }
+    }
+    Ok(())
+}
+
+/// Loads a checkpoint folder into a freshly built model and optimiser.
+pub fn load_checkpoint(
+    dir: &Path,
+    cfg: &TrainConfig,
+    intentions: Tensor<3>,
+    device: &Device,
+) -> Res<(RhpModel, ModuleOptimizer, TrainState)> {
+    let m = dir.join("model.bpk");
+    let model = cfg
+        .model
+        .init(intentions, device)
+        .try_load_file(&m)
+        .map_err(|e| record_err(&m, e))?;
+    let o = dir.join("optim.bpk");
+    let optim = cfg.optimizer().load(&o).map_err(|e| record_err(&o, e))?;
+    let s = dir.join("state.json");
+    let text = io(&s, std::fs::read_to_string(&s))?;
+    let state = serde_json::from_str(&text).map_err(|e| record_err(&s, e))?;
+    Ok((model, optim, state))
+}
+
+/// Validation of a model on a split: mean loss terms and minADE / minFDE over its windows.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Validation {
+    /// Windows.
+    pub windows: usize,
+    /// Mean loss terms.
+    pub terms: [f64; 5],
+    /// minADE over 5 s (m).
+    pub min_ade_m: f64,
+    /// minFDE at 5 s (m).
+    pub min_fde_m: f64,
+}
+
+/// Evaluates `model` (its inference copy) on `split`; `None` when the split has no window.
+pub fn validate(
+    model: &RhpModel,
+    files: &WindowFiles,
+    cfg: &TrainConfig,
+    split: &str,
+    device: &Device,
+) -> Res<Option<Validation>> {
+    let model = model.valid();
+    let device = device.clone().without_autodiff();
+    let mut stream = files.stream(StreamOptions {
+        split: split.into(),
+        batch: cfg.batch,
+        shuffle_buffer: cfg.batch,
+        seed: cfg.seed,
+        epoch: 0,
+        prefetch: 2,
+        shuffle: false,
+        keep_last: true,
+    });
+    let (mut n, mut terms, mut ade, mut fde) = (0usize, [0.0; 5], 0.0, 0.0);
+    while let Some(batch) = stream.next_batch(&device)? {
+        let b = batch.len() as f64;
+        let pred = model.forward(&batch);
+        let t = cfg.loss.forward(&model, &pred, &batch).values();
+        let (a, f) = min_ade_fde(&pred, &batch.ego_future);
+        for k in 0..5 {
+            terms[k] += t[k] * b;
+        }
+        ade += a * b;
+        fde += f * b;
+        n += batch.len();
+    }
+    if n == 0 {
+        return Ok(None);
+    }
+    let w = n as f64;
+    Ok(Some(Validation {
+        windows: n,
+        terms: terms.map(|t| t / w),
+        min_ade_m: ade / w,
+        min_fde_m: fde / w,
+    }))
+}
+
+/// What a finished `train` call reports.
+#[derive(Debug, Clone, Serialize)]
+pub struct TrainSummary {
+    /// Steps done in total.
+    pub steps: u64,
+    /// Epochs completed.
+    pub epochs: usize,
+    /// Steps done by this call.
+    pub steps_this_call: u64,
+    /// Best validation loss and its epoch.
+    pub best_val: Option<f64>,
+    /// Epoch of the best validation loss.
+    pub best_epoch: Option<usize>,
+    /// Last validation minADE (m).
+    pub last_min_ade_m: Option<f64>,
+    /// Mean training throughput of this call (windows/s).
+    pub samples_per_s: f64,
+    /// Seconds.
+    pub seconds: f64,
+}
+
+/// Options of [`train`] that are not part of the saved configuration.
+#[derive(Debug, Clone, Default)]
+pub struct TrainOptions {
+    /// Stop after this many steps of this call (a test's stand-in for a killed run).
+    pub max_steps: Option<u64>,
+    /// Progress bars on stderr.
+    pub progress: bool,
+}
+
+/// Trains (or resumes) the run in `run` on `files` from `start` (a fresh model and optimiser,
+/// or a loaded checkpoint) and returns the final model with a summary.
+pub fn train(
+    run: &RunDir,
+    cfg: &TrainConfig,
+    files: &WindowFiles,
+    start: (RhpModel, ModuleOptimizer, TrainState),
+    device: &Device,
+    opts: &TrainOptions,
+) -> Res<(RhpModel, TrainSummary)> {
+    let (mut model, mut optim, mut state) = start;
+    let mut log = if state.step > 0 && run.log().exists() {
+        let mut rows = read_log(&run.log())?;
+        rows.retain(|r| r.step <= state.step && !(r.kind == "val" && r.epoch >= state.epoch));
+        rows
+    } else {
+        Vec::new()
+    };
+    let t0 = Instant::now();
+    let mut steps_this_call = 0u64;
+    let mut samples = 0usize;
+    let mut train_secs = 0.0;
+    let mut last_ade = None;
+    while state.epoch < cfg.epochs {
+        let epoch = state.epoch;
+        let lr = cfg.lr_at(epoch);
+        state.lr = lr;
+        let mut stream = files.stream(StreamOptions {
+            split: "train".into(),
+            batch: cfg.batch,
+            shuffle_buffer: cfg.shuffle_buffer,
+            seed: cfg.seed,
+            epoch,
+            prefetch: 4,
+            shuffle: true,
+            keep_last: false,
+        });
+        stream.skip(state.batch_in_epoch)?;
+        let bar = if opts.progress {
+            indicatif::ProgressBar::new_spinner()
+        } else {
+            indicatif::ProgressBar::hidden()
+        };
+        bar.set_style(
+            indicatif::ProgressStyle::with_template("{spinner} epoch {prefix} {pos} batches {msg}")
+                .unwrap_or_else(|_| indicatif::ProgressStyle::default_spinner()),
+        );
+        bar.set_prefix(format!("{}/{}", epoch + 1, cfg.epochs));
+        let mut running = None::<f64>;
+        loop {
+            if opts.max_steps.is_some_and(|m| steps_this_call >= m) {
+                bar.finish_and_clear();
+                return finish(
+                    model,
+                    state,
+                    steps_this_call,
+                    samples,
+                    train_secs,
+                    t0,
+                    last_ade,
+                );
+            }
+            let Some(batch) = stream.next_batch(device)? else {
+                break;
+            };
+            let ts = Instant::now();
+            let (m, terms) = train_step(model, &mut optim, &batch, lr, &cfg.loss);
+            model = m;
+            if !terms[0].is_finite() {
+                return Err(Error::Internal(format!(
+                    "non-finite loss at step {} (epoch {epoch}): {terms:?}; lower --lr",
+                    state.step
+                )));
+            }
+            let secs = ts.elapsed().as_secs_f64();
+            train_secs += secs;
+            samples += batch.len();
+            state.step += 1;
+            state.batch_in_epoch += 1;
+            steps_this_call += 1;
+            running = Some(running.map_or(terms[0], |r| 0.98 * r + 0.02 * terms[0]));
+            bar.inc(1);
+            bar.set_message(format!("loss {:.4} lr {lr:.2e}", running.unwrap_or(0.0)));
+            log.push(LogRow {
+                kind: "train",
+                step: state.step,
+                epoch,
+                terms,
+                lr,
+                samples_per_s: Some(batch.len() as f64 / secs.max(1e-9)),
+                min_ade_m: None,
+                min_fde_m: None,
+            });
+            if cfg.checkpoint_every > 0 && state.batch_in_epoch.is_multiple_of(cfg.checkpoint_every)
+            {
+                save_checkpoint(run, &model, &optim, &state)?;
+                write_log(&run.log(), &log)?;
+            }
+        }
+        bar.finish_and_clear();
+        let val = validate(&model, files, cfg, "val", device)?;
+        if let Some(v) = &val {
+            last_ade = Some(v.min_ade_m);
+            log.push(LogRow {
+                kind: "val",
+                step: state.step,
+                epoch,
+                terms: v.terms,
+                lr,
+                samples_per_s: None,
+                min_ade_m: Some(v.min_ade_m),
+                min_fde_m: Some(v.min_fde_m),
+            });
+        }
+        let score = val.as_ref().map(|v| v.terms[0]);
+        let improved = match (score, state.best_val) {
+            (Some(s), Some(b)) => s < b,
+            (Some(_), None) => true,
+            (None, _) => true, // no validation split: the last model is the best one
+        };
+        if improved {
+            state.best_val = score.or(state.best_val);
+            state.best_epoch = Some(epoch);
+            let dir = run.best();
+            io(&dir, std::fs::create_dir_all(&dir))?;
+            let m = dir.join("model.bpk");
+            model.clone().save_file(&m).map_err(|e| record_err(&m, e))?;
+            let json =
+                serde_json::to_vec_pretty(&state).map_err(|e| Error::Internal(e.to_string()))?;
+            write_bytes_atomic(&dir.join("state.json"), &json)?;
+        }
+        if opts.progress || !std::io::IsTerminal::is_terminal(&std::io::stderr()) {
+            match &val {
+                Some(v) => eprintln!(
+                    "epoch {}/{}: {} steps, val loss {:.4}, minADE {:.3} m, minFDE {:.3} m{}",
+                    epoch + 1,
+                    cfg.epochs,
+                    state.step,
+                    v.terms[0],
+                    v.min_ade_m,
+                    v.min_fde_m,
+                    if improved { " (best)" } else { "" }
+                ),
+                None => eprintln!(
+                    "epoch {}/{}: {} steps (no validation windows)",
+                    epoch + 1,
+                    cfg.epochs,
+                    state.step
+                ),
+            }
+        }
+        state.epoch += 1;
+        state.batch_in_epoch = 0;
+        state.lr = cfg.lr_at(state.epoch);
+        save_checkpoint(run, &model, &optim, &state)?;
+        write_log(&run.log(), &log)?;
+    }
+    finish(
+        model,
+        state,
+        steps_this_call,
+        samples,
+        train_secs,
+        t0,
+        last_ade,
+    )
+}
+
+fn finish(
+    model: RhpModel,
+    state: TrainState,
+    steps_this_call: u64,
+    samples: usize,
+    train_secs: f64,
+    t0: Instant,
+    last_ade: Option<f64>,
+) -> Res<(RhpModel, TrainSummary)> {
+    Ok((
+        model,
+        TrainSummary {
+            steps: state.step,
+            epochs: state.epoch,
+            steps_this_call,
+            best_val: state.best_val,
+            best_epoch: state.best_epoch,
+            last_min_ade_m: last_ade,
+            samples_per_s: samples as f64 / train_secs.max(1e-9),
+            seconds: t0.elapsed().as_secs_f64(),
+        },
+    ))
+}

@@ -1,0 +1,84 @@
+//! A small fixed batch is overfitted: the error falls by an order of magnitude for the full
+//! model and for variant A. Tiny sizes so the test stays fast in a debug build.
+use burn::optim::AdamConfig;
+use burn::prelude::*;
+use rhp_train::inference::min_ade_fde;
+use rhp_train::loss::LossConfig;
+use rhp_train::model::{InputNorm, OutputScales, RhpConfig};
+use rhp_train::risk::RiskFieldConfig;
+use rhp_train::synthetic;
+use rhp_train::training::train_step;
+use rhp_train::variant::Variant;
+
+const F: usize = 6;
+
+fn overfit(variant: Variant) {
+    let device = Device::flex().autodiff();
+    device.seed(42);
+    let cfg = RhpConfig::new(
+        F,
+        8,
+        RiskFieldConfig::defaults_at(28.0, 1.9),
+        OutputScales::ones(),
+    )
+    .with_variant(variant)
+    .with_d_model(16)
+    .with_n_heads(2)
+    .with_d_ff(32)
+    .with_modes(3)
+    .with_input_norm(InputNorm::new(
+        vec![0.0; F],
+        vec![20.0, 2.0, 30.0, 0.3, 1.0, 1.0],
+    ));
+    let mut model = cfg.init(synthetic::intentions(8, 1, &device), &device);
+    let batch = synthetic::batch(6, 3, F, 3, &device);
+    let loss = LossConfig::new();
+    let mut optim = AdamConfig::new().init();
+    let (ade0, _) = min_ade_fde(&model.valid().forward(&batch), &batch.ego_future);
+    let mut first = None;
+    let mut last = [0.0; 5];
+    for _ in 0..300 {
+        let (m, v) = train_step(model, &mut optim, &batch, 5e-3, &loss);
+        model = m;
+        first.get_or_insert(v);
+        last = v;
+    }
+    let first = first.unwrap();
+    let (ade1, fde1) = min_ade_fde(&model.valid().forward(&batch), &batch.ego_future);
+    eprintln!(
+        "{variant}: minADE {ade0:.3} -> {ade1:.3} m (minFDE {fde1:.3}); loss {first:?} -> {last:?}"
+    );
+    // The loss falls by an order of magnitude (it holds a Gaussian NLL, so it may end below
+    // zero), and so do its MSE terms; the displacement error at least halves.
+    assert!(
+        first[0] > 0.0 && last[0] < first[0] / 10.0,
+        "{variant}: loss {} -> {}",
+        first[0],
+        last[0]
+    );
+    assert!(ade1 < ade0 / 2.0, "{variant}: minADE {ade0} -> {ade1}");
+    assert!(
+        last[3] < first[3] / 10.0,
+        "{variant}: velocity MSE {} -> {}",
+        first[3],
+        last[3]
+    );
+    if variant.coarse_endpoints() {
+        assert!(
+            last[1] < first[1] / 10.0,
+            "{variant}: coarse MSE {} -> {}",
+            first[1],
+            last[1]
+        );
+    }
+}
+
+#[test]
+fn overfits_one_batch_rhp() {
+    overfit(Variant::Rhp);
+}
+
+#[test]
+fn overfits_one_batch_variant_a() {
+    overfit(Variant::A);
+}

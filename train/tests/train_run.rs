@@ -1,0 +1,390 @@
+//! The training stage end to end on generated `windows` files: a run's folder, save/load,
+//! a killed-and-resumed run against an uninterrupted one, and bad input.
+use arrow::array::{
+    ArrayRef, BooleanArray, FixedSizeListArray, Float32Array, Float64Array, Int32Array, Int64Array,
+    RecordBatch, StringArray,
+};
+use arrow::datatypes::{DataType, Field};
+use burn::module::Module;
+use burn::prelude::*;
+use rhp_schemas::features::{STEP_FEATURES, windows_schema};
+use rhp_schemas::parquet_io::{WriteOptions, write_batches};
+use rhp_train::cli::{self, TrainArgs, fresh};
+use rhp_train::data::{StreamOptions, WindowFiles};
+use rhp_train::model::{FUTURE, HISTORY, HORIZONS};
+use rhp_train::synthetic;
+use rhp_train::training::{
+    RunDir, TrainConfig, TrainOptions, load_checkpoint, load_intentions, read_log, save_checkpoint,
+    train,
+};
+use std::path::Path;
+use std::sync::Arc;
+
+const N: usize = 4;
+const F: usize = STEP_FEATURES.len();
+
+fn f32_list(values: Vec<f32>, len: usize) -> ArrayRef {
+    let item = Arc::new(Field::new("item", DataType::Float32, false));
+    Arc::new(FixedSizeListArray::new(
+        item,
+        len as i32,
+        Arc::new(Float32Array::from(values)),
+        None,
+    ))
+}
+
+fn host<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+    t.into_data().try_to_vec::<f32>().unwrap()
+}
+
+/// Writes one windows file of `rows` generated windows (splits cycle train x7, val x2, test).
+fn write_windows(path: &Path, rows: usize, seed: u64) {
+    let device = Device::flex();
+    let b = synthetic::batch(rows, N, F, seed, &device);
+    let a = N + 1;
+    let hist = host(b.hist.clone());
+    let (mut ego_hist, mut nbr_hist) = (Vec::new(), Vec::new());
+    let per = HISTORY * F;
+    for r in 0..rows {
+        ego_hist.extend_from_slice(&hist[r * a * per..r * a * per + per]);
+        nbr_hist.extend_from_slice(&hist[r * a * per + per..(r + 1) * a * per]);
+    }
+    let valid = host(b.hist_valid.clone().float());
+    let nbr_mask: Vec<f32> = (0..rows)
+        .flat_map(|r| valid[(r * a + 1) * HISTORY..(r + 1) * a * HISTORY].to_vec())
+        .collect();
+    let ends = host(b.endpoints.clone());
+    let e4 = HORIZONS * 4;
+    let nbr_ends: Vec<f32> = (0..rows)
+        .flat_map(|r| ends[(r * a + 1) * e4..(r + 1) * a * e4].to_vec())
+        .collect();
+    let ev = host(b.endpoints_valid.clone().float());
+    let nbr_ev: Vec<f32> = (0..rows)
+        .flat_map(|r| ev[(r * a + 1) * HORIZONS..(r + 1) * a * HORIZONS].to_vec())
+        .collect();
+    let schema = windows_schema(N);
+    let split = |r: usize| match r % 10 {
+        7 | 8 => "val",
+        9 => "test",
+        _ => "train",
+    };
+    let mut cols: Vec<ArrayRef> = Vec::new();
+    for field in schema.fields() {
+        let name = field.name().as_str();
+        let col: ArrayRef = match name {
+            "dataset" => Arc::new(StringArray::from_iter_values((0..rows).map(|_| "highD"))),
+            "recording" => Arc::new(StringArray::from_iter_values((0..rows).map(|_| "01"))),
+            "split" => Arc::new(StringArray::from_iter_values((0..rows).map(split))),
+            "scenario" => Arc::new(StringArray::from_iter_values(
+                (0..rows).map(|_| "unlabelled"),
+            )),
+            "ego_hist" => f32_list(ego_hist.clone(), HISTORY * F),
+            "nbr_hist" => f32_list(nbr_hist.clone(), N * HISTORY * F),
+            "nbr_hist_mask" => f32_list(nbr_mask.clone(), N * HISTORY),
+            "ego_future" => f32_list(host(b.ego_future.clone()), FUTURE * 4),
+            "nbr_endpoints" => f32_list(nbr_ends.clone(), N * HORIZONS * 4),
+            "nbr_endpoints_mask" => f32_list(nbr_ev.clone(), N * HORIZONS),
+            "classes" | "lane_ids" => f32_list(vec![0.0; rows * a], a),
+            "lengths" => f32_list(vec![4.5; rows * a], a),
+            "widths" => f32_list(vec![1.9; rows * a], a),
+            "nbr_ids" => {
+                let item = Arc::new(Field::new("item", DataType::Int64, false));
+                Arc::new(FixedSizeListArray::new(
+                    item,
+                    N as i32,
+                    Arc::new(Int64Array::from(vec![-1; rows * N])),
+                    None,
+                ))
+            }
+            _ => match field.data_type() {
+                DataType::Int64 => {
+                    Arc::new(Int64Array::from_iter_values((0..rows).map(|r| r as i64)))
+                }
+                DataType::Int32 => Arc::new(Int32Array::from(vec![0; rows])),
+                DataType::Float64 => Arc::new(Float64Array::from(vec![0.0; rows])),
+                DataType::Boolean => Arc::new(BooleanArray::from(vec![false; rows])),
+                t => panic!("column {name}: unhandled type {t}"),
+            },
+        };
+        cols.push(col);
+    }
+    let batch = RecordBatch::try_new(schema.clone(), cols).unwrap();
+    let opts = WriteOptions {
+        row_group_rows: 16,
+        ..WriteOptions::default()
+    };
+    write_batches(path, &schema, &[batch], &opts).unwrap();
+}
+
+fn write_intentions(path: &Path, j: usize) {
+    use rhp_schemas::intentions::intentions_schema;
+    let device = Device::flex();
+    let v = host(synthetic::intentions(j, 5, &device));
+    let schema = intentions_schema();
+    let path_xy: Vec<f32> = vec![0.0; j * 50];
+    let batch = RecordBatch::try_new(
+        schema.clone(),
+        vec![
+            Arc::new(Int32Array::from_iter_values(0..j as i32)),
+            Arc::new(Int64Array::from(vec![1; j])),
+            Arc::new(Float64Array::from(vec![1.0 / j as f64; j])),
+            Arc::new(Float64Array::from(vec![0.0; j])),
+            f32_list(v, 20),
+            f32_list(path_xy, 50),
+        ],
+    )
+    .unwrap();
+    std::fs::create_dir_all(path.parent().unwrap()).unwrap();
+    let meta = r#"{"config": {}, "result": {"k": 6, "seed": 0, "inertia_m2": 0.0, "sample_size": 6, "windows_seen": 6, "iterations": 1, "best_init": 0, "windows_hash": ""}}"#;
+    let opts = WriteOptions {
+        config_json: meta.into(),
+        ..WriteOptions::default()
+    };
+    write_batches(path, &schema, &[batch], &opts).unwrap();
+}
+
+fn store() -> tempfile::TempDir {
+    let dir = tempfile::tempdir().unwrap();
+    let w = dir.path().join("windows").join("highD");
+    std::fs::create_dir_all(&w).unwrap();
+    write_windows(&w.join("01.parquet"), 50, 1);
+    write_windows(&w.join("02.parquet"), 40, 2);
+    write_intentions(&dir.path().join("intentions").join("highD-k6.parquet"), 6);
+    dir
+}
+
+fn args(store: &Path, run: &str) -> TrainArgs {
+    TrainArgs {
+        store: store.to_path_buf(),
+        datasets: vec!["highD".into()],
+        intentions: Some("highD-k6".into()),
+        run: run.into(),
+        variant: "rhp".parse().unwrap(),
+        epochs: Some(2),
+        batch: 8,
+        lr: 1e-3,
+        lr_decay: 0.4,
+        encoder_layers: 1,
+        decoder_layers: 1,
+        modes: 3,
+        d_model: 16,
+        seed: 3,
+        checkpoint_every: 3,
+        grad_clip: 5.0,
+        shuffle_buffer: 20,
+        resume: false,
+        device: "cpu".into(),
+        json: false,
+        threads: None,
+    }
+}
+
+#[test]
+fn loader_streams_each_split_window_once_per_epoch() {
+    let dir = store();
+    let files = WindowFiles::discover(dir.path(), &["highD".into()]).unwrap();
+    assert_eq!(files.rows(), 90);
+    assert_eq!(files.neighbours, N);
+    let count = |split: &str, shuffle: bool, epoch: usize| {
+        let mut s = files.stream(StreamOptions {
+            split: split.into(),
+            batch: 7,
+            shuffle_buffer: 10,
+            seed: 1,
+            epoch,
+            prefetch: 2,
+            shuffle,
+            keep_last: true,
+        });
+        let device = Device::flex();
+        let mut futures = Vec::new();
+        while let Some(b) = s.next_batch(&device).unwrap() {
+            let v = host(b.ego_future.clone());
+            futures.extend(v.chunks(FUTURE * 4).map(|c| c[FUTURE * 4 - 4].to_bits()));
+        }
+        futures
+    };
+    // 7 train windows in every 10 rows: 35 + 28.
+    let a = count("train", true, 0);
+    assert_eq!(a.len(), 63);
+    let b = count("train", true, 1);
+    let c = count("train", false, 0);
+    let sorted = |mut v: Vec<u32>| {
+        v.sort();
+        v
+    };
+    assert_eq!(
+        sorted(a.clone()),
+        sorted(c.clone()),
+        "each window exactly once"
+    );
+    assert_ne!(a, b, "another epoch, another order");
+    assert_eq!(
+        a,
+        count("train", true, 0),
+        "the order is a function of seed and epoch"
+    );
+    assert_eq!(count("val", false, 0).len(), 18);
+    assert_eq!(count("test", false, 0).len(), 9);
+    // Statistics of the training split: x, y, vx, vy means over present steps.
+    let st = files.statistics("train", 1_000_000).unwrap();
+    assert_eq!(st.windows, 63);
+    assert!(
+        st.mean_speed_mps > 20.0 && st.mean_speed_mps < 35.0,
+        "{}",
+        st.mean_speed_mps
+    );
+    assert!((st.mean_width_m - 1.9).abs() < 1e-6);
+    assert!(st.pos_scale.iter().all(|s| *s >= 0.05));
+    // The last position step's residual scale grows with the horizon (accelerations).
+    assert!(st.pos_scale[2 * (FUTURE - 1)] > st.pos_scale[0]);
+}
+
+#[test]
+fn a_run_writes_its_folder_and_resumes_exactly() {
+    let dir = store();
+    let a = args(dir.path(), "full");
+    let summary = cli::run(&a).unwrap();
+    // 63 train windows, batch 8, last partial batch dropped: 7 steps per epoch.
+    assert_eq!(summary.steps, 14);
+    assert_eq!(summary.epochs, 2);
+    let run = RunDir::new(dir.path(), "full");
+    assert!(run.config().exists() && run.intentions().exists());
+    assert!(run.best().join("model.bpk").exists());
+    let log = read_log(&run.log()).unwrap();
+    assert_eq!(log.iter().filter(|r| r.kind == "train").count(), 14);
+    assert_eq!(log.iter().filter(|r| r.kind == "val").count(), 2);
+    let lrs: Vec<f64> = log
+        .iter()
+        .filter(|r| r.kind == "train")
+        .map(|r| r.lr)
+        .collect();
+    assert!(
+        (lrs[0] - 1e-3).abs() < 1e-15 && (lrs[13] - 4e-4).abs() < 1e-15,
+        "per-epoch decay"
+    );
+    // The same run again without --resume is refused; resuming a finished run does nothing.
+    assert!(matches!(cli::run(&a), Err(rhp_train::Error::Input(_))));
+    let mut again = a.clone();
+    again.resume = true;
+    let s = cli::run(&again).unwrap();
+    assert_eq!(
+        (s.steps, s.steps_this_call),
+        (14, 0),
+        "a finished run has nothing left to do"
+    );
+
+    // A killed run: 11 steps; its last checkpoint is at step 10 (epoch 1, batch 3: every 3
+    // batches of an epoch and at the epoch end, step 7), so step 11 is lost and redone.
+    let cfg = TrainConfig::load(run.config()).unwrap();
+    let device = Device::flex().autodiff();
+    let files = WindowFiles::discover(dir.path(), &["highD".into()]).unwrap();
+    let killed = RunDir::new(dir.path(), "killed");
+    std::fs::create_dir_all(&killed.root).unwrap();
+    let intentions = load_intentions(&run.intentions(), &device).unwrap();
+    let iv = host(intentions.clone());
+    let stop = TrainOptions {
+        max_steps: Some(11),
+        progress: false,
+    };
+    let (_, s) = train(
+        &killed,
+        &cfg,
+        &files,
+        fresh(&cfg, &iv, &device),
+        &device,
+        &stop,
+    )
+    .unwrap();
+    assert_eq!(s.steps, 11);
+    let ckpt = killed.latest_checkpoint().unwrap().unwrap();
+    let start = load_checkpoint(&ckpt, &cfg, intentions.clone(), &device).unwrap();
+    assert_eq!(start.2.step, 10);
+    assert_eq!((start.2.epoch, start.2.batch_in_epoch), (1, 3));
+    let (resumed, s) = train(
+        &killed,
+        &cfg,
+        &files,
+        start,
+        &device,
+        &TrainOptions::default(),
+    )
+    .unwrap();
+    assert_eq!(s.steps, 14);
+    assert_eq!(s.steps_this_call, 4);
+    // The uninterrupted run's final parameters (its latest checkpoint) against the resumed one.
+    let full = load_checkpoint(
+        &run.latest_checkpoint().unwrap().unwrap(),
+        &cfg,
+        intentions.clone(),
+        &device,
+    )
+    .unwrap()
+    .0;
+    let batch = synthetic::batch(5, N, F, 77, &device.clone().without_autodiff());
+    let p = full.valid().forward(&batch);
+    let q = resumed.valid().forward(&batch);
+    let diff = host((p.mu - q.mu).abs().max())[0];
+    eprintln!("resumed vs uninterrupted: max mu difference {diff} m");
+    assert!(diff <= 1e-5, "resumed run differs by {diff} m");
+    let log = read_log(&killed.log()).unwrap();
+    assert_eq!(
+        log.iter().filter(|r| r.kind == "train").count(),
+        14,
+        "no step logged twice"
+    );
+
+    // Save then load gives identical predictions.
+    let path = dir.path().join("m.bpk");
+    resumed.clone().save_file(&path).unwrap();
+    let loaded = cfg
+        .model
+        .init(intentions, &device)
+        .try_load_file(&path)
+        .unwrap();
+    let r = loaded.valid().forward(&batch);
+    let q = resumed.valid().forward(&batch);
+    assert_eq!(host(r.mu), host(q.mu));
+    assert_eq!(host(r.log_probs), host(q.log_probs));
+    let _ = save_checkpoint; // (checkpoints are exercised through `train`)
+
+    // The run's best model loads for evaluation.
+    let plain = Device::flex();
+    let (cfg2, best) = rhp_train::inference::load_run(
+        dir.path(),
+        "full",
+        rhp_train::inference::Checkpoint::Best,
+        &plain,
+    )
+    .unwrap();
+    assert_eq!(cfg2.epochs, 2);
+    let p = best.forward(&synthetic::batch(2, N, F, 5, &plain));
+    assert_eq!(p.mu.dims(), [2, 3, FUTURE, 2]);
+}
+
+#[test]
+fn bad_input_is_an_input_error() {
+    let dir = store();
+    let mut a = args(dir.path(), "x");
+    a.resume = true;
+    let e = cli::run(&a).unwrap_err();
+    assert_eq!(e.exit_code(), 2, "{e}");
+    let mut a = args(dir.path(), "x");
+    a.intentions = None;
+    let e = cli::run(&a).unwrap_err();
+    assert!(e.to_string().contains("--intentions"), "{e}");
+    let mut a = args(dir.path(), "x");
+    a.datasets = vec!["SHRP2".into()];
+    assert_eq!(cli::run(&a).unwrap_err().exit_code(), 2);
+    let mut a = args(dir.path(), "x");
+    a.device = "tpu".into();
+    assert_eq!(cli::run(&a).unwrap_err().exit_code(), 2);
+    let mut a = args(dir.path(), "x");
+    a.lr = -1.0;
+    assert_eq!(cli::run(&a).unwrap_err().exit_code(), 2);
+    // A windows file of another schema version.
+    let bad = dir.path().join("windows").join("highD").join("03.parquet");
+    std::fs::write(&bad, b"not parquet").unwrap();
+    let a = args(dir.path(), "y");
+    assert_eq!(cli::run(&a).unwrap_err().exit_code(), 2);
+}
