@@ -1,9 +1,10 @@
 #!/usr/bin/env bash
 # The embedded default, end to end from nothing: generate small highD-format and SHRP2-format
 # datasets, ingest them into a store, compute per-step risk and windows, cluster the intention
-# trajectories, train the RHP model for a few epochs on the CPU, and print what the store holds.
-# (Evaluation, baselines and plots come with the evaluation stage.) Idempotent and
-# incremental: a second run does no work; new recordings are the only work of the next run.
+# trajectories, train the RHP model and its risk-free ablation (variant A) for a few epochs on
+# the CPU, evaluate both with the constant-velocity and constant-acceleration baselines on the
+# test split, print the tables and list the plots. Idempotent and incremental: a second run
+# does no work; new recordings are the only work of the next run (and what depends on them).
 #
 #   pipelines/demo.sh            # raw data in demo-raw/, the store in demo-store/
 #   STORE=/tmp/s RAW=/tmp/r HIGHD_RECORDINGS=2 MINUTES=0.5 pipelines/demo.sh
@@ -16,7 +17,8 @@ MINUTES=${MINUTES:-2}
 SHRP2_EVENTS=${SHRP2_EVENTS:-40}
 SEED=${SEED:-7}
 STRIDE=${STRIDE:-5}      # a window every second keeps the CPU training to minutes
-EPOCHS=${EPOCHS:-2}
+EPOCHS=${EPOCHS:-3}
+BATCH=${BATCH:-16}       # the demo's ~2000 training windows: small batches give enough steps
 K=${K:-100}
 
 pipelines/setup.sh
@@ -39,16 +41,15 @@ $BIN/rhp-ingest highd --raw "$RAW/highD" --store "$STORE"
 $BIN/rhp-ingest shrp2 --raw "$RAW/SHRP2" --store "$STORE"
 $BIN/rhp-features --store "$STORE" --stride "$STRIDE"
 $BIN/rhp-cluster --store "$STORE" --datasets highD --k "$K" --seed "$SEED"
-# Training is not incremental by design: a finished run is left as it is (re-run with a new
-# RUN name, or --resume with more --epochs to extend it).
-RUN=demo-rhp-highd
-if [ ! -f "$STORE/runs/$RUN/config.json" ]; then
-  $BIN/rhp-train --store "$STORE" --datasets highD --intentions "highD-k$K" --run "$RUN" \
-    --epochs "$EPOCHS" --batch 64 --seed "$SEED"
-else
-  echo "rhp-train: run $RUN exists; skipped"
-fi
-
+source pipelines/lib/runs.sh
+# The highD-trained models are evaluated on both datasets' test windows (SHRP2 per crash /
+# near-crash / safe as well).
+RUNS=$(EVAL_DATASETS=highD,SHRP2 train_and_evaluate "$STORE" highD "highD-k$K" demo-rhp-highd rhp "${ABLATIONS-a}" \
+  --epochs "$EPOCHS" --batch "$BATCH" --seed "$SEED")
+echo
+$BIN/rhp-eval compare --store "$STORE" --runs "$RUNS"
 echo
 echo "store $STORE:"
 find "$STORE" -name '*.parquet' | sort | sed 's/^/  /'
+echo "plots:"
+find "$STORE/eval" -name '*.png' | sort | sed 's/^/  /'

@@ -14,11 +14,13 @@ K=${K:-100}
 INITS=${INITS:-4}
 SEED=${SEED:-0}
 LINFA_TRAIN=${LINFA_TRAIN:-0}    # > 0: also run --engine linfa on a sample of this size
-WORK=${WORK:-/tmp/rhp-bench-cluster}
+WORK=${WORK:-$ROOT/bench/out/cluster}   # generated store, exports, logs (git-ignored)
 PROFILE=${PROFILE:-release}      # or dev: the dev profile (rhp-cluster, linfa, ndarray at opt-level 2)
+SKLEARN=${SKLEARN:-1}            # 0: rhp-cluster only (export kept for a separate scikit-learn run)
 THREADS=$(nproc)
 
 cd "$ROOT"
+mkdir -p "$WORK"
 if [ "$PROFILE" = release ]; then
   export CARGO_TARGET_DIR=${CARGO_TARGET_DIR:-/work/target-release}
   cargo build --release -q -p rhp-cluster --bins --examples
@@ -50,8 +52,13 @@ report() { # name npy
   kmeans_s=$(sed -E 's/.* in ([0-9.]+) s, .*/\1/' <<< "$line")
   inertia=$(sed -E 's/.*inertia ([0-9.e+-]+) m\^2.*/\1/' <<< "$line")
   rss=$(grep peak_rss_kb "$WORK/$1.log" | awk '{print $2}')
+  if [ "$SKLEARN" = 0 ]; then
+    echo "| $1 | | $K | $INITS | $kmeans_s | - | - | $inertia | - | - | $(( rss / 1024 )) |"
+    return
+  fi
   sk=$(OMP_NUM_THREADS=$THREADS python3 "$ROOT/bench/cluster/sklearn_kmeans.py" "$WORK/$1.npy" \
        --k "$K" --inits "$INITS" --seed "$SEED")
+  echo "sklearn: $1: $sk" >&2
   python3 - "$1" "$kmeans_s" "$inertia" "$rss" "$sk" <<'PY'
 import json, sys
 name, t, inertia, rss, sk = sys.argv[1], float(sys.argv[2]), float(sys.argv[3]), int(sys.argv[4]), json.loads(sys.argv[5])

@@ -32,10 +32,12 @@ def main():
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--tol", type=float, default=1e-4)
     p.add_argument("--max-iter", type=int, default=300)
+    p.add_argument("--verbose", type=int, default=0,
+                   help="scikit-learn's verbosity (1: the inertia of every iteration, on stdout)")
     a = p.parse_args()
     x = np.load(a.npy)
     km = KMeans(n_clusters=a.k, init="k-means++", n_init=a.inits, tol=a.tol,
-                max_iter=a.max_iter, random_state=a.seed, algorithm="lloyd")
+                max_iter=a.max_iter, random_state=a.seed, algorithm="lloyd", verbose=a.verbose)
     t0 = time.perf_counter()
     km.fit(x)
     fit_s = time.perf_counter() - t0

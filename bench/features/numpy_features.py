@@ -203,6 +203,7 @@ def main():
     os.makedirs(a.out_dir, exist_ok=True)
     total = 0
     worst = 0.0
+    check_s = 0.0  # time spent on --check, not part of the implementation's work
     t0 = time.time()
     for path in sorted(glob.glob(os.path.join(a.tracks_dir, "*.parquet"))):
         df = pq.read_table(path).to_pandas()
@@ -216,6 +217,7 @@ def main():
         write(w, os.path.join(a.out_dir, "windows_" + name))
         total += len(w["ego_id"])
         if a.check:
+            tc = time.time()
             ref = pq.read_table(os.path.join(a.check, name)).to_pandas()
             key = ["agent_id", "frame"]
             m = rdf.merge(ref, on=key, suffixes=("", "_rust"))
@@ -225,8 +227,10 @@ def main():
             if rust_w != len(w["ego_id"]):
                 print(f"{name}: {len(w['ego_id'])} windows here, {rust_w} from rhp-features", file=sys.stderr)
                 sys.exit(1)
-    secs = time.time() - t0
+            check_s += time.time() - tc
+    secs = time.time() - t0 - check_s
     print(f"{total} windows in {secs:.1f} s", file=sys.stderr)
+    print(f"check took {check_s:.3f} s", file=sys.stderr)
     if a.check:
         print(f"max relative difference of the per-step risk vs rhp-features: {worst:.2e}", file=sys.stderr)
     print(total)

@@ -2,19 +2,25 @@
 # Training throughput (windows/s, batch 128) and batch-1 inference latency of the highD
 # configuration (D = 64, 1 + 1 layers, J = 100, c = 6, N = 8 and N = 30), for rhp-train (Burn)
 # and for a PyTorch implementation of the same architecture (bench/train/torch_rhp.py), in one
-# run on the same machine and thread count.
+# run on the same machine and thread count. On the CPU, Burn's default Flex backend and its
+# deprecated NdArray backend are both measured, from the same initial weights, and their losses
+# on the same fixed batch are compared (they must agree within f32 rounding).
 #
-# usage: bench/train/bench.sh [--threads T] [--steps S] [--device cpu|wgpu|cuda]
+# usage: bench/train/bench.sh [--threads T] [--steps S] [--rounds R] [--device cpu|wgpu|cuda] [--no-ndarray]
+#   --rounds R: R alternating rounds of every measurement (Burn, PyTorch, Burn, ...); the table
+#   shows medians over the rounds, so that a shared machine's load hits every side alike.
 #   BENCH_VENV (default bench/out/venv) holds PyTorch (installed from PyPI on first use).
 #   The Burn GPU backends need the cargo feature of the same name (added automatically).
 set -euo pipefail
 cd "$(dirname "$0")/../.."
-THREADS=$(nproc); STEPS=20; DEVICE=cpu
+THREADS=$(nproc); STEPS=20; ROUNDS=1; DEVICE=cpu; NDARRAY=1
 while [ $# -gt 0 ]; do
   case "$1" in
     --threads) THREADS=$2; shift 2;;
     --steps) STEPS=$2; shift 2;;
+    --rounds) ROUNDS=$2; shift 2;;
     --device) DEVICE=$2; shift 2;;
+    --no-ndarray) NDARRAY=0; shift;;
     *) echo "unknown argument $1" >&2; exit 2;;
   esac
 done
@@ -24,25 +30,46 @@ if [ ! -x "$VENV/bin/python" ]; then
   python3 -m venv "$VENV"
   "$VENV/bin/pip" install --quiet numpy torch
 fi
-FEATURES=""
-case "$DEVICE" in wgpu|cuda) FEATURES="--features $DEVICE";; esac
+FEATURES=""; BACKENDS="$DEVICE"
+case "$DEVICE" in
+  wgpu|cuda) FEATURES="--features $DEVICE";;
+  cpu) if [ "$NDARRAY" = 1 ]; then FEATURES="--features ndarray"; BACKENDS="cpu ndarray"; fi;;
+esac
+TARGET=${CARGO_TARGET_DIR:-target}
 cargo build --release -p rhp-train --example bench $FEATURES >&2
 export RAYON_NUM_THREADS=$THREADS OMP_NUM_THREADS=$THREADS
 TORCH_DEV=cpu; [ "$DEVICE" = cuda ] && TORCH_DEV=cuda
 RESULTS="$OUT/results-$DEVICE.jsonl"; : > "$RESULTS"
-for N in 8 30; do
-  target/release/examples/bench --neighbours $N --steps "$STEPS" --device "$DEVICE" | tee -a "$RESULTS"
-  "$VENV/bin/python" bench/train/torch_rhp.py --neighbours $N --steps "$STEPS" --threads "$THREADS" --device "$TORCH_DEV" | tee -a "$RESULTS"
+for R in $(seq 1 "$ROUNDS"); do
+  for N in 8 30; do
+    for B in $BACKENDS; do
+      "$TARGET/release/examples/bench" --neighbours $N --steps "$STEPS" --device "$B" | tee -a "$RESULTS"
+    done
+    "$VENV/bin/python" bench/train/torch_rhp.py --neighbours $N --steps "$STEPS" --threads "$THREADS" --device "$TORCH_DEV" | tee -a "$RESULTS"
+  done
 done
-echo "machine: $(nproc) cores, $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | xargs), threads $THREADS, device $DEVICE" | tee "$OUT/machine-$DEVICE.txt"
-python3 - "$RESULTS" <<'PY'
-import json, sys
+echo "machine: $(nproc) cores, $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | xargs), threads $THREADS, device $DEVICE, load average $(cut -d' ' -f1-3 /proc/loadavg), $ROUNDS round(s) of $STEPS steps" | tee "$OUT/machine-$DEVICE.txt"
+python3 - "$RESULTS" "$DEVICE" <<'PY'
+import json, statistics, sys
 rows = [json.loads(l) for l in open(sys.argv[1])]
-get = lambda i, w, n: next(r for r in rows if r["impl"].startswith(i) and r["what"] == w and r["neighbours"] == n)
-print("| N | Burn train (windows/s) | PyTorch train (windows/s) | ratio | Burn batch-1 (ms) | PyTorch batch-1 (ms) |")
-print("|---|---|---|---|---|---|")
+burn = "burn-" + sys.argv[2]
+def med(impl, what, n, key):
+    v = [r[key] for r in rows if r["impl"] == impl and r["what"] == what and r["neighbours"] == n]
+    return statistics.median(v) if v else None
+impls = [burn] + (["burn-ndarray"] if any(r["impl"] == "burn-ndarray" for r in rows) else [])
+name = {burn: "Burn " + ("Flex" if sys.argv[2] == "cpu" else sys.argv[2]), "burn-ndarray": "Burn NdArray"}
+print("| N | backend | Burn train (windows/s) | PyTorch train (windows/s) | ratio | Burn batch-1 (ms) | PyTorch batch-1 (ms) | loss0 |")
+print("|---|---|---|---|---|---|---|---|")
+bad = False
 for n in (8, 30):
-    bt, pt = get("burn", "train", n), get("pytorch", "train", n)
-    bi, pi = get("burn", "infer", n), get("pytorch", "infer", n)
-    print(f"| {n} | {bt['samples_per_s']:.0f} | {pt['samples_per_s']:.0f} | {bt['samples_per_s']/pt['samples_per_s']:.2f} | {bi['median_ms']:.2f} | {pi['median_ms']:.2f} |")
+    pt, pi = med("pytorch", "train", n, "samples_per_s"), med("pytorch", "infer", n, "median_ms")
+    ref = med(burn, "train", n, "loss0")
+    for impl in impls:
+        bt, bi = med(impl, "train", n, "samples_per_s"), med(impl, "infer", n, "median_ms")
+        l0 = med(impl, "train", n, "loss0")
+        print(f"| {n} | {name[impl]} | {bt:.1f} | {pt:.1f} | {bt/pt:.2f} | {bi:.2f} | {pi:.2f} | {l0:.6f} |")
+        if abs(l0 - ref) > 1e-4 * max(1.0, abs(ref)):
+            print(f"loss0 of {impl} ({l0}) differs from {burn} ({ref}) at N = {n}", file=sys.stderr)
+            bad = True
+sys.exit(1 if bad else 0)
 PY

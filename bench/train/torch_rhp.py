@@ -186,6 +186,67 @@ def batch(b, n, f):
     return hist, valid, last, fut, ends, ends_valid
 
 
+def profile(model, hist, valid, last, fut, ends, ends_valid, steps):
+    """Each part timed alone, forward and forward + backward of the sum of its output (ms,
+    medians), on the same shapes as train/examples/profile.rs."""
+    def timed(fn):
+        fn()
+        ts = []
+        for _ in range(steps):
+            t = time.perf_counter()
+            fn()
+            ts.append((time.perf_counter() - t) * 1e3)
+        return sorted(ts)[len(ts) // 2]
+
+    b, a = hist.shape[:2]
+    d, j = 64, model.intentions.shape[0]
+    ctx = torch.randn(b, a, H, d, requires_grad=True)
+    ends_g = (torch.randn(b, a - 1, E, 4) * 10).requires_grad_()
+    risk_in = torch.rand(b, j, E, 2, requires_grad=True)
+    memory = torch.randn(b, j, d, requires_grad=True)
+    p = lambda: Fn.softplus(model.risk_raw) + model.offsets
+
+    def enc(bw):
+        out = model.encoder(hist, valid)
+        (out.sum().backward() if bw else None)
+
+    def risk(bw):
+        rs, ro = pair_risk(p(), model.intentions[None, :, None], ends_g[:, None])
+        nv = valid[:, 1:, -1][:, None, :, None]
+        out = (rs * nv).sum(2).sum() + (ro * nv).sum(2).sum()
+        (out.backward() if bw else None)
+
+    def prof(bw):
+        x = torch.cat([model.intentions[None].expand(b, j, E, 4), risk_in], -1)
+        emb = model.embed(x) + model.horizon
+        keys = emb.reshape(b * j, E, d)
+        out, w = model.rattn(keys[:, :1], keys, keys)
+        s = model.pnorm(out.reshape(b, j, d)).sum() + w.sum()
+        (s.backward() if bw else None)
+
+    def dec(bw):
+        c = model.queries.shape[0]
+        q = model.queries[None].expand(b, c, T_F, d)
+        mem = ctx[:, 0][:, None].expand(b, c, H, d).reshape(b * c, H, d)
+        for attn, norm, layer in zip(model.risk_attn, model.risk_norm, model.layers):
+            flat = q.reshape(b, c * T_F, d)
+            att, _ = attn(flat, memory, memory, need_weights=False)
+            q = norm(flat + att).reshape(b * c, T_F, d)
+            q = layer(q, mem).reshape(b, c, T_F, d)
+        s = model.out(q).sum() + model.mode(q.mean(2)).sum()
+        (s.backward() if bw else None)
+
+    def full(bw):
+        loss = loss_fn(model(hist, valid, last), fut, ends, ends_valid)
+        (loss.backward() if bw else None)
+
+    for name, fn in [("encoder", enc), ("endpoint_risk", risk), ("profiler", prof), ("decoder", dec), ("model+loss", full)]:
+        with torch.no_grad():
+            f = timed(lambda: fn(False))
+        fb = timed(lambda: fn(True))
+        print(json.dumps({"part": name, "neighbours": a - 1, "forward_ms": round(f, 1), "forward_backward_ms": round(fb, 1)}))
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--neighbours", type=int, default=8)
@@ -194,6 +255,7 @@ def main():
     ap.add_argument("--threads", type=int, default=0)
     ap.add_argument("--latency-runs", type=int, default=50)
     ap.add_argument("--device", default="cpu")
+    ap.add_argument("--profile", action="store_true", help="time each part alone instead")
     args = ap.parse_args()
     if args.threads > 0:
         torch.set_num_threads(args.threads)
@@ -203,6 +265,10 @@ def main():
     model = Model(f, 100).to(dev)
     opt = torch.optim.Adam(model.parameters(), lr=5e-4, eps=1e-8)
     hist, valid, last, fut, ends, ends_valid = [t.to(dev) for t in batch(args.batch, args.neighbours, f)]
+
+    if args.profile:
+        profile(model, hist, valid, last, fut, ends, ends_valid, args.steps)
+        return
 
     def step():
         opt.zero_grad()

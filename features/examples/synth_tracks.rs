@@ -7,11 +7,8 @@
 //! Each recording: two roads (driving directions) of three lanes on a 400 m section, 15 minutes
 //! at 5 Hz; vehicles enter at random times with a lane-dependent speed and a small random
 //! speed of their own, drive at constant velocity and leave; 10 % trucks.
-use arrow::array::{
-    ArrayRef, BooleanArray, Float64Array, Int32Array, Int64Array, RecordBatch, StringArray,
-};
-use rhp_schemas::parquet_io::{WriteOptions, write_batches};
-use std::sync::Arc;
+use rhp_schemas::enums::{AgentClass, Dataset};
+use rhp_schemas::tracks::TrackRows;
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();
@@ -24,15 +21,14 @@ fn main() {
     let vehicles: i64 = args[3].parse().expect("VEHICLES");
     for rec in 1..=recordings {
         let name = format!("{rec:02}");
-        let batch = recording(&name, rec, vehicles);
+        let rows = recording(&name, rec, vehicles);
         let path = store.join(format!("tracks/highD/{name}.parquet"));
-        let schema = rhp_schemas::tracks::tracks_schema();
-        write_batches(&path, &schema, &[batch], &WriteOptions::default()).expect("write");
+        rows.write(&path, "{}").expect("write");
         eprintln!("{}", path.display());
     }
 }
 
-fn recording(name: &str, seed: u64, vehicles: i64) -> RecordBatch {
+fn recording(name: &str, seed: u64, vehicles: i64) -> TrackRows {
     let mut state = seed.wrapping_mul(2654435761).wrapping_add(12345);
     let mut rnd = move || {
         state = state
@@ -41,17 +37,7 @@ fn recording(name: &str, seed: u64, vehicles: i64) -> RecordBatch {
         (state >> 11) as f64 / (1u64 << 53) as f64
     };
     let steps_total = 15 * 60 * 5;
-    let (mut id, mut frame, mut t, mut road, mut x, mut y, mut vx, mut ax) = (
-        vec![],
-        vec![],
-        vec![],
-        vec![],
-        vec![],
-        vec![],
-        vec![],
-        vec![],
-    );
-    let (mut len, mut wid, mut class, mut lane) = (vec![], vec![], vec![], vec![]);
+    let mut rows = TrackRows::default();
     for v in 1..=vehicles {
         let r = 1 + (rnd() * 2.0) as i32;
         let l = (rnd() * 3.0) as i32;
@@ -64,48 +50,34 @@ fn recording(name: &str, seed: u64, vehicles: i64) -> RecordBatch {
         let acc = (rnd() - 0.5) * 0.4;
         for k in 0..n {
             let tt = 0.2 * k as f64;
-            id.push(v);
-            frame.push(1 + 5 * (k0 + k));
-            t.push(0.2 * (k0 + k) as f64);
-            road.push(r);
-            x.push(-10.0 + speed * tt + 0.5 * acc * tt * tt);
-            y.push(y0);
-            vx.push(speed + acc * tt);
-            ax.push(acc);
-            len.push(if truck { 12.0 } else { 4.5 });
-            wid.push(if truck { 2.5 } else { 1.9 });
-            class.push(if truck { "truck" } else { "car" });
-            lane.push(2 + l + 3 * (r - 1));
+            rows.dataset.push(Dataset::HighD);
+            rows.recording.push(name.to_string());
+            rows.agent_id.push(v);
+            rows.is_ego.push(false);
+            rows.frame.push(1 + 5 * (k0 + k));
+            rows.t.push(0.2 * (k0 + k) as f64);
+            rows.road.push(r);
+            rows.x.push(-10.0 + speed * tt + 0.5 * acc * tt * tt);
+            rows.y.push(y0);
+            rows.vx.push(speed + acc * tt);
+            rows.vy.push(0.0);
+            rows.ax.push(acc);
+            rows.ay.push(0.0);
+            rows.heading.push(0.0);
+            rows.length.push(if truck { 12.0 } else { 4.5 });
+            rows.width.push(if truck { 2.5 } else { 1.9 });
+            rows.class.push(if truck {
+                AgentClass::Truck
+            } else {
+                AgentClass::Car
+            });
+            rows.lane_id.push(Some(2 + l + 3 * (r - 1)));
+            for nb in &mut rows.neighbours {
+                nb.push(None);
+            }
+            rows.in_event.push(None);
+            rows.length_is_default.push(false);
         }
     }
-    let n = id.len();
-    let zeros: ArrayRef = Arc::new(Float64Array::from(vec![0.0; n]));
-    let f = |v: Vec<f64>| -> ArrayRef { Arc::new(Float64Array::from(v)) };
-    let null_ids: ArrayRef = Arc::new(Int64Array::from(vec![None::<i64>; n]));
-    let mut cols: Vec<ArrayRef> = vec![
-        Arc::new(StringArray::from(vec!["highD"; n])),
-        Arc::new(StringArray::from(vec![name; n])),
-        Arc::new(Int64Array::from(id)),
-        Arc::new(BooleanArray::from(vec![false; n])),
-        Arc::new(Int64Array::from(frame)),
-        f(t),
-        Arc::new(Int32Array::from(road)),
-        f(x),
-        f(y),
-        f(vx),
-        zeros.clone(),
-        f(ax),
-        zeros.clone(),
-        zeros,
-        f(len),
-        f(wid),
-        Arc::new(StringArray::from(class)),
-        Arc::new(Int32Array::from(lane)),
-    ];
-    for _ in 0..8 {
-        cols.push(null_ids.clone());
-    }
-    cols.push(Arc::new(BooleanArray::from(vec![None::<bool>; n])));
-    cols.push(Arc::new(BooleanArray::from(vec![false; n])));
-    RecordBatch::try_new(rhp_schemas::tracks::tracks_schema(), cols).expect("batch")
+    rows
 }

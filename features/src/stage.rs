@@ -6,16 +6,13 @@ use crate::perstep::{risk_batch, step_risk};
 use crate::risk::RiskParams;
 use crate::split::scenario_of;
 use crate::table::Table;
-use crate::windows::{BATCH_WINDOWS, RiskFeatures, WindowConfig, Windower};
+use crate::windows::{RiskFeatures, WindowConfig, Windower, writer_properties};
 use crate::{Error, Result};
 use arrow::array::{Array, StringArray};
-use parquet::basic::Encoding;
-use parquet::file::properties::EnabledStatistics;
-use parquet::schema::types::ColumnPath;
 use rhp_schemas::enums::{Dataset, Scenario};
 use rhp_schemas::events::events;
-use rhp_schemas::features::{risk, window_tensors, windows};
-use rhp_schemas::parquet_io::{WriteOptions, write_batches, write_stream};
+use rhp_schemas::features::{risk, windows};
+use rhp_schemas::parquet_io::{WriteOptions, write_batches};
 use rhp_schemas::stage::{Output, Shard, StageOptions, Summary, Unit, run_units};
 use rhp_schemas::tracks::tracks;
 use serde::Serialize;
@@ -345,44 +342,8 @@ pub fn run(config: &FeaturesConfig) -> Result<FeaturesSummary> {
             };
             let windower = Windower::new(&table, &rf, wcfg, dataset, scenario)?;
             let out = win_dir.join(format!("{name}.parquet"));
-            let options = WriteOptions {
-                row_group_rows: BATCH_WINDOWS,
-                zstd_level: 1,
-                config_json: win_json.clone(),
-            };
-            let tensors = window_tensors(config.neighbours);
-            let tune = |mut p: parquet::file::properties::WriterPropertiesBuilder| {
-                for t in &tensors {
-                    let path =
-                        ColumnPath::from(vec![t.name.to_string(), "list".into(), "item".into()]);
-                    // Plain encoding without statistics: the fastest to write, and with zstd
-                    // smaller than BYTE_STREAM_SPLIT here (91 vs 113 MB on the same windows).
-                    p = p
-                        .set_column_dictionary_enabled(path.clone(), false)
-                        .set_column_encoding(path.clone(), Encoding::PLAIN)
-                        .set_column_statistics_enabled(path, EnabledStatistics::None);
-                }
-                p
-            };
-            let parallel = rayon::current_num_threads();
-            // A features error inside the write is kept aside and returned as itself.
-            let mut inner: Option<Error> = None;
-            let written = write_stream(&out, windower.schema(), &options, tune, |sink| {
-                windower
-                    .for_each_batch(parallel, |b| sink.write(&b).map_err(Error::from))
-                    .map_err(|e| match e {
-                        Error::Store(s) => s,
-                        other => {
-                            let text = other.to_string();
-                            inner = Some(other);
-                            rhp_schemas::Error::Usage(text)
-                        }
-                    })
-            });
-            let (rows, ()) = match (written, inner) {
-                (Err(_), Some(e)) => return Err(e),
-                (w, _) => w?,
-            };
+            let props = writer_properties(config.neighbours, &win_json, 1)?;
+            let rows = windower.write_file(&out, props, rayon::current_num_threads())?;
             Ok(vec![Output { path: out, rows }])
         })?;
         summary.windows.push(s);

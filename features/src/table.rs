@@ -1,12 +1,10 @@
 //! A `tracks` (or `risk`) file in memory as plain column vectors, with the two orders the stage
 //! needs: by agent (runs of one agent's steps) and by step (every agent on one road at one frame).
 use crate::{Error, Result};
-use arrow::array::{
-    Array, ArrayRef, BooleanArray, Float64Array, Int32Array, Int64Array, RecordBatch, StringArray,
-};
+use arrow::array::{Array, ArrayRef, RecordBatch};
 use arrow::compute::{cast, concat_batches};
 use rhp_schemas::artifact::Artifact;
-use rhp_schemas::enums::AgentClass;
+use rhp_schemas::tracks::TrackRows;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
@@ -57,16 +55,6 @@ pub struct Table {
     pub lane_id: Vec<Option<i32>>,
 }
 
-fn column<'a, T: 'static>(batch: &'a RecordBatch, name: &str, path: &Path) -> Result<&'a T> {
-    batch
-        .column_by_name(name)
-        .and_then(|c| c.as_any().downcast_ref::<T>())
-        .ok_or_else(|| Error::Input {
-            path: path.to_path_buf(),
-            message: format!("column `{name}` missing or of an unexpected type"),
-        })
-}
-
 fn no_nulls(a: &dyn Array, name: &str, path: &Path) -> Result<()> {
     if a.null_count() > 0 {
         let row = (0..a.len()).find(|&i| a.is_null(i)).unwrap_or(0);
@@ -115,78 +103,49 @@ impl Table {
         Self::from_batch(path, batch)
     }
 
-    /// Builds the table from one batch holding the `tracks` columns with their documented types.
+    /// Builds the table from one batch holding the `tracks` columns with their documented
+    /// types (decoded by [`TrackRows::from_batch`], the columns' one home).
     pub fn from_batch(path: &Path, batch: RecordBatch) -> Result<Self> {
-        let f64s = |name: &str| -> Result<Vec<f64>> {
-            Ok(column::<Float64Array>(&batch, name, path)?
-                .values()
-                .to_vec())
-        };
-        let mut t = Table {
-            path: path.to_path_buf(),
-            agent_id: column::<Int64Array>(&batch, "agent_id", path)?
-                .values()
-                .to_vec(),
-            frame: column::<Int64Array>(&batch, "frame", path)?
-                .values()
-                .to_vec(),
-            road: column::<Int32Array>(&batch, "road", path)?
-                .values()
-                .to_vec(),
-            t: f64s("t")?,
-            x: f64s("x")?,
-            y: f64s("y")?,
-            vx: f64s("vx")?,
-            vy: f64s("vy")?,
-            ax: f64s("ax")?,
-            ay: f64s("ay")?,
-            heading: f64s("heading")?,
-            length: f64s("length")?,
-            width: f64s("width")?,
-            ..Table::default()
-        };
-        let ego = column::<BooleanArray>(&batch, "is_ego", path)?;
-        t.is_ego = (0..ego.len()).map(|i| ego.value(i)).collect();
-        let lanes = column::<Int32Array>(&batch, "lane_id", path)?;
-        t.lane_id = (0..lanes.len())
-            .map(|i| lanes.is_valid(i).then(|| lanes.value(i)))
-            .collect();
-        let classes = column::<StringArray>(&batch, "class", path)?;
-        let mut class_cache: HashMap<&str, f32> = HashMap::new();
-        t.class = Vec::with_capacity(classes.len());
-        for i in 0..classes.len() {
-            let s = classes.value(i);
-            let code = match class_cache.get(s) {
-                Some(c) => *c,
-                None => {
-                    let c: AgentClass = s.parse().map_err(|e| Error::Input {
-                        path: path.to_path_buf(),
-                        message: format!("row {i}: column `class`: {e}"),
-                    })?;
-                    class_cache.insert(s, c.code());
-                    c.code()
-                }
-            };
-            t.class.push(code);
-        }
-        let recs = column::<StringArray>(&batch, "recording", path)?;
+        let rows = TrackRows::from_batch(&batch, path)?;
+        // Recordings as indices into the distinct ids (first appearance order): the per-row
+        // keys the stage sorts and groups by.
+        let mut recordings: Vec<String> = Vec::new();
+        let mut rec = Vec::with_capacity(rows.len());
         let mut rec_index: HashMap<&str, u32> = HashMap::new();
-        t.rec = Vec::with_capacity(recs.len());
-        for i in 0..recs.len() {
-            let s = recs.value(i);
-            let k = match rec_index.get(s) {
-                Some(k) => *k,
-                None => {
-                    let k = t.recordings.len() as u32;
-                    rec_index.insert(s, k);
-                    t.recordings.push(s.to_string());
-                    k
-                }
-            };
-            t.rec.push(k);
+        for s in &rows.recording {
+            let k = *rec_index.entry(s.as_str()).or_insert_with(|| {
+                recordings.push(s.clone());
+                (recordings.len() - 1) as u32
+            });
+            rec.push(k);
         }
-        let ds = column::<StringArray>(&batch, "dataset", path)?;
-        t.dataset = (0..ds.len()).map(|i| ds.value(i).to_string()).collect();
+        let t = Table {
+            path: path.to_path_buf(),
+            batch: None,
+            dataset: rows
+                .dataset
+                .iter()
+                .map(|d| d.as_str().to_string())
+                .collect(),
+            recordings,
+            rec,
+            class: rows.class.iter().map(|c| c.code()).collect(),
+            agent_id: rows.agent_id,
+            is_ego: rows.is_ego,
+            frame: rows.frame,
+            t: rows.t,
+            road: rows.road,
+            x: rows.x,
+            y: rows.y,
+            vx: rows.vx,
+            vy: rows.vy,
+            ax: rows.ax,
+            ay: rows.ay,
+            heading: rows.heading,
+            length: rows.length,
+            width: rows.width,
+            lane_id: rows.lane_id,
+        };
         for (name, v) in [
             ("t", &t.t),
             ("x", &t.x),
@@ -203,8 +162,10 @@ impl Table {
                 });
             }
         }
-        t.batch = Some(batch);
-        Ok(t)
+        Ok(Table {
+            batch: Some(batch),
+            ..t
+        })
     }
 
     /// Number of rows.

@@ -4,18 +4,31 @@
 use crate::split::split_of;
 use crate::table::Table;
 use crate::{Error, Result};
+use arrow::array::AsArray;
 use arrow::array::{
     Array, ArrayRef, BooleanArray, FixedSizeListArray, Float32Array, Float64Array, Int32Array,
     Int64Array, RecordBatch, StringArray,
 };
+use arrow::datatypes::Float32Type;
 use arrow::datatypes::{DataType, SchemaRef};
+use parquet::arrow::ArrowWriter;
+use parquet::arrow::arrow_writer::{ArrowColumnChunk, ArrowRowGroupWriterFactory, compute_leaves};
+use parquet::basic::{Compression, Encoding, ZstdLevel};
+use parquet::column::writer::{ColumnCloseResult, get_column_writer};
+use parquet::data_type::{ByteArray, DataType as ParquetType, FloatType};
+use parquet::file::metadata::KeyValue;
+use parquet::file::properties::{EnabledStatistics, WriterProperties, WriterPropertiesPtr};
+use parquet::file::writer::{SerializedPageWriter, TrackedWrite};
+use parquet::schema::types::{ColumnDescPtr, ColumnPath};
 use rayon::prelude::*;
+use rhp_schemas::artifact::{CONFIG_KEY, SCHEMA_KEY};
 use rhp_schemas::enums::{Dataset, Scenario};
 use rhp_schemas::features::{
     DCA_CAP_M, FUTURE_STEPS, HISTORY_STEPS, HORIZON_STEPS, MISSING_ID, STEP_FEATURES, TCA_CAP_S,
-    WINDOW_HZ,
+    WINDOW_HZ, window_tensors,
 };
 use std::ops::Range;
+use std::path::Path;
 use std::sync::Arc;
 
 /// Windows per record batch (and per row group of the file).
@@ -265,6 +278,109 @@ impl<'a> Windower<'a> {
         Ok(())
     }
 
+    /// Writes every window to `path` atomically as one Parquet file, a row group per batch of
+    /// [`BATCH_WINDOWS`]: up to `parallel` batches at a time are built and encoded (column
+    /// chunks compressed in memory) on the rayon pool, then appended to the file in order, so
+    /// encoding, most of the stage's time, runs on every core rather than on one writer thread.
+    /// `props` come from [`writer_properties`]. Returns the row count.
+    pub fn write_file(&self, path: &Path, props: WriterProperties, parallel: usize) -> Result<u64> {
+        let pq = |source| parquet_error(path, source);
+        let parallel = parallel.max(1);
+        let chunks: Vec<&[Candidate]> = self.candidates.chunks(BATCH_WINDOWS).collect();
+        // write_atomic speaks the store's error type: a features error is kept aside and
+        // returned as itself.
+        let mut inner: Option<Error> = None;
+        let written = rhp_schemas::atomic::write_atomic(path, |w| {
+            let run = || -> Result<u64> {
+                let writer =
+                    ArrowWriter::try_new(w, self.schema.clone(), Some(props)).map_err(pq)?;
+                let (mut file, factory) = writer.into_serialized_writer().map_err(pq)?;
+                let plan = EncodePlan::new(
+                    &self.schema,
+                    file.schema_descr().columns(),
+                    file.properties().clone(),
+                )?;
+                let mut rows = 0u64;
+                for (g, group) in chunks.chunks(parallel).enumerate() {
+                    let encoded: Vec<Result<Vec<Chunk>>> = group
+                        .par_iter()
+                        .enumerate()
+                        .map(|(i, c)| self.encode(&factory, &plan, g * parallel + i, c, path))
+                        .collect();
+                    for (c, cols) in group.iter().zip(encoded) {
+                        let mut rg = file.next_row_group().map_err(pq)?;
+                        for col in cols? {
+                            match col {
+                                Chunk::Arrow(chunk) => chunk.append_to_row_group(&mut rg),
+                                Chunk::Direct(bytes, close) => {
+                                    rg.append_column(&in_memory(bytes, ByteArray::set_data), close)
+                                }
+                            }
+                            .map_err(pq)?;
+                        }
+                        rg.close().map_err(pq)?;
+                        rows += c.len() as u64;
+                    }
+                }
+                file.close().map_err(pq)?;
+                Ok(rows)
+            };
+            run().map_err(|e| match e {
+                Error::Store(s) => s,
+                other => {
+                    let text = other.to_string();
+                    inner = Some(other);
+                    rhp_schemas::Error::Usage(text)
+                }
+            })
+        });
+        match (written, inner) {
+            (Err(_), Some(e)) => Err(e),
+            (w, _) => Ok(w?),
+        }
+    }
+
+    /// Builds the batch of `cands` and encodes it into the column chunks of row group `index`.
+    fn encode(
+        &self,
+        factory: &ArrowRowGroupWriterFactory,
+        plan: &EncodePlan,
+        index: usize,
+        cands: &[Candidate],
+        path: &Path,
+    ) -> Result<Vec<Chunk>> {
+        let pq = |source| parquet_error(path, source);
+        let batch = self.batch(cands)?;
+        let writers = factory.create_column_writers(index).map_err(pq)?;
+        let mut out = Vec::with_capacity(writers.len());
+        for (((field, column), mut writer), direct) in self
+            .schema
+            .fields()
+            .iter()
+            .zip(batch.columns())
+            .zip(writers)
+            .zip(&plan.direct)
+        {
+            match direct {
+                Some(descr) => {
+                    let list = column.as_fixed_size_list();
+                    let size = list.value_length() as usize;
+                    let values = list.values().as_primitive::<Float32Type>().values();
+                    let values = &values[list.offset() * size..(list.offset() + list.len()) * size];
+                    let (bytes, close) = plan.encode_f32(descr, values, size).map_err(pq)?;
+                    out.push(Chunk::Direct(bytes, close));
+                }
+                None => {
+                    for leaf in compute_leaves(field, column).map_err(pq)? {
+                        writer.write(&leaf).map_err(pq)?;
+                    }
+                    out.push(Chunk::Arrow(writer.close().map_err(pq)?));
+                }
+            }
+        }
+        Ok(out)
+    }
+
     /// The row of `run` at `frame`, if the agent has one.
     fn row_at(&self, run: usize, near_pos: i64, frame: i64) -> Option<usize> {
         let rows = &self.order[self.runs[run].clone()];
@@ -498,6 +614,163 @@ impl<'a> Windower<'a> {
             source,
         })
     }
+}
+
+/// One encoded column chunk of a row group.
+enum Chunk {
+    /// From arrow-rs's column writer.
+    Arrow(ArrowColumnChunk),
+    /// From parquet's typed writer fed the values and levels directly: the bytes of the chunk
+    /// (its pages, from offset 0) and its metadata.
+    Direct(Vec<u8>, ColumnCloseResult),
+}
+
+/// Which columns of the windows schema are encoded directly, and the levels they share.
+///
+/// The f32 tensor columns are non-null fixed-size lists of non-null values, so every value has
+/// the maximum definition level and a repetition level that only marks the start of each row;
+/// handing the typed writer the values slice with those levels skips arrow-rs's per-value
+/// level computation, index list and gather (most of the encoding time) and writes the same
+/// pages.
+struct EncodePlan {
+    /// Per top-level field (one leaf each): the leaf's descriptor where it is encoded directly.
+    direct: Vec<Option<ColumnDescPtr>>,
+    props: WriterPropertiesPtr,
+    /// Definition levels of a full batch of the widest tensor (all at the maximum).
+    def: Vec<i16>,
+    /// Repetition levels of a full batch per list size: 0 at each row start, else the maximum.
+    rep: Vec<(usize, Vec<i16>)>,
+}
+
+impl EncodePlan {
+    fn new(
+        schema: &SchemaRef,
+        leaves: &[ColumnDescPtr],
+        props: WriterPropertiesPtr,
+    ) -> Result<Self> {
+        if leaves.len() != schema.fields().len() {
+            return Err(Error::Usage(format!(
+                "windows schema: {} leaf columns for {} fields",
+                leaves.len(),
+                schema.fields().len()
+            )));
+        }
+        let mut direct = Vec::with_capacity(leaves.len());
+        let mut rep: Vec<(usize, Vec<i16>)> = Vec::new();
+        let mut widest = 0;
+        let mut max_def = 0;
+        for (field, leaf) in schema.fields().iter().zip(leaves) {
+            let tensor = match field.data_type() {
+                DataType::FixedSizeList(item, size)
+                    if !field.is_nullable()
+                        && !item.is_nullable()
+                        && item.data_type() == &DataType::Float32
+                        && *size > 0
+                        && leaf.physical_type() == FloatType::get_physical_type()
+                        && leaf.max_rep_level() == 1 =>
+                {
+                    Some(*size as usize)
+                }
+                _ => None,
+            };
+            direct.push(tensor.map(|size| {
+                widest = widest.max(size);
+                max_def = leaf.max_def_level();
+                if !rep.iter().any(|(s, _)| *s == size) {
+                    let levels = (0..BATCH_WINDOWS * size)
+                        .map(|i| if i % size == 0 { 0 } else { 1 })
+                        .collect();
+                    rep.push((size, levels));
+                }
+                leaf.clone()
+            }));
+        }
+        Ok(EncodePlan {
+            direct,
+            props,
+            def: vec![max_def; BATCH_WINDOWS * widest],
+            rep,
+        })
+    }
+
+    /// Encodes `values` (rows of `size` values) as the column chunk of `descr`.
+    fn encode_f32(
+        &self,
+        descr: &ColumnDescPtr,
+        values: &[f32],
+        size: usize,
+    ) -> parquet::errors::Result<(Vec<u8>, ColumnCloseResult)> {
+        let n = values.len();
+        let rep = self
+            .rep
+            .iter()
+            .find(|(s, _)| *s == size)
+            .map(|(_, r)| &r[..n])
+            .ok_or_else(|| {
+                parquet::errors::ParquetError::General(format!("no levels for lists of {size}"))
+            })?;
+        let mut sink = TrackedWrite::new(Vec::new());
+        let close = {
+            let pages = Box::new(SerializedPageWriter::new(&mut sink));
+            let writer = get_column_writer(descr.clone(), self.props.clone(), pages);
+            let mut typed = FloatType::get_column_writer(writer).ok_or_else(|| {
+                parquet::errors::ParquetError::General(format!(
+                    "{} is not a float column",
+                    descr.path()
+                ))
+            })?;
+            typed.write_batch(values, Some(&self.def[..n]), Some(rep))?;
+            typed.close()?
+        };
+        Ok((sink.into_inner()?, close))
+    }
+}
+
+/// The encoded bytes as parquet's in-memory chunk reader (`bytes::Bytes`), the type named
+/// through the signature of `ByteArray::set_data` so this crate needs no direct dependency on
+/// `bytes`.
+fn in_memory<B: From<Vec<u8>>>(bytes: Vec<u8>, _type_of: fn(&mut ByteArray, B)) -> B {
+    B::from(bytes)
+}
+
+fn parquet_error(path: &Path, source: parquet::errors::ParquetError) -> Error {
+    Error::Store(rhp_schemas::Error::Parquet {
+        path: path.to_path_buf(),
+        source,
+    })
+}
+
+/// Writer properties of a `windows` file with `neighbours` slots: zstd, a row group per batch,
+/// the schema tag and `config_json` in the key-value metadata, and for the f32 tensor columns
+/// plain encoding without dictionary or statistics (the fastest to write; with zstd smaller
+/// than BYTE_STREAM_SPLIT here, 91 vs 113 MB on the same windows).
+pub fn writer_properties(
+    neighbours: usize,
+    config_json: &str,
+    zstd_level: i32,
+) -> Result<WriterProperties> {
+    let level = ZstdLevel::try_new(zstd_level)
+        .map_err(|e| Error::Usage(format!("zstd level {zstd_level}: {e}")))?;
+    let schema = rhp_schemas::features::windows_schema(neighbours);
+    let mut kv = vec![KeyValue::new(
+        CONFIG_KEY.to_string(),
+        config_json.to_string(),
+    )];
+    if let Some(tag) = schema.metadata().get(SCHEMA_KEY) {
+        kv.push(KeyValue::new(SCHEMA_KEY.to_string(), tag.clone()));
+    }
+    let mut p = WriterProperties::builder()
+        .set_compression(Compression::ZSTD(level))
+        .set_max_row_group_row_count(Some(BATCH_WINDOWS))
+        .set_key_value_metadata(Some(kv));
+    for t in window_tensors(neighbours) {
+        let path = ColumnPath::from(vec![t.name.to_string(), "list".into(), "item".into()]);
+        p = p
+            .set_column_dictionary_enabled(path.clone(), false)
+            .set_column_encoding(path.clone(), Encoding::PLAIN)
+            .set_column_statistics_enabled(path, EnabledStatistics::None);
+    }
+    Ok(p.build())
 }
 
 struct Key {

@@ -1,7 +1,9 @@
 //! Hostile input for the highD reader: seeded corruptions of a valid recording (truncations,
 //! random bytes, huge numbers, NaN and inf, wrong delimiters, UTF-16, header only). The reader
 //! must never panic and every error must name the file it concerns.
-use rand::{RngExt, SeedableRng};
+mod fuzz_common;
+use fuzz_common::corrupt;
+use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rhp_ingest::highd::read_recording;
 use rhp_ingest::synth::highd::{SynthHighdArgs, generate};
@@ -9,67 +11,6 @@ use std::fs;
 use std::panic::{AssertUnwindSafe, catch_unwind};
 
 const FILES: [&str; 3] = ["01_recordingMeta.csv", "01_tracksMeta.csv", "01_tracks.csv"];
-
-fn corrupt(rng: &mut ChaCha8Rng, bytes: &[u8]) -> Vec<u8> {
-    let mut b = bytes.to_vec();
-    let at = |rng: &mut ChaCha8Rng, len: usize| rng.random_range(0..len.max(1));
-    match rng.random_range(0..9) {
-        0 => b.truncate(at(rng, b.len())),
-        1 => {
-            for _ in 0..rng.random_range(1..8) {
-                let i = at(rng, b.len());
-                if i < b.len() {
-                    b[i] = rng.random();
-                }
-            }
-        }
-        2 | 3 => {
-            let token: &[u8] = [
-                &b"1e308"[..],
-                b"-1e309",
-                b"NaN",
-                b"inf",
-                b"-inf",
-                b"99999999999999999999",
-                b"",
-                b"1.2.3",
-            ][rng.random_range(0..8)];
-            let i = at(rng, b.len());
-            let end = (i + rng.random_range(1..6)).min(b.len());
-            b.splice(i..end, token.iter().copied());
-        }
-        4 => {
-            b = b
-                .iter()
-                .map(|&c| if c == b',' { b';' } else { c })
-                .collect()
-        }
-        5 => {
-            let text = String::from_utf8_lossy(&b).into_owned();
-            b = text.encode_utf16().flat_map(|u| u.to_le_bytes()).collect();
-        }
-        6 => {
-            let first = b
-                .iter()
-                .position(|&c| c == b'\n')
-                .map_or(b.len(), |p| p + 1);
-            b.truncate(first);
-        }
-        7 => {
-            // Swap two lines.
-            let mut lines: Vec<&[u8]> = b.split(|&c| c == b'\n').collect();
-            let (i, j) = (at(rng, lines.len()), at(rng, lines.len()));
-            lines.swap(i, j);
-            b = lines.join(&b'\n');
-        }
-        _ => {
-            let extra: Vec<u8> = (0..rng.random_range(1..64)).map(|_| rng.random()).collect();
-            let i = at(rng, b.len());
-            b.splice(i..i, extra);
-        }
-    }
-    b
-}
 
 #[test]
 fn corrupted_files_give_errors_naming_the_file_never_panics() {

@@ -412,8 +412,6 @@ fn five_hz_keeps_the_even_frames_of_each_event_clock() {
 
 #[test]
 fn csv_and_parquet_exports_ingest_like_the_h5_files() {
-    use arrow::array::{ArrayRef, Float64Array, Int64Array, RecordBatch};
-    use std::sync::Arc;
     let h5_store = tempfile::tempdir().unwrap();
     let raw = tempfile::tempdir().unwrap();
     std::fs::copy(
@@ -440,35 +438,7 @@ fn csv_and_parquet_exports_ingest_like_the_h5_files() {
     // Parquet, written here from the h5 tables' columns.
     for name in ["Ego_birdseye", "Surrounding_birdseye"] {
         let frame = Frame::read(&fixtures().join(format!("release/Crash/{name}.h5"))).unwrap();
-        let mut fields = Vec::new();
-        let mut arrays: Vec<ArrayRef> = Vec::new();
-        for c in &frame.columns {
-            match &c.values {
-                Values::I64(v) => {
-                    fields.push(arrow::datatypes::Field::new(
-                        &c.name,
-                        arrow::datatypes::DataType::Int64,
-                        false,
-                    ));
-                    arrays.push(Arc::new(Int64Array::from(v.clone())));
-                }
-                Values::F64(v) => {
-                    fields.push(arrow::datatypes::Field::new(
-                        &c.name,
-                        arrow::datatypes::DataType::Float64,
-                        false,
-                    ));
-                    arrays.push(Arc::new(Float64Array::from(v.clone())));
-                }
-                other => panic!("{other:?}"),
-            }
-        }
-        let batch =
-            RecordBatch::try_new(Arc::new(arrow::datatypes::Schema::new(fields)), arrays).unwrap();
-        let file = std::fs::File::create(raw.path().join(format!("Crash/{name}.parquet"))).unwrap();
-        let mut w = parquet::arrow::ArrowWriter::try_new(file, batch.schema(), None).unwrap();
-        w.write(&batch).unwrap();
-        w.close().unwrap();
+        write_parquet_export(&frame, &raw.path().join(format!("Crash/{name}.parquet")));
         std::fs::remove_file(raw.path().join(format!("Crash/{name}.csv"))).unwrap();
     }
     let store = tempfile::tempdir().unwrap();

@@ -82,6 +82,142 @@ pub fn hash_file(path: &Path) -> Result<String> {
     Ok(hasher.finalize().to_hex().to_string())
 }
 
+/// Where a file of a store comes from: the manifest of the stage folder holding it and the
+/// output record that stage wrote for it.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Provenance {
+    /// The manifest (`<store>/<stage>/_manifest.json`).
+    pub manifest: PathBuf,
+    /// The stage folder's name (`tracks`, `windows`, ...).
+    pub stage: String,
+    /// The output record of the file.
+    pub record: FileRecord,
+}
+
+/// The record of `path` in the manifest of the stage that wrote it: the nearest folder above
+/// `path` holding a `_manifest.json` is taken as the stage folder and its parent as the store.
+/// `None` when no folder above holds a manifest or the manifest does not list the file (a file
+/// put there by hand, or one a killed run wrote before recording it).
+pub fn provenance(path: &Path) -> Result<Option<Provenance>> {
+    for dir in path.ancestors().skip(1) {
+        if dir.as_os_str().is_empty() {
+            break;
+        }
+        let manifest_path = dir.join(MANIFEST_FILE);
+        if !manifest_path.is_file() {
+            continue;
+        }
+        let (Some(stage), Some(store)) = (dir.file_name(), dir.parent()) else {
+            return Ok(None);
+        };
+        let stage = stage.to_string_lossy().into_owned();
+        let Ok(relative) = path.strip_prefix(store) else {
+            return Ok(None);
+        };
+        let relative = relative.to_string_lossy();
+        let manifest = Manifest::load(&manifest_path, &stage)?;
+        let record = manifest
+            .units
+            .values()
+            .flat_map(|u| &u.outputs)
+            .find(|o| o.path == relative)
+            .cloned();
+        return Ok(record.map(|record| Provenance {
+            manifest: manifest_path,
+            stage,
+            record,
+        }));
+    }
+    Ok(None)
+}
+
+/// The outcome of [`verify_recorded`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Verification {
+    /// The file has the size and hash its stage recorded.
+    Verified,
+    /// No manifest records the file: nothing to verify against.
+    Unrecorded,
+}
+
+/// Files verified by this process, with the size and change stamp they had then, so a
+/// file read several times (by the stage runner, then by the reader) is hashed once.
+type VerifiedFiles = std::collections::HashMap<PathBuf, (u64, u128, String)>;
+
+/// A file's change stamp: its status-change time where the platform has one (any write moves
+/// it, and unlike the modification time it cannot be set back), else its modification time.
+fn change_stamp(meta: &std::fs::Metadata) -> Option<u128> {
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::MetadataExt;
+        let (s, ns) = (meta.ctime(), meta.ctime_nsec());
+        u128::try_from(s)
+            .ok()
+            .map(|s| s * 1_000_000_000 + ns.max(0) as u128)
+    }
+    #[cfg(not(unix))]
+    {
+        meta.modified()
+            .ok()
+            .and_then(|t| t.duration_since(UNIX_EPOCH).ok())
+            .map(|d| d.as_nanos())
+    }
+}
+static VERIFIED: std::sync::OnceLock<std::sync::Mutex<VerifiedFiles>> = std::sync::OnceLock::new();
+
+/// Checks a file of a store against the record of the stage that wrote it ([`provenance`]):
+/// a flipped byte, a truncation or an edit is an error naming the file (bad input, exit code 2).
+/// `fresh`, when given, is a record of the file whose hash was just computed (saves hashing it
+/// again).
+pub fn verify_recorded(path: &Path, fresh: Option<&FileRecord>) -> Result<Verification> {
+    let Some(p) = provenance(path)? else {
+        return Ok(Verification::Unrecorded);
+    };
+    let meta = std::fs::metadata(path).map_err(|e| Error::io(path, e))?;
+    let stamp = change_stamp(&meta);
+    let cache = VERIFIED.get_or_init(Default::default);
+    if let Some(mtime) = stamp {
+        let seen = cache.lock().unwrap_or_else(|e| e.into_inner());
+        if seen.get(path) == Some(&(meta.len(), mtime, p.record.blake3.clone())) {
+            return Ok(Verification::Verified);
+        }
+    }
+    let mismatch = |what: String| Error::Schema {
+        path: path.to_path_buf(),
+        message: format!(
+            "content differs from its record in {} ({what}): the file was corrupted or changed \
+             after `{}` wrote it; delete it and re-run that stage",
+            p.manifest.display(),
+            p.stage
+        ),
+    };
+    if meta.len() != p.record.size {
+        return Err(mismatch(format!(
+            "{} bytes, recorded {}",
+            meta.len(),
+            p.record.size
+        )));
+    }
+    let hash = match fresh {
+        Some(f) if f.size == meta.len() => f.blake3.clone(),
+        _ => hash_file(path)?,
+    };
+    if hash != p.record.blake3 {
+        return Err(mismatch(format!(
+            "BLAKE3 {}, recorded {}",
+            &hash[..16.min(hash.len())],
+            &p.record.blake3[..16.min(p.record.blake3.len())]
+        )));
+    }
+    if let Some(mtime) = stamp {
+        cache
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .insert(path.to_path_buf(), (meta.len(), mtime, hash));
+    }
+    Ok(Verification::Verified)
+}
+
 /// BLAKE3 of a string, hex (configuration hashes).
 pub fn hash_str(s: &str) -> String {
     blake3::hash(s.as_bytes()).to_hex().to_string()
@@ -205,6 +341,61 @@ mod tests {
         std::fs::write(&p, b"abcd").unwrap();
         let changed = FileRecord::of(&p, "in.csv".into(), Some(&fake)).unwrap();
         assert_eq!(changed.blake3, hash_str("abcd"));
+    }
+
+    #[test]
+    fn recorded_outputs_are_verified_and_a_flipped_byte_names_the_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let store = dir.path();
+        let out = store.join("tracks/highD/01.parquet");
+        std::fs::create_dir_all(out.parent().unwrap()).unwrap();
+        std::fs::write(&out, b"0123456789").unwrap();
+        let loose = store.join("tracks/highD/02.parquet");
+        std::fs::write(&loose, b"abc").unwrap();
+        let mut m = Manifest::new("tracks");
+        m.units.insert(
+            "highD/01".into(),
+            UnitRecord {
+                code_version: "v".into(),
+                config_hash: "c".into(),
+                inputs: vec![],
+                outputs: vec![FileRecord {
+                    path: "tracks/highD/01.parquet".into(),
+                    size: 10,
+                    mtime_ns: None,
+                    blake3: hash_str("0123456789"),
+                    rows: Some(1),
+                }],
+            },
+        );
+        m.save(&Manifest::path(store, "tracks")).unwrap();
+        let p = provenance(&out).unwrap().unwrap();
+        assert_eq!(p.stage, "tracks");
+        assert_eq!(p.manifest, Manifest::path(store, "tracks"));
+        assert_eq!(verify_recorded(&out, None).unwrap(), Verification::Verified);
+        assert_eq!(
+            verify_recorded(&loose, None).unwrap(),
+            Verification::Unrecorded
+        );
+        assert_eq!(
+            verify_recorded(&store.join("elsewhere.parquet"), None).unwrap(),
+            Verification::Unrecorded
+        );
+        // Same size, one byte changed (the verified-files cache must not hide it; file times
+        // tick by the kernel's clock, so wait one tick for the rewrite to get a new mtime).
+        std::thread::sleep(std::time::Duration::from_millis(20));
+        std::fs::write(
+            &out,
+            b"0123456789".map(|b| if b == b'5' { b'X' } else { b }),
+        )
+        .unwrap();
+        let err = verify_recorded(&out, None).unwrap_err().to_string();
+        assert!(err.starts_with(&out.display().to_string()), "{err}");
+        assert!(err.contains("content differs from its record"), "{err}");
+        assert!(err.contains("BLAKE3"), "{err}");
+        std::fs::write(&out, b"012345678").unwrap();
+        let err = verify_recorded(&out, None).unwrap_err().to_string();
+        assert!(err.contains("9 bytes, recorded 10"), "{err}");
     }
 
     #[test]

@@ -125,8 +125,20 @@ pub fn write_stream<T>(
 }
 
 /// Opens `path` as a reader builder after checking it against `artifact` (schema tag and
-/// columns); errors name the file.
+/// columns) and, where the file lies in a store whose manifest records it, its size and BLAKE3
+/// hash against that record ([`crate::manifest::verify_recorded`]: a flipped byte is caught
+/// before any value is used); errors name the file.
 pub fn open_checked(
+    path: &Path,
+    artifact: &Artifact,
+) -> Result<ParquetRecordBatchReaderBuilder<File>> {
+    crate::manifest::verify_recorded(path, None)?;
+    open_unverified(path, artifact)
+}
+
+/// [`open_checked`] without the check against the manifest, for callers that verified the
+/// content themselves (`rhp-check`) or read files outside a store.
+pub fn open_unverified(
     path: &Path,
     artifact: &Artifact,
 ) -> Result<ParquetRecordBatchReaderBuilder<File>> {

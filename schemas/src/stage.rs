@@ -3,7 +3,7 @@
 //! unit (so a kill loses at most the units in flight), `--keep-going`, and the summary.
 use crate::atomic::{remove_file, remove_stale_temps};
 use crate::lock::StageLock;
-use crate::manifest::{FileRecord, Manifest, UnitRecord};
+use crate::manifest::{FileRecord, Manifest, UnitRecord, verify_recorded};
 use crate::{Error, Result};
 use rayon::prelude::*;
 use serde::Serialize;
@@ -224,12 +224,18 @@ where
                 return Ok(Outcome::NotStarted);
             }
             let old = previous.units.get(&unit.name);
+            let mut fresh = Vec::with_capacity(unit.inputs.len());
             let inputs = unit
                 .inputs
                 .iter()
                 .map(|(path, recorded)| {
                     let prev = old.and_then(|o| o.inputs.iter().find(|i| &i.path == recorded));
-                    FileRecord::of(path, recorded.clone(), prev)
+                    let rec = FileRecord::of(path, recorded.clone(), prev)?;
+                    // Whether the hash was computed now rather than reused from the manifest.
+                    fresh.push(
+                        prev.is_none_or(|p| p.mtime_ns != rec.mtime_ns || p.size != rec.size),
+                    );
+                    Ok(rec)
                 })
                 .collect::<Result<Vec<_>>>();
             let inputs = match inputs {
@@ -260,6 +266,14 @@ where
                 }
                 progress.skipped();
                 return Ok(Outcome::Skipped);
+            }
+            // Inputs another stage wrote into this store must be what it recorded: a flipped
+            // byte fails the unit, naming the file, before anything is read or written.
+            for (((path, _), rec), fresh) in unit.inputs.iter().zip(&inputs).zip(&fresh) {
+                if let Err(e) = verify_recorded(path, fresh.then_some(rec)) {
+                    record_failure(&failures, &stop, options.keep_going, &unit.name, &e);
+                    return Ok(Outcome::Failed);
+                }
             }
             let t0 = Instant::now();
             match process(unit) {
@@ -467,4 +481,84 @@ pub fn finish(summary: &Summary, json: bool) -> i32 {
         }
     }
     summary.exit_code()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::atomic::write_bytes_atomic;
+    use std::sync::atomic::AtomicUsize;
+
+    fn options(store: &Path) -> StageOptions {
+        StageOptions {
+            store: store.to_path_buf(),
+            stage: "down".into(),
+            scope: "d/".into(),
+            code_version: "test 1".into(),
+            config_json: "{}".into(),
+            shard: None,
+            remove_missing: true,
+            keep_going: true,
+            wait_for_lock: false,
+        }
+    }
+
+    #[test]
+    fn inputs_recorded_upstream_are_verified_before_processing() {
+        let dir = tempfile::tempdir().unwrap();
+        let store = dir.path();
+        // An upstream stage `up` wrote up/d/a.bin and recorded it.
+        let input = store.join("up/d/a.bin");
+        write_bytes_atomic(&input, b"upstream output").unwrap();
+        let mut up = Manifest::new("up");
+        let mut rec = FileRecord::of(&input, "up/d/a.bin".into(), None).unwrap();
+        rec.mtime_ns = None;
+        up.units.insert(
+            "d/a".into(),
+            UnitRecord {
+                code_version: "up 1".into(),
+                config_hash: "c".into(),
+                inputs: vec![],
+                outputs: vec![rec],
+            },
+        );
+        up.save(&Manifest::path(store, "up")).unwrap();
+        let calls = AtomicUsize::new(0);
+        let unit = Unit {
+            name: "d/a".into(),
+            inputs: vec![(input.clone(), "up/d/a.bin".into())],
+        };
+        let run = || {
+            run_units(&options(store), vec![unit.clone()], |u: &Unit| {
+                calls.fetch_add(1, Ordering::SeqCst);
+                let out = store.join("down/d/a.out");
+                write_bytes_atomic(&out, &std::fs::read(&u.inputs[0].0).unwrap())?;
+                Ok::<_, Error>(vec![Output { path: out, rows: 1 }])
+            })
+            .unwrap()
+        };
+        let s = run();
+        assert_eq!((s.done, s.failed.len()), (1, 0));
+        // Flip a byte (same size): the unit is redone, the input fails its check, the unit
+        // fails naming the file, and the stage never reads it.
+        std::thread::sleep(std::time::Duration::from_millis(20));
+        write_bytes_atomic(&input, b"upstream outpuT").unwrap();
+        let s = run();
+        assert_eq!((s.done, s.failed.len()), (0, 1), "{s:?}");
+        assert_eq!(calls.load(Ordering::SeqCst), 1);
+        assert!(s.failed[0].bad_input);
+        assert!(
+            s.failed[0]
+                .error
+                .starts_with(&format!("{}: content differs", input.display())),
+            "{}",
+            s.failed[0].error
+        );
+        assert_eq!(s.exit_code(), 2);
+        // The previous output and its record are kept as they were.
+        assert_eq!(
+            std::fs::read(store.join("down/d/a.out")).unwrap(),
+            b"upstream output"
+        );
+    }
 }

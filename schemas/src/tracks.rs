@@ -5,7 +5,15 @@
 //! `store/tracks/highD/recordings/<recording>.parquet`. Rows of `tracks` are sorted by
 //! `agent_id`, then `frame`.
 use crate::artifact::{Artifact, col};
+use crate::enums::{AgentClass, Dataset};
+use crate::parquet_io::{WriteOptions, write_batches};
+use crate::{Error, Result};
+use arrow::array::{
+    Array, ArrayRef, BooleanArray, Float64Array, Int32Array, Int64Array, RecordBatch, StringArray,
+};
 use arrow::datatypes::{DataType, Field, Schema};
+use std::path::Path;
+use std::str::FromStr;
 use std::sync::Arc;
 
 /// Version of the `tracks` schema.
@@ -167,6 +175,315 @@ pub fn tracks_schema() -> Arc<Schema> {
     Arc::new(tracks().schema())
 }
 
+/// Rows of one `tracks` file as columns, one vector per column of [`tracks`] in schema order
+/// (see there for the meaning and unit of each): the one place that spells the columns out for
+/// the writers (the dataset readers, generators, tests) and for readers ([`TrackRows::from_batch`]).
+/// `dataset` and `recording` per row allow SHRP2 files holding many events.
+#[derive(Debug, Default, Clone, PartialEq)]
+pub struct TrackRows {
+    /// Source dataset.
+    pub dataset: Vec<Dataset>,
+    /// Recording (highD) or event (SHRP2) id.
+    pub recording: Vec<String>,
+    /// Agent id within the recording.
+    pub agent_id: Vec<i64>,
+    /// Whether the row is the instrumented vehicle (SHRP2).
+    pub is_ego: Vec<bool>,
+    /// Source frame number.
+    pub frame: Vec<i64>,
+    /// Time since the recording's first frame (s).
+    pub t: Vec<f64>,
+    /// Road (highD driving direction; SHRP2 0).
+    pub road: Vec<i32>,
+    /// Centre x, road frame (m).
+    pub x: Vec<f64>,
+    /// Centre y, road frame (m).
+    pub y: Vec<f64>,
+    /// Velocity along x (m/s).
+    pub vx: Vec<f64>,
+    /// Velocity along y (m/s).
+    pub vy: Vec<f64>,
+    /// Acceleration along x (m/s^2).
+    pub ax: Vec<f64>,
+    /// Acceleration along y (m/s^2).
+    pub ay: Vec<f64>,
+    /// Heading from +x (rad).
+    pub heading: Vec<f64>,
+    /// Vehicle length (m).
+    pub length: Vec<f64>,
+    /// Vehicle width (m).
+    pub width: Vec<f64>,
+    /// Agent class.
+    pub class: Vec<AgentClass>,
+    /// highD lane id; `None` for SHRP2.
+    pub lane_id: Vec<Option<i32>>,
+    /// The eight neighbour ids in [`NEIGHBOUR_ID_COLUMNS`] order.
+    pub neighbours: [Vec<Option<i64>>; 8],
+    /// SHRP2 event flag; `None` for highD.
+    pub in_event: Vec<Option<bool>>,
+    /// Whether the length is a documented default.
+    pub length_is_default: Vec<bool>,
+}
+
+/// The column `name` of `batch` as an array of type `A`, or a schema error naming it.
+fn typed<'a, A: 'static>(batch: &'a RecordBatch, name: &str, path: &Path) -> Result<&'a A> {
+    let c = batch.column_by_name(name).ok_or_else(|| Error::Schema {
+        path: path.to_path_buf(),
+        message: format!("missing column `{name}`"),
+    })?;
+    c.as_any().downcast_ref::<A>().ok_or_else(|| Error::Schema {
+        path: path.to_path_buf(),
+        message: format!(
+            "column `{name}` is {}, not of its documented type",
+            c.data_type()
+        ),
+    })
+}
+
+/// An error unless `a` (the non-nullable column `name`) has no nulls.
+fn no_nulls(a: &dyn Array, name: &str, path: &Path) -> Result<()> {
+    match (0..a.len()).find(|&i| a.is_null(i)) {
+        Some(row) if a.null_count() > 0 => Err(Error::Schema {
+            path: path.to_path_buf(),
+            message: format!("row {row}: column `{name}` is null"),
+        }),
+        _ => Ok(()),
+    }
+}
+
+/// Parses every value of the string column `name` as `T`, parsing each distinct text once
+/// (a file has few distinct datasets and classes but many rows).
+fn parsed<T: FromStr<Err = String> + Copy>(
+    batch: &RecordBatch,
+    name: &str,
+    path: &Path,
+) -> Result<Vec<T>> {
+    let a = typed::<StringArray>(batch, name, path)?;
+    no_nulls(a, name, path)?;
+    let mut last: Option<(&str, T)> = None;
+    let mut out = Vec::with_capacity(a.len());
+    for (row, s) in a.iter().enumerate() {
+        let s = s.unwrap_or_default();
+        let v = match last {
+            Some((text, v)) if text == s => v,
+            _ => {
+                let v = s.parse::<T>().map_err(|e| Error::Schema {
+                    path: path.to_path_buf(),
+                    message: format!("row {row}: column `{name}`: {e}"),
+                })?;
+                last = Some((s, v));
+                v
+            }
+        };
+        out.push(v);
+    }
+    Ok(out)
+}
+
+impl TrackRows {
+    /// Empty rows with room for `n`.
+    pub fn with_capacity(n: usize) -> Self {
+        let mut rows = TrackRows::default();
+        rows.reserve(n);
+        rows
+    }
+
+    fn reserve(&mut self, n: usize) {
+        self.dataset.reserve(n);
+        self.recording.reserve(n);
+        self.agent_id.reserve(n);
+        self.is_ego.reserve(n);
+        self.frame.reserve(n);
+        self.t.reserve(n);
+        self.road.reserve(n);
+        for v in [
+            &mut self.x,
+            &mut self.y,
+            &mut self.vx,
+            &mut self.vy,
+            &mut self.ax,
+            &mut self.ay,
+            &mut self.heading,
+            &mut self.length,
+            &mut self.width,
+        ] {
+            v.reserve(n);
+        }
+        self.class.reserve(n);
+        self.lane_id.reserve(n);
+        for v in &mut self.neighbours {
+            v.reserve(n);
+        }
+        self.in_event.reserve(n);
+        self.length_is_default.reserve(n);
+    }
+
+    /// Number of rows.
+    pub fn len(&self) -> usize {
+        self.agent_id.len()
+    }
+
+    /// Whether there are no rows.
+    pub fn is_empty(&self) -> bool {
+        self.agent_id.is_empty()
+    }
+
+    /// Reorders the rows by (recording, agent_id, frame), the order of `tracks` files.
+    pub fn sort(&mut self) {
+        let mut order: Vec<usize> = (0..self.len()).collect();
+        order.sort_by(|&a, &b| {
+            (&self.recording[a], self.agent_id[a], self.frame[a]).cmp(&(
+                &self.recording[b],
+                self.agent_id[b],
+                self.frame[b],
+            ))
+        });
+        if order.iter().enumerate().all(|(i, &o)| i == o) {
+            return;
+        }
+        fn take<T: Clone>(v: &mut Vec<T>, order: &[usize]) {
+            *v = order.iter().map(|&i| v[i].clone()).collect();
+        }
+        take(&mut self.dataset, &order);
+        take(&mut self.recording, &order);
+        take(&mut self.agent_id, &order);
+        take(&mut self.is_ego, &order);
+        take(&mut self.frame, &order);
+        take(&mut self.t, &order);
+        take(&mut self.road, &order);
+        for v in [
+            &mut self.x,
+            &mut self.y,
+            &mut self.vx,
+            &mut self.vy,
+            &mut self.ax,
+            &mut self.ay,
+            &mut self.heading,
+            &mut self.length,
+            &mut self.width,
+        ] {
+            take(v, &order);
+        }
+        take(&mut self.class, &order);
+        take(&mut self.lane_id, &order);
+        for v in &mut self.neighbours {
+            take(v, &order);
+        }
+        take(&mut self.in_event, &order);
+        take(&mut self.length_is_default, &order);
+    }
+
+    /// The rows as one Arrow batch of the `tracks` schema. Errors: columns of unequal length.
+    pub fn to_batch(&self) -> Result<RecordBatch> {
+        let f64s = |v: &Vec<f64>| Arc::new(Float64Array::from(v.clone())) as ArrayRef;
+        let mut columns: Vec<ArrayRef> = vec![
+            Arc::new(StringArray::from_iter_values(
+                self.dataset.iter().map(|d| d.as_str()),
+            )),
+            Arc::new(StringArray::from_iter_values(self.recording.iter())),
+            Arc::new(Int64Array::from(self.agent_id.clone())),
+            Arc::new(BooleanArray::from(self.is_ego.clone())),
+            Arc::new(Int64Array::from(self.frame.clone())),
+            f64s(&self.t),
+            Arc::new(Int32Array::from(self.road.clone())),
+            f64s(&self.x),
+            f64s(&self.y),
+            f64s(&self.vx),
+            f64s(&self.vy),
+            f64s(&self.ax),
+            f64s(&self.ay),
+            f64s(&self.heading),
+            f64s(&self.length),
+            f64s(&self.width),
+            Arc::new(StringArray::from_iter_values(
+                self.class.iter().map(|c| c.as_str()),
+            )),
+            Arc::new(Int32Array::from(self.lane_id.clone())),
+        ];
+        for v in &self.neighbours {
+            columns.push(Arc::new(Int64Array::from(v.clone())));
+        }
+        columns.push(Arc::new(BooleanArray::from(self.in_event.clone())));
+        columns.push(Arc::new(BooleanArray::from(self.length_is_default.clone())));
+        RecordBatch::try_new(tracks_schema(), columns).map_err(|source| Error::Arrow {
+            context: "building tracks rows".into(),
+            source,
+        })
+    }
+
+    /// Reads the rows back from a batch holding the `tracks` columns with their documented
+    /// types (extra columns, e.g. those of `risk`, are ignored); `path` names the file in
+    /// errors. Errors: a missing or mistyped column, a null in a non-nullable column, an
+    /// unknown dataset or class.
+    pub fn from_batch(batch: &RecordBatch, path: &Path) -> Result<Self> {
+        fn values<A, T>(batch: &RecordBatch, name: &str, path: &Path) -> Result<Vec<T>>
+        where
+            A: Array + 'static,
+            for<'a> &'a A: IntoIterator<Item = Option<T>>,
+            T: Default,
+        {
+            let a = typed::<A>(batch, name, path)?;
+            no_nulls(a, name, path)?;
+            Ok(a.into_iter().map(Option::unwrap_or_default).collect())
+        }
+        fn options<A, T>(batch: &RecordBatch, name: &str, path: &Path) -> Result<Vec<Option<T>>>
+        where
+            A: Array + 'static,
+            for<'a> &'a A: IntoIterator<Item = Option<T>>,
+        {
+            Ok(typed::<A>(batch, name, path)?.into_iter().collect())
+        }
+        let f64s = |name: &str| -> Result<Vec<f64>> {
+            let a = typed::<Float64Array>(batch, name, path)?;
+            no_nulls(a, name, path)?;
+            Ok(a.values().to_vec())
+        };
+        let recording = typed::<StringArray>(batch, "recording", path)?;
+        no_nulls(recording, "recording", path)?;
+        let neighbours =
+            NEIGHBOUR_ID_COLUMNS.map(|name| options::<Int64Array, i64>(batch, name, path));
+        let [n0, n1, n2, n3, n4, n5, n6, n7] = neighbours;
+        Ok(TrackRows {
+            dataset: parsed(batch, "dataset", path)?,
+            recording: recording
+                .iter()
+                .map(|s| s.unwrap_or_default().to_string())
+                .collect(),
+            agent_id: values::<Int64Array, i64>(batch, "agent_id", path)?,
+            is_ego: values::<BooleanArray, bool>(batch, "is_ego", path)?,
+            frame: values::<Int64Array, i64>(batch, "frame", path)?,
+            t: f64s("t")?,
+            road: values::<Int32Array, i32>(batch, "road", path)?,
+            x: f64s("x")?,
+            y: f64s("y")?,
+            vx: f64s("vx")?,
+            vy: f64s("vy")?,
+            ax: f64s("ax")?,
+            ay: f64s("ay")?,
+            heading: f64s("heading")?,
+            length: f64s("length")?,
+            width: f64s("width")?,
+            class: parsed(batch, "class", path)?,
+            lane_id: options::<Int32Array, i32>(batch, "lane_id", path)?,
+            neighbours: [n0?, n1?, n2?, n3?, n4?, n5?, n6?, n7?],
+            in_event: options::<BooleanArray, bool>(batch, "in_event", path)?,
+            length_is_default: values::<BooleanArray, bool>(batch, "length_is_default", path)?,
+        })
+    }
+
+    /// Sorts and writes the rows to `path` atomically (zstd, schema tag, `config_json` in the
+    /// metadata); returns the row count.
+    pub fn write(mut self, path: &Path, config_json: &str) -> Result<u64> {
+        self.sort();
+        let batch = self.to_batch()?;
+        let options = WriteOptions {
+            config_json: config_json.to_string(),
+            ..WriteOptions::default()
+        };
+        write_batches(path, &tracks_schema(), &[batch], &options)
+    }
+}
+
 /// The `recordings` artifact: one row per highD recording.
 pub fn recordings() -> Artifact {
     use DataType::*;
@@ -277,5 +594,80 @@ mod tests {
             assert_eq!(names.len(), a.columns.len(), "{}", a.name);
         }
         assert_eq!(tracks().columns.len(), 28);
+    }
+
+    fn two_rows() -> TrackRows {
+        let mut r = TrackRows::with_capacity(2);
+        // Pushed out of order: agent 7 before agent 3 of the same recording.
+        for (id, x, class, lane, nbr) in [
+            (7, 10.5, AgentClass::Truck, Some(2), Some(3)),
+            (3, -4.25, AgentClass::Car, None, None),
+        ] {
+            r.dataset.push(Dataset::HighD);
+            r.recording.push("01".into());
+            r.agent_id.push(id);
+            r.is_ego.push(false);
+            r.frame.push(6);
+            r.t.push(0.2);
+            r.road.push(1);
+            r.x.push(x);
+            r.y.push(-1.75);
+            r.vx.push(30.0);
+            r.vy.push(0.1);
+            r.ax.push(-0.5);
+            r.ay.push(0.0);
+            r.heading.push(0.003);
+            r.length.push(4.5);
+            r.width.push(1.9);
+            r.class.push(class);
+            r.lane_id.push(lane);
+            for (k, v) in r.neighbours.iter_mut().enumerate() {
+                v.push(nbr.map(|n| n + k as i64));
+            }
+            r.in_event.push(None);
+            r.length_is_default.push(false);
+        }
+        r
+    }
+
+    #[test]
+    fn rows_round_trip_through_a_batch_in_schema_order() {
+        let mut rows = two_rows();
+        rows.sort();
+        assert_eq!(rows.agent_id, vec![3, 7]);
+        assert_eq!(rows.x, vec![-4.25, 10.5]);
+        assert_eq!(rows.neighbours[5], vec![None, Some(8)]);
+        let batch = rows.to_batch().unwrap();
+        assert_eq!(batch.schema(), tracks_schema());
+        let names: Vec<_> = batch
+            .schema()
+            .fields()
+            .iter()
+            .map(|f| f.name().clone())
+            .collect();
+        let documented: Vec<_> = tracks()
+            .columns
+            .iter()
+            .map(|c| c.name.to_string())
+            .collect();
+        assert_eq!(names, documented);
+        let back = TrackRows::from_batch(&batch, Path::new("mem")).unwrap();
+        assert_eq!(back, rows);
+    }
+
+    #[test]
+    fn from_batch_names_bad_values() {
+        let batch = two_rows().to_batch().unwrap();
+        let mut cols = batch.columns().to_vec();
+        cols[16] = Arc::new(StringArray::from(vec!["car", "bus"]));
+        let bad = RecordBatch::try_new(tracks_schema(), cols).unwrap();
+        let e = TrackRows::from_batch(&bad, Path::new("f.parquet")).unwrap_err();
+        assert!(
+            e.to_string().contains("f.parquet: row 1: column `class`"),
+            "{e}"
+        );
+        let short = batch.project(&[0, 1, 2]).unwrap();
+        let e = TrackRows::from_batch(&short, Path::new("f.parquet")).unwrap_err();
+        assert!(e.to_string().contains("missing column `is_ego`"), "{e}");
     }
 }

@@ -3,6 +3,7 @@
 //! Prints one JSON line per measurement. Used by `bench/train/bench.sh`.
 //!
 //! `cargo run --release -p rhp-train --example bench -- [--neighbours 8] [--steps 20] [--device cpu]`
+use burn::grad_clipping::GradientClippingConfig;
 use burn::optim::AdamConfig;
 use burn::prelude::*;
 use rhp_train::loss::LossConfig;
@@ -28,7 +29,9 @@ fn main() {
         .parse()
         .expect("--latency-runs R");
     let device = match arg("--device", "cpu").as_str() {
+        // Deprecated in Burn 0.22; kept for the CPU-backend comparison of the benchmark.
         #[cfg(feature = "ndarray")]
+        #[allow(deprecated)]
         "ndarray" => Device::ndarray(),
         #[cfg(feature = "wgpu")]
         "wgpu" => Device::wgpu(Default::default()),
@@ -44,12 +47,23 @@ fn main() {
         OutputScales::ones(),
     );
     let ad = device.clone().autodiff();
-    ad.seed(0);
+    // The same initial weights on every backend: initialised on Flex (seeded), then loaded.
+    let flex = Device::flex().autodiff();
+    flex.seed(0);
+    let init = cfg.init(synthetic::intentions(100, 0, &flex), &flex);
     let intentions = synthetic::intentions(100, 0, &ad);
-    let mut model = cfg.init(intentions.clone(), &ad);
+    let mut model = cfg
+        .init(intentions.clone(), &ad)
+        .try_load_record(init.into_record())
+        .expect("the record of the same configuration loads");
     let data = synthetic::full_batch(batch, n, f, 1, &ad);
     let loss = LossConfig::new();
-    let mut optim = AdamConfig::new().init();
+    // Loss of the initial model on the fixed batch: equal across backends up to f32 rounding.
+    let loss0 = loss.forward(&model, &model.forward(&data), &data).values()[0];
+    // As in training (TrainConfig::optimizer) and in torch_rhp.py: Adam, global-norm clip at 5.
+    let mut optim = AdamConfig::new()
+        .with_grad_clipping(Some(GradientClippingConfig::Norm(5.0)))
+        .init();
     for _ in 0..3 {
         model = train_step(model, &mut optim, &data, 5e-4, &loss).0;
     }
@@ -60,7 +74,7 @@ fn main() {
     let secs = t.elapsed().as_secs_f64();
     let backend = arg("--device", "cpu");
     println!(
-        "{{\"impl\": \"burn-{backend}\", \"what\": \"train\", \"neighbours\": {n}, \"batch\": {batch}, \"steps\": {steps}, \"samples_per_s\": {:.2}}}",
+        "{{\"impl\": \"burn-{backend}\", \"what\": \"train\", \"neighbours\": {n}, \"batch\": {batch}, \"steps\": {steps}, \"samples_per_s\": {:.2}, \"loss0\": {loss0:.6}}}",
         (steps * batch) as f64 / secs
     );
     let model = model.valid();

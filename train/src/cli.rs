@@ -86,11 +86,21 @@ pub struct TrainArgs {
     pub threads: Option<usize>,
 }
 
+/// Takes the run's lock (`store/runs/RUN/.lock`; a second trainer of the same run refuses at
+/// once, naming the holder) and removes the temporary files a killed trainer left behind.
+fn lock_run(run: &RunDir) -> Result<rhp_schemas::lock::StageLock> {
+    let lock = rhp_schemas::lock::StageLock::acquire(&run.root.join(".lock"), false)?;
+    rhp_schemas::atomic::remove_stale_temps(&run.root)?;
+    Ok(lock)
+}
+
 /// The Burn device for a `--device` name (with autodiff).
 pub fn device(name: &str) -> Result<Device> {
     let d = match name {
         "cpu" | "flex" => Device::flex(),
+        // Deprecated in Burn 0.22; kept for the CPU-backend comparison of the benchmark.
         #[cfg(feature = "ndarray")]
+        #[allow(deprecated)]
         "ndarray" => Device::ndarray(),
         #[cfg(feature = "wgpu")]
         "wgpu" => Device::wgpu(Default::default()),
@@ -142,6 +152,7 @@ pub fn run(args: &TrainArgs) -> Result<TrainSummary> {
         progress,
     };
     if args.resume {
+        let _lock = lock_run(&run)?;
         let Some(ckpt) = run.latest_checkpoint()? else {
             return Err(Error::Input(format!(
                 "{}: no checkpoint to resume from",
@@ -170,6 +181,7 @@ pub fn run(args: &TrainArgs) -> Result<TrainSummary> {
         path: run.root.clone(),
         source,
     })?;
+    let _lock = lock_run(&run)?;
     cfg.save(run.config()).map_err(|source| Error::Io {
         path: run.config(),
         source,

@@ -204,6 +204,52 @@ fn read_chunk(path: &Path, row_group: usize, split: &str, n: usize) -> Result<Ch
     Ok(chunk)
 }
 
+impl Chunk {
+    /// The rows of `split` in a `windows` record batch (which holds at least the loader's
+    /// columns), in batch order: the evaluation stage reads the window keys from the same
+    /// batch and pairs them with these rows.
+    pub fn from_batch(
+        batch: &RecordBatch,
+        split: &str,
+        n: usize,
+    ) -> std::result::Result<Self, String> {
+        let mut chunk = Chunk {
+            rows: 0,
+            ego_hist: Vec::new(),
+            nbr_hist: Vec::new(),
+            nbr_hist_mask: Vec::new(),
+            ego_future: Vec::new(),
+            nbr_endpoints: Vec::new(),
+            nbr_endpoints_mask: Vec::new(),
+            widths: Vec::new(),
+        };
+        append(&mut chunk, batch, split, n, STEP_FEATURES.len())?;
+        Ok(chunk)
+    }
+
+    /// Ego history of row `r` [16, F] (agent-centric frame, raw features).
+    pub fn ego_hist(&self, r: usize) -> &[f32] {
+        let size = HISTORY * STEP_FEATURES.len();
+        &self.ego_hist[r * size..(r + 1) * size]
+    }
+
+    /// Neighbour histories of row `r` [N, 16, F] (zeros where missing).
+    pub fn nbr_hist(&self, r: usize, n: usize) -> &[f32] {
+        let size = n * HISTORY * STEP_FEATURES.len();
+        &self.nbr_hist[r * size..(r + 1) * size]
+    }
+
+    /// Presence of the neighbours of row `r` at each history step [N, 16] (1 or 0).
+    pub fn nbr_hist_mask(&self, r: usize, n: usize) -> &[f32] {
+        &self.nbr_hist_mask[r * n * HISTORY..(r + 1) * n * HISTORY]
+    }
+
+    /// Ego future of row `r` [25, 4] (x, y, vx, vy; agent-centric frame).
+    pub fn ego_future(&self, r: usize) -> &[f32] {
+        &self.ego_future[r * FUTURE * 4..(r + 1) * FUTURE * 4]
+    }
+}
+
 fn append(
     chunk: &mut Chunk,
     batch: &RecordBatch,
@@ -295,6 +341,15 @@ impl HostBatch {
         self.nbr_endpoints_mask
             .extend_from_slice(&c.nbr_endpoints_mask[r * n * HORIZONS..(r + 1) * n * HORIZONS]);
         self.rows += 1;
+    }
+
+    /// The rows `rows` of `chunk` as one batch, in order (`n` neighbour slots).
+    pub fn from_chunk(chunk: &Chunk, rows: std::ops::Range<usize>, n: usize) -> Self {
+        let mut out = Self::default();
+        for r in rows {
+            out.push(chunk, r, n, STEP_FEATURES.len());
+        }
+        out
     }
 
     /// Moves the buffers to `device` as a [`Batch`] (raw features; the model normalises).

@@ -5,10 +5,11 @@
 //! Layout (Burn-examples style): [`model`] (the network, one module per part), [`risk`] (the
 //! learnable risk field), [`variant`] (the ablations), [`loss`], [`data`] (the streaming
 //! loader), [`training`] (the training loop and checkpoints), [`inference`] (loading a run and
-//! predicting).
+//! predicting), [`eval`] (the evaluation stage: metrics, baselines, tables, plots).
 pub mod cli;
 pub mod data;
 pub mod error;
+pub mod eval;
 pub mod inference;
 pub mod loss;
 pub mod model;

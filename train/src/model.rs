@@ -13,7 +13,7 @@ use burn::config::Config;
 use burn::module::{Initializer, Module, Param};
 use burn::nn::attention::{MhaInput, MultiHeadAttention, MultiHeadAttentionConfig};
 use burn::nn::transformer::{
-    TransformerDecoder, TransformerDecoderConfig, TransformerDecoderInput,
+    TransformerDecoder, TransformerDecoderConfig, TransformerDecoderLayer,
 };
 use burn::nn::{
     LayerNorm, LayerNormConfig, Linear, LinearConfig, Lstm, LstmConfig, PositionalEncoding,
@@ -566,9 +566,8 @@ impl Encoder {
             .unsqueeze_dim::<4>(3)
             .expand([b, a, t, f]);
         let hist = hist.mask_fill(missing, 0.0);
-        let x = relu(self.embed.forward(hist.reshape([b * a, t, f])));
+        let x = lstm_over_embedding(&self.embed, &self.lstm, hist.reshape([b * a, t, f]));
         let d = x.dims()[2];
-        let (x, _) = self.lstm.forward(x, None);
         // Missing steps carry no information forward.
         let mut x = x.reshape([b, a, t, d]) * mask.clone();
         let pad = valid.bool_not(); // [B, A, T]
@@ -586,6 +585,84 @@ impl Encoder {
         }
         x
     }
+}
+
+/// `lstm(relu(embed(x)))` for `x` [R, T, F] -> hidden states [R, T, H], the same maths as
+/// `lstm.forward(relu(embed.forward(x)), None)` (zero initial state, sigmoid gates, tanh cell
+/// and hidden activations, no clipping) in far fewer and larger tensor operations.
+///
+/// Burn's `Lstm::forward` runs eight `[R, D] x [D, H]` products per step and slices every step
+/// out of (and assigns it back into) the full `[R, T, *]` tensors, whose backward passes each
+/// allocate a zero tensor of the full size. Here the four gates' weights are concatenated into
+/// one `[F', 4H]` product per step over `[x_t, h_{t-1}]`, the steps are taken from the input
+/// before it is tracked (the embedding is applied per step), and the hidden states are stacked
+/// once at the end.
+pub fn lstm_over_embedding(embed: &Linear, lstm: &Lstm, x: Tensor<3>) -> Tensor<3> {
+    let [r, t, f] = x.dims();
+    let h = lstm.d_hidden;
+    let forget = lstm
+        .forget_gate
+        .as_ref()
+        .expect("the encoder's LSTM has a forget gate");
+    // Gate order i, f, o (sigmoid), then the cell candidate g (tanh): one sigmoid over 3H.
+    let gates = [&lstm.input_gate, forget, &lstm.output_gate, &lstm.cell_gate];
+    let w_x = Tensor::cat(
+        gates
+            .iter()
+            .map(|g| g.input_transform.weight.val())
+            .collect(),
+        1,
+    );
+    let w_h = Tensor::cat(
+        gates
+            .iter()
+            .map(|g| g.hidden_transform.weight.val())
+            .collect(),
+        1,
+    );
+    let w = Tensor::cat(vec![w_x.clone(), w_h], 0); // [D + H, 4H]
+    let bias_of = |l: &Linear| l.bias.as_ref().map(|p| p.val());
+    let biases: Vec<Tensor<1>> = gates
+        .iter()
+        .filter_map(
+            |g| match (bias_of(&g.input_transform), bias_of(&g.hidden_transform)) {
+                (Some(a), Some(b)) => Some(a + b),
+                (Some(a), None) | (None, Some(a)) => Some(a),
+                (None, None) => None,
+            },
+        )
+        .collect();
+    let bias = (biases.len() == 4).then(|| Tensor::cat(biases, 0)); // [4H]
+    let mut hidden: Option<Tensor<2>> = None;
+    let mut cell: Option<Tensor<2>> = None;
+    let mut outputs = Vec::with_capacity(t);
+    for s in 0..t {
+        // `x` is an input (not tracked): slicing it costs nothing in the backward pass.
+        let xs = x.clone().narrow(1, s, 1).reshape([r, f]);
+        let xs = relu(embed.forward(xs));
+        // At t = 0 the state is zero: its products vanish, so only the input part is computed.
+        let z = match &hidden {
+            None => xs.matmul(w_x.clone()),
+            Some(hp) => Tensor::cat(vec![xs, hp.clone()], 1).matmul(w.clone()),
+        };
+        let z = match &bias {
+            Some(bias) => z + bias.clone().unsqueeze_dim::<2>(0),
+            None => z,
+        };
+        let ifo = burn::tensor::activation::sigmoid(z.clone().narrow(1, 0, 3 * h));
+        let g = z.narrow(1, 3 * h, h).tanh();
+        let i = ifo.clone().narrow(1, 0, h);
+        let o = ifo.clone().narrow(1, 2 * h, h);
+        let c = match cell {
+            None => i * g,
+            Some(cp) => ifo.narrow(1, h, h) * cp + i * g,
+        };
+        let hs = o * c.clone().tanh();
+        outputs.push(hs.clone());
+        hidden = Some(hs);
+        cell = Some(c);
+    }
+    Tensor::stack(outputs, 1)
 }
 
 /// Configuration of the coarse-endpoint head.
@@ -772,17 +849,62 @@ impl Profiler {
                 .reshape([1, 1, d])
                 .expand([(b * j) as i64, 1, d as i64]),
         };
-        let out = self.attn.forward(MhaInput::new(query, keys.clone(), keys));
-        let p = self.norm.forward(out.context.reshape([b, j, d]));
-        // weights [B*J, H, 1, 5] -> mean over heads and intentions -> [B, 5].
-        let h = out.weights.dims()[1];
-        let w = out
-            .weights
-            .reshape([b, j * h, e])
+        let (context, weights) = attend_one(&self.attn, query, keys);
+        let p = self.norm.forward(context.reshape([b, j, d]));
+        // weights [B*J, 5, H] -> mean over heads and intentions -> [B, 5].
+        let h = weights.dims()[2];
+        let w = weights
+            .reshape([b, j, e, h])
+            .mean_dim(3)
             .mean_dim(1)
             .reshape([b, e]);
         (p, Some(w))
     }
+}
+
+/// `attn` with a single query per sequence: `query` [S, 1, D] over `kv` [S, L, D] (keys and
+/// values) -> (context [S, 1, D], attention weights [S, L, H]), the same maths as
+/// `attn.forward(MhaInput::new(query, kv.clone(), kv))` (whose weights are [S, H, 1, L]).
+///
+/// With one query per sequence the key and value projections of the L tokens need not be
+/// computed: per head h, `(kv_l W_k + b_k)_h . q_h = kv_l . (W_k,h q_h) + b_k,h . q_h`, and
+/// `sum_l w_lh (kv_l W_v + b_v)_h = (sum_l w_lh kv_l) W_v,h + (sum_l w_lh) b_v,h`. This turns
+/// the two [S * L, D] x [D, D] projections into products of the size of one query.
+pub fn attend_one(
+    attn: &MultiHeadAttention,
+    query: Tensor<3>,
+    kv: Tensor<3>,
+) -> (Tensor<3>, Tensor<3>) {
+    let [s, _, d] = kv.dims();
+    let (h, dk) = (attn.n_heads, attn.d_k);
+    let q = attn.query.forward(query).reshape([s, h, dk]);
+    // u[s, :, h] = W_k,h q_h: [H, D, dk] x [H, dk, S] -> [H, D, S] -> [S, D, H].
+    let wk = attn.key.weight.val().reshape([d, h, dk]).swap_dims(0, 1);
+    let u = wk.matmul(q.clone().permute([1, 2, 0])).permute([2, 1, 0]);
+    let mut scores = kv.clone().matmul(u); // [S, L, H]
+    if let Some(bk) = &attn.key.bias {
+        let qb = (q * bk.val().reshape([1, h, dk]))
+            .sum_dim(2)
+            .reshape([s, 1, h]);
+        scores = scores + qb;
+    }
+    let scores = scores.div_scalar((dk as f32).sqrt());
+    let weights = if attn.quiet_softmax {
+        burn::tensor::activation::quiet_softmax(scores, 1)
+    } else {
+        burn::tensor::activation::softmax(scores, 1)
+    };
+    let weights = attn.dropout.forward(weights);
+    // Weighted sums of the raw tokens per head [S, H, D], then the value projection per head.
+    let pooled = weights.clone().swap_dims(1, 2).matmul(kv);
+    let wv = attn.value.weight.val().reshape([d, h, dk]).swap_dims(0, 1); // [H, D, dk]
+    let mut ctx = pooled.swap_dims(0, 1).matmul(wv).swap_dims(0, 1); // [S, H, dk]
+    if let Some(bv) = &attn.value.bias {
+        // The weights sum to 1 without dropout; with it, their sum scales the bias as there.
+        let wsum = weights.clone().sum_dim(1).reshape([s, h, 1]);
+        ctx = ctx + wsum * bv.val().reshape([1, h, dk]);
+    }
+    (attn.output.forward(ctx.reshape([s, 1, d])), weights)
 }
 
 /// Configuration of the decoder and mode head.
@@ -877,16 +999,12 @@ pub struct Decoder {
 impl Decoder {
     /// `ego_ctx` [B, 16, D], `memory` P [B, L, D] -> (raw outputs [B, c, 25, 7], logits [B, c]).
     pub fn forward(&self, ego_ctx: Tensor<3>, memory: Option<Tensor<3>>) -> (Tensor<4>, Tensor<2>) {
-        let [b, t_h, d] = ego_ctx.dims();
+        let [b, _, d] = ego_ctx.dims();
         let q0 = self.queries.val();
         let c = q0.dims()[0];
         let mut q = q0
             .unsqueeze_dim::<4>(0)
             .expand([b as i64, c as i64, FUTURE as i64, d as i64]);
-        let ctx = ego_ctx
-            .unsqueeze_dim::<4>(1)
-            .expand([b as i64, c as i64, t_h as i64, d as i64])
-            .reshape([b * c, t_h, d]);
         for (m, layer) in self.layers.iter().enumerate() {
             if let (Some(p), Some(attn)) = (&memory, self.risk_attn.get(m)) {
                 // Cross-attention is independent per query token, so the c * 25 queries of a
@@ -899,10 +1017,9 @@ impl Decoder {
                     .forward(flat + att)
                     .reshape([b, c, FUTURE, d]);
             }
-            let target = q.reshape([b * c, FUTURE, d]);
-            q = layer
-                .forward(TransformerDecoderInput::new(target, ctx.clone()))
-                .reshape([b, c, FUTURE, d]);
+            for sub in &layer.layers {
+                q = decoder_layer(sub, q, &ego_ctx);
+            }
         }
         let raw = self.out.forward(relu(self.out_hidden.forward(q.clone())));
         let pooled = q.mean_dim(2).reshape([b, c, d]);
@@ -912,6 +1029,50 @@ impl Decoder {
             .reshape([b, c]);
         (raw, logits)
     }
+}
+
+/// One transformer decoder layer over the queries `q` [B, c, 25, D] of every mode, with the
+/// ego context `ctx` [B, 16, D] as its memory: `layer.forward` on the targets [B * c, 25, D]
+/// and the memory copied per mode, computed without the copies.
+///
+/// The self-attention runs per mode, as there. The cross-attention is independent per query
+/// token and every mode of a sample attends over the same memory, so the c * 25 queries of a
+/// sample attend at once: the keys and values are projected once per sample, not c times.
+pub fn decoder_layer(layer: &TransformerDecoderLayer, q: Tensor<4>, ctx: &Tensor<3>) -> Tensor<4> {
+    let [b, c, t, d] = q.dims();
+    let x = q.reshape([b * c, t, d]);
+    let residual = if layer.norm_first {
+        layer.norm_3.forward(x.clone())
+    } else {
+        x.clone()
+    };
+    let att = layer
+        .self_attn
+        .forward(MhaInput::self_attn(residual))
+        .context;
+    let mut x = (x + layer.dropout.forward(att)).reshape([b, c * t, d]);
+    let residual = if layer.norm_first {
+        layer.norm_1.forward(x.clone())
+    } else {
+        x = layer.norm_1.forward(x);
+        x.clone()
+    };
+    let att = layer
+        .cross_attn
+        .forward(MhaInput::new(residual, ctx.clone(), ctx.clone()))
+        .context;
+    let mut x = x + layer.dropout.forward(att);
+    let residual = if layer.norm_first {
+        layer.norm_2.forward(x.clone())
+    } else {
+        x = layer.norm_2.forward(x);
+        x.clone()
+    };
+    let mut x = x + layer.dropout.forward(layer.pwff.forward(residual));
+    if !layer.norm_first {
+        x = layer.norm_3.forward(x);
+    }
+    x.reshape([b, c, t, d])
 }
 
 #[cfg(test)]
@@ -1138,5 +1299,85 @@ mod tests {
                 );
             }
         }
+    }
+
+    fn max_diff<const D: usize>(a: Tensor<D>, b: Tensor<D>) -> f32 {
+        values((a - b).abs().max())[0]
+    }
+
+    #[test]
+    fn fused_lstm_matches_burns_lstm_values_and_gradients() {
+        let device = Device::flex().autodiff();
+        device.seed(11);
+        let embed = LinearConfig::new(F, 16).init(&device);
+        let lstm = LstmConfig::new(16, 16, true).init(&device);
+        let normal = burn::tensor::Distribution::Normal(0.0, 1.0);
+        let x = Tensor::<3>::random([5, HISTORY, F], normal, &device);
+        let pick = Tensor::<3>::random([5, HISTORY, 16], normal, &device);
+        let ours = lstm_over_embedding(&embed, &lstm, x.clone());
+        let burns = lstm.forward(relu(embed.forward(x)), None).0;
+        assert!(max_diff(ours.clone(), burns.clone()) < 1e-5);
+        let g_ours = (ours * pick.clone()).sum().backward();
+        let g_burns = (burns * pick).sum().backward();
+        let params = [
+            embed.weight.val(),
+            lstm.input_gate.hidden_transform.weight.val(),
+            lstm.forget_gate
+                .as_ref()
+                .unwrap()
+                .input_transform
+                .weight
+                .val(),
+            lstm.output_gate.hidden_transform.weight.val(),
+            lstm.cell_gate.input_transform.weight.val(),
+        ];
+        for (k, w) in params.iter().enumerate() {
+            let (a, b) = (w.grad(&g_ours).unwrap(), w.grad(&g_burns).unwrap());
+            let scale = values(b.clone().abs().max())[0].max(1e-3);
+            let diff = values((a - b).abs().max())[0];
+            assert!(
+                diff < 1e-4 * scale.max(1.0),
+                "param {k}: {diff} (scale {scale})"
+            );
+        }
+        let bias = lstm.cell_gate.hidden_transform.bias.as_ref().unwrap().val();
+        let (a, b) = (bias.grad(&g_ours).unwrap(), bias.grad(&g_burns).unwrap());
+        assert!(values((a - b).abs().max())[0] < 1e-4);
+    }
+
+    #[test]
+    fn single_query_attention_matches_burns_attention() {
+        let device = Device::flex();
+        device.seed(12);
+        let attn = MultiHeadAttentionConfig::new(16, 4).init(&device);
+        let normal = burn::tensor::Distribution::Normal(0.0, 1.0);
+        let kv = Tensor::<3>::random([7, HORIZONS, 16], normal, &device);
+        let query = Tensor::<3>::random([7, 1, 16], normal, &device);
+        let (context, weights) = attend_one(&attn, query.clone(), kv.clone());
+        let out = attn.forward(MhaInput::new(query, kv.clone(), kv));
+        assert!(max_diff(context, out.context) < 1e-5);
+        let theirs = out.weights.reshape([7, 4, HORIZONS]).swap_dims(1, 2);
+        assert!(max_diff(weights, theirs) < 1e-6);
+    }
+
+    #[test]
+    fn shared_memory_decoder_layer_matches_burns_layer() {
+        let device = Device::flex();
+        device.seed(13);
+        let layer = TransformerDecoderConfig::new(16, 32, 2, 1).init(&device);
+        let normal = burn::tensor::Distribution::Normal(0.0, 1.0);
+        let (b, c) = (3, 4);
+        let q = Tensor::<4>::random([b, c, FUTURE, 16], normal, &device);
+        let ctx = Tensor::<3>::random([b, HISTORY, 16], normal, &device);
+        let ours = decoder_layer(&layer.layers[0], q.clone(), &ctx);
+        let memory = ctx
+            .unsqueeze_dim::<4>(1)
+            .expand([b, c, HISTORY, 16])
+            .reshape([b * c, HISTORY, 16]);
+        let theirs = layer.forward(burn::nn::transformer::TransformerDecoderInput::new(
+            q.reshape([b * c, FUTURE, 16]),
+            memory,
+        ));
+        assert!(max_diff(ours.reshape([b * c, FUTURE, 16]), theirs) < 1e-5);
     }
 }

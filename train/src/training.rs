@@ -644,8 +644,10 @@ pub fn train(
             });
             if cfg.checkpoint_every > 0 && state.batch_in_epoch.is_multiple_of(cfg.checkpoint_every)
             {
-                save_checkpoint(run, &model, &optim, &state)?;
+                // The log first: a checkpoint is never ahead of the log (a resume drops log
+                // rows beyond its checkpoint's step, but cannot restore missing ones).
                 write_log(&run.log(), &log)?;
+                save_checkpoint(run, &model, &optim, &state)?;
             }
         }
         bar.finish_and_clear();
@@ -703,8 +705,8 @@ pub fn train(
         state.epoch += 1;
         state.batch_in_epoch = 0;
         state.lr = cfg.lr_at(state.epoch);
-        save_checkpoint(run, &model, &optim, &state)?;
         write_log(&run.log(), &log)?;
+        save_checkpoint(run, &model, &optim, &state)?;
     }
     finish(
         model,

@@ -1,9 +1,8 @@
 //! Helpers of the end-to-end tests: tracks files built row by row.
 #![allow(dead_code)]
-use arrow::array::{
-    ArrayRef, BooleanArray, Float64Array, Int32Array, Int64Array, RecordBatch, StringArray,
-};
+use arrow::array::{ArrayRef, Float64Array, Int64Array, RecordBatch, StringArray};
 use rhp_schemas::parquet_io::{WriteOptions, write_batches};
+use rhp_schemas::tracks::TrackRows;
 use std::path::Path;
 use std::sync::Arc;
 
@@ -85,53 +84,37 @@ pub fn write_tracks_tagged(path: &Path, dataset: &str, rows: &[Row], tag: Option
         );
     }
     let schema = Arc::new(schema);
-    let n = rows.len();
-    let f = |g: &dyn Fn(&Row) -> f64| -> ArrayRef {
-        Arc::new(Float64Array::from(rows.iter().map(g).collect::<Vec<_>>()))
-    };
-    let null_ids: ArrayRef = Arc::new(Int64Array::from(vec![None::<i64>; n]));
-    let mut cols: Vec<ArrayRef> = vec![
-        Arc::new(StringArray::from(vec![dataset; n])),
-        Arc::new(StringArray::from(
-            rows.iter()
-                .map(|r| r.recording.as_str())
-                .collect::<Vec<_>>(),
-        )),
-        Arc::new(Int64Array::from(
-            rows.iter().map(|r| r.agent_id).collect::<Vec<_>>(),
-        )),
-        Arc::new(BooleanArray::from(
-            rows.iter().map(|r| r.is_ego).collect::<Vec<_>>(),
-        )),
-        Arc::new(Int64Array::from(
-            rows.iter().map(|r| r.frame).collect::<Vec<_>>(),
-        )),
-        f(&|r| r.t),
-        Arc::new(Int32Array::from(
-            rows.iter().map(|r| r.road).collect::<Vec<_>>(),
-        )),
-        f(&|r| r.x),
-        f(&|r| r.y),
-        f(&|r| r.vx),
-        f(&|r| r.vy),
-        f(&|r| r.ax),
-        f(&|r| r.ay),
-        f(&|r| r.heading),
-        f(&|r| r.length),
-        f(&|r| r.width),
-        Arc::new(StringArray::from(
-            rows.iter().map(|r| r.class).collect::<Vec<_>>(),
-        )),
-        Arc::new(Int32Array::from(
-            rows.iter().map(|r| r.lane_id).collect::<Vec<_>>(),
-        )),
-    ];
-    for _ in 0..8 {
-        cols.push(null_ids.clone());
+    let dataset = dataset.parse().unwrap();
+    let mut t = TrackRows::with_capacity(rows.len());
+    for r in &rows {
+        t.dataset.push(dataset);
+        t.recording.push(r.recording.clone());
+        t.agent_id.push(r.agent_id);
+        t.is_ego.push(r.is_ego);
+        t.frame.push(r.frame);
+        t.t.push(r.t);
+        t.road.push(r.road);
+        t.x.push(r.x);
+        t.y.push(r.y);
+        t.vx.push(r.vx);
+        t.vy.push(r.vy);
+        t.ax.push(r.ax);
+        t.ay.push(r.ay);
+        t.heading.push(r.heading);
+        t.length.push(r.length);
+        t.width.push(r.width);
+        t.class.push(r.class.parse().unwrap());
+        t.lane_id.push(r.lane_id);
+        for n in &mut t.neighbours {
+            n.push(None);
+        }
+        t.in_event.push(None);
+        t.length_is_default.push(false);
     }
-    cols.push(Arc::new(BooleanArray::from(vec![None::<bool>; n])));
-    cols.push(Arc::new(BooleanArray::from(vec![false; n])));
-    let batch = RecordBatch::try_new(schema.clone(), cols).unwrap();
+    // The builder's batch under the (possibly re-tagged) schema; rows stay in (agent, frame)
+    // order, as the callers sorted them.
+    let batch =
+        RecordBatch::try_new(schema.clone(), t.to_batch().unwrap().columns().to_vec()).unwrap();
     write_batches(path, &schema, &[batch], &WriteOptions::default()).unwrap();
 }
 

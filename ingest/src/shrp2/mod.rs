@@ -587,7 +587,16 @@ fn frames_of(
                 format!("event {event}{what}: timestamps not increasing ({t} ms after {pt} ms)"),
             ));
         }
-        let d = t - ts0;
+        // Hostile timestamps (near the i64 range) must be an error, not an overflow.
+        let Some(d) = t.checked_sub(ts0).filter(|d| d.checked_add(50).is_some()) else {
+            return Err(frame.error(
+                Some(r),
+                Some("timestamp"),
+                format!(
+                    "event {event}{what}: {t} ms is out of range of the event's clock (first sample {ts0} ms)"
+                ),
+            ));
+        };
         let f = (d + 50).div_euclid(100);
         if (d - 100 * f).abs() > CLOCK_TOLERANCE_MS {
             return Err(frame.error(
@@ -618,6 +627,23 @@ fn frames_of(
         out.push(f);
     }
     Ok(out)
+}
+
+/// The `tracks` state computed from row `row` of `frame` (x, y, vx, vy, ax, ay, heading) must be
+/// finite: inputs that are finite but huge (1e308) overflow products and differences.
+fn check_derived(frame: &Frame, row: usize, state: &[f64; 7]) -> Result<()> {
+    const NAMES: [&str; 7] = ["x", "y", "vx", "vy", "ax", "ay", "heading"];
+    match state.iter().position(|v| !v.is_finite()) {
+        Some(k) => Err(frame.error(
+            Some(row),
+            None,
+            format!(
+                "the `tracks` column `{}` computed from this row is {} (a value too large to compute with)",
+                NAMES[k], state[k]
+            ),
+        )),
+        None => Ok(()),
+    }
 }
 
 /// Finite-difference derivative of `v` sampled at the 10 Hz `frames`: central inside each run of
@@ -759,20 +785,22 @@ pub fn convert(
             }
             let (psi, v, a, w) = (e_psi[r], e_v[r], e_acc[r], e_omega[r]);
             let (s, c) = psi.sin_cos();
+            let state = [
+                e_x[r],
+                e_y[r],
+                v * c,
+                v * s,
+                a * c - v * w * s,
+                a * s + v * w * c,
+                psi,
+            ];
+            check_derived(ego, r, &state)?;
             push_row(
                 &mut tracks,
                 &recording,
                 0,
                 f,
-                [
-                    e_x[r],
-                    e_y[r],
-                    v * c,
-                    v * s,
-                    a * c - v * w * s,
-                    a * s + v * w * c,
-                    psi,
-                ],
+                state,
                 (meta.ego_length, meta.ego_width, false),
                 Some(flag),
             );
@@ -801,20 +829,22 @@ pub fn convert(
                     continue;
                 }
                 let (s, c) = s_psi[r].sin_cos();
+                let state = [
+                    s_x[r] - 0.5 * len * c,
+                    s_y[r] - 0.5 * len * s,
+                    vx[k],
+                    vy[k],
+                    ax[k],
+                    ay[k],
+                    s_psi[r],
+                ];
+                check_derived(sur, r, &state)?;
                 push_row(
                     &mut tracks,
                     &recording,
                     target,
                     f,
-                    [
-                        s_x[r] - 0.5 * len * c,
-                        s_y[r] - 0.5 * len * s,
-                        vx[k],
-                        vy[k],
-                        ax[k],
-                        ay[k],
-                        s_psi[r],
-                    ],
+                    state,
                     (len, width, is_default),
                     flags.get(&f).copied(),
                 );
@@ -832,8 +862,10 @@ pub fn convert(
         out.num_objects.push(objs.len() as i64);
         out.event_start.push(start);
         out.event_end.push(end);
-        out.impact
-            .push(meta.impact_timestamp.map(|t| (t - ts0) as f64 / 1000.0));
+        out.impact.push(
+            meta.impact_timestamp
+                .map(|t| (i128::from(t) - i128::from(ts0)) as f64 / 1000.0),
+        );
         out.target_id.push(meta.target_id);
         out.timestamp_start.push(ts0);
     }

@@ -1,0 +1,357 @@
+//! The whole chain on a tiny generated highD store: synth -> ingest -> features -> cluster ->
+//! train (one short epoch) -> eval. Checks the evaluation files against their documented
+//! schemas, recomputes the metrics and the summary independently from the predictions and the
+//! windows, checks the constant-velocity baseline against its closed form, and that a second
+//! evaluation does no work.
+use arrow::array::{
+    Array, BooleanArray, FixedSizeListArray, Float32Array, Float64Array, Int32Array, Int64Array,
+    RecordBatch, StringArray,
+};
+use clap::Parser;
+use rhp_schemas::enums::{Dataset, Split};
+use rhp_schemas::features::{STEP_FEATURES, step_feature_index, windows};
+use rhp_schemas::parquet_io::read_checked;
+use rhp_train::eval::cli::{EvalArgs, Outcome, run_command};
+use rhp_train::eval::stage::eval_dir;
+use std::collections::HashMap;
+use std::path::Path;
+
+#[derive(Parser)]
+struct Synth {
+    #[command(flatten)]
+    args: rhp_ingest::synth::highd::SynthHighdArgs,
+}
+
+#[derive(Parser)]
+struct Ingest {
+    #[command(flatten)]
+    args: rhp_ingest::highd::HighdArgs,
+}
+
+fn concat(batches: Vec<RecordBatch>) -> RecordBatch {
+    arrow::compute::concat_batches(&batches[0].schema(), &batches).unwrap()
+}
+
+fn col<'a, T: 'static>(b: &'a RecordBatch, name: &str) -> &'a T {
+    b.column_by_name(name)
+        .unwrap_or_else(|| panic!("no column {name}"))
+        .as_any()
+        .downcast_ref::<T>()
+        .unwrap_or_else(|| panic!("column {name} has another type"))
+}
+
+fn list(b: &RecordBatch, name: &str, row: usize) -> Vec<f32> {
+    let l = col::<FixedSizeListArray>(b, name);
+    l.value(row)
+        .as_any()
+        .downcast_ref::<Float32Array>()
+        .unwrap()
+        .values()
+        .to_vec()
+}
+
+/// Builds the store up to a trained run `r` (1 epoch over the tiny data).
+fn build_store(store: &Path, raw: &Path) {
+    let s = |v: &[&str]| v.iter().map(|x| x.to_string()).collect::<Vec<_>>();
+    let raw_s = raw.to_str().unwrap();
+    let store_s = store.to_str().unwrap();
+    let synth = Synth::parse_from(s(&[
+        "synth",
+        "--out",
+        raw_s,
+        "--recordings",
+        "1",
+        "--minutes",
+        "1",
+        "--seed",
+        "3",
+    ]));
+    rhp_ingest::synth::highd::run(&synth.args).unwrap();
+    let ingest = Ingest::parse_from(s(&["ingest", "--raw", raw_s, "--store", store_s]));
+    rhp_ingest::highd::run(&ingest.args).unwrap();
+    let mut features = rhp_features::stage::FeaturesConfig::new(store);
+    features.datasets = vec![Dataset::HighD];
+    features.stride = 5;
+    rhp_features::stage::run(&features).unwrap();
+    let kmeans = rhp_cluster::kmeans::KMeansConfig {
+        k: 8,
+        seed: 1,
+        ..Default::default()
+    };
+    rhp_cluster::stage::run(&rhp_cluster::stage::ClusterOptions {
+        store: store.to_path_buf(),
+        datasets: vec![Dataset::HighD],
+        split: Split::Train,
+        kmeans,
+        max_windows: 100_000,
+        name: Some("i8".into()),
+        export: None,
+        wait_for_lock: true,
+    })
+    .unwrap();
+    let train = rhp_train::cli::TrainArgs::parse_from(s(&[
+        "rhp-train",
+        "--store",
+        store_s,
+        "--datasets",
+        "highD",
+        "--intentions",
+        "i8",
+        "--run",
+        "r",
+        "--epochs",
+        "1",
+        "--batch",
+        "32",
+        "--d-model",
+        "16",
+        "--modes",
+        "3",
+        "--seed",
+        "5",
+    ]));
+    rhp_train::cli::run(&train).unwrap();
+}
+
+#[test]
+fn evaluation_files_agree_with_an_independent_computation() {
+    let dir = tempfile::tempdir().unwrap();
+    let (store, raw) = (dir.path().join("store"), dir.path().join("raw"));
+    build_store(&store, &raw);
+    let args = EvalArgs::parse_from([
+        "rhp-eval",
+        "--store",
+        store.to_str().unwrap(),
+        "--run",
+        "r",
+        "--plot-windows",
+        "2",
+    ]);
+    let Outcome::Evaluated(report) = run_command(&args).unwrap() else {
+        panic!("not an evaluation")
+    };
+    assert_eq!(report.stage.done, 1, "{:?}", report.stage);
+    let out = eval_dir(&store, "r", "test");
+
+    // Schemas as documented.
+    let [pred_a, metrics_a, summary_a] = <[_; 3]>::try_from(rhp_train::eval::artifacts()).unwrap();
+    let pred = concat(read_checked(&out.join("predictions.parquet"), &pred_a).unwrap());
+    let metrics = concat(read_checked(&out.join("metrics.parquet"), &metrics_a).unwrap());
+    let summary = concat(read_checked(&out.join("summary.parquet"), &summary_a).unwrap());
+
+    // The test windows, keyed like the evaluation rows.
+    let wfile = store.join("windows/highD/01.parquet");
+    let w = concat(read_checked(&wfile, &windows(8)).unwrap());
+    let split = col::<StringArray>(&w, "split");
+    let test_rows: Vec<usize> = (0..w.num_rows())
+        .filter(|r| split.value(*r) == "test")
+        .collect();
+    assert!(
+        test_rows.len() > 5,
+        "too few test windows: {}",
+        test_rows.len()
+    );
+    let key = |b: &RecordBatch, r: usize| {
+        (
+            col::<Int64Array>(b, "ego_id").value(r),
+            col::<Int64Array>(b, "t0_frame").value(r),
+        )
+    };
+    let window_of: HashMap<(i64, i64), usize> =
+        test_rows.iter().map(|r| (key(&w, *r), *r)).collect();
+
+    // Row counts: 3 modes for the model, one for each of cv and ca; one metrics row per method.
+    let n = test_rows.len();
+    assert_eq!(pred.num_rows(), n * (3 + 2));
+    assert_eq!(metrics.num_rows(), n * 3);
+
+    // Probabilities of each window's model modes sum to 1.
+    let method = col::<StringArray>(&pred, "method");
+    let prob = col::<Float64Array>(&pred, "probability");
+    let mut sums: HashMap<(String, i64, i64), f64> = HashMap::new();
+    for r in 0..pred.num_rows() {
+        *sums
+            .entry((
+                method.value(r).to_string(),
+                key(&pred, r).0,
+                key(&pred, r).1,
+            ))
+            .or_default() += prob.value(r);
+    }
+    assert!(sums.values().all(|s| (s - 1.0).abs() < 1e-5), "{sums:?}");
+
+    // Independent minADE / minFDE / top-1 error from the predictions and the windows' futures;
+    // road-frame positions from the origin and heading; cv in closed form.
+    let heading = col::<Float64Array>(&w, "heading");
+    let (ox, oy) = (
+        col::<Float64Array>(&w, "origin_x"),
+        col::<Float64Array>(&w, "origin_y"),
+    );
+    let f = STEP_FEATURES.len();
+    let (ivx, ivy) = (
+        step_feature_index("vx").unwrap(),
+        step_feature_index("vy").unwrap(),
+    );
+    let sigma_x = col::<FixedSizeListArray>(&pred, "sigma_x");
+    // (method, ego, t0) -> modes of (probability, xs, ys)
+    type Mode = (f64, Vec<f32>, Vec<f32>);
+    let mut modes: HashMap<(String, i64, i64), Vec<Mode>> = HashMap::new();
+    for r in 0..pred.num_rows() {
+        let k = key(&pred, r);
+        let wr = window_of[&k];
+        let (xs, ys) = (list(&pred, "mu_x", r), list(&pred, "mu_y", r));
+        let (rx, ry) = (list(&pred, "road_x", r), list(&pred, "road_y", r));
+        let (sn, cs) = heading.value(wr).sin_cos();
+        for s in 0..25 {
+            let ex = ox.value(wr) + cs * xs[s] as f64 - sn * ys[s] as f64;
+            let ey = oy.value(wr) + sn * xs[s] as f64 + cs * ys[s] as f64;
+            assert!((ex - rx[s] as f64).abs() < 1e-2 && (ey - ry[s] as f64).abs() < 1e-2);
+        }
+        let m = method.value(r);
+        assert_eq!(
+            sigma_x.is_null(r),
+            m != "r",
+            "sigma is null exactly for the baselines"
+        );
+        if m == "cv" {
+            let hist = list(&w, "ego_hist", wr);
+            let (vx, vy) = (hist[15 * f + ivx], hist[15 * f + ivy]);
+            let (x0, y0) = (hist[15 * f], hist[15 * f + 1]);
+            for s in 0..25 {
+                let t = 0.2 * (s + 1) as f32;
+                assert!((xs[s] - (x0 + vx * t)).abs() < 1e-3);
+                assert!((ys[s] - (y0 + vy * t)).abs() < 1e-3);
+            }
+        }
+        modes
+            .entry((m.to_string(), k.0, k.1))
+            .or_default()
+            .push((prob.value(r), xs, ys));
+    }
+    let m_method = col::<StringArray>(&metrics, "method");
+    let mut sum_ade5: HashMap<String, (f64, usize)> = HashMap::new();
+    for r in 0..metrics.num_rows() {
+        let k = key(&metrics, r);
+        let wr = window_of[&k];
+        let fut = list(&w, "ego_future", wr);
+        let ms = &modes[&(m_method.value(r).to_string(), k.0, k.1)];
+        let err = |mode: &Mode, s: usize| {
+            ((mode.1[s] - fut[s * 4]) as f64).hypot((mode.2[s] - fut[s * 4 + 1]) as f64)
+        };
+        let top1 = ms
+            .iter()
+            .enumerate()
+            .fold(0, |b, (c, m)| if m.0 > ms[b].0 { c } else { b });
+        for h in 1..=5usize {
+            let k = 5 * h;
+            let ade = ms
+                .iter()
+                .map(|m| (0..k).map(|s| err(m, s)).sum::<f64>() / k as f64)
+                .fold(f64::INFINITY, f64::min);
+            let fde = ms
+                .iter()
+                .map(|m| err(m, k - 1))
+                .fold(f64::INFINITY, f64::min);
+            let got_ade = col::<Float64Array>(&metrics, &format!("min_ade_{h}s")).value(r);
+            let got_fde = col::<Float64Array>(&metrics, &format!("min_fde_{h}s")).value(r);
+            let got_top1 = col::<Float64Array>(&metrics, &format!("top1_error_{h}s")).value(r);
+            // The files hold f32 positions; the metrics were computed before rounding.
+            assert!(
+                (got_ade - ade).abs() < 1e-3,
+                "minADE@{h}: {got_ade} vs {ade}"
+            );
+            assert!(
+                (got_fde - fde).abs() < 1e-3,
+                "minFDE@{h}: {got_fde} vs {fde}"
+            );
+            assert!((got_top1 - err(&ms[top1], k - 1)).abs() < 1e-3);
+            if h == 5 {
+                let e = sum_ade5.entry(m_method.value(r).to_string()).or_default();
+                e.0 += got_ade;
+                e.1 += 1;
+            }
+        }
+        // Labels copied from the window.
+        assert_eq!(
+            col::<BooleanArray>(&metrics, "collision_in_10s").value(r),
+            col::<BooleanArray>(&w, "collision_in_10s").value(wr)
+        );
+    }
+
+    // The summary's highD/all rows are the means of the metrics.
+    let (s_method, s_ds, s_group) = (
+        col::<StringArray>(&summary, "method"),
+        col::<StringArray>(&summary, "dataset"),
+        col::<StringArray>(&summary, "group"),
+    );
+    let s_h = col::<Int32Array>(&summary, "horizon_s");
+    let s_ade = col::<Float64Array>(&summary, "min_ade_m");
+    let mut checked = 0;
+    for r in 0..summary.num_rows() {
+        if s_ds.value(r) == "highD" && s_group.value(r) == "all" && s_h.value(r) == 5 {
+            let (sum, count) = sum_ade5[s_method.value(r)];
+            assert!((s_ade.value(r) - sum / count as f64).abs() < 1e-9);
+            assert_eq!(col::<Int64Array>(&summary, "windows").value(r), n as i64);
+            checked += 1;
+        }
+    }
+    assert_eq!(checked, 3, "one highD/all/5 s row per method");
+
+    // Plots: the two sampled windows, the weight box plots and the ego profile, SVG and PNG.
+    let pngs: Vec<_> = report
+        .plots
+        .iter()
+        .filter(|p| p.extension().is_some_and(|e| e == "png"))
+        .collect();
+    assert!(pngs.len() >= 4, "{:?}", report.plots);
+    for p in &report.plots {
+        assert!(
+            std::fs::metadata(p).unwrap().len() > 1000,
+            "{}",
+            p.display()
+        );
+    }
+
+    // A second evaluation has no work; a window plot on demand names its file.
+    let Outcome::Evaluated(again) = run_command(&args).unwrap() else {
+        panic!()
+    };
+    assert_eq!((again.stage.done, again.stage.skipped), (0, 1));
+    let (ego, t0) = key(&w, test_rows[0]);
+    let plot = EvalArgs::parse_from([
+        "rhp-eval",
+        "plot",
+        "--store",
+        store.to_str().unwrap(),
+        "--run",
+        "r",
+        "--window",
+        &format!("highD/01/{ego}/{t0}"),
+    ]);
+    let Outcome::Plotted(files) = run_command(&plot).unwrap() else {
+        panic!()
+    };
+    assert_eq!(files.len(), 2);
+    assert!(files.iter().all(|p| p.exists()));
+
+    // Bad input: an unknown run and a malformed key are input errors (exit code 2).
+    let bad = EvalArgs::parse_from([
+        "rhp-eval",
+        "--store",
+        store.to_str().unwrap(),
+        "--run",
+        "nope",
+    ]);
+    assert_eq!(run_command(&bad).unwrap_err().exit_code(), 2);
+    let bad_key = EvalArgs::parse_from([
+        "rhp-eval",
+        "plot",
+        "--store",
+        store.to_str().unwrap(),
+        "--run",
+        "r",
+        "--window",
+        "highD/01/x",
+    ]);
+    assert_eq!(run_command(&bad_key).unwrap_err().exit_code(), 2);
+}

@@ -1,0 +1,99 @@
+//! The kinematic baselines, evaluated by the same code on the same windows as the model.
+use crate::model::{DT_S, FUTURE, HISTORY};
+use rhp_schemas::features::{STEP_FEATURES, step_feature_index};
+
+/// A baseline predictor.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Baseline {
+    /// Constant velocity from the ego's state at t0.
+    ConstantVelocity,
+    /// Constant acceleration from the ego's state and acceleration at t0.
+    ConstantAcceleration,
+}
+
+impl Baseline {
+    /// The method name in the evaluation files (`cv`, `ca`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Baseline::ConstantVelocity => "cv",
+            Baseline::ConstantAcceleration => "ca",
+        }
+    }
+
+    /// Parses `cv` or `ca`.
+    pub fn parse(s: &str) -> Option<Self> {
+        match s {
+            "cv" => Some(Baseline::ConstantVelocity),
+            "ca" => Some(Baseline::ConstantAcceleration),
+            _ => None,
+        }
+    }
+
+    /// The 25 predicted positions (agent-centric frame, m) from a window's ego history
+    /// `[16, F]` (the windows' `STEP_FEATURES`; the last step is t0).
+    ///
+    /// ```
+    /// use rhp_train::eval::baselines::Baseline;
+    /// use rhp_schemas::features::STEP_FEATURES;
+    /// let f = STEP_FEATURES.len();
+    /// let mut hist = vec![0f32; 16 * f];
+    /// hist[15 * f + 2] = 20.0; // vx at t0 (m/s)
+    /// let p = Baseline::ConstantVelocity.predict(&hist);
+    /// assert_eq!(p[24], [100.0, 0.0]); // 5 s later
+    /// ```
+    pub fn predict(self, ego_hist: &[f32]) -> Vec<[f64; 2]> {
+        let f = STEP_FEATURES.len();
+        let last = &ego_hist[(HISTORY - 1) * f..HISTORY * f];
+        let at = |name: &str| step_feature_index(name).map_or(0.0, |i| last[i] as f64);
+        let (x, y, vx, vy) = (at("x"), at("y"), at("vx"), at("vy"));
+        let (ax, ay) = match self {
+            Baseline::ConstantVelocity => (0.0, 0.0),
+            Baseline::ConstantAcceleration => (at("ax"), at("ay")),
+        };
+        (1..=FUTURE)
+            .map(|s| {
+                let t = s as f64 * DT_S;
+                [x + vx * t + 0.5 * ax * t * t, y + vy * t + 0.5 * ay * t * t]
+            })
+            .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn hist(state: [f32; 6]) -> Vec<f32> {
+        let f = STEP_FEATURES.len();
+        let mut h = vec![0f32; HISTORY * f];
+        for (k, name) in ["x", "y", "vx", "vy", "ax", "ay"].iter().enumerate() {
+            h[(HISTORY - 1) * f + step_feature_index(name).unwrap()] = state[k];
+        }
+        h
+    }
+
+    #[test]
+    fn constant_velocity_is_exact_on_constant_velocity_motion() {
+        // A vehicle at 25 m/s drifting 0.5 m/s to the left: its true future is the line.
+        let h = hist([0.0, 0.0, 25.0, 0.5, 0.0, 0.0]);
+        let truth: Vec<[f64; 2]> = (1..=FUTURE)
+            .map(|s| [25.0 * 0.2 * s as f64, 0.5 * 0.2 * s as f64])
+            .collect();
+        let p = Baseline::ConstantVelocity.predict(&h);
+        let m = crate::eval::metrics::window_metrics(&[p], &[1.0], &truth);
+        for h in 0..5 {
+            assert!(m.min_ade[h] < 1e-12 && m.min_fde[h] < 1e-12);
+        }
+    }
+
+    #[test]
+    fn constant_acceleration_follows_the_parabola_and_ignores_nothing() {
+        let h = hist([0.0, 0.0, 20.0, 0.0, -2.0, 0.4]);
+        let p = Baseline::ConstantAcceleration.predict(&h);
+        // At 5 s: x = 20 * 5 - 0.5 * 2 * 25 = 75, y = 0.5 * 0.4 * 25 = 5.
+        assert!((p[24][0] - 75.0).abs() < 1e-9 && (p[24][1] - 5.0).abs() < 1e-6);
+        // The constant-velocity baseline ignores the acceleration.
+        let q = Baseline::ConstantVelocity.predict(&h);
+        assert!((q[24][0] - 100.0).abs() < 1e-9 && q[24][1].abs() < 1e-12);
+    }
+}

@@ -1,0 +1,34 @@
+//! The evaluation stage (`rhp-eval`): predictions, per-window metrics and the paper's tables for
+//! a trained run and the kinematic baselines, evaluated by the same code on the same windows,
+//! and the plots.
+//!
+//! `store/eval/<run>/<split>/` holds `predictions.parquet` (one row per window, method and
+//! mode), `metrics.parquet` (one row per window and method), `summary.parquet` (one row per
+//! method, dataset, group and horizon) and `plots/` (SVG and PNG).
+pub mod baselines;
+pub mod cli;
+pub mod metrics;
+pub mod plots;
+pub mod schema;
+pub mod stage;
+pub mod tables;
+
+pub use schema::artifacts;
+
+use arrow::array::{Array, RecordBatch};
+
+/// Column `name` of `batch` as the array type `T` (the error names the column and its type).
+pub(crate) fn column<'a, T: Array + 'static>(
+    batch: &'a RecordBatch,
+    name: &str,
+) -> std::result::Result<&'a T, String> {
+    let c = batch
+        .column_by_name(name)
+        .ok_or_else(|| format!("no column `{name}`"))?;
+    c.as_any().downcast_ref::<T>().ok_or_else(|| {
+        format!(
+            "column `{name}` is {}, not the documented type",
+            c.data_type()
+        )
+    })
+}

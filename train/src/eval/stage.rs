@@ -1,0 +1,1044 @@
+//! The evaluation stage: predicts every window of a split with a trained run, evaluates the
+//! model and the kinematic baselines with the same code on the same windows, and writes
+//! `store/eval/<run>/<split>/{predictions,metrics,summary}.parquet` and the plots. One unit per
+//! (run, split) through the shared incremental runner: an unchanged model, windows and
+//! configuration mean no work.
+use crate::data::{Chunk, HostBatch, WindowFiles};
+use crate::error::{Error, Result};
+use crate::eval::baselines::Baseline;
+use crate::eval::column;
+use crate::eval::metrics::{Summary, WindowMetrics, groups, window_metrics};
+use crate::eval::plots::{self, Figure, ProfilePoint, WeightGroup, WindowPlot};
+use crate::eval::schema::{self, HORIZONS_S};
+use crate::inference::{Checkpoint, load_run};
+use crate::model::{FUTURE, HISTORY};
+use crate::training::RunDir;
+use arrow::array::{
+    ArrayRef, BooleanArray, FixedSizeListArray, Float32Array, Float64Array, Int32Array, Int64Array,
+    RecordBatch, StringArray,
+};
+use arrow::buffer::NullBuffer;
+use arrow::datatypes::{DataType, Field, SchemaRef};
+use burn::prelude::*;
+use parquet::arrow::ProjectionMask;
+use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
+use rhp_schemas::features::{STEP_FEATURES, step_feature_index};
+use rhp_schemas::parquet_io::{WriteOptions, write_batches, write_stream};
+use rhp_schemas::stage::{Output, StageOptions, Unit, run_units};
+use serde::Serialize;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+impl rhp_schemas::stage::UnitError for Error {
+    fn is_bad_input(&self) -> bool {
+        self.exit_code() == 2
+    }
+}
+
+/// The stage folder under the store.
+pub const EVAL_STAGE: &str = "eval";
+
+/// Options of one evaluation.
+#[derive(Debug, Clone)]
+pub struct EvalOptions {
+    /// The store root.
+    pub store: PathBuf,
+    /// Run name (`store/runs/<RUN>/`).
+    pub run: String,
+    /// Split to evaluate (`test`, `val`, `train`).
+    pub split: String,
+    /// Datasets whose windows are evaluated (`None`: the run's training datasets; others
+    /// measure how the model carries over).
+    pub datasets: Option<Vec<String>>,
+    /// Which saved model of the run.
+    pub checkpoint: Checkpoint,
+    /// Baselines evaluated beside the model.
+    pub baselines: Vec<Baseline>,
+    /// Windows per forward pass.
+    pub batch: usize,
+    /// Burn device name (`cpu`, or a GPU with its cargo feature).
+    pub device: String,
+    /// Prediction plots of sampled windows (0: none).
+    pub plot_windows: usize,
+    /// Whether to draw the plots at all.
+    pub plots: bool,
+    /// Seed of the window sample for the plots.
+    pub seed: u64,
+    /// Wait for another evaluation of the same run and split (true) or refuse at once.
+    pub wait_for_lock: bool,
+}
+
+/// What an evaluation produced.
+#[derive(Debug, Clone)]
+pub struct EvalReport {
+    /// `store/eval/<run>/<split>/`.
+    pub dir: PathBuf,
+    /// The summary rows (read back from `summary.parquet` when the stage had no work).
+    pub summary: Vec<SummaryRow>,
+    /// The runner's summary (done / skipped units, failures).
+    pub stage: rhp_schemas::stage::Summary,
+    /// The plots written by this call.
+    pub plots: Vec<PathBuf>,
+}
+
+/// One row of `summary.parquet`.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct SummaryRow {
+    /// Method (the run name, `cv`, `ca`).
+    pub method: String,
+    /// Dataset or `all`.
+    pub dataset: String,
+    /// Group (`all`, `collision_in_5s`, ...).
+    pub group: String,
+    /// Windows in the group.
+    pub windows: u64,
+    /// Horizon (s).
+    pub horizon_s: usize,
+    /// Mean minADE (m).
+    pub min_ade_m: f64,
+    /// Mean minFDE (m).
+    pub min_fde_m: f64,
+    /// RMSE of the most probable mode (m).
+    pub rmse_m: f64,
+}
+
+/// `store/eval/<run>/<split>/`.
+pub fn eval_dir(store: &Path, run: &str, split: &str) -> PathBuf {
+    store.join(EVAL_STAGE).join(run).join(split)
+}
+
+/// The configuration that decides redo or skip (recorded in the manifest and the files).
+#[derive(Debug, Serialize)]
+struct EvalConfig<'a> {
+    run: &'a str,
+    split: &'a str,
+    datasets: &'a [String],
+    checkpoint: &'a str,
+    baselines: Vec<&'static str>,
+    plot_windows: usize,
+    plots: bool,
+    seed: u64,
+}
+
+/// Columns read from the windows files.
+const COLUMNS: [&str; 20] = [
+    "dataset",
+    "recording",
+    "ego_id",
+    "t0_frame",
+    "t0_s",
+    "origin_x",
+    "origin_y",
+    "heading",
+    "split",
+    "scenario",
+    "collision_in_5s",
+    "collision_in_10s",
+    "widths",
+    "ego_hist",
+    "nbr_hist",
+    "nbr_hist_mask",
+    "ego_future",
+    "nbr_endpoints",
+    "nbr_endpoints_mask",
+    "num_neighbours",
+];
+
+/// Runs the evaluation of `options.run` on `options.split`.
+pub fn run(options: &EvalOptions) -> Result<EvalReport> {
+    if options.batch == 0 {
+        return Err(Error::Input("--batch must be at least 1".into()));
+    }
+    if !["train", "val", "test"].contains(&options.split.as_str()) {
+        return Err(Error::Input(format!(
+            "unknown split `{}` (train, val, test)",
+            options.split
+        )));
+    }
+    let run_dir = RunDir::new(&options.store, &options.run);
+    if !run_dir.config().exists() {
+        return Err(Error::Input(format!(
+            "{}: no such run (train it with rhp-train --run {})",
+            run_dir.root.display(),
+            options.run
+        )));
+    }
+    let cfg = {
+        use burn::config::Config;
+        crate::training::TrainConfig::load(run_dir.config())
+            .map_err(|e| Error::Input(format!("{}: {e}", run_dir.config().display())))?
+    };
+    let datasets = options.datasets.as_ref().unwrap_or(&cfg.datasets);
+    let files = WindowFiles::discover(&options.store, datasets)?;
+    let model_file = match options.checkpoint {
+        Checkpoint::Best => run_dir.best().join("model.bpk"),
+        Checkpoint::Last => run_dir
+            .latest_checkpoint()?
+            .ok_or_else(|| Error::Input(format!("{}: no checkpoint", run_dir.root.display())))?
+            .join("model.bpk"),
+    };
+    let config = EvalConfig {
+        run: &options.run,
+        split: &options.split,
+        datasets,
+        checkpoint: match options.checkpoint {
+            Checkpoint::Best => "best",
+            Checkpoint::Last => "last",
+        },
+        baselines: options.baselines.iter().map(|b| b.name()).collect(),
+        plot_windows: options.plot_windows,
+        plots: options.plots,
+        seed: options.seed,
+    };
+    let config_json = serde_json::to_string(&config).map_err(|e| Error::Internal(e.to_string()))?;
+    let unit_name = format!("{}/{}", options.run, options.split);
+    let stage = StageOptions {
+        store: options.store.clone(),
+        stage: EVAL_STAGE.to_string(),
+        scope: unit_name.clone(),
+        code_version: format!(
+            "rhp-eval {} predictions/1 metrics/1 summary/1",
+            env!("CARGO_PKG_VERSION")
+        ),
+        config_json: config_json.clone(),
+        shard: None,
+        remove_missing: false,
+        keep_going: false,
+        wait_for_lock: options.wait_for_lock,
+    };
+    let rel = |p: &Path| {
+        p.strip_prefix(&options.store)
+            .unwrap_or(p)
+            .to_string_lossy()
+            .into_owned()
+    };
+    let mut inputs: Vec<(PathBuf, String)> =
+        files.files.iter().map(|p| (p.clone(), rel(p))).collect();
+    for p in [run_dir.config(), model_file.clone()] {
+        if !p.exists() {
+            return Err(Error::Input(format!("{}: no such file", p.display())));
+        }
+        inputs.push((p.clone(), rel(&p)));
+    }
+    let dir = eval_dir(&options.store, &options.run, &options.split);
+    let plots_written = std::sync::Mutex::new(Vec::new());
+    let stage_summary = run_units(
+        &stage,
+        vec![Unit {
+            name: unit_name,
+            inputs,
+        }],
+        |_unit| -> Result<Vec<Output>> {
+            let (outputs, plots) = evaluate(options, &files, &dir, &config_json)?;
+            if let Ok(mut p) = plots_written.lock() {
+                *p = plots;
+            }
+            Ok(outputs)
+        },
+    )?;
+    let summary_path = dir.join("summary.parquet");
+    let summary = if summary_path.exists() {
+        read_summary(&summary_path)?
+    } else {
+        Vec::new()
+    };
+    Ok(EvalReport {
+        dir,
+        summary,
+        stage: stage_summary,
+        plots: plots_written.into_inner().unwrap_or_default(),
+    })
+}
+
+/// The keys and labels of one windows row.
+#[derive(Debug, Clone)]
+struct WindowKey {
+    dataset: String,
+    recording: String,
+    ego_id: i64,
+    t0_frame: i64,
+    t0_s: f64,
+    origin: [f64; 2],
+    heading: f64,
+    scenario: String,
+    collision_in_5s: bool,
+    collision_in_10s: bool,
+}
+
+impl WindowKey {
+    fn key(&self) -> String {
+        format!(
+            "{}/{}/{}/{}",
+            self.dataset, self.recording, self.ego_id, self.t0_frame
+        )
+    }
+
+    /// Road-frame position of an agent-frame point: origin + R(heading) * p.
+    fn to_road(&self, p: [f64; 2]) -> [f64; 2] {
+        let (s, c) = self.heading.sin_cos();
+        [
+            self.origin[0] + c * p[0] - s * p[1],
+            self.origin[1] + s * p[0] + c * p[1],
+        ]
+    }
+}
+
+/// The window keys of the rows of `split` in a windows record batch, in batch order (the
+/// order of [`Chunk::from_batch`]).
+fn keys_of(batch: &RecordBatch, split: &str) -> std::result::Result<Vec<WindowKey>, String> {
+    let utf8 = |name: &str| column::<StringArray>(batch, name);
+    let f64s = |name: &str| column::<Float64Array>(batch, name);
+    let i64s = |name: &str| column::<Int64Array>(batch, name);
+    let bools = |name: &str| column::<BooleanArray>(batch, name);
+    let (splits, dataset, recording, scenario) = (
+        utf8("split")?,
+        utf8("dataset")?,
+        utf8("recording")?,
+        utf8("scenario")?,
+    );
+    let (ego, frame) = (i64s("ego_id")?, i64s("t0_frame")?);
+    let (t0, ox, oy, hd) = (
+        f64s("t0_s")?,
+        f64s("origin_x")?,
+        f64s("origin_y")?,
+        f64s("heading")?,
+    );
+    let (c5, c10) = (bools("collision_in_5s")?, bools("collision_in_10s")?);
+    Ok((0..batch.num_rows())
+        .filter(|r| splits.value(*r) == split)
+        .map(|r| WindowKey {
+            dataset: dataset.value(r).to_string(),
+            recording: recording.value(r).to_string(),
+            ego_id: ego.value(r),
+            t0_frame: frame.value(r),
+            t0_s: t0.value(r),
+            origin: [ox.value(r), oy.value(r)],
+            heading: hd.value(r),
+            scenario: scenario.value(r).to_string(),
+            collision_in_5s: c5.value(r),
+            collision_in_10s: c10.value(r),
+        })
+        .collect())
+}
+
+/// One method's prediction of one window, on the host.
+struct MethodPrediction {
+    method: String,
+    /// Modes: positions (25 steps), probability, and (sigma_x, sigma_y, rho) per step for the model.
+    modes: Vec<ModePrediction>,
+    horizon_weights: Option<[f64; 5]>,
+}
+
+struct ModePrediction {
+    mu: Vec<[f64; 2]>,
+    probability: f64,
+    spread: Option<Vec<[f32; 3]>>,
+}
+
+/// Rows of `predictions` and `metrics` collected for one windows record batch.
+#[derive(Default)]
+struct Rows {
+    // predictions
+    p_method: Vec<String>,
+    p_key: Vec<usize>,
+    p_mode: Vec<i32>,
+    p_prob: Vec<f64>,
+    p_mu: [Vec<f32>; 2],
+    p_spread: [Vec<f32>; 3],
+    p_spread_valid: Vec<bool>,
+    p_road: [Vec<f32>; 2],
+    // metrics
+    m_method: Vec<String>,
+    m_key: Vec<usize>,
+    m: Vec<WindowMetrics>,
+    m_weights: Vec<Option<[f64; 5]>>,
+}
+
+impl Rows {
+    fn add(&mut self, k: usize, key: &WindowKey, pred: &MethodPrediction, metrics: WindowMetrics) {
+        for (c, mode) in pred.modes.iter().enumerate() {
+            self.p_method.push(pred.method.clone());
+            self.p_key.push(k);
+            self.p_mode.push(c as i32);
+            self.p_prob.push(mode.probability);
+            for p in &mode.mu {
+                self.p_mu[0].push(p[0] as f32);
+                self.p_mu[1].push(p[1] as f32);
+                let r = key.to_road(*p);
+                self.p_road[0].push(r[0] as f32);
+                self.p_road[1].push(r[1] as f32);
+            }
+            match &mode.spread {
+                Some(s) => {
+                    for v in s {
+                        for (out, x) in self.p_spread.iter_mut().zip(v) {
+                            out.push(*x);
+                        }
+                    }
+                    self.p_spread_valid.push(true);
+                }
+                None => {
+                    for out in self.p_spread.iter_mut() {
+                        out.extend(std::iter::repeat_n(0.0, FUTURE));
+                    }
+                    self.p_spread_valid.push(false);
+                }
+            }
+        }
+        self.m_method.push(pred.method.clone());
+        self.m_key.push(k);
+        self.m.push(metrics);
+        self.m_weights.push(pred.horizon_weights);
+    }
+
+    fn key_columns(idx: &[usize], keys: &[WindowKey], method: &[String]) -> Vec<ArrayRef> {
+        vec![
+            Arc::new(StringArray::from_iter_values(method.iter())),
+            Arc::new(StringArray::from_iter_values(
+                idx.iter().map(|k| keys[*k].dataset.as_str()),
+            )),
+            Arc::new(StringArray::from_iter_values(
+                idx.iter().map(|k| keys[*k].recording.as_str()),
+            )),
+            Arc::new(Int64Array::from_iter_values(
+                idx.iter().map(|k| keys[*k].ego_id),
+            )),
+            Arc::new(Int64Array::from_iter_values(
+                idx.iter().map(|k| keys[*k].t0_frame),
+            )),
+            Arc::new(Float64Array::from_iter_values(
+                idx.iter().map(|k| keys[*k].t0_s),
+            )),
+        ]
+    }
+
+    fn predictions_batch(&mut self, keys: &[WindowKey], schema: &SchemaRef) -> Result<RecordBatch> {
+        let steps = |values: Vec<f32>, nulls: Option<NullBuffer>| -> Result<ArrayRef> {
+            Ok(Arc::new(
+                FixedSizeListArray::try_new(
+                    Arc::new(Field::new("item", DataType::Float32, false)),
+                    FUTURE as i32,
+                    Arc::new(Float32Array::from(values)),
+                    nulls,
+                )
+                .map_err(|e| Error::Internal(e.to_string()))?,
+            ))
+        };
+        let valid = NullBuffer::from(std::mem::take(&mut self.p_spread_valid));
+        let nulls = (valid.null_count() > 0).then_some(valid);
+        let mut cols = Self::key_columns(&self.p_key, keys, &self.p_method);
+        cols.push(Arc::new(Int32Array::from(std::mem::take(&mut self.p_mode))));
+        cols.push(Arc::new(Float64Array::from(std::mem::take(
+            &mut self.p_prob,
+        ))));
+        let [mx, my] = std::mem::take(&mut self.p_mu);
+        cols.push(steps(mx, None)?);
+        cols.push(steps(my, None)?);
+        let [sx, sy, rho] = std::mem::take(&mut self.p_spread);
+        cols.push(steps(sx, nulls.clone())?);
+        cols.push(steps(sy, nulls.clone())?);
+        cols.push(steps(rho, nulls)?);
+        let [rx, ry] = std::mem::take(&mut self.p_road);
+        cols.push(steps(rx, None)?);
+        cols.push(steps(ry, None)?);
+        self.p_key.clear();
+        self.p_method.clear();
+        RecordBatch::try_new(schema.clone(), cols).map_err(|e| Error::Internal(e.to_string()))
+    }
+
+    fn metrics_batch(&mut self, keys: &[WindowKey], schema: &SchemaRef) -> Result<RecordBatch> {
+        let idx = std::mem::take(&mut self.m_key);
+        let mut cols = Self::key_columns(&idx, keys, &self.m_method);
+        cols.push(Arc::new(StringArray::from_iter_values(
+            idx.iter().map(|k| keys[*k].scenario.as_str()),
+        )));
+        cols.push(Arc::new(BooleanArray::from_iter(
+            idx.iter().map(|k| Some(keys[*k].collision_in_5s)),
+        )));
+        cols.push(Arc::new(BooleanArray::from_iter(
+            idx.iter().map(|k| Some(keys[*k].collision_in_10s)),
+        )));
+        let m = std::mem::take(&mut self.m);
+        for get in [
+            |m: &WindowMetrics, h: usize| m.min_ade[h],
+            |m: &WindowMetrics, h: usize| m.min_fde[h],
+            |m: &WindowMetrics, h: usize| m.top1_error[h],
+        ] {
+            for h in 0..HORIZONS_S.len() {
+                cols.push(Arc::new(Float64Array::from_iter_values(
+                    m.iter().map(|w| get(w, h)),
+                )));
+            }
+        }
+        cols.push(Arc::new(Int32Array::from_iter_values(
+            m.iter().map(|w| w.best_mode as i32),
+        )));
+        cols.push(Arc::new(Int32Array::from_iter_values(
+            m.iter().map(|w| w.top1_mode as i32),
+        )));
+        let weights = std::mem::take(&mut self.m_weights);
+        for h in 0..HORIZONS_S.len() {
+            cols.push(Arc::new(Float64Array::from_iter(
+                weights.iter().map(|w| w.map(|w| w[h])),
+            )));
+        }
+        self.m_method.clear();
+        RecordBatch::try_new(schema.clone(), cols).map_err(|e| Error::Internal(e.to_string()))
+    }
+}
+
+/// What the figures need of each model-predicted window (kept for the whole split: small).
+struct ProfileRecord {
+    ego: (String, String, i64),
+    t0_s: f64,
+    subjective_risk: f64,
+    objective_risk: f64,
+    weights: Option<[f64; 5]>,
+    groups: Vec<String>,
+}
+
+/// Selected windows for the prediction plots: the smallest seeded hashes of the window keys,
+/// half among windows with a collision label (the interesting ones) where there are any.
+struct PlotSample {
+    capacity: usize,
+    seed: u64,
+    collision: BTreeMap<u64, WindowPlot>,
+    other: BTreeMap<u64, WindowPlot>,
+}
+
+impl PlotSample {
+    fn hash(&self, key: &str) -> u64 {
+        let h = blake3::hash(format!("{}:{key}", self.seed).as_bytes());
+        u64::from_le_bytes(h.as_bytes()[..8].try_into().unwrap_or([0; 8]))
+    }
+
+    fn wants(&self, key: &str, collision: bool) -> Option<u64> {
+        let cap = if collision {
+            self.capacity.div_ceil(2)
+        } else {
+            self.capacity
+        };
+        let map = if collision {
+            &self.collision
+        } else {
+            &self.other
+        };
+        let h = self.hash(key);
+        (cap > 0 && (map.len() < cap || map.keys().next_back().is_some_and(|m| h < *m)))
+            .then_some(h)
+    }
+
+    fn insert(&mut self, h: u64, collision: bool, plot: WindowPlot) {
+        let cap = self.capacity;
+        let map = if collision {
+            &mut self.collision
+        } else {
+            &mut self.other
+        };
+        map.insert(h, plot);
+        while map.len() > cap {
+            map.pop_last();
+        }
+    }
+
+    /// The final selection: up to half collision windows, the rest filled from the others.
+    fn take(self) -> Vec<WindowPlot> {
+        let c: Vec<WindowPlot> = self
+            .collision
+            .into_values()
+            .take(self.capacity.div_ceil(2))
+            .collect();
+        let rest = self.capacity - c.len().min(self.capacity);
+        c.into_iter()
+            .chain(self.other.into_values().take(rest))
+            .collect()
+    }
+}
+
+fn host<const D: usize>(t: Tensor<D>) -> Result<Vec<f32>> {
+    t.into_data()
+        .try_to_vec::<f32>()
+        .map_err(|e| Error::Internal(format!("reading a tensor back: {e:?}")))
+}
+
+/// The ego history (16 steps), each filled neighbour's present history steps, and the ego
+/// future (25 steps) of chunk row `r`: agent-frame positions (m).
+pub(crate) type WindowParts = (Vec<[f64; 2]>, Vec<Vec<[f64; 2]>>, Vec<[f64; 2]>);
+
+/// The drawing parts of chunk row `r` ([`WindowParts`]).
+pub(crate) fn window_parts(chunk: &Chunk, r: usize, n: usize) -> WindowParts {
+    let f = STEP_FEATURES.len();
+    let xy = |s: &[f32], i: usize| [s[i * f] as f64, s[i * f + 1] as f64];
+    let ego = chunk.ego_hist(r);
+    let nbr = chunk.nbr_hist(r, n);
+    let mask = chunk.nbr_hist_mask(r, n);
+    let neighbours = (0..n)
+        .map(|j| {
+            (0..HISTORY)
+                .filter(|h| mask[j * HISTORY + h] > 0.5)
+                .map(|h| xy(nbr, j * HISTORY + h))
+                .collect::<Vec<_>>()
+        })
+        .filter(|v| !v.is_empty())
+        .collect();
+    (
+        (0..HISTORY).map(|h| xy(ego, h)).collect(),
+        neighbours,
+        truth_of(chunk, r),
+    )
+}
+
+/// The true ego future positions of chunk row `r` (agent frame, m).
+fn truth_of(chunk: &Chunk, r: usize) -> Vec<[f64; 2]> {
+    let fut = chunk.ego_future(r);
+    (0..FUTURE)
+        .map(|s| [fut[s * 4] as f64, fut[s * 4 + 1] as f64])
+        .collect()
+}
+
+/// A window's drawing data from its chunk row (agent frame).
+fn window_plot(
+    key: &WindowKey,
+    chunk: &Chunk,
+    r: usize,
+    n: usize,
+    pred: &MethodPrediction,
+    metrics: &WindowMetrics,
+) -> WindowPlot {
+    let (ego_history, neighbour_histories, truth) = window_parts(chunk, r, n);
+    WindowPlot {
+        key: key.key(),
+        ego_history,
+        neighbour_histories,
+        truth,
+        modes: pred
+            .modes
+            .iter()
+            .map(|m| (m.mu.clone(), m.probability))
+            .collect(),
+        min_ade_fde_5s: (metrics.min_ade[4], metrics.min_fde[4]),
+    }
+}
+
+/// The evaluation itself: returns the outputs (predictions first) and the plots written.
+fn evaluate(
+    options: &EvalOptions,
+    files: &WindowFiles,
+    dir: &Path,
+    config_json: &str,
+) -> Result<(Vec<Output>, Vec<PathBuf>)> {
+    let device = crate::cli::device(&options.device)?;
+    let (_cfg, model) = load_run(&options.store, &options.run, options.checkpoint, &device)?;
+    let model = {
+        use burn::module::Module;
+        model.valid()
+    };
+    let plain = device.clone().without_autodiff();
+    let n = files.neighbours;
+    std::fs::create_dir_all(dir).map_err(|source| Error::Io {
+        path: dir.to_path_buf(),
+        source,
+    })?;
+    let write_options = WriteOptions {
+        row_group_rows: 16 * 1024,
+        config_json: config_json.to_string(),
+        ..WriteOptions::default()
+    };
+    let pred_schema: SchemaRef = Arc::new(schema::predictions().schema());
+    let metrics_schema: SchemaRef = Arc::new(schema::metrics().schema());
+    let pred_path = dir.join("predictions.parquet");
+    let metrics_path = dir.join("metrics.parquet");
+    let mut summary = Summary::default();
+    let mut records: Vec<ProfileRecord> = Vec::new();
+    let mut sample = PlotSample {
+        capacity: if options.plots {
+            options.plot_windows
+        } else {
+            0
+        },
+        seed: options.seed,
+        collision: BTreeMap::new(),
+        other: BTreeMap::new(),
+    };
+    let rs_idx = step_feature_index("rs_total");
+    let ro_idx = step_feature_index("ro_total");
+    let f = STEP_FEATURES.len();
+    let mut failure: Option<Error> = None;
+    // Both files stream: a row group of windows at a time is in memory.
+    let (pred_rows, metrics_rows) = write_stream(
+        &pred_path,
+        &pred_schema,
+        &write_options,
+        |p| p,
+        |pred_sink| {
+            let (m_rows, ()) = write_stream(
+                &metrics_path,
+                &metrics_schema,
+                &write_options,
+                |p| p,
+                |metrics_sink| {
+                    let mut step = || -> Result<()> {
+                        for path in &files.files {
+                            let read_err = |e: String| Error::Read {
+                                path: path.clone(),
+                                message: e,
+                            };
+                            let file = std::fs::File::open(path).map_err(|source| Error::Io {
+                                path: path.clone(),
+                                source,
+                            })?;
+                            let b = ParquetRecordBatchReaderBuilder::try_new(file)
+                                .map_err(|e| read_err(e.to_string()))?;
+                            let roots: Vec<usize> = COLUMNS
+                                .iter()
+                                .map(|c| {
+                                    b.schema()
+                                        .index_of(c)
+                                        .map_err(|e| read_err(format!("column `{c}`: {e}")))
+                                })
+                                .collect::<Result<_>>()?;
+                            let mask = ProjectionMask::roots(b.parquet_schema(), roots);
+                            let reader = b
+                                .with_projection(mask)
+                                .with_batch_size(4096)
+                                .build()
+                                .map_err(|e| read_err(e.to_string()))?;
+                            for batch in reader {
+                                let batch = batch.map_err(|e| read_err(e.to_string()))?;
+                                let keys = keys_of(&batch, &options.split).map_err(read_err)?;
+                                if keys.is_empty() {
+                                    continue;
+                                }
+                                let chunk = Chunk::from_batch(&batch, &options.split, n)
+                                    .map_err(read_err)?;
+                                let mut rows = Rows::default();
+                                for start in (0..chunk.rows).step_by(options.batch) {
+                                    let end = (start + options.batch).min(chunk.rows);
+                                    let batch = HostBatch::from_chunk(&chunk, start..end, n)
+                                        .into_batch(n, f, &plain);
+                                    let out = model.forward(&batch);
+                                    let [b, c, t, _] = out.mu.dims();
+                                    let mu = host(out.mu)?;
+                                    let sigma = host(out.sigma)?;
+                                    let rho = host(out.rho)?;
+                                    let probs = host(out.log_probs.exp())?;
+                                    let weights = match out.horizon_weights {
+                                        Some(w) => Some(host(w)?),
+                                        None => None,
+                                    };
+                                    for i in 0..b {
+                                        let r = start + i;
+                                        let key = &keys[r];
+                                        let truth = truth_of(&chunk, r);
+                                        let modes = (0..c)
+                                            .map(|m| {
+                                                let at = |s: usize, k: usize| {
+                                                    ((i * c + m) * t + s) * 2 + k
+                                                };
+                                                ModePrediction {
+                                                    mu: (0..t)
+                                                        .map(|s| {
+                                                            [
+                                                                mu[at(s, 0)] as f64,
+                                                                mu[at(s, 1)] as f64,
+                                                            ]
+                                                        })
+                                                        .collect(),
+                                                    probability: probs[i * c + m] as f64,
+                                                    spread: Some(
+                                                        (0..t)
+                                                            .map(|s| {
+                                                                [
+                                                                    sigma[at(s, 0)],
+                                                                    sigma[at(s, 1)],
+                                                                    rho[(i * c + m) * t + s],
+                                                                ]
+                                                            })
+                                                            .collect(),
+                                                    ),
+                                                }
+                                            })
+                                            .collect();
+                                        let model_pred = MethodPrediction {
+                                            method: options.run.clone(),
+                                            modes,
+                                            horizon_weights: weights.as_ref().map(|w| {
+                                                std::array::from_fn(|h| w[i * 5 + h] as f64)
+                                            }),
+                                        };
+                                        let mut preds = vec![model_pred];
+                                        for bl in &options.baselines {
+                                            preds.push(MethodPrediction {
+                                                method: bl.name().to_string(),
+                                                modes: vec![ModePrediction {
+                                                    mu: bl.predict(chunk.ego_hist(r)),
+                                                    probability: 1.0,
+                                                    spread: None,
+                                                }],
+                                                horizon_weights: None,
+                                            });
+                                        }
+                                        let g = groups(
+                                            key.collision_in_5s,
+                                            key.collision_in_10s,
+                                            &key.scenario,
+                                        );
+                                        for (pi, p) in preds.iter().enumerate() {
+                                            let modes: Vec<Vec<[f64; 2]>> =
+                                                p.modes.iter().map(|m| m.mu.clone()).collect();
+                                            let pr: Vec<f64> =
+                                                p.modes.iter().map(|m| m.probability).collect();
+                                            let wm = window_metrics(&modes, &pr, &truth);
+                                            summary.add(&p.method, &key.dataset, &g, &wm);
+                                            if pi == 0 {
+                                                let collision = key.collision_in_10s;
+                                                if let Some(h) = sample.wants(&key.key(), collision)
+                                                {
+                                                    let plot =
+                                                        window_plot(key, &chunk, r, n, p, &wm);
+                                                    sample.insert(h, collision, plot);
+                                                }
+                                                let last = &chunk.ego_hist(r)
+                                                    [(HISTORY - 1) * f..HISTORY * f];
+                                                records.push(ProfileRecord {
+                                                    ego: (
+                                                        key.dataset.clone(),
+                                                        key.recording.clone(),
+                                                        key.ego_id,
+                                                    ),
+                                                    t0_s: key.t0_s,
+                                                    subjective_risk: rs_idx
+                                                        .map_or(0.0, |i| last[i] as f64),
+                                                    objective_risk: ro_idx
+                                                        .map_or(0.0, |i| last[i] as f64),
+                                                    weights: p.horizon_weights,
+                                                    groups: g.clone(),
+                                                });
+                                            }
+                                            rows.add(r, key, p, wm);
+                                        }
+                                    }
+                                }
+                                pred_sink.write(&rows.predictions_batch(&keys, &pred_schema)?)?;
+                                metrics_sink.write(&rows.metrics_batch(&keys, &metrics_schema)?)?;
+                            }
+                        }
+                        Ok(())
+                    };
+                    if let Err(e) = step() {
+                        // Keep the stage's error (the schemas crate's closure type is its own).
+                        let msg = e.to_string();
+                        failure = Some(e);
+                        return Err(rhp_schemas::Error::Usage(msg));
+                    }
+                    Ok(())
+                },
+            )?;
+            Ok(m_rows)
+        },
+    )
+    .map_err(|e| failure.take().unwrap_or(Error::Schemas(e)))?;
+    if summary.cells.is_empty() {
+        return Err(Error::Input(format!(
+            "no `{}` windows in the windows files of run {}",
+            options.split, options.run
+        )));
+    }
+    let summary_rows = summary_rows(&summary);
+    let summary_path = dir.join("summary.parquet");
+    let s_rows = write_batches(
+        &summary_path,
+        &Arc::new(schema::summary().schema()),
+        &[summary_batch(&summary_rows)?],
+        &write_options,
+    )?;
+    let mut outputs = vec![
+        Output {
+            path: pred_path,
+            rows: pred_rows,
+        },
+        Output {
+            path: metrics_path,
+            rows: metrics_rows,
+        },
+        Output {
+            path: summary_path,
+            rows: s_rows,
+        },
+    ];
+    let mut written = Vec::new();
+    if options.plots {
+        written = draw_plots(dir, &options.run, sample.take(), &records)?;
+        outputs.extend(written.iter().map(|p| Output {
+            path: p.clone(),
+            rows: 0,
+        }));
+    }
+    Ok((outputs, written))
+}
+
+/// The summary cells as rows, sorted by method, dataset, group, horizon.
+fn summary_rows(summary: &Summary) -> Vec<SummaryRow> {
+    let mut rows = Vec::new();
+    for ((method, dataset, group), cell) in &summary.cells {
+        for (h, t) in HORIZONS_S.iter().enumerate() {
+            rows.push(SummaryRow {
+                method: method.clone(),
+                dataset: dataset.clone(),
+                group: group.clone(),
+                windows: cell.windows,
+                horizon_s: *t,
+                min_ade_m: cell.min_ade(h),
+                min_fde_m: cell.min_fde(h),
+                rmse_m: cell.rmse(h),
+            });
+        }
+    }
+    rows
+}
+
+fn summary_batch(rows: &[SummaryRow]) -> Result<RecordBatch> {
+    let cols: Vec<ArrayRef> = vec![
+        Arc::new(StringArray::from_iter_values(
+            rows.iter().map(|r| &r.method),
+        )),
+        Arc::new(StringArray::from_iter_values(
+            rows.iter().map(|r| &r.dataset),
+        )),
+        Arc::new(StringArray::from_iter_values(rows.iter().map(|r| &r.group))),
+        Arc::new(Int64Array::from_iter_values(
+            rows.iter().map(|r| r.windows as i64),
+        )),
+        Arc::new(Int32Array::from_iter_values(
+            rows.iter().map(|r| r.horizon_s as i32),
+        )),
+        Arc::new(Float64Array::from_iter_values(
+            rows.iter().map(|r| r.min_ade_m),
+        )),
+        Arc::new(Float64Array::from_iter_values(
+            rows.iter().map(|r| r.min_fde_m),
+        )),
+        Arc::new(Float64Array::from_iter_values(
+            rows.iter().map(|r| r.rmse_m),
+        )),
+    ];
+    RecordBatch::try_new(Arc::new(schema::summary().schema()), cols)
+        .map_err(|e| Error::Internal(e.to_string()))
+}
+
+/// Reads `summary.parquet` back (schema checked).
+pub fn read_summary(path: &Path) -> Result<Vec<SummaryRow>> {
+    let mut rows = Vec::new();
+    let bad = |m: String| Error::Read {
+        path: path.to_path_buf(),
+        message: m,
+    };
+    for b in rhp_schemas::parquet_io::read_checked(path, &schema::summary())? {
+        let s = |name: &str| column::<StringArray>(&b, name).map_err(bad);
+        let f = |name: &str| column::<Float64Array>(&b, name).map_err(bad);
+        let (method, dataset, group) = (s("method")?, s("dataset")?, s("group")?);
+        let windows = column::<Int64Array>(&b, "windows").map_err(bad)?;
+        let horizon = column::<Int32Array>(&b, "horizon_s").map_err(bad)?;
+        let (ade, fde, rmse) = (f("min_ade_m")?, f("min_fde_m")?, f("rmse_m")?);
+        for r in 0..b.num_rows() {
+            rows.push(SummaryRow {
+                method: method.value(r).to_string(),
+                dataset: dataset.value(r).to_string(),
+                group: group.value(r).to_string(),
+                windows: windows.value(r).max(0) as u64,
+                horizon_s: horizon.value(r).max(0) as usize,
+                min_ade_m: ade.value(r),
+                min_fde_m: fde.value(r),
+                rmse_m: rmse.value(r),
+            });
+        }
+    }
+    Ok(rows)
+}
+
+/// Draws the sampled windows, the weight box plots and one ego's profile into `dir/plots/`.
+fn draw_plots(
+    dir: &Path,
+    run: &str,
+    windows: Vec<WindowPlot>,
+    records: &[ProfileRecord],
+) -> Result<Vec<PathBuf>> {
+    let plots = dir.join("plots");
+    // A new evaluation replaces the previous one's plots (its window sample may differ).
+    if plots.exists() {
+        std::fs::remove_dir_all(&plots).map_err(|source| Error::Io {
+            path: plots.clone(),
+            source,
+        })?;
+    }
+    let mut written = Vec::new();
+    for w in &windows {
+        let stem = plots.join(format!("window-{}", w.key.replace('/', "_")));
+        written.extend(plots::save(&stem, Figure::Window(w))?);
+    }
+    // Fig. 4: weights per group, one figure per dataset.
+    if records.iter().any(|r| r.weights.is_some()) {
+        let mut by_dataset: BTreeMap<&str, BTreeMap<&str, Vec<[f64; 5]>>> = BTreeMap::new();
+        for r in records {
+            if let Some(w) = r.weights {
+                for g in r.groups.iter().filter(|g| *g != "all") {
+                    by_dataset
+                        .entry(r.ego.0.as_str())
+                        .or_default()
+                        .entry(g.as_str())
+                        .or_default()
+                        .push(w);
+                }
+            }
+        }
+        for (ds, groups) in by_dataset {
+            let groups: Vec<WeightGroup> = groups
+                .into_iter()
+                .map(|(name, weights)| WeightGroup {
+                    name: name.to_string(),
+                    weights,
+                })
+                .collect();
+            let title = format!("{run}: horizon-importance weights per group, {ds}");
+            written.extend(plots::save(
+                &plots.join(format!("horizon-weights-{ds}")),
+                Figure::WeightBoxes(&title, &groups),
+            )?);
+        }
+        // Fig. 5: the ego with the most windows among those with a collision label (else any).
+        let mut egos: BTreeMap<&(String, String, i64), (usize, bool)> = BTreeMap::new();
+        for r in records {
+            let e = egos.entry(&r.ego).or_default();
+            e.0 += 1;
+            e.1 |= r.groups.iter().any(|g| g == "collision_in_10s");
+        }
+        if let Some((ego, _)) = egos
+            .iter()
+            .max_by_key(|(_, (count, collision))| (*collision, *count))
+        {
+            let mut points: Vec<ProfilePoint> = records
+                .iter()
+                .filter(|r| &&r.ego == ego)
+                .filter_map(|r| {
+                    r.weights.map(|w| ProfilePoint {
+                        t0_s: r.t0_s,
+                        subjective_risk: r.subjective_risk,
+                        objective_risk: r.objective_risk,
+                        weights: w,
+                    })
+                })
+                .collect();
+            points.sort_by(|a, b| a.t0_s.total_cmp(&b.t0_s));
+            let title = format!(
+                "{run}: {}/{} ego {}: risk and horizon weights",
+                ego.0, ego.1, ego.2
+            );
+            written.extend(plots::save(
+                &plots.join("ego-profile"),
+                Figure::Profile(&title, &points),
+            )?);
+        }
+    }
+    Ok(written)
+}
