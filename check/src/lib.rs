@@ -11,8 +11,8 @@
 //! - `windows` files keep the invariants of [`windows`]; no temporary file of a killed run is
 //!   left.
 //!
-//! Folders without a manifest that are not stage folders (`runs/`, `eval/`) are listed as not
-//! checked.
+//! `eval/` is a stage folder of `rhp-eval`; folders without a manifest that are not stage
+//! folders (`runs/`) are listed as not checked.
 //!
 //! ```no_run
 //! let report = rhp_check::check_store(std::path::Path::new("store")).unwrap();
@@ -143,7 +143,7 @@ pub fn artifact_for(relative: &Path, schema: &arrow::datatypes::Schema) -> Optio
         .map(|c| c.as_os_str().to_string_lossy().into_owned())
         .collect();
     let parts: Vec<&str> = parts.iter().map(String::as_str).collect();
-    use rhp_schemas::{events, features, intentions, tracks};
+    use rhp_schemas::{evaluation, events, features, intentions, tracks};
     match parts.as_slice() {
         ["tracks", _, _] => Some(tracks::tracks()),
         ["tracks", "highD", "recordings", _] => Some(tracks::recordings()),
@@ -151,6 +151,9 @@ pub fn artifact_for(relative: &Path, schema: &arrow::datatypes::Schema) -> Optio
         ["risk", _, _] => Some(features::risk()),
         ["windows", _, _] => features::windows_neighbours(schema).map(features::windows),
         ["intentions", _] => Some(intentions::intentions()),
+        ["eval", _, _, "predictions.parquet"] => Some(evaluation::predictions()),
+        ["eval", _, _, "metrics.parquet"] => Some(evaluation::metrics()),
+        ["eval", _, _, "summary.parquet"] => Some(evaluation::summary()),
         _ => None,
     }
 }

@@ -5,6 +5,7 @@
 //! - [`tracks`]: the `tracks` and `recordings` artifacts written by `rhp-ingest`;
 //! - [`events`]: the per-event table of SHRP2 (scenario, event window, impact time);
 //! - [`features`]: the `risk` and `windows` artifacts written by `rhp-features`;
+//! - [`evaluation`]: the `predictions`, `metrics` and `summary` artifacts written by `rhp-eval`;
 //! - [`enums`]: dataset, split, scenario and agent class;
 //! - [`manifest`] and [`stage`]: incremental runs (what each output was made from, which units to
 //!   redo, skip or remove) with a per-stage lock;
@@ -23,6 +24,7 @@ pub mod artifact;
 pub mod atomic;
 pub mod enums;
 mod error;
+pub mod evaluation;
 pub mod events;
 pub mod features;
 pub mod intentions;
@@ -44,5 +46,8 @@ pub fn artifacts() -> Vec<artifact::Artifact> {
         features::risk(),
         features::windows(8),
         intentions::intentions(),
+        evaluation::predictions(),
+        evaluation::metrics(),
+        evaluation::summary(),
     ]
 }

@@ -168,7 +168,8 @@ where
 {
     let start = Instant::now();
     let stage_dir = options.store.join(&options.stage);
-    let scope_name = options.scope.trim_end_matches('/');
+    // A scope may name a sub-unit (`run/split`): its lock is still one file in the stage folder.
+    let scope_name = options.scope.trim_end_matches('/').replace('/', "_");
     let lock_name = match options.shard {
         Some(s) => format!(".lock-{scope_name}-shard-{}-of-{}", s.index, s.count),
         None => format!(".lock-{scope_name}"),

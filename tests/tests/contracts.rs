@@ -8,7 +8,6 @@ use std::path::Path;
 fn documented_artifacts() -> Vec<Artifact> {
     let mut all = rhp_schemas::artifacts();
     all.push(rhp_train::training::train_log());
-    all.extend(rhp_train::eval::artifacts());
     all
 }
 

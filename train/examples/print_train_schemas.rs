@@ -1,10 +1,7 @@
-//! Prints the Markdown table of the training and evaluation artifacts (`train_log`,
-//! `predictions`, `metrics`, `summary`) for the README's column reference.
+//! Prints the Markdown table of `train_log` (its schema lives in this crate) for the README's
+//! column reference; the other artifacts come from `cargo run -p rhp-schemas --example print_schemas`.
 //!
 //! `cargo run -p rhp-train --example print_train_schemas`
 fn main() {
     println!("{}", rhp_train::training::train_log().markdown());
-    for artifact in rhp_train::eval::artifacts() {
-        println!("{}", artifact.markdown());
-    }
 }

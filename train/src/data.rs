@@ -13,7 +13,7 @@ use crate::model::{Batch, FUTURE, HISTORY, HORIZON_IDX, HORIZONS};
 use arrow::array::{Array, AsArray, RecordBatch};
 use arrow::datatypes::Float32Type;
 use parquet::arrow::ProjectionMask;
-use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
+use parquet::arrow::arrow_reader::{ParquetRecordBatchReader, ParquetRecordBatchReaderBuilder};
 use rand::seq::SliceRandom;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -147,7 +147,7 @@ fn check_features(path: &Path, schema: &arrow::datatypes::Schema) -> Result<()> 
 }
 
 /// The windows of one split read from one row group: contiguous `f32` columns.
-#[derive(Debug)]
+#[derive(Debug, Default)]
 pub struct Chunk {
     /// Rows.
     pub rows: usize,
@@ -160,7 +160,14 @@ pub struct Chunk {
     widths: Vec<f32>,
 }
 
-fn read_chunk(path: &Path, row_group: usize, split: &str, n: usize) -> Result<Chunk> {
+/// A reader of the named `columns` of a Parquet file (all row groups, or `row_groups`),
+/// `batch_size` rows per batch; errors name the file and the missing column.
+pub fn read_columns(
+    path: &Path,
+    columns: &[&str],
+    row_groups: Option<Vec<usize>>,
+    batch_size: usize,
+) -> Result<ParquetRecordBatchReader> {
     let read_err = |e: String| Error::Read {
         path: path.to_path_buf(),
         message: e,
@@ -170,8 +177,7 @@ fn read_chunk(path: &Path, row_group: usize, split: &str, n: usize) -> Result<Ch
         source,
     })?;
     let b = ParquetRecordBatchReaderBuilder::try_new(file).map_err(|e| read_err(e.to_string()))?;
-    let schema = b.parquet_schema();
-    let roots: Vec<usize> = COLUMNS
+    let roots: Vec<usize> = columns
         .iter()
         .map(|c| {
             b.schema()
@@ -179,24 +185,22 @@ fn read_chunk(path: &Path, row_group: usize, split: &str, n: usize) -> Result<Ch
                 .map_err(|e| read_err(format!("column `{c}`: {e}")))
         })
         .collect::<Result<_>>()?;
-    let mask = ProjectionMask::roots(schema, roots);
-    let reader = b
-        .with_projection(mask)
-        .with_row_groups(vec![row_group])
-        .with_batch_size(64 * 1024)
-        .build()
-        .map_err(|e| read_err(e.to_string()))?;
-    let f = STEP_FEATURES.len();
-    let mut chunk = Chunk {
-        rows: 0,
-        ego_hist: Vec::new(),
-        nbr_hist: Vec::new(),
-        nbr_hist_mask: Vec::new(),
-        ego_future: Vec::new(),
-        nbr_endpoints: Vec::new(),
-        nbr_endpoints_mask: Vec::new(),
-        widths: Vec::new(),
+    let mask = ProjectionMask::roots(b.parquet_schema(), roots);
+    let mut b = b.with_projection(mask).with_batch_size(batch_size);
+    if let Some(groups) = row_groups {
+        b = b.with_row_groups(groups);
+    }
+    b.build().map_err(|e| read_err(e.to_string()))
+}
+
+fn read_chunk(path: &Path, row_group: usize, split: &str, n: usize) -> Result<Chunk> {
+    let read_err = |e: String| Error::Read {
+        path: path.to_path_buf(),
+        message: e,
     };
+    let reader = read_columns(path, &COLUMNS, Some(vec![row_group]), 64 * 1024)?;
+    let f = STEP_FEATURES.len();
+    let mut chunk = Chunk::default();
     for batch in reader {
         let batch = batch.map_err(|e| read_err(e.to_string()))?;
         append(&mut chunk, &batch, split, n, f).map_err(read_err)?;
@@ -213,16 +217,7 @@ impl Chunk {
         split: &str,
         n: usize,
     ) -> std::result::Result<Self, String> {
-        let mut chunk = Chunk {
-            rows: 0,
-            ego_hist: Vec::new(),
-            nbr_hist: Vec::new(),
-            nbr_hist_mask: Vec::new(),
-            ego_future: Vec::new(),
-            nbr_endpoints: Vec::new(),
-            nbr_endpoints_mask: Vec::new(),
-            widths: Vec::new(),
-        };
+        let mut chunk = Chunk::default();
         append(&mut chunk, batch, split, n, STEP_FEATURES.len())?;
         Ok(chunk)
     }

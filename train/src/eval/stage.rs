@@ -3,7 +3,7 @@
 //! `store/eval/<run>/<split>/{predictions,metrics,summary}.parquet` and the plots. One unit per
 //! (run, split) through the shared incremental runner: an unchanged model, windows and
 //! configuration mean no work.
-use crate::data::{Chunk, HostBatch, WindowFiles};
+use crate::data::{Chunk, HostBatch, WindowFiles, read_columns};
 use crate::error::{Error, Result};
 use crate::eval::baselines::Baseline;
 use crate::eval::column;
@@ -20,8 +20,6 @@ use arrow::array::{
 use arrow::buffer::NullBuffer;
 use arrow::datatypes::{DataType, Field, SchemaRef};
 use burn::prelude::*;
-use parquet::arrow::ProjectionMask;
-use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 use rhp_schemas::features::{STEP_FEATURES, step_feature_index};
 use rhp_schemas::parquet_io::{WriteOptions, write_batches, write_stream};
 use rhp_schemas::stage::{Output, StageOptions, Unit, run_units};
@@ -684,26 +682,7 @@ fn evaluate(
                                 path: path.clone(),
                                 message: e,
                             };
-                            let file = std::fs::File::open(path).map_err(|source| Error::Io {
-                                path: path.clone(),
-                                source,
-                            })?;
-                            let b = ParquetRecordBatchReaderBuilder::try_new(file)
-                                .map_err(|e| read_err(e.to_string()))?;
-                            let roots: Vec<usize> = COLUMNS
-                                .iter()
-                                .map(|c| {
-                                    b.schema()
-                                        .index_of(c)
-                                        .map_err(|e| read_err(format!("column `{c}`: {e}")))
-                                })
-                                .collect::<Result<_>>()?;
-                            let mask = ProjectionMask::roots(b.parquet_schema(), roots);
-                            let reader = b
-                                .with_projection(mask)
-                                .with_batch_size(4096)
-                                .build()
-                                .map_err(|e| read_err(e.to_string()))?;
+                            let reader = read_columns(path, &COLUMNS, None, 4096)?;
                             for batch in reader {
                                 let batch = batch.map_err(|e| read_err(e.to_string()))?;
                                 let keys = keys_of(&batch, &options.split).map_err(read_err)?;
