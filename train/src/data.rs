@@ -26,8 +26,8 @@ use std::thread::JoinHandle;
 
 use burn::prelude::*;
 
-/// Columns the loader reads.
-const COLUMNS: [&str; 8] = [
+/// Columns the loader reads (what [`Chunk::from_batch`] needs of a windows batch).
+pub const LOADER_COLUMNS: [&str; 8] = [
     "split",
     "widths",
     "ego_hist",
@@ -198,7 +198,7 @@ fn read_chunk(path: &Path, row_group: usize, split: &str, n: usize) -> Result<Ch
         path: path.to_path_buf(),
         message: e,
     };
-    let reader = read_columns(path, &COLUMNS, Some(vec![row_group]), 64 * 1024)?;
+    let reader = read_columns(path, &LOADER_COLUMNS, Some(vec![row_group]), 64 * 1024)?;
     let f = STEP_FEATURES.len();
     let mut chunk = Chunk::default();
     for batch in reader {

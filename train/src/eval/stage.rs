@@ -3,7 +3,7 @@
 //! `store/eval/<run>/<split>/{predictions,metrics,summary}.parquet` and the plots. One unit per
 //! (run, split) through the shared incremental runner: an unchanged model, windows and
 //! configuration mean no work.
-use crate::data::{Chunk, HostBatch, WindowFiles, read_columns};
+use crate::data::{Chunk, HostBatch, LOADER_COLUMNS, WindowFiles, read_columns};
 use crate::error::{Error, Result};
 use crate::eval::baselines::Baseline;
 use crate::eval::column;
@@ -11,7 +11,7 @@ use crate::eval::metrics::{Summary, WindowMetrics, groups, window_metrics};
 use crate::eval::plots::{self, Figure, ProfilePoint, WeightGroup, WindowPlot};
 use crate::eval::schema::{self, HORIZONS_S};
 use crate::inference::{Checkpoint, load_run};
-use crate::model::{FUTURE, HISTORY};
+use crate::model::{FUTURE, HISTORY, Prediction};
 use crate::training::RunDir;
 use arrow::array::{
     ArrayRef, BooleanArray, FixedSizeListArray, Float32Array, Float64Array, Int32Array, Int64Array,
@@ -119,8 +119,9 @@ struct EvalConfig<'a> {
     seed: u64,
 }
 
-/// Columns read from the windows files.
-const COLUMNS: [&str; 20] = [
+/// Columns read from the windows files besides the loader's ([`LOADER_COLUMNS`]): the keys
+/// and labels of each window.
+const KEY_COLUMNS: [&str; 11] = [
     "dataset",
     "recording",
     "ego_id",
@@ -129,18 +130,9 @@ const COLUMNS: [&str; 20] = [
     "origin_x",
     "origin_y",
     "heading",
-    "split",
     "scenario",
     "collision_in_5s",
     "collision_in_10s",
-    "widths",
-    "ego_hist",
-    "nbr_hist",
-    "nbr_hist_mask",
-    "ego_future",
-    "nbr_endpoints",
-    "nbr_endpoints_mask",
-    "num_neighbours",
 ];
 
 /// Runs the evaluation of `options.run` on `options.split`.
@@ -619,6 +611,96 @@ fn window_plot(
     }
 }
 
+/// The model's predictions of a batch on the host, one per window.
+fn model_predictions(out: Prediction, run: &str) -> Result<Vec<MethodPrediction>> {
+    let [b, c, t, _] = out.mu.dims();
+    let mu = host(out.mu)?;
+    let sigma = host(out.sigma)?;
+    let rho = host(out.rho)?;
+    let probs = host(out.log_probs.exp())?;
+    let weights = match out.horizon_weights {
+        Some(w) => Some(host(w)?),
+        None => None,
+    };
+    Ok((0..b)
+        .map(|i| {
+            let modes = (0..c)
+                .map(|m| {
+                    let step = |s: usize| (i * c + m) * t + s;
+                    ModePrediction {
+                        mu: (0..t)
+                            .map(|s| [mu[step(s) * 2] as f64, mu[step(s) * 2 + 1] as f64])
+                            .collect(),
+                        probability: probs[i * c + m] as f64,
+                        spread: Some(
+                            (0..t)
+                                .map(|s| [sigma[step(s) * 2], sigma[step(s) * 2 + 1], rho[step(s)]])
+                                .collect(),
+                        ),
+                    }
+                })
+                .collect();
+            MethodPrediction {
+                method: run.to_string(),
+                modes,
+                horizon_weights: weights
+                    .as_ref()
+                    .map(|w| std::array::from_fn(|h| w[i * 5 + h] as f64)),
+            }
+        })
+        .collect())
+}
+
+/// What the evaluation gathers over the whole split besides the streamed rows.
+struct Accumulator {
+    summary: Summary,
+    records: Vec<ProfileRecord>,
+    sample: PlotSample,
+    rs_idx: Option<usize>,
+    ro_idx: Option<usize>,
+}
+
+impl Accumulator {
+    /// Scores every method's prediction of chunk row `r` (the model's first) and records it
+    /// in the rows, the summary, the figure data and the plot sample.
+    fn add_window(
+        &mut self,
+        key: &WindowKey,
+        chunk: &Chunk,
+        r: usize,
+        n: usize,
+        preds: &[MethodPrediction],
+        rows: &mut Rows,
+    ) {
+        let f = STEP_FEATURES.len();
+        let truth = truth_of(chunk, r);
+        let g = groups(key.collision_in_5s, key.collision_in_10s, &key.scenario);
+        for (pi, p) in preds.iter().enumerate() {
+            let modes: Vec<Vec<[f64; 2]>> = p.modes.iter().map(|m| m.mu.clone()).collect();
+            let pr: Vec<f64> = p.modes.iter().map(|m| m.probability).collect();
+            let wm = window_metrics(&modes, &pr, &truth);
+            self.summary.add(&p.method, &key.dataset, &g, &wm);
+            if pi == 0 {
+                let collision = key.collision_in_10s;
+                if let Some(h) = self.sample.wants(&key.key(), collision) {
+                    let plot = window_plot(key, chunk, r, n, p, &wm);
+                    self.sample.insert(h, collision, plot);
+                }
+                let last = &chunk.ego_hist(r)[(HISTORY - 1) * f..HISTORY * f];
+                self.records.push(ProfileRecord {
+                    ego: (key.dataset.clone(), key.recording.clone(), key.ego_id),
+                    t0_s: key.t0_s,
+                    subjective_risk: self.rs_idx.map_or(0.0, |i| last[i] as f64),
+                    objective_risk: self.ro_idx.map_or(0.0, |i| last[i] as f64),
+                    weights: p.horizon_weights,
+                    groups: g.clone(),
+                });
+            }
+            rows.add(r, key, p, wm);
+        }
+    }
+}
+
 /// The evaluation itself: returns the outputs (predictions first) and the plots written.
 fn evaluate(
     options: &EvalOptions,
@@ -647,21 +729,24 @@ fn evaluate(
     let metrics_schema: SchemaRef = Arc::new(schema::metrics().schema());
     let pred_path = dir.join("predictions.parquet");
     let metrics_path = dir.join("metrics.parquet");
-    let mut summary = Summary::default();
-    let mut records: Vec<ProfileRecord> = Vec::new();
-    let mut sample = PlotSample {
-        capacity: if options.plots {
-            options.plot_windows
-        } else {
-            0
+    let mut acc = Accumulator {
+        summary: Summary::default(),
+        records: Vec::new(),
+        sample: PlotSample {
+            capacity: if options.plots {
+                options.plot_windows
+            } else {
+                0
+            },
+            seed: options.seed,
+            collision: BTreeMap::new(),
+            other: BTreeMap::new(),
         },
-        seed: options.seed,
-        collision: BTreeMap::new(),
-        other: BTreeMap::new(),
+        rs_idx: step_feature_index("rs_total"),
+        ro_idx: step_feature_index("ro_total"),
     };
-    let rs_idx = step_feature_index("rs_total");
-    let ro_idx = step_feature_index("ro_total");
     let f = STEP_FEATURES.len();
+    let columns: Vec<&str> = KEY_COLUMNS.iter().chain(&LOADER_COLUMNS).copied().collect();
     let mut failure: Option<Error> = None;
     // Both files stream: a row group of windows at a time is in memory.
     let (pred_rows, metrics_rows) = write_stream(
@@ -682,7 +767,7 @@ fn evaluate(
                                 path: path.clone(),
                                 message: e,
                             };
-                            let reader = read_columns(path, &COLUMNS, None, 4096)?;
+                            let reader = read_columns(path, &columns, None, 4096)?;
                             for batch in reader {
                                 let batch = batch.map_err(|e| read_err(e.to_string()))?;
                                 let keys = keys_of(&batch, &options.split).map_err(read_err)?;
@@ -696,59 +781,13 @@ fn evaluate(
                                     let end = (start + options.batch).min(chunk.rows);
                                     let batch = HostBatch::from_chunk(&chunk, start..end, n)
                                         .into_batch(n, f, &plain);
-                                    let out = model.forward(&batch);
-                                    let [b, c, t, _] = out.mu.dims();
-                                    let mu = host(out.mu)?;
-                                    let sigma = host(out.sigma)?;
-                                    let rho = host(out.rho)?;
-                                    let probs = host(out.log_probs.exp())?;
-                                    let weights = match out.horizon_weights {
-                                        Some(w) => Some(host(w)?),
-                                        None => None,
-                                    };
-                                    for i in 0..b {
+                                    let model_preds =
+                                        model_predictions(model.forward(&batch), &options.run)?;
+                                    for (i, model_pred) in model_preds.into_iter().enumerate() {
                                         let r = start + i;
-                                        let key = &keys[r];
-                                        let truth = truth_of(&chunk, r);
-                                        let modes = (0..c)
-                                            .map(|m| {
-                                                let at = |s: usize, k: usize| {
-                                                    ((i * c + m) * t + s) * 2 + k
-                                                };
-                                                ModePrediction {
-                                                    mu: (0..t)
-                                                        .map(|s| {
-                                                            [
-                                                                mu[at(s, 0)] as f64,
-                                                                mu[at(s, 1)] as f64,
-                                                            ]
-                                                        })
-                                                        .collect(),
-                                                    probability: probs[i * c + m] as f64,
-                                                    spread: Some(
-                                                        (0..t)
-                                                            .map(|s| {
-                                                                [
-                                                                    sigma[at(s, 0)],
-                                                                    sigma[at(s, 1)],
-                                                                    rho[(i * c + m) * t + s],
-                                                                ]
-                                                            })
-                                                            .collect(),
-                                                    ),
-                                                }
-                                            })
-                                            .collect();
-                                        let model_pred = MethodPrediction {
-                                            method: options.run.clone(),
-                                            modes,
-                                            horizon_weights: weights.as_ref().map(|w| {
-                                                std::array::from_fn(|h| w[i * 5 + h] as f64)
-                                            }),
-                                        };
                                         let mut preds = vec![model_pred];
-                                        for bl in &options.baselines {
-                                            preds.push(MethodPrediction {
+                                        preds.extend(options.baselines.iter().map(|bl| {
+                                            MethodPrediction {
                                                 method: bl.name().to_string(),
                                                 modes: vec![ModePrediction {
                                                     mu: bl.predict(chunk.ego_hist(r)),
@@ -756,47 +795,9 @@ fn evaluate(
                                                     spread: None,
                                                 }],
                                                 horizon_weights: None,
-                                            });
-                                        }
-                                        let g = groups(
-                                            key.collision_in_5s,
-                                            key.collision_in_10s,
-                                            &key.scenario,
-                                        );
-                                        for (pi, p) in preds.iter().enumerate() {
-                                            let modes: Vec<Vec<[f64; 2]>> =
-                                                p.modes.iter().map(|m| m.mu.clone()).collect();
-                                            let pr: Vec<f64> =
-                                                p.modes.iter().map(|m| m.probability).collect();
-                                            let wm = window_metrics(&modes, &pr, &truth);
-                                            summary.add(&p.method, &key.dataset, &g, &wm);
-                                            if pi == 0 {
-                                                let collision = key.collision_in_10s;
-                                                if let Some(h) = sample.wants(&key.key(), collision)
-                                                {
-                                                    let plot =
-                                                        window_plot(key, &chunk, r, n, p, &wm);
-                                                    sample.insert(h, collision, plot);
-                                                }
-                                                let last = &chunk.ego_hist(r)
-                                                    [(HISTORY - 1) * f..HISTORY * f];
-                                                records.push(ProfileRecord {
-                                                    ego: (
-                                                        key.dataset.clone(),
-                                                        key.recording.clone(),
-                                                        key.ego_id,
-                                                    ),
-                                                    t0_s: key.t0_s,
-                                                    subjective_risk: rs_idx
-                                                        .map_or(0.0, |i| last[i] as f64),
-                                                    objective_risk: ro_idx
-                                                        .map_or(0.0, |i| last[i] as f64),
-                                                    weights: p.horizon_weights,
-                                                    groups: g.clone(),
-                                                });
                                             }
-                                            rows.add(r, key, p, wm);
-                                        }
+                                        }));
+                                        acc.add_window(&keys[r], &chunk, r, n, &preds, &mut rows);
                                     }
                                 }
                                 pred_sink.write(&rows.predictions_batch(&keys, &pred_schema)?)?;
@@ -818,6 +819,12 @@ fn evaluate(
         },
     )
     .map_err(|e| failure.take().unwrap_or(Error::Schemas(e)))?;
+    let Accumulator {
+        summary,
+        records,
+        sample,
+        ..
+    } = acc;
     if summary.cells.is_empty() {
         return Err(Error::Input(format!(
             "no `{}` windows in the windows files of run {}",
