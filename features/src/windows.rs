@@ -4,12 +4,10 @@
 use crate::split::split_of;
 use crate::table::Table;
 use crate::{Error, Result};
-use arrow::array::AsArray;
 use arrow::array::{
     Array, ArrayRef, BooleanArray, FixedSizeListArray, Float32Array, Float64Array, Int32Array,
     Int64Array, RecordBatch, StringArray,
 };
-use arrow::datatypes::Float32Type;
 use arrow::datatypes::{DataType, SchemaRef};
 use parquet::arrow::ArrowWriter;
 use parquet::arrow::arrow_writer::{ArrowColumnChunk, ArrowRowGroupWriterFactory, compute_leaves};
@@ -340,7 +338,9 @@ impl<'a> Windower<'a> {
         }
     }
 
-    /// Builds the batch of `cands` and encodes it into the column chunks of row group `index`.
+    /// Builds the windows of `cands` and encodes them into the column chunks of row group
+    /// `index`: the key columns through arrow-rs, the f32 tensors straight from this thread's
+    /// reused buffers (no arrow arrays, no fresh zeroed allocation per batch).
     fn encode(
         &self,
         factory: &ArrowRowGroupWriterFactory,
@@ -350,35 +350,40 @@ impl<'a> Windower<'a> {
         path: &Path,
     ) -> Result<Vec<Chunk>> {
         let pq = |source| parquet_error(path, source);
-        let batch = self.batch(cands)?;
-        let writers = factory.create_column_writers(index).map_err(pq)?;
-        let mut out = Vec::with_capacity(writers.len());
-        for (((field, column), mut writer), direct) in self
-            .schema
-            .fields()
-            .iter()
-            .zip(batch.columns())
-            .zip(writers)
-            .zip(&plan.direct)
-        {
-            match direct {
-                Some(descr) => {
-                    let list = column.as_fixed_size_list();
-                    let size = list.value_length() as usize;
-                    let values = list.values().as_primitive::<Float32Type>().values();
-                    let values = &values[list.offset() * size..(list.offset() + list.len()) * size];
-                    let (bytes, close) = plan.encode_f32(descr, values, size).map_err(pq)?;
-                    out.push(Chunk::Direct(bytes, close));
-                }
-                None => {
-                    for leaf in compute_leaves(field, column).map_err(pq)? {
-                        writer.write(&leaf).map_err(pq)?;
+        // Taken out of (not borrowed from) the thread's slot, so nothing can observe it in use.
+        let mut tensors = SCRATCH.with(|c| c.take());
+        let keys = self.fill(cands, &mut tensors);
+        let result = (|| {
+            let mut key_cols = self.key_columns(&keys, &tensors.nbr_ids)?.into_iter();
+            let mut tensor_cols = tensors.columns(self.config.neighbours).into_iter();
+            let writers = factory.create_column_writers(index).map_err(pq)?;
+            let mut out = Vec::with_capacity(writers.len());
+            for ((field, mut writer), direct) in
+                self.schema.fields().iter().zip(writers).zip(&plan.direct)
+            {
+                match direct {
+                    Some(descr) => {
+                        let (values, size) = tensor_cols.next().ok_or_else(|| {
+                            Error::Usage(format!("windows: no tensor for `{}`", field.name()))
+                        })?;
+                        let (bytes, close) = plan.encode_f32(descr, values, size).map_err(pq)?;
+                        out.push(Chunk::Direct(bytes, close));
                     }
-                    out.push(Chunk::Arrow(writer.close().map_err(pq)?));
+                    None => {
+                        let column = key_cols.next().ok_or_else(|| {
+                            Error::Usage(format!("windows: no column for `{}`", field.name()))
+                        })?;
+                        for leaf in compute_leaves(field, &column).map_err(pq)? {
+                            writer.write(&leaf).map_err(pq)?;
+                        }
+                        out.push(Chunk::Arrow(writer.close().map_err(pq)?));
+                    }
                 }
             }
-        }
-        Ok(out)
+            Ok(out)
+        })();
+        SCRATCH.with(|c| c.set(tensors));
+        result
     }
 
     /// The row of `run` at `frame`, if the agent has one.
@@ -452,7 +457,9 @@ impl<'a> Windower<'a> {
         near.into_iter().map(|n| n.2).collect()
     }
 
-    fn batch(&self, cands: &[Candidate]) -> Result<RecordBatch> {
+    /// Writes the windows of `cands` into `out` (resized to fit; every value is written, so
+    /// the previous contents do not matter) and returns their keys.
+    fn fill(&self, cands: &[Candidate], out: &mut Tensors) -> Keys {
         let t = self.table;
         let n = self.config.neighbours;
         let (h, fut, e, nf) = (
@@ -462,19 +469,34 @@ impl<'a> Windower<'a> {
             STEP_FEATURES.len(),
         );
         let m = cands.len();
-        let mut ego_hist = vec![0f32; m * h * nf];
-        let mut nbr_hist = vec![0f32; m * n * h * nf];
-        let mut nbr_hist_mask = vec![0f32; m * n * h];
-        let mut ego_future = vec![0f32; m * fut * 4];
-        let mut nbr_end = vec![0f32; m * n * e * 4];
-        let mut nbr_end_mask = vec![0f32; m * n * e];
-        let mut classes = vec![MISSING_ID as f32; m * (n + 1)];
-        let mut lanes = vec![MISSING_ID as f32; m * (n + 1)];
-        let mut lengths = vec![0f32; m * (n + 1)];
-        let mut widths = vec![0f32; m * (n + 1)];
-        let mut nbr_ids = vec![MISSING_ID; m * n];
+        let per = n + 1;
+        out.resize(m, n);
         let mut keys = Keys::with_capacity(m);
         for (w, cand) in cands.iter().enumerate() {
+            // This window's slices of every tensor, reset to the padding values (the window's
+            // few KB are in cache, so the reset costs little next to a pass over the batch).
+            let ego_hist = &mut out.ego_hist[w * h * nf..(w + 1) * h * nf];
+            let nbr_hist = &mut out.nbr_hist[w * n * h * nf..(w + 1) * n * h * nf];
+            let nbr_hist_mask = &mut out.nbr_hist_mask[w * n * h..(w + 1) * n * h];
+            let ego_future = &mut out.ego_future[w * fut * 4..(w + 1) * fut * 4];
+            let nbr_end = &mut out.nbr_end[w * n * e * 4..(w + 1) * n * e * 4];
+            let nbr_end_mask = &mut out.nbr_end_mask[w * n * e..(w + 1) * n * e];
+            let classes = &mut out.classes[w * per..(w + 1) * per];
+            let lanes = &mut out.lanes[w * per..(w + 1) * per];
+            let lengths = &mut out.lengths[w * per..(w + 1) * per];
+            let widths = &mut out.widths[w * per..(w + 1) * per];
+            let nbr_ids = &mut out.nbr_ids[w * n..(w + 1) * n];
+            ego_hist.fill(0.0);
+            nbr_hist.fill(0.0);
+            nbr_hist_mask.fill(0.0);
+            ego_future.fill(0.0);
+            nbr_end.fill(0.0);
+            nbr_end_mask.fill(0.0);
+            classes.fill(MISSING_ID as f32);
+            lanes.fill(MISSING_ID as f32);
+            lengths.fill(0.0);
+            widths.fill(0.0);
+            nbr_ids.fill(MISSING_ID);
             let run = &self.runs[cand.run];
             let rows = &self.order[run.clone()];
             let r0 = rows[cand.k] as usize;
@@ -484,42 +506,39 @@ impl<'a> Windower<'a> {
             let f0 = t.frame[r0];
             for s in 0..h {
                 let row = rows[cand.k + 1 + s - h] as usize;
-                let at = (w * h + s) * nf;
-                self.features(row, o, cs, &mut ego_hist[at..at + nf]);
+                self.features(row, o, cs, &mut ego_hist[s * nf..(s + 1) * nf]);
             }
             for s in 0..fut {
                 let row = rows[cand.k + 1 + s] as usize;
-                let at = (w * fut + s) * 4;
-                self.state(row, o, cs, &mut ego_future[at..at + 4]);
+                self.state(row, o, cs, &mut ego_future[s * 4..(s + 1) * 4]);
             }
-            let per = n + 1;
-            classes[w * per] = t.class[r0];
-            lanes[w * per] = t.lane_id[r0].map_or(MISSING_ID as f32, |l| l as f32);
-            lengths[w * per] = t.length[r0] as f32;
-            widths[w * per] = t.width[r0] as f32;
+            classes[0] = t.class[r0];
+            lanes[0] = t.lane_id[r0].map_or(MISSING_ID as f32, |l| l as f32);
+            lengths[0] = t.length[r0] as f32;
+            widths[0] = t.width[r0] as f32;
             let nbrs = self.neighbours(r0);
             for (slot, &j0) in nbrs.iter().enumerate() {
                 let jrun = self.run_of_row[j0] as usize;
                 let p0 = self.pos_in_run[j0] as i64;
-                nbr_ids[w * n + slot] = t.agent_id[j0];
-                classes[w * per + 1 + slot] = t.class[j0];
-                lanes[w * per + 1 + slot] = t.lane_id[j0].map_or(MISSING_ID as f32, |l| l as f32);
-                lengths[w * per + 1 + slot] = t.length[j0] as f32;
-                widths[w * per + 1 + slot] = t.width[j0] as f32;
+                nbr_ids[slot] = t.agent_id[j0];
+                classes[1 + slot] = t.class[j0];
+                lanes[1 + slot] = t.lane_id[j0].map_or(MISSING_ID as f32, |l| l as f32);
+                lengths[1 + slot] = t.length[j0] as f32;
+                widths[1 + slot] = t.width[j0] as f32;
                 for s in 0..h {
                     let back = (h - 1 - s) as i64;
                     if let Some(row) = self.row_at(jrun, p0 - back, f0 - back * self.frame_step) {
-                        let at = ((w * n + slot) * h + s) * nf;
+                        let at = (slot * h + s) * nf;
                         self.features(row, o, cs, &mut nbr_hist[at..at + nf]);
-                        nbr_hist_mask[(w * n + slot) * h + s] = 1.0;
+                        nbr_hist_mask[slot * h + s] = 1.0;
                     }
                 }
                 for (q, &step) in HORIZON_STEPS.iter().enumerate() {
                     let ahead = step as i64;
                     if let Some(row) = self.row_at(jrun, p0 + ahead, f0 + ahead * self.frame_step) {
-                        let at = ((w * n + slot) * e + q) * 4;
+                        let at = (slot * e + q) * 4;
                         self.state(row, o, cs, &mut nbr_end[at..at + 4]);
-                        nbr_end_mask[(w * n + slot) * e + q] = 1.0;
+                        nbr_end_mask[slot * e + q] = 1.0;
                     }
                 }
             }
@@ -544,30 +563,20 @@ impl<'a> Windower<'a> {
                 num_neighbours: nbrs.len() as i32,
             });
         }
-        let list = |values: Vec<f32>, size: usize| -> Result<ArrayRef> {
-            let field = Arc::new(arrow::datatypes::Field::new(
-                "item",
-                DataType::Float32,
-                false,
-            ));
-            FixedSizeListArray::try_new(
-                field,
-                size as i32,
-                Arc::new(Float32Array::from(values)),
-                None,
-            )
-            .map(|a| Arc::new(a) as ArrayRef)
-            .map_err(|source| Error::Arrow {
-                context: "windows tensor column".into(),
-                source,
-            })
-        };
+        keys
+    }
+
+    /// The columns of the schema before the f32 tensors (keys, labels, `nbr_ids`), in order.
+    fn key_columns(&self, keys: &Keys, nbr_ids: &[i64]) -> Result<Vec<ArrayRef>> {
+        let t = self.table;
+        let m = keys.0.len();
+        let n = self.config.neighbours;
         let ids_field = Arc::new(arrow::datatypes::Field::new("item", DataType::Int64, false));
         let nbr_ids: ArrayRef = Arc::new(
             FixedSizeListArray::try_new(
                 ids_field,
                 n as i32,
-                Arc::new(Int64Array::from(nbr_ids)),
+                Arc::new(Int64Array::from(nbr_ids.to_vec())),
                 None,
             )
             .map_err(|source| Error::Arrow {
@@ -575,7 +584,7 @@ impl<'a> Windower<'a> {
                 source,
             })?,
         );
-        let mut cols: Vec<ArrayRef> = Vec::with_capacity(self.schema.fields().len());
+        let mut cols: Vec<ArrayRef> = Vec::with_capacity(15);
         let ds = self.dataset.as_str();
         cols.push(Arc::new(StringArray::from(vec![ds; m])));
         cols.push(Arc::new(StringArray::from(
@@ -599,20 +608,108 @@ impl<'a> Windower<'a> {
         cols.push(Arc::new(BooleanArray::from(keys.map(|k| k.c10))));
         cols.push(Arc::new(Int32Array::from(keys.map(|k| k.num_neighbours))));
         cols.push(nbr_ids);
-        cols.push(list(ego_hist, h * nf)?);
-        cols.push(list(nbr_hist, n * h * nf)?);
-        cols.push(list(nbr_hist_mask, n * h)?);
-        cols.push(list(ego_future, fut * 4)?);
-        cols.push(list(nbr_end, n * e * 4)?);
-        cols.push(list(nbr_end_mask, n * e)?);
-        cols.push(list(classes, n + 1)?);
-        cols.push(list(lanes, n + 1)?);
-        cols.push(list(lengths, n + 1)?);
-        cols.push(list(widths, n + 1)?);
+        Ok(cols)
+    }
+
+    fn batch(&self, cands: &[Candidate]) -> Result<RecordBatch> {
+        let mut tensors = Tensors::default();
+        let keys = self.fill(cands, &mut tensors);
+        let mut cols = self.key_columns(&keys, &tensors.nbr_ids)?;
+        for (values, size) in tensors.columns(self.config.neighbours) {
+            let field = Arc::new(arrow::datatypes::Field::new(
+                "item",
+                DataType::Float32,
+                false,
+            ));
+            cols.push(
+                FixedSizeListArray::try_new(
+                    field,
+                    size as i32,
+                    Arc::new(Float32Array::from(values.to_vec())),
+                    None,
+                )
+                .map(|a| Arc::new(a) as ArrayRef)
+                .map_err(|source| Error::Arrow {
+                    context: "windows tensor column".into(),
+                    source,
+                })?,
+            );
+        }
         RecordBatch::try_new(self.schema.clone(), cols).map_err(|source| Error::Arrow {
-            context: format!("{}: windows batch", t.path.display()),
+            context: format!("{}: windows batch", self.table.path.display()),
             source,
         })
+    }
+}
+
+thread_local! {
+    /// Each worker's tensor buffers, reused from batch to batch: a fresh zeroed 28 MB per
+    /// batch cost page faults and a memset pass over cold memory.
+    static SCRATCH: std::cell::Cell<Tensors> = std::cell::Cell::new(Tensors::default());
+}
+
+/// The tensor values of a batch of windows, row-major, one window after the other.
+#[derive(Default)]
+struct Tensors {
+    ego_hist: Vec<f32>,
+    nbr_hist: Vec<f32>,
+    nbr_hist_mask: Vec<f32>,
+    ego_future: Vec<f32>,
+    nbr_end: Vec<f32>,
+    nbr_end_mask: Vec<f32>,
+    classes: Vec<f32>,
+    lanes: Vec<f32>,
+    lengths: Vec<f32>,
+    widths: Vec<f32>,
+    nbr_ids: Vec<i64>,
+}
+
+impl Tensors {
+    /// Sizes every buffer for `m` windows of `n` neighbour slots (values left as they were).
+    fn resize(&mut self, m: usize, n: usize) {
+        let (h, fut, e, nf) = (
+            HISTORY_STEPS,
+            FUTURE_STEPS,
+            HORIZON_STEPS.len(),
+            STEP_FEATURES.len(),
+        );
+        self.ego_hist.resize(m * h * nf, 0.0);
+        self.nbr_hist.resize(m * n * h * nf, 0.0);
+        self.nbr_hist_mask.resize(m * n * h, 0.0);
+        self.ego_future.resize(m * fut * 4, 0.0);
+        self.nbr_end.resize(m * n * e * 4, 0.0);
+        self.nbr_end_mask.resize(m * n * e, 0.0);
+        for v in [
+            &mut self.classes,
+            &mut self.lanes,
+            &mut self.lengths,
+            &mut self.widths,
+        ] {
+            v.resize(m * (n + 1), 0.0);
+        }
+        self.nbr_ids.resize(m * n, MISSING_ID);
+    }
+
+    /// The f32 tensors in schema order, each with its list size.
+    fn columns(&self, n: usize) -> [(&[f32], usize); 10] {
+        let (h, fut, e, nf) = (
+            HISTORY_STEPS,
+            FUTURE_STEPS,
+            HORIZON_STEPS.len(),
+            STEP_FEATURES.len(),
+        );
+        [
+            (&self.ego_hist[..], h * nf),
+            (&self.nbr_hist[..], n * h * nf),
+            (&self.nbr_hist_mask[..], n * h),
+            (&self.ego_future[..], fut * 4),
+            (&self.nbr_end[..], n * e * 4),
+            (&self.nbr_end_mask[..], n * e),
+            (&self.classes[..], n + 1),
+            (&self.lanes[..], n + 1),
+            (&self.lengths[..], n + 1),
+            (&self.widths[..], n + 1),
+        ]
     }
 }
 
