@@ -2,7 +2,7 @@
 //! inference latency, for the highD configuration (D = 64, 1 + 1 layers, J = 100, c = 6).
 //! Prints one JSON line per measurement. Used by `bench/train/bench.sh`.
 //!
-//! `cargo run --release -p rhp-train --example bench -- [--neighbours 8] [--steps 20] [--device cpu]`
+//! `cargo run --release -p rhp-train --example bench -- [--neighbours 8] [--steps 20] [--device cpu|ndarray|wgpu|cuda|tch|tch-cuda]`
 use burn::grad_clipping::GradientClippingConfig;
 use burn::optim::AdamConfig;
 use burn::prelude::*;
@@ -37,6 +37,13 @@ fn main() {
         "wgpu" => Device::wgpu(Default::default()),
         #[cfg(feature = "cuda")]
         "cuda" => Device::cuda(0),
+        // Deprecated in Burn 0.22 (as NdArray): LibTorch, for the CPU-backend comparison.
+        #[cfg(feature = "tch")]
+        #[allow(deprecated)]
+        "tch" => Device::libtorch(),
+        #[cfg(feature = "tch")]
+        #[allow(deprecated)]
+        "tch-cuda" => Device::libtorch_cuda(0),
         _ => Device::flex(),
     };
     let f = rhp_schemas::features::STEP_FEATURES.len();
@@ -68,13 +75,17 @@ fn main() {
         model = train_step(model, &mut optim, &data, 5e-4, &loss).0;
     }
     let t = Instant::now();
+    // Loss of the last timed step: below loss0 if the backend's gradients train the model.
+    let mut loss_last = f64::NAN;
     for _ in 0..steps {
-        model = train_step(model, &mut optim, &data, 5e-4, &loss).0;
+        let (next, values) = train_step(model, &mut optim, &data, 5e-4, &loss);
+        model = next;
+        loss_last = values[0];
     }
     let secs = t.elapsed().as_secs_f64();
     let backend = arg("--device", "cpu");
     println!(
-        "{{\"impl\": \"burn-{backend}\", \"what\": \"train\", \"neighbours\": {n}, \"batch\": {batch}, \"steps\": {steps}, \"samples_per_s\": {:.2}, \"loss0\": {loss0:.6}}}",
+        "{{\"impl\": \"burn-{backend}\", \"what\": \"train\", \"neighbours\": {n}, \"batch\": {batch}, \"steps\": {steps}, \"samples_per_s\": {:.2}, \"loss0\": {loss0:.6}, \"loss_last\": {loss_last:.6}}}",
         (steps * batch) as f64 / secs
     );
     let model = model.valid();

@@ -75,7 +75,8 @@ pub struct TrainArgs {
     /// Continue the run from its latest checkpoint.
     #[arg(long)]
     pub resume: bool,
-    /// Backend: `cpu` (Flex, the default), `wgpu` or `cuda` (with the cargo feature of the same name).
+    /// Backend: `cpu` (Flex, the default), `wgpu`, `cuda`, or `tch` / `tch-cuda` (LibTorch),
+    /// each with the cargo feature of the same name.
     #[arg(long, default_value = "cpu")]
     pub device: String,
     /// Print the summary as JSON on stdout.
@@ -94,7 +95,8 @@ fn lock_run(run: &RunDir) -> Result<rhp_schemas::lock::StageLock> {
     Ok(lock)
 }
 
-/// The Burn device for a `--device` name (with autodiff).
+/// The Burn device for a `--device` name (with autodiff): `cpu`/`flex`, and with their cargo
+/// features `ndarray`, `wgpu`, `cuda`, `tch` (LibTorch CPU) and `tch-cuda` (LibTorch CUDA 0).
 pub fn device(name: &str) -> Result<Device> {
     let d = match name {
         "cpu" | "flex" => Device::flex(),
@@ -106,11 +108,31 @@ pub fn device(name: &str) -> Result<Device> {
         "wgpu" => Device::wgpu(Default::default()),
         #[cfg(feature = "cuda")]
         "cuda" => Device::cuda(0),
+        // Deprecated in Burn 0.22; kept for the CPU-backend comparison (and a GPU backend
+        // that builds offline against PyPI's CUDA-enabled torch).
+        #[cfg(feature = "tch")]
+        #[allow(deprecated)]
+        "tch" => Device::libtorch(),
+        #[cfg(feature = "tch")]
+        #[allow(deprecated)]
+        "tch-cuda" => {
+            if !tch::Cuda::is_available() {
+                return Err(Error::Input(
+                    "--device tch-cuda: LibTorch sees no CUDA device (no GPU or driver, or a CPU-only libtorch)".into(),
+                ));
+            }
+            Device::libtorch_cuda(0)
+        }
         other => {
             return Err(Error::Input(format!(
-                "unknown or not compiled-in device `{other}` (cpu{}{})",
+                "unknown or not compiled-in device `{other}` (cpu{}{}{})",
                 if cfg!(feature = "wgpu") { ", wgpu" } else { "" },
                 if cfg!(feature = "cuda") { ", cuda" } else { "" },
+                if cfg!(feature = "tch") {
+                    ", tch, tch-cuda"
+                } else {
+                    ""
+                },
             )));
         }
     };
@@ -159,8 +181,7 @@ pub fn run(args: &TrainArgs) -> Result<TrainSummary> {
                 run.root.display()
             )));
         };
-        let mut cfg = TrainConfig::load(run.config())
-            .map_err(|e| Error::Input(format!("{}: {e}", run.config().display())))?;
+        let mut cfg = run.read_config()?;
         if let Some(e) = args.epochs {
             cfg.epochs = e.max(1);
         }

@@ -40,11 +40,9 @@ pub fn load_run(
     device: &Device,
 ) -> crate::Result<(crate::training::TrainConfig, RhpModel)> {
     use crate::Error;
-    use crate::training::{RunDir, TrainConfig, load_intentions};
-    use burn::config::Config;
+    use crate::training::{RunDir, load_intentions};
     let dir = RunDir::new(store, run);
-    let cfg = TrainConfig::load(dir.config())
-        .map_err(|e| Error::Input(format!("{}: {e}", dir.config().display())))?;
+    let cfg = dir.read_config()?;
     let intentions = load_intentions(&dir.intentions(), device)?;
     let path = match which {
         Checkpoint::Best => dir.best().join("model.bpk"),

@@ -123,6 +123,11 @@ pub struct RhpConfig {
     /// Input normalisation.
     #[config(default = "InputNorm::identity()")]
     pub input_norm: InputNorm,
+    /// Whether the decoder's cross-attention over P enters its residual through a learnable
+    /// tanh gate that starts at 0 (see [`DecoderConfig::gated_risk_memory`]). Runs trained
+    /// before the gate existed have no such field in `config.json` and read as `false`.
+    #[config(default = true)]
+    pub gated_risk_memory: bool,
 }
 
 impl RhpConfig {
@@ -193,6 +198,7 @@ impl RhpConfig {
             DecoderConfig::new(d, self.n_heads, self.d_ff, self.decoder_layers, self.modes)
                 .with_dropout(self.dropout)
                 .with_risk_memory(profiler.is_some())
+                .with_gated_risk_memory(self.gated_risk_memory)
                 .init(device);
         let scale =
             |v: &Vec<f32>| Tensor::<2>::from_data(TensorData::new(v.clone(), [FUTURE, 2]), device);
@@ -923,6 +929,14 @@ pub struct DecoderConfig {
     /// Whether each layer first cross-attends over the risk features P.
     #[config(default = true)]
     pub risk_memory: bool,
+    /// Whether that cross-attention's output is scaled by `tanh(g)` with a learnable `g`
+    /// initialised to 0 before it joins the residual. Why: P is dominated by the intentions,
+    /// which every sample shares, so at initialisation the attention adds nearly the same
+    /// vector to all c x 25 query tokens and, being much larger than the Xavier-initialised
+    /// queries, the LayerNorm after it washes out which mode and step a token is. With the
+    /// gate the decoder starts as the risk-free one and lets P in as it learns to use it.
+    #[config(default = true)]
+    pub gated_risk_memory: bool,
     /// Dropout.
     #[config(default = 0.0)]
     pub dropout: f64,
@@ -946,6 +960,13 @@ impl DecoderConfig {
                             .with_dropout(self.dropout)
                             .init(device)
                     })
+                    .collect()
+            } else {
+                Vec::new()
+            },
+            risk_gate: if self.risk_memory && self.gated_risk_memory {
+                (0..self.n_layers)
+                    .map(|_| Initializer::Zeros.init([1], device))
                     .collect()
             } else {
                 Vec::new()
@@ -982,6 +1003,9 @@ pub struct Decoder {
     pub queries: Param<Tensor<3>>,
     /// Cross-attention over P, one per layer (empty without risk features).
     pub risk_attn: Vec<MultiHeadAttention>,
+    /// Gates `g` of the risk cross-attention, one [1] per layer (empty when ungated):
+    /// its output is scaled by `tanh(g)`.
+    pub risk_gate: Vec<Param<Tensor<1>>>,
     /// Residual LayerNorm after the risk cross-attention.
     pub risk_norm: Vec<LayerNorm>,
     /// Transformer decoder layers.
@@ -1013,6 +1037,10 @@ impl Decoder {
                 let att = attn
                     .forward(MhaInput::new(flat.clone(), p.clone(), p.clone()))
                     .context;
+                let att = match self.risk_gate.get(m) {
+                    Some(g) => att * g.val().tanh().reshape([1, 1, 1]),
+                    None => att,
+                };
                 q = self.risk_norm[m]
                     .forward(flat + att)
                     .reshape([b, c, FUTURE, d]);
@@ -1140,6 +1168,45 @@ mod tests {
         assert!(values(p.sigma.clone()).iter().all(|s| *s > 0.0));
         assert!(values(p.rho.clone()).iter().all(|r| r.abs() < 1.0));
         assert!(values(p.mu.clone()).iter().all(|m| m.is_finite()));
+    }
+
+    #[test]
+    fn the_closed_risk_gate_keeps_p_out_until_it_opens() {
+        let device = Device::flex();
+        device.seed(5);
+        let ego_ctx = Tensor::<3>::random(
+            [2, HISTORY, 16],
+            burn::tensor::Distribution::Normal(0.0, 1.0),
+            &device,
+        );
+        let p1 = Tensor::<3>::random(
+            [2, 7, 16],
+            burn::tensor::Distribution::Normal(0.0, 1.0),
+            &device,
+        );
+        let p2 = Tensor::<3>::random(
+            [2, 7, 16],
+            burn::tensor::Distribution::Normal(0.0, 1.0),
+            &device,
+        );
+        let diff = |d: &Decoder| {
+            let (a, la) = d.forward(ego_ctx.clone(), Some(p1.clone()));
+            let (b, lb) = d.forward(ego_ctx.clone(), Some(p2.clone()));
+            values((a - b).abs().max())[0].max(values((la - lb).abs().max())[0])
+        };
+        let cfg = DecoderConfig::new(16, 2, 32, 2, 3);
+        let mut gated = cfg.init(&device);
+        assert_eq!(gated.risk_gate.len(), 2);
+        assert_eq!(diff(&gated), 0.0, "a closed gate lets P through");
+        gated.risk_gate = gated
+            .risk_gate
+            .into_iter()
+            .map(|g| g.map(|t| t.add_scalar(0.5)))
+            .collect();
+        assert!(diff(&gated) > 1e-4, "an open gate must let P through");
+        let ungated = cfg.clone().with_gated_risk_memory(false).init(&device);
+        assert!(ungated.risk_gate.is_empty());
+        assert!(diff(&ungated) > 1e-4);
     }
 
     #[test]
@@ -1286,7 +1353,30 @@ mod tests {
                 .grad(&grads)
                 .expect("decoder queries get a gradient");
             assert!(values(g.abs().sum())[0] > 0.0, "{variant}");
+            // The risk gate starts closed (g = 0), so at initialisation P's own gradient is 0
+            // by design; the gate's is not (that is how it opens).
+            assert_eq!(
+                model.decoder.risk_gate.is_empty(),
+                model.profiler.is_none(),
+                "{variant}"
+            );
+            for gate in &model.decoder.risk_gate {
+                let g = gate.val().grad(&grads).expect("the gate gets a gradient");
+                assert!(values(g.abs().sum())[0] > 0.0, "{variant}: the gate opens");
+            }
             if variant.risk_source() == RiskSource::Predicted {
+                let mut model = model.clone();
+                model.decoder.risk_gate = model
+                    .decoder
+                    .risk_gate
+                    .into_iter()
+                    .map(|g| g.map(|t| t.add_scalar(0.5)))
+                    .collect();
+                let p = model.forward(&batch);
+                let grads = LossConfig::new()
+                    .forward(&model, &p, &batch)
+                    .total
+                    .backward();
                 let g = model
                     .risk
                     .raw

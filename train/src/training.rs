@@ -337,6 +337,23 @@ impl RunDir {
     pub fn config(&self) -> PathBuf {
         self.root.join("config.json")
     }
+
+    /// Reads `config.json`. Model options added after a run was trained read with the value
+    /// that run was trained with (not today's default), so older runs keep loading:
+    /// `model.gated_risk_memory` is `false` where absent.
+    pub fn read_config(&self) -> Res<TrainConfig> {
+        let path = self.config();
+        let bad = |e: String| Error::Input(format!("{}: {e}", path.display()));
+        let text = std::fs::read_to_string(&path).map_err(|e| bad(e.to_string()))?;
+        let mut value: serde_json::Value =
+            serde_json::from_str(&text).map_err(|e| bad(e.to_string()))?;
+        if let Some(model) = value.get_mut("model").and_then(|m| m.as_object_mut()) {
+            model
+                .entry("gated_risk_memory")
+                .or_insert(serde_json::Value::Bool(false));
+        }
+        serde_json::from_value(value).map_err(|e| bad(e.to_string()))
+    }
     /// `intentions.json`.
     pub fn intentions(&self) -> PathBuf {
         self.root.join("intentions.json")
@@ -741,4 +758,43 @@ fn finish(
             seconds: t0.elapsed().as_secs_f64(),
         },
     ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::{OutputScales, RhpConfig};
+    use crate::risk::RiskFieldConfig;
+
+    #[test]
+    fn run_configs_from_before_the_risk_gate_read_as_ungated() {
+        let dir = tempfile::tempdir().unwrap();
+        let run = RunDir::new(dir.path(), "r");
+        std::fs::create_dir_all(&run.root).unwrap();
+        let model = RhpConfig::new(
+            6,
+            4,
+            RiskFieldConfig::defaults_at(30.0, 1.9),
+            OutputScales::ones(),
+        );
+        assert!(model.gated_risk_memory, "new runs are gated");
+        let cfg = TrainConfig::new(model, LossConfig::new(), vec!["highD".into()], "k".into());
+        cfg.save(run.config()).unwrap();
+        assert!(run.read_config().unwrap().model.gated_risk_memory);
+
+        let mut old: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(run.config()).unwrap()).unwrap();
+        old["model"]
+            .as_object_mut()
+            .unwrap()
+            .remove("gated_risk_memory");
+        std::fs::write(run.config(), old.to_string()).unwrap();
+        let read = run.read_config().unwrap();
+        assert!(!read.model.gated_risk_memory);
+        assert_eq!(read.epochs, cfg.epochs);
+
+        std::fs::write(run.config(), "{ not json").unwrap();
+        let err = run.read_config().unwrap_err().to_string();
+        assert!(err.contains("config.json"), "{err}");
+    }
 }

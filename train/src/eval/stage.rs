@@ -154,11 +154,7 @@ pub fn run(options: &EvalOptions) -> Result<EvalReport> {
             options.run
         )));
     }
-    let cfg = {
-        use burn::config::Config;
-        crate::training::TrainConfig::load(run_dir.config())
-            .map_err(|e| Error::Input(format!("{}: {e}", run_dir.config().display())))?
-    };
+    let cfg = run_dir.read_config()?;
     let datasets = options.datasets.as_ref().unwrap_or(&cfg.datasets);
     let files = WindowFiles::discover(&options.store, datasets)?;
     let model_file = match options.checkpoint {
