@@ -95,27 +95,8 @@ fn a_flipped_byte_in_windows_stops_cluster_and_train_naming_the_file() {
     );
 
     let args = rhp_train::cli::TrainArgs {
-        store: store.clone(),
-        datasets: vec!["highD".into()],
-        intentions: Some("sound".into()),
-        run: "r".into(),
-        variant: "rhp".parse().unwrap(),
         epochs: Some(1),
-        batch: 16,
-        lr: 1e-3,
-        lr_decay: 0.4,
-        encoder_layers: 1,
-        decoder_layers: 1,
-        modes: 3,
-        d_model: 16,
-        seed: 3,
-        checkpoint_every: 0,
-        grad_clip: 5.0,
-        shuffle_buffer: 64,
-        resume: false,
-        device: "cpu".into(),
-        json: false,
-        threads: Some(1),
+        ..train_args(&store, "sound", "r")
     };
     let err = rhp_train::cli::run(&args).unwrap_err().to_string();
     assert!(err.contains(&bad.display().to_string()), "{err}");

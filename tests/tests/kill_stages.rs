@@ -29,27 +29,9 @@ const RUN: &str = "kill";
 
 fn train_args(store: &Path, resume: bool) -> rhp_train::cli::TrainArgs {
     rhp_train::cli::TrainArgs {
-        store: store.to_path_buf(),
-        datasets: vec!["highD".into()],
-        intentions: Some("highD-k4".into()),
-        run: RUN.into(),
-        variant: "rhp".parse().unwrap(),
-        epochs: Some(2),
-        batch: 16,
-        lr: 1e-3,
-        lr_decay: 0.4,
-        encoder_layers: 1,
-        decoder_layers: 1,
-        modes: 3,
-        d_model: 16,
-        seed: 3,
         checkpoint_every: 2,
-        grad_clip: 5.0,
-        shuffle_buffer: 64,
         resume,
-        device: "cpu".into(),
-        json: false,
-        threads: Some(1),
+        ..common::train_args(store, "highD-k4", RUN)
     }
 }
 
