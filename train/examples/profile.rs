@@ -131,9 +131,11 @@ fn main() {
         &device,
     )
     .require_grad();
-    let ego_ctx = ctx.clone().narrow(1, 0, 1).reshape([b, HISTORY, d]);
+    // Slices of the tracked `ctx` are taken inside each closure: a backward pass consumes the
+    // graph of every node it reaches, so a slice taken once could not be differentiated twice.
     let dec = |backward: bool| {
-        let (raw, logits) = model.decoder.forward(ego_ctx.clone(), Some(memory.clone()));
+        let ego_ctx = ctx.clone().narrow(1, 0, 1).reshape([b, HISTORY, d]);
+        let (raw, logits) = model.decoder.forward(ego_ctx, Some(memory.clone()));
         let s = raw.sum() + logits.sum();
         if backward {
             let _ = s.backward();
@@ -146,9 +148,9 @@ fn main() {
         time(steps, || dec(false)),
         time(steps, || dec(true)),
     );
-    let last = ctx.clone().narrow(2, HISTORY - 1, 1).reshape([b, a, d]);
     let head = |backward: bool| {
-        let c = coarse_head.forward(last.clone());
+        let last = ctx.clone().narrow(2, HISTORY - 1, 1).reshape([b, a, d]);
+        let c = coarse_head.forward(last);
         if backward {
             let _ = c.sum().backward();
         } else {

@@ -10,6 +10,7 @@ pub mod cli;
 pub mod data;
 pub mod error;
 pub mod eval;
+pub mod fused;
 pub mod inference;
 pub mod loss;
 pub mod model;

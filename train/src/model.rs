@@ -465,6 +465,52 @@ impl RhpModel {
     }
 }
 
+/// `layer.forward(x)` as one `[rows, D_in] x [D_in, D_out]` product over all leading axes.
+///
+/// Burn's `linear` keeps a batched product of one small matrix per leading index whenever the
+/// second-to-last axis is a multiple of 32 or folding it would make the product "less square"
+/// (e.g. `[1152, 16, 64]` or `[128, 100, 5, 6]` inputs): thousands of tiny products, each
+/// paying the matmul kernel's set-up, forward and backward. Folding is always right here: the
+/// weight is shared by every row.
+pub fn dense<const D: usize>(layer: &Linear, x: Tensor<D>) -> Tensor<D> {
+    let mut dims = x.dims();
+    let d_in = dims[D - 1];
+    let rows = dims[..D - 1].iter().product::<usize>();
+    let y = layer.forward(x.reshape([rows, d_in]));
+    dims[D - 1] = y.dims()[1];
+    y.reshape(dims)
+}
+
+/// `attn.forward(MhaInput::new(query, key, value).mask_pad(pad)).context`, the same maths with
+/// the projections as [`dense`] products and, without attention dropout or quiet softmax, the
+/// core as [`crate::fused::attention::attention`] (one fused operation on Flex).
+pub fn mha(
+    attn: &MultiHeadAttention,
+    query: Tensor<3>,
+    key: Tensor<3>,
+    value: Tensor<3>,
+    pad: Option<Tensor<2, Bool>>,
+) -> Tensor<3> {
+    if attn.dropout.prob != 0.0 || attn.quiet_softmax {
+        let input = MhaInput::new(query, key, value);
+        let input = match pad {
+            Some(pad) => input.mask_pad(pad),
+            None => input,
+        };
+        return attn.forward(input).context;
+    }
+    let ctx = crate::fused::attention::attention(
+        dense(&attn.query, query),
+        dense(&attn.key, key),
+        dense(&attn.value, value),
+        pad,
+        attn.n_heads,
+        1.0 / (attn.d_k as f32).sqrt(),
+        attn.min_float as f32,
+    );
+    dense(&attn.output, ctx)
+}
+
 /// Configuration of one attention + GLU + residual LayerNorm block.
 #[derive(Config, Debug)]
 pub struct AttnGluConfig {
@@ -504,11 +550,8 @@ pub struct AttnGlu {
 impl AttnGlu {
     /// `x` [S, L, D] with `pad` [S, L] (true = missing, never attended to).
     pub fn forward(&self, x: Tensor<3>, pad: Tensor<2, Bool>) -> Tensor<3> {
-        let att = self
-            .attn
-            .forward(MhaInput::self_attn(x.clone()).mask_pad(pad))
-            .context;
-        self.norm.forward(x + glu(self.gate.forward(att), 2))
+        let att = mha(&self.attn, x.clone(), x.clone(), x.clone(), Some(pad));
+        self.norm.forward(x + glu(dense(&self.gate, att), 2))
     }
 }
 
@@ -599,13 +642,32 @@ impl Encoder {
 ///
 /// Burn's `Lstm::forward` runs eight `[R, D] x [D, H]` products per step and slices every step
 /// out of (and assigns it back into) the full `[R, T, *]` tensors, whose backward passes each
-/// allocate a zero tensor of the full size. Here the four gates' weights are concatenated into
-/// one `[F', 4H]` product per step over `[x_t, h_{t-1}]`, the steps are taken from the input
-/// before it is tracked (the embedding is applied per step), and the hidden states are stacked
-/// once at the end.
+/// allocate a zero tensor of the full size. Here the four gates' weights are concatenated
+/// ([`lstm_weights`]). On Flex, the embedding and the input projections of all steps are two
+/// large products and the recurrence is one fused operation ([`crate::fused::lstm`]); elsewhere
+/// [`lstm_steps`] composes it step by step.
 pub fn lstm_over_embedding(embed: &Linear, lstm: &Lstm, x: Tensor<3>) -> Tensor<3> {
     let [r, t, f] = x.dims();
-    let h = lstm.d_hidden;
+    let (w_x, w_h, bias) = lstm_weights(lstm);
+    if crate::fused::flex_input(&x).is_some() {
+        let h = lstm.d_hidden;
+        let xe = relu(embed.forward(x.clone().reshape([r * t, f])));
+        let zx = xe.matmul(w_x.clone());
+        let zx = match &bias {
+            Some(bias) => zx + bias.clone().unsqueeze_dim::<2>(0),
+            None => zx,
+        };
+        if let Some(hidden) = crate::fused::lstm::recurrence(&zx.reshape([r, t, 4 * h]), &w_h) {
+            return hidden;
+        }
+    }
+    lstm_steps(embed, w_x, w_h, bias, x)
+}
+
+/// The LSTM's gate weights concatenated in the order input, forget, output, cell candidate:
+/// input weights [D, 4H], recurrent weights [H, 4H], and the summed biases [4H] where there are
+/// any.
+pub fn lstm_weights(lstm: &Lstm) -> (Tensor<2>, Tensor<2>, Option<Tensor<1>>) {
     let forget = lstm
         .forget_gate
         .as_ref()
@@ -626,7 +688,6 @@ pub fn lstm_over_embedding(embed: &Linear, lstm: &Lstm, x: Tensor<3>) -> Tensor<
             .collect(),
         1,
     );
-    let w = Tensor::cat(vec![w_x.clone(), w_h], 0); // [D + H, 4H]
     let bias_of = |l: &Linear| l.bias.as_ref().map(|p| p.val());
     let biases: Vec<Tensor<1>> = gates
         .iter()
@@ -638,7 +699,24 @@ pub fn lstm_over_embedding(embed: &Linear, lstm: &Lstm, x: Tensor<3>) -> Tensor<
             },
         )
         .collect();
-    let bias = (biases.len() == 4).then(|| Tensor::cat(biases, 0)); // [4H]
+    let bias = (biases.len() == 4).then(|| Tensor::cat(biases, 0));
+    (w_x, w_h, bias)
+}
+
+/// `lstm(relu(embed(x)))` composed from Burn's operations step by step, from the weights of
+/// [`lstm_weights`]: one `[x_t, h_{t-1}] [w_x; w_h]` product per step, the steps taken from the
+/// input before it is tracked (the embedding applied per step), the hidden states stacked once
+/// at the end.
+pub fn lstm_steps(
+    embed: &Linear,
+    w_x: Tensor<2>,
+    w_h: Tensor<2>,
+    bias: Option<Tensor<1>>,
+    x: Tensor<3>,
+) -> Tensor<3> {
+    let [r, t, f] = x.dims();
+    let h = w_h.dims()[0];
+    let w = Tensor::cat(vec![w_x.clone(), w_h], 0); // [D + H, 4H]
     let mut hidden: Option<Tensor<2>> = None;
     let mut cell: Option<Tensor<2>> = None;
     let mut outputs = Vec::with_capacity(t);
@@ -702,9 +780,7 @@ impl CoarseHead {
     /// `ctx` [B, A, D] (the context at t0) -> scaled residuals [B, A, 5, 4].
     pub fn forward(&self, ctx: Tensor<3>) -> Tensor<4> {
         let [b, a, _] = ctx.dims();
-        self.out
-            .forward(relu(self.hidden.forward(ctx)))
-            .reshape([b, a, HORIZONS, 4])
+        dense(&self.out, relu(dense(&self.hidden, ctx))).reshape([b, a, HORIZONS, 4])
     }
 }
 
@@ -806,6 +882,15 @@ impl Profiler {
             // No neighbour slot at all: no risk (zero-sized tensors are avoided on purpose).
             return Tensor::zeros([b, j, e, r], &nbr.device());
         }
+        if let Some(both) =
+            crate::fused::risk::endpoint_risk(&field.values(), &self.intentions, &nbr, &valid)
+        {
+            return match fields {
+                RiskFields::Both => both,
+                RiskFields::Subjective => both.narrow(3, 0, 1),
+                RiskFields::Objective => both.narrow(3, 1, 1),
+            };
+        }
         let ego = self.intentions.clone().reshape([1, j, 1, e, 4]);
         let other = nbr.reshape([b, 1, n, e, 4]);
         let (rs, ro) = pair_risk(&field.params(), ego, other); // [B, J, N, 5, 1]
@@ -835,7 +920,7 @@ impl Profiler {
             .unsqueeze_dim::<4>(0)
             .expand([b as i64, j as i64, e as i64, 4]);
         let x = Tensor::cat(vec![inten, risk], 3);
-        let emb = self.embed_out.forward(relu(self.embed_in.forward(x)));
+        let emb = dense(&self.embed_out, relu(dense(&self.embed_in, x)));
         let d = emb.dims()[3];
         let emb = emb + self.horizon.val().reshape([1, 1, e, d]);
         let keys = emb.clone().reshape([b * j, e, d]);
@@ -881,28 +966,57 @@ pub fn attend_one(
     query: Tensor<3>,
     kv: Tensor<3>,
 ) -> (Tensor<3>, Tensor<3>) {
+    attend_one_with(attn, query, kv, true)
+}
+
+/// [`attend_one`], through the fused kernel on Flex where `fusable` and the attention has no
+/// dropout and a plain softmax, composed from Burn's operations otherwise.
+fn attend_one_with(
+    attn: &MultiHeadAttention,
+    query: Tensor<3>,
+    kv: Tensor<3>,
+    fusable: bool,
+) -> (Tensor<3>, Tensor<3>) {
     let [s, _, d] = kv.dims();
     let (h, dk) = (attn.n_heads, attn.d_k);
-    let q = attn.query.forward(query).reshape([s, h, dk]);
-    // u[s, :, h] = W_k,h q_h: [H, D, dk] x [H, dk, S] -> [H, D, S] -> [S, D, H].
-    let wk = attn.key.weight.val().reshape([d, h, dk]).swap_dims(0, 1);
-    let u = wk.matmul(q.clone().permute([1, 2, 0])).permute([2, 1, 0]);
-    let mut scores = kv.clone().matmul(u); // [S, L, H]
-    if let Some(bk) = &attn.key.bias {
-        let qb = (q * bk.val().reshape([1, h, dk]))
-            .sum_dim(2)
-            .reshape([s, 1, h]);
-        scores = scores + qb;
-    }
-    let scores = scores.div_scalar((dk as f32).sqrt());
-    let weights = if attn.quiet_softmax {
-        burn::tensor::activation::quiet_softmax(scores, 1)
-    } else {
-        burn::tensor::activation::softmax(scores, 1)
+    let l = kv.dims()[1];
+    let q = dense(&attn.query, query).reshape([s, h, dk]);
+    let wk = attn.key.weight.val().reshape([d, h, dk]).swap_dims(0, 1); // [H, D, dk]
+    let scale = 1.0 / (dk as f32).sqrt();
+    let fused = fusable && attn.dropout.prob == 0.0 && !attn.quiet_softmax;
+    // u[s, h, :] = W_k,h q_h: [H, D, dk] x [H, dk, S] -> [H, D, S] -> [S, H, D]. The key
+    // bias adds b_k,h . q_h to every token's score of a head, which the softmax cancels: the
+    // fused path leaves it out, the composed one keeps the literal maths.
+    let u = wk.matmul(q.clone().permute([1, 2, 0])).permute([2, 0, 1]);
+    let fused = fused
+        .then(|| crate::fused::single_query::pooled_and_weights(&u, &kv, scale))
+        .flatten();
+    let (weights, pooled) = match fused {
+        Some(out) => {
+            let pooled = out.clone().narrow(2, 0, d); // [S, H, D]
+            (out.narrow(2, d, l).swap_dims(1, 2), pooled)
+        }
+        None => {
+            let mut scores = kv.clone().matmul(u.swap_dims(1, 2)); // [S, L, H]
+            if let Some(bk) = &attn.key.bias {
+                let qb = (q * bk.val().reshape([1, h, dk]))
+                    .sum_dim(2)
+                    .reshape([s, 1, h]);
+                scores = scores + qb;
+            }
+            let scores = scores.mul_scalar(scale);
+            let weights = if attn.quiet_softmax {
+                burn::tensor::activation::quiet_softmax(scores, 1)
+            } else {
+                burn::tensor::activation::softmax(scores, 1)
+            };
+            let weights = attn.dropout.forward(weights);
+            // Weighted sums of the raw tokens per head [S, H, D].
+            let pooled = weights.clone().swap_dims(1, 2).matmul(kv);
+            (weights, pooled)
+        }
     };
-    let weights = attn.dropout.forward(weights);
-    // Weighted sums of the raw tokens per head [S, H, D], then the value projection per head.
-    let pooled = weights.clone().swap_dims(1, 2).matmul(kv);
+    // The value projection per head.
     let wv = attn.value.weight.val().reshape([d, h, dk]).swap_dims(0, 1); // [H, D, dk]
     let mut ctx = pooled.swap_dims(0, 1).matmul(wv).swap_dims(0, 1); // [S, H, dk]
     if let Some(bv) = &attn.value.bias {
@@ -910,7 +1024,7 @@ pub fn attend_one(
         let wsum = weights.clone().sum_dim(1).reshape([s, h, 1]);
         ctx = ctx + wsum * bv.val().reshape([1, h, dk]);
     }
-    (attn.output.forward(ctx.reshape([s, 1, d])), weights)
+    (dense(&attn.output, ctx.reshape([s, 1, d])), weights)
 }
 
 /// Configuration of the decoder and mode head.
@@ -1034,9 +1148,7 @@ impl Decoder {
                 // Cross-attention is independent per query token, so the c * 25 queries of a
                 // sample attend over its P at once (the same as copying P per mode).
                 let flat = q.clone().reshape([b, c * FUTURE, d]);
-                let att = attn
-                    .forward(MhaInput::new(flat.clone(), p.clone(), p.clone()))
-                    .context;
+                let att = mha(attn, flat.clone(), p.clone(), p.clone(), None);
                 let att = match self.risk_gate.get(m) {
                     Some(g) => att * g.val().tanh().reshape([1, 1, 1]),
                     None => att,
@@ -1049,12 +1161,9 @@ impl Decoder {
                 q = decoder_layer(sub, q, &ego_ctx);
             }
         }
-        let raw = self.out.forward(relu(self.out_hidden.forward(q.clone())));
+        let raw = dense(&self.out, relu(dense(&self.out_hidden, q.clone())));
         let pooled = q.mean_dim(2).reshape([b, c, d]);
-        let logits = self
-            .mode_out
-            .forward(relu(self.mode_hidden.forward(pooled)))
-            .reshape([b, c]);
+        let logits = dense(&self.mode_out, relu(dense(&self.mode_hidden, pooled))).reshape([b, c]);
         (raw, logits)
     }
 }
@@ -1074,10 +1183,13 @@ pub fn decoder_layer(layer: &TransformerDecoderLayer, q: Tensor<4>, ctx: &Tensor
     } else {
         x.clone()
     };
-    let att = layer
-        .self_attn
-        .forward(MhaInput::self_attn(residual))
-        .context;
+    let att = mha(
+        &layer.self_attn,
+        residual.clone(),
+        residual.clone(),
+        residual,
+        None,
+    );
     let mut x = (x + layer.dropout.forward(att)).reshape([b, c * t, d]);
     let residual = if layer.norm_first {
         layer.norm_1.forward(x.clone())
@@ -1085,10 +1197,7 @@ pub fn decoder_layer(layer: &TransformerDecoderLayer, q: Tensor<4>, ctx: &Tensor
         x = layer.norm_1.forward(x);
         x.clone()
     };
-    let att = layer
-        .cross_attn
-        .forward(MhaInput::new(residual, ctx.clone(), ctx.clone()))
-        .context;
+    let att = mha(&layer.cross_attn, residual, ctx.clone(), ctx.clone(), None);
     let mut x = x + layer.dropout.forward(att);
     let residual = if layer.norm_first {
         layer.norm_2.forward(x.clone())
@@ -1096,7 +1205,16 @@ pub fn decoder_layer(layer: &TransformerDecoderLayer, q: Tensor<4>, ctx: &Tensor
         x = layer.norm_2.forward(x);
         x.clone()
     };
-    let mut x = x + layer.dropout.forward(layer.pwff.forward(residual));
+    let ff = &layer.pwff;
+    let inner = dense(&ff.linear_inner, residual);
+    let inner = match &ff.activation {
+        burn::nn::activation::Activation::Gelu(g) if !g.approximate => {
+            crate::fused::activation::gelu(inner)
+        }
+        other => other.forward(inner),
+    };
+    let ff_out = dense(&ff.linear_outer, ff.dropout.forward(inner));
+    let mut x = x + layer.dropout.forward(ff_out);
     if !layer.norm_first {
         x = layer.norm_3.forward(x);
     }
@@ -1404,50 +1522,113 @@ mod tests {
         let normal = burn::tensor::Distribution::Normal(0.0, 1.0);
         let x = Tensor::<3>::random([5, HISTORY, F], normal, &device);
         let pick = Tensor::<3>::random([5, HISTORY, 16], normal, &device);
+        // The fused recurrence (on Flex) and the composed one (every other backend's).
+        let (w_x, w_h, bias) = lstm_weights(&lstm);
+        for ours in [
+            lstm_over_embedding(&embed, &lstm, x.clone()),
+            lstm_steps(&embed, w_x.clone(), w_h.clone(), bias.clone(), x.clone()),
+        ] {
+            let burns = lstm.forward(relu(embed.forward(x.clone())), None).0;
+            assert!(max_diff(ours.clone(), burns.clone()) < 1e-5);
+            let g_ours = (ours * pick.clone()).sum().backward();
+            let g_burns = (burns * pick.clone()).sum().backward();
+            let params = [
+                embed.weight.val(),
+                lstm.input_gate.hidden_transform.weight.val(),
+                lstm.forget_gate
+                    .as_ref()
+                    .unwrap()
+                    .input_transform
+                    .weight
+                    .val(),
+                lstm.output_gate.hidden_transform.weight.val(),
+                lstm.cell_gate.input_transform.weight.val(),
+            ];
+            for (k, w) in params.iter().enumerate() {
+                let (a, b) = (w.grad(&g_ours).unwrap(), w.grad(&g_burns).unwrap());
+                let scale = values(b.clone().abs().max())[0].max(1e-3);
+                let diff = values((a - b).abs().max())[0];
+                assert!(
+                    diff < 1e-4 * scale.max(1.0),
+                    "param {k}: {diff} (scale {scale})"
+                );
+            }
+            let bias = lstm.cell_gate.hidden_transform.bias.as_ref().unwrap().val();
+            let (a, b) = (bias.grad(&g_ours).unwrap(), bias.grad(&g_burns).unwrap());
+            assert!(values((a - b).abs().max())[0] < 1e-4);
+        }
+        // Inference on plain Flex runs the fused forward without autodiff.
+        let plain = Device::flex();
+        let (embed, lstm) = (embed.valid(), lstm.valid());
+        let x = x.inner();
+        assert!(crate::fused::flex_input(&x).is_some());
         let ours = lstm_over_embedding(&embed, &lstm, x.clone());
         let burns = lstm.forward(relu(embed.forward(x)), None).0;
-        assert!(max_diff(ours.clone(), burns.clone()) < 1e-5);
-        let g_ours = (ours * pick.clone()).sum().backward();
-        let g_burns = (burns * pick).sum().backward();
-        let params = [
-            embed.weight.val(),
-            lstm.input_gate.hidden_transform.weight.val(),
-            lstm.forget_gate
-                .as_ref()
-                .unwrap()
-                .input_transform
-                .weight
-                .val(),
-            lstm.output_gate.hidden_transform.weight.val(),
-            lstm.cell_gate.input_transform.weight.val(),
-        ];
-        for (k, w) in params.iter().enumerate() {
-            let (a, b) = (w.grad(&g_ours).unwrap(), w.grad(&g_burns).unwrap());
-            let scale = values(b.clone().abs().max())[0].max(1e-3);
-            let diff = values((a - b).abs().max())[0];
-            assert!(
-                diff < 1e-4 * scale.max(1.0),
-                "param {k}: {diff} (scale {scale})"
-            );
-        }
-        let bias = lstm.cell_gate.hidden_transform.bias.as_ref().unwrap().val();
-        let (a, b) = (bias.grad(&g_ours).unwrap(), bias.grad(&g_burns).unwrap());
-        assert!(values((a - b).abs().max())[0] < 1e-4);
+        assert_eq!(ours.device(), plain);
+        assert!(max_diff(ours, burns) < 1e-5);
     }
 
     #[test]
     fn single_query_attention_matches_burns_attention() {
         let device = Device::flex();
         device.seed(12);
-        let attn = MultiHeadAttentionConfig::new(16, 4).init(&device);
+        let attn = MultiHeadAttentionConfig::new(16, 4)
+            .with_dropout(0.0)
+            .init(&device);
         let normal = burn::tensor::Distribution::Normal(0.0, 1.0);
         let kv = Tensor::<3>::random([7, HORIZONS, 16], normal, &device);
         let query = Tensor::<3>::random([7, 1, 16], normal, &device);
-        let (context, weights) = attend_one(&attn, query.clone(), kv.clone());
-        let out = attn.forward(MhaInput::new(query, kv.clone(), kv));
-        assert!(max_diff(context, out.context) < 1e-5);
+        let out = attn.forward(MhaInput::new(query.clone(), kv.clone(), kv.clone()));
         let theirs = out.weights.reshape([7, 4, HORIZONS]).swap_dims(1, 2);
-        assert!(max_diff(weights, theirs) < 1e-6);
+        // The fused kernel (Flex) and the composed maths (every other backend).
+        for fusable in [true, false] {
+            let (context, weights) = attend_one_with(&attn, query.clone(), kv.clone(), fusable);
+            assert!(max_diff(context, out.context.clone()) < 1e-5);
+            assert!(max_diff(weights, theirs.clone()) < 1e-6);
+        }
+    }
+
+    #[test]
+    fn fused_single_query_attention_has_the_composed_gradients() {
+        let device = Device::flex().autodiff();
+        device.seed(13);
+        let attn = MultiHeadAttentionConfig::new(16, 4)
+            .with_dropout(0.0)
+            .init(&device);
+        let normal = burn::tensor::Distribution::Normal(0.0, 1.0);
+        let kv = Tensor::<3>::random([6, HORIZONS, 16], normal, &device).require_grad();
+        let query = Tensor::<3>::random([6, 1, 16], normal, &device).require_grad();
+        let pick_c = Tensor::<3>::random([6, 1, 16], normal, &device);
+        let pick_w = Tensor::<3>::random([6, HORIZONS, 4], normal, &device);
+        let grads = |fusable: bool| {
+            let (c, w) = attend_one_with(&attn, query.clone(), kv.clone(), fusable);
+            let g = ((c * pick_c.clone()).sum() + (w * pick_w.clone()).sum()).backward();
+            (
+                kv.grad(&g).unwrap(),
+                query.grad(&g).unwrap(),
+                attn.query.weight.val().grad(&g).unwrap(),
+                attn.key.weight.val().grad(&g).unwrap(),
+                attn.value.weight.val().grad(&g).unwrap(),
+            )
+        };
+        let (fused, composed) = (grads(true), grads(false));
+        let close = |a: Tensor<3>, b: Tensor<3>, what: &str| {
+            let scale = values(b.clone().abs().max())[0].max(1e-3);
+            let diff = max_diff(a, b);
+            assert!(
+                diff < 1e-5 * scale.max(1.0),
+                "{what}: {diff} (scale {scale})"
+            );
+        };
+        close(fused.0, composed.0, "kv");
+        close(fused.1, composed.1, "query");
+        for (what, a, b) in [
+            ("w_q", fused.2, composed.2),
+            ("w_k", fused.3, composed.3),
+            ("w_v", fused.4, composed.4),
+        ] {
+            close(a.unsqueeze(), b.unsqueeze(), what);
+        }
     }
 
     #[test]

@@ -20,7 +20,7 @@ const MIN_INIT_MARGIN: f64 = 1e-6;
 /// Squared relative speed (m^2/s^2) below which two vehicles have "no relative motion".
 pub const MIN_REL_SPEED_SQ: f64 = 1e-6;
 /// Floor of a base raised to a learnable power, so that `0^b` has a finite gradient in `b`.
-const POW_FLOOR: f64 = 1e-12;
+pub(crate) const POW_FLOOR: f64 = 1e-12;
 
 /// Initial values of the risk-field parameters (units: m for gx, gy, d*; s for t*; the shape
 /// parameters bx, by, bp, bt are dimensionless).

@@ -1,0 +1,205 @@
+//! The LSTM recurrence as one operation: the gate activations, the cell and hidden states of
+//! every step in one pass over the rows per step, and backpropagation through time in one
+//! backward step, as PyTorch's fused LSTM does.
+use super::{FlexInput, contiguous, flex_input, flex_tensor, give_grad, take_grad, values};
+use burn::prelude::*;
+use burn_autodiff::checkpoint::base::Checkpointer;
+use burn_autodiff::checkpoint::strategy::NoCheckpointing;
+use burn_autodiff::grads::Gradients;
+use burn_autodiff::ops::{Backward, Ops, OpsKind};
+use burn_backend::ops::FloatTensorOps;
+use burn_flex::{Flex, FlexTensor};
+use rayon::prelude::*;
+use std::sync::Arc;
+
+/// `h_t, c_t` of every step of an LSTM with zero initial state: `zx` [R, T, 4H] holds each
+/// step's input projection plus biases (gates in the order input, forget, output, then the cell
+/// candidate), `wh` [H, 4H] the recurrent weights; `z_t = zx_t + h_{t-1} wh`, sigmoid gates,
+/// tanh candidate and cell activation. Returns the hidden states [R, T, H], or `None` off Flex
+/// (the caller then composes the same maths from Burn's operations).
+pub fn recurrence(zx: &Tensor<3>, wh: &Tensor<2>) -> Option<Tensor<3>> {
+    let [r, t, g] = zx.dims();
+    let h = wh.dims()[0];
+    if g != 4 * h || wh.dims()[1] != g || r == 0 || t == 0 || h == 0 {
+        return None;
+    }
+    match (flex_input(zx)?, flex_input(wh)?) {
+        (FlexInput::Plain(zx), FlexInput::Plain(wh)) => {
+            let fwd = forward(&contiguous(&zx), &wh, [r, t, h]);
+            Some(super::from_plain(flex_tensor(fwd.hidden, &[r, t, h])))
+        }
+        (FlexInput::Tracked(zx_ad), FlexInput::Tracked(wh_ad)) => {
+            let fwd = forward(&contiguous(zx_ad.primitive()), wh_ad.primitive(), [r, t, h]);
+            let out = flex_tensor(fwd.hidden, &[r, t, h]);
+            let state = LstmState {
+                dims: [r, t, h],
+                gates: Arc::new(fwd.gates),
+                cells: Arc::new(fwd.cells),
+                hidden_steps: fwd.hidden_steps,
+                wh: wh_ad.primitive().clone(),
+            };
+            let out = match LstmBackward
+                .prepare::<NoCheckpointing>([zx_ad.node(), wh_ad.node()])
+                .compute_bound()
+                .stateful()
+            {
+                OpsKind::Tracked(prep) => prep.finish(state, out),
+                OpsKind::UnTracked(prep) => prep.finish(out),
+            };
+            Some(super::from_tracked(out))
+        }
+        _ => None,
+    }
+}
+
+/// What the forward pass computes and keeps.
+struct Forward {
+    /// Hidden states [R, T, H].
+    hidden: Vec<f32>,
+    /// Activated gates [R, T, 4H]: sigmoid(i, f, o), tanh(g).
+    gates: Vec<f32>,
+    /// Cell states [R, T, H].
+    cells: Vec<f32>,
+    /// Hidden state of each step as its own [R, H] tensor (the matmul operands).
+    hidden_steps: Vec<FlexTensor>,
+}
+
+fn forward(zx: &FlexTensor, wh: &FlexTensor, [r, t, h]: [usize; 3]) -> Forward {
+    let g = 4 * h;
+    let zx = values(zx);
+    let mut gates = vec![0.0_f32; r * t * g];
+    let mut cells = vec![0.0_f32; r * t * h];
+    let mut hidden = vec![0.0_f32; r * t * h];
+    let mut hidden_steps: Vec<FlexTensor> = Vec::with_capacity(t);
+    for s in 0..t {
+        let rec = hidden_steps
+            .last()
+            .map(|hp| contiguous(&Flex::float_matmul(hp.clone(), wh.clone())));
+        let rec = rec.as_ref().map(values);
+        let mut h_step = vec![0.0_f32; r * h];
+        gates
+            .par_chunks_mut(t * g)
+            .zip(cells.par_chunks_mut(t * h))
+            .zip(hidden.par_chunks_mut(t * h))
+            .zip(h_step.par_chunks_mut(h))
+            .enumerate()
+            .with_min_len(32)
+            .for_each(|(row, (((gates, cells), hidden), h_out))| {
+                super::simd(|| {
+                    let z = &zx[(row * t + s) * g..(row * t + s + 1) * g];
+                    let act = &mut gates[s * g..(s + 1) * g];
+                    match rec {
+                        Some(rec) => {
+                            let rec = &rec[row * g..(row + 1) * g];
+                            for k in 0..g {
+                                act[k] = z[k] + rec[k];
+                            }
+                        }
+                        None => act.copy_from_slice(z),
+                    }
+                    let (sig, cand) = act.split_at_mut(3 * h);
+                    sig.iter_mut().for_each(|x| *x = super::sigmoid(*x));
+                    cand.iter_mut().for_each(|x| *x = super::tanh(*x));
+                    let (before, now) = cells.split_at_mut(s * h);
+                    let c_prev = (s > 0).then(|| &before[(s - 1) * h..]);
+                    let c = &mut now[..h];
+                    for k in 0..h {
+                        let (i, f, o, gc) = (sig[k], sig[h + k], sig[2 * h + k], cand[k]);
+                        let cp = c_prev.map_or(0.0, |cp| cp[k]);
+                        c[k] = f * cp + i * gc;
+                        let hk = o * super::tanh(c[k]);
+                        hidden[s * h + k] = hk;
+                        h_out[k] = hk;
+                    }
+                })
+            });
+        hidden_steps.push(flex_tensor(h_step, &[r, h]));
+    }
+    Forward {
+        hidden,
+        gates,
+        cells,
+        hidden_steps,
+    }
+}
+
+/// What backpropagation through time needs.
+#[derive(Clone, Debug)]
+struct LstmState {
+    dims: [usize; 3],
+    gates: Arc<Vec<f32>>,
+    cells: Arc<Vec<f32>>,
+    hidden_steps: Vec<FlexTensor>,
+    wh: FlexTensor,
+}
+
+#[derive(Debug)]
+struct LstmBackward;
+
+impl Backward<Flex, 2> for LstmBackward {
+    type State = LstmState;
+
+    fn backward(self, ops: Ops<LstmState, 2>, grads: &mut Gradients, _: &mut Checkpointer) {
+        let LstmState {
+            dims: [r, t, h],
+            gates,
+            cells,
+            hidden_steps,
+            wh,
+        } = ops.state.clone();
+        let g = 4 * h;
+        let d_hidden = take_grad(grads, &ops);
+        let d_hidden = values(&d_hidden);
+        let mut d_zx = vec![0.0_f32; r * t * g];
+        let mut d_cell = vec![0.0_f32; r * h];
+        let mut d_h_rec: Option<FlexTensor> = None;
+        let mut d_wh: Option<FlexTensor> = None;
+        let wh_t = Flex::float_transpose(wh);
+        for s in (0..t).rev() {
+            let rec = d_h_rec.as_ref().map(contiguous);
+            let rec = rec.as_ref().map(values);
+            let mut d_z = vec![0.0_f32; r * g];
+            d_z.par_chunks_mut(g)
+                .zip(d_cell.par_chunks_mut(h))
+                .zip(d_zx.par_chunks_mut(t * g))
+                .enumerate()
+                .with_min_len(32)
+                .for_each(|(row, ((dz, dc_next), dzx))| {
+                    super::simd(|| {
+                        let at = row * t + s;
+                        let act = &gates[at * g..(at + 1) * g];
+                        let c = &cells[at * h..(at + 1) * h];
+                        let c_prev = (s > 0).then(|| &cells[(at - 1) * h..at * h]);
+                        let dh_out = &d_hidden[at * h..(at + 1) * h];
+                        for k in 0..h {
+                            let (i, f, o, gc) =
+                                (act[k], act[h + k], act[2 * h + k], act[3 * h + k]);
+                            let dh = dh_out[k] + rec.map_or(0.0, |rec| rec[row * h + k]);
+                            let tc = super::tanh(c[k]);
+                            let dc = dh * o * (1.0 - tc * tc) + dc_next[k];
+                            let cp = c_prev.map_or(0.0, |cp| cp[k]);
+                            dz[k] = dc * gc * i * (1.0 - i);
+                            dz[h + k] = dc * cp * f * (1.0 - f);
+                            dz[2 * h + k] = dh * tc * o * (1.0 - o);
+                            dz[3 * h + k] = dc * i * (1.0 - gc * gc);
+                            dc_next[k] = dc * f;
+                        }
+                        dzx[s * g..(s + 1) * g].copy_from_slice(dz);
+                    })
+                });
+            if s > 0 {
+                let d_z = flex_tensor(d_z, &[r, g]);
+                d_h_rec = Some(Flex::float_matmul(d_z.clone(), wh_t.clone()));
+                let h_prev_t = Flex::float_transpose(hidden_steps[s - 1].clone());
+                let step = Flex::float_matmul(h_prev_t, d_z);
+                d_wh = Some(match d_wh {
+                    Some(acc) => Flex::float_add(acc, step),
+                    None => step,
+                });
+            }
+        }
+        give_grad(grads, &ops, 0, flex_tensor(d_zx, &[r, t, g]));
+        let d_wh = d_wh.unwrap_or_else(|| flex_tensor(vec![0.0; h * g], &[h, g]));
+        give_grad(grads, &ops, 1, d_wh);
+    }
+}

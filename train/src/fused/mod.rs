@@ -1,0 +1,186 @@
+//! Fused CPU kernels for the model's hottest parts on Burn's Flex backend, each a custom
+//! autodiff operation with a hand-written backward pass: the LSTM recurrence ([`lstm`]), the
+//! multi-head attention core ([`attention`]), the profiler's single-query horizon attention
+//! ([`single_query`]), the endpoint risks of the intentions ([`risk`]) and GELU
+//! ([`activation`]).
+//!
+//! Why: composed from Burn's tensor operations, each of these is dozens of small operations
+//! (per step, per head, per field term), each allocating its output and recording a graph node,
+//! and Flex evaluates `exp`, `tanh`, the sigmoid and `erf` one element at a time on one thread.
+//! Here each is one operation that keeps what its backward pass needs, with the element-wise
+//! work across rayon's threads, through vectorisable approximations ([`exp`], [`sigmoid`],
+//! [`tanh`]) in loops compiled for AVX2 where the CPU has it (`simd`); the matrix products
+//! stay Flex's.
+//!
+//! Every fused operation has a composed twin built from Burn's operations, which every other
+//! backend (NdArray, LibTorch, the GPU backends) runs and the tests compare against, values and
+//! gradients.
+use burn::prelude::*;
+use burn::tensor::TensorData;
+use burn_autodiff::Autodiff;
+use burn_autodiff::grads::Gradients;
+use burn_autodiff::ops::Ops;
+use burn_flex::{Flex, FlexTensor};
+
+/// Flex's autodiff float primitive.
+pub(crate) type AutodiffTensor = burn_backend::tensor::FloatTensor<Autodiff<Flex>>;
+
+pub mod activation;
+pub mod attention;
+pub mod lstm;
+pub mod risk;
+pub mod single_query;
+
+/// A float tensor as Flex sees it: tracked by autodiff, or plain (inference).
+pub(crate) enum FlexInput {
+    /// On `Device::flex().autodiff()`.
+    Tracked(AutodiffTensor),
+    /// On `Device::flex()`.
+    Plain(FlexTensor),
+}
+
+/// The Flex primitive of `t`, or `None` on any other backend (whose callers use the composed
+/// twin).
+pub(crate) fn flex_input<const D: usize>(t: &Tensor<D>) -> Option<FlexInput> {
+    if let Ok(p) = t.clone().try_into_primitive::<Autodiff<Flex>>() {
+        return Some(FlexInput::Tracked(p));
+    }
+    t.clone()
+        .try_into_primitive::<Flex>()
+        .ok()
+        .map(FlexInput::Plain)
+}
+
+/// Wraps an autodiff primitive back into a tensor.
+pub(crate) fn from_tracked<const D: usize>(p: AutodiffTensor) -> Tensor<D> {
+    Tensor::from_primitive::<Autodiff<Flex>>(p)
+}
+
+/// Wraps a plain Flex primitive back into a tensor.
+pub(crate) fn from_plain<const D: usize>(p: FlexTensor) -> Tensor<D> {
+    Tensor::from_primitive::<Flex>(p)
+}
+
+/// A contiguous f32 Flex tensor of `shape` holding `values`.
+pub(crate) fn flex_tensor(values: Vec<f32>, shape: &[usize]) -> FlexTensor {
+    FlexTensor::from_data(TensorData::new(values, shape.to_vec()))
+}
+
+/// The values of `t` in row-major order (copied only where `t` is not contiguous f32).
+pub(crate) fn contiguous(t: &FlexTensor) -> FlexTensor {
+    if t.dtype() == burn::tensor::DType::F32 && t.as_slice::<f32>().is_some() {
+        t.clone()
+    } else {
+        t.to_contiguous()
+    }
+}
+
+/// The row-major f32 values of a tensor returned by [`contiguous`].
+pub(crate) fn values(t: &FlexTensor) -> &[f32] {
+    t.as_slice::<f32>()
+        .expect("a contiguous f32 tensor (made by `contiguous`)")
+}
+
+/// Takes the gradient of an operation's output out of `grads`.
+pub(crate) fn take_grad<S, const N: usize>(grads: &mut Gradients, ops: &Ops<S, N>) -> FlexTensor {
+    contiguous(&grads.consume::<Flex>(&ops.node))
+}
+
+/// Adds `grad` to the gradient of the operation's input `k` where that input is tracked.
+pub(crate) fn give_grad<S, const N: usize>(
+    grads: &mut Gradients,
+    ops: &Ops<S, N>,
+    k: usize,
+    grad: FlexTensor,
+) {
+    if let Some(parent) = &ops.parents[k] {
+        grads.register::<Flex>(parent.id, grad);
+    }
+}
+
+/// `e^x` within 2 ulp on [-87, 88] (clamped outside, so the result is finite and positive),
+/// without branches or libm calls so that loops over it vectorise: `x = n ln 2 + r` with
+/// `|r| <= ln 2 / 2`, a degree-7 polynomial for `e^r` (Cephes' `expf`), and `2^n` built in the
+/// exponent bits.
+#[inline(always)]
+pub fn exp(x: f32) -> f32 {
+    const LOG2E: f32 = std::f32::consts::LOG2_E;
+    // ln 2 split in two so that n * LN2_HI is exact.
+    const LN2_HI: f32 = 0.693_359_4;
+    const LN2_LO: f32 = -2.121_944_4e-4;
+    // 1.5 * 2^23: adding and subtracting it rounds to the nearest integer (SSE2 has no round).
+    const ROUND: f32 = 12_582_912.0;
+    let x = x.clamp(-87.0, 88.0);
+    let n = (x * LOG2E + ROUND) - ROUND;
+    let r = x - n * LN2_HI - n * LN2_LO;
+    let p = 1.987_569_1e-4_f32;
+    let p = p * r + 1.398_199_9e-3;
+    let p = p * r + 8.333_452e-3;
+    let p = p * r + 4.166_579_6e-2;
+    let p = p * r + 0.166_666_65;
+    let p = p * r + 0.5;
+    let er = (p * r * r) + r + 1.0;
+    er * f32::from_bits(((n as i32 + 127) << 23) as u32)
+}
+
+/// The logistic sigmoid `1 / (1 + e^-x)` through [`exp`].
+#[inline(always)]
+pub fn sigmoid(x: f32) -> f32 {
+    1.0 / (1.0 + exp(-x))
+}
+
+/// `tanh x = 2 sigmoid(2x) - 1` through [`exp`]: within 1e-7 absolute (not relative: near 0
+/// the subtraction leaves an f32 rounding of 1).
+#[inline(always)]
+pub fn tanh(x: f32) -> f32 {
+    2.0 / (1.0 + exp(-2.0 * x)) - 1.0
+}
+
+/// Runs `f` compiled for AVX2 and FMA where the CPU has them, else as built (SSE2 on x86-64):
+/// the kernels' loops then vectorise 8 lanes wide with fused multiply-adds. The kernels are
+/// `#[inline(always)]` so that they are compiled into the AVX2 copy of `f`.
+#[inline(always)]
+pub(crate) fn simd<R>(f: impl FnOnce() -> R) -> R {
+    #[cfg(target_arch = "x86_64")]
+    {
+        #[target_feature(enable = "avx2,fma")]
+        fn avx2<R>(f: impl FnOnce() -> R) -> R {
+            f()
+        }
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        {
+            // SAFETY: the CPU has the features `avx2` is compiled for (checked just above).
+            return unsafe { avx2(f) };
+        }
+    }
+    f()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_approximations_match_libm() {
+        let mut worst = [0.0_f64; 3];
+        for k in -20_000..=20_000 {
+            let x = k as f32 * 4e-3; // [-80, 80]
+            let e = exp(x) as f64;
+            let want = (x as f64).exp();
+            worst[0] = worst[0].max(((e - want) / want).abs());
+            let s = sigmoid(x / 8.0) as f64;
+            let want = 1.0 / (1.0 + (-(x as f64) / 8.0).exp());
+            worst[1] = worst[1].max((s - want).abs());
+            let t = tanh(x / 8.0) as f64;
+            worst[2] = worst[2].max((t - (x as f64 / 8.0).tanh()).abs());
+        }
+        assert!(worst[0] < 3e-7, "exp relative error {}", worst[0]);
+        assert!(worst[1] < 2e-7, "sigmoid absolute error {}", worst[1]);
+        assert!(worst[2] < 3e-7, "tanh absolute error {}", worst[2]);
+        // Clamped, not overflowing or vanishing to 0.
+        assert!(exp(1e4).is_finite() && exp(-1e4) > 0.0);
+        assert!((0.0..1e-37).contains(&sigmoid(-1e4)));
+        assert_eq!(tanh(1e4), 1.0);
+        assert_eq!(tanh(-1e4), -1.0);
+    }
+}

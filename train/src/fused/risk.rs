@@ -1,0 +1,647 @@
+//! The profiler's endpoint risk ([`crate::model::Profiler::endpoint_risk`] with both fields) as
+//! one operation: per batch item `b`, intention `j` and horizon step `e`, the subjective and
+//! objective risk fields of [`crate::risk::pair_risk`] summed over the valid neighbour slots.
+//!
+//! Composed from Burn's operations this is some sixty elementwise operations over a
+//! [B, J, N, E] grid, each allocating its output and recording a graph node, most of them with
+//! a backward pass of their own. Here the forward pass is one loop over the grid, and the
+//! backward pass recomputes each pair's intermediates and differentiates them by hand.
+use super::{FlexInput, contiguous, flex_input, flex_tensor, give_grad, take_grad, values};
+use crate::risk::MIN_REL_SPEED_SQ;
+use burn::prelude::*;
+use burn::tensor::DType;
+use burn_autodiff::checkpoint::base::Checkpointer;
+use burn_autodiff::checkpoint::strategy::NoCheckpointing;
+use burn_autodiff::grads::Gradients;
+use burn_autodiff::ops::{Backward, Ops, OpsKind};
+use burn_flex::{Flex, FlexTensor};
+use rayon::prelude::*;
+use std::sync::Arc;
+
+/// Floor of a base raised to a learnable power, as the composed field's.
+const POW_FLOOR: f32 = crate::risk::POW_FLOOR as f32;
+/// [`MIN_REL_SPEED_SQ`] as the composed path compares it (`lower_elem` on f32 values).
+const MIN_SPEED_SQ: f32 = MIN_REL_SPEED_SQ as f32;
+
+/// Indices of the parameters in [`crate::risk::RISK_PARAM_NAMES`] order.
+const GX: usize = 0;
+const GY: usize = 1;
+const BX: usize = 2;
+const BY: usize = 3;
+const BP: usize = 4;
+const BT: usize = 5;
+const D_STAR: usize = 6;
+const T_STAR: usize = 7;
+
+/// `R[b, j, e] = sum over neighbour slots i with valid[b, i, e] of (r_s, r_o)(intentions[j, e],
+/// nbr[b, i, e])`, as `Profiler::endpoint_risk` with both fields: `params` [8] (the
+/// constrained parameters, [`crate::risk::RiskField::values`] order), `intentions` [J, E, 4]
+/// (ego states; constant: they get no gradient), `nbr` [B, N, E, 4] (neighbour states), `valid`
+/// [B, N, E] (false: a padded slot, which contributes 0) -> [B, J, E, 2] (subjective, then
+/// objective). Gradients flow to `params` and `nbr`.
+///
+/// `None` off Flex, on inputs other than f32, on inconsistent shapes and on degenerate sizes
+/// (any of B, J, N, E zero), where the caller composes the same maths from Burn's operations.
+pub fn endpoint_risk(
+    params: &Tensor<1>,
+    intentions: &Tensor<3>,
+    nbr: &Tensor<4>,
+    valid: &Tensor<3, Bool>,
+) -> Option<Tensor<4>> {
+    let [j, e, four] = intentions.dims();
+    let [b, n, e2, four2] = nbr.dims();
+    if params.dims() != [8]
+        || four != 4
+        || four2 != 4
+        || e != e2
+        || valid.dims() != [b, n, e]
+        || b == 0
+        || j == 0
+        || n == 0
+        || e == 0
+    {
+        return None;
+    }
+    if [params.dtype(), intentions.dtype(), nbr.dtype()]
+        .iter()
+        .any(|d| *d != DType::F32)
+    {
+        return None;
+    }
+    let dims = Dims { j, n, e };
+    // Intentions are constants whichever way they are held.
+    let intentions = match flex_input(intentions)? {
+        FlexInput::Plain(t) => contiguous(&t),
+        FlexInput::Tracked(t) => contiguous(t.primitive()),
+    };
+    let valid: Vec<bool> = valid.clone().into_data().iter::<bool>().collect();
+    match (flex_input(params)?, flex_input(nbr)?) {
+        (FlexInput::Plain(p), FlexInput::Plain(nbr)) => {
+            let p = param_values(&p);
+            let nbr = contiguous(&nbr);
+            let out = forward(&p, values(&intentions), values(&nbr), &valid, dims);
+            Some(super::from_plain(flex_tensor(out, &[b, j, e, 2])))
+        }
+        (FlexInput::Tracked(p_ad), FlexInput::Tracked(nbr_ad)) => {
+            let p = param_values(p_ad.primitive());
+            let nbr = contiguous(nbr_ad.primitive());
+            let out = forward(&p, values(&intentions), values(&nbr), &valid, dims);
+            let state = State {
+                dims,
+                params: p,
+                intentions,
+                nbr,
+                valid: Arc::new(valid),
+            };
+            let out = flex_tensor(out, &[b, j, e, 2]);
+            let out = match EndpointRiskBackward
+                .prepare::<NoCheckpointing>([p_ad.node(), nbr_ad.node()])
+                .compute_bound()
+                .stateful()
+            {
+                OpsKind::Tracked(prep) => prep.finish(state, out),
+                OpsKind::UnTracked(prep) => prep.finish(out),
+            };
+            Some(super::from_tracked(out))
+        }
+        _ => None,
+    }
+}
+
+/// Intentions, neighbour slots and horizon steps (the batch size follows from the buffers).
+#[derive(Clone, Copy, Debug)]
+struct Dims {
+    j: usize,
+    n: usize,
+    e: usize,
+}
+
+/// The eight parameter values of a [8] tensor.
+fn param_values(t: &FlexTensor) -> [f32; 8] {
+    let t = contiguous(t);
+    let mut p = [0.0_f32; 8];
+    p.copy_from_slice(values(&t));
+    p
+}
+
+/// Burn's `sign`: 0 at 0 (where `f32::signum` gives ±1), so `abs` has derivative 0 there.
+#[inline(always)]
+fn sign(x: f32) -> f32 {
+    if x > 0.0 {
+        1.0
+    } else if x < 0.0 {
+        -1.0
+    } else {
+        0.0
+    }
+}
+
+/// `max(u, POW_FLOOR)^b` and its derivatives in `u` and `b` as Burn's `clamp_min` and `powf`
+/// give them: `b max(u, floor)^(b-1)` where `u >= floor` (0 below: the clamp's mask), and
+/// `max(u, floor)^b ln max(u, floor)`.
+#[inline(always)]
+fn pow_and_grads(u: f32, b: f32) -> (f32, f32, f32) {
+    let uc = u.max(POW_FLOOR);
+    let v = uc.powf(b);
+    let du = if u >= POW_FLOOR {
+        b * uc.powf(b - 1.0)
+    } else {
+        0.0
+    };
+    (v, du, v * uc.ln())
+}
+
+/// The relative state of one (ego, other) pair and the ego's axes.
+#[derive(Clone, Copy)]
+struct Pair {
+    /// `p_i - p_j`.
+    dx: f32,
+    dy: f32,
+    /// `v_i - v_j`.
+    wx: f32,
+    wy: f32,
+    /// The ego's heading (cos, sin), the frame's x axis when it stands still.
+    cos: f32,
+    sin: f32,
+}
+
+#[inline(always)]
+fn pair(ego: &[f32], other: &[f32]) -> Pair {
+    let (vx, vy) = (ego[2], ego[3]);
+    let speed_sq = vx * vx + vy * vy;
+    let (cos, sin) = if speed_sq < MIN_SPEED_SQ {
+        (1.0, 0.0)
+    } else {
+        let speed = speed_sq.sqrt();
+        (vx / speed, vy / speed)
+    };
+    Pair {
+        dx: ego[0] - other[0],
+        dy: ego[1] - other[1],
+        wx: vx - other[2],
+        wy: vy - other[3],
+        cos,
+        sin,
+    }
+}
+
+/// The subjective field `exp(-(|d_lon / gx|^bx + |d_lat / gy|^by))`.
+#[inline(always)]
+fn subjective(p: &[f32; 8], q: &Pair) -> f32 {
+    let d_lon = q.dx * q.cos + q.dy * q.sin;
+    let d_lat = q.dy * q.cos - q.dx * q.sin;
+    let px = pow_and_grads((d_lon / p[GX]).abs(), p[BX]).0;
+    let py = pow_and_grads((d_lat / p[GY]).abs(), p[BY]).0;
+    (-(px + py)).exp()
+}
+
+/// The closest approach of a pair `(t_m, d_m, |w|^2)`, or `None` where the objective field is
+/// 0: no relative motion, or diverging (`t_m < 0`).
+#[inline(always)]
+fn approach(q: &Pair) -> Option<(f32, f32, f32)> {
+    let w_sq = q.wx * q.wx + q.wy * q.wy;
+    if w_sq < MIN_SPEED_SQ {
+        return None;
+    }
+    let t_m = -(q.dx * q.wx + q.dy * q.wy) / w_sq;
+    // `t_m = -0` (coincident positions) is not diverging, as in the composed `lower_elem(0)`.
+    if t_m < 0.0 {
+        return None;
+    }
+    let d_m = (q.dx * q.wy - q.dy * q.wx).abs() / w_sq.sqrt();
+    Some((t_m, d_m, w_sq))
+}
+
+/// The objective field `exp(-((d_m / d*)^bp + (t_m / t*)^bt))`, 0 where [`approach`] is `None`.
+#[inline(always)]
+fn objective(p: &[f32; 8], q: &Pair) -> f32 {
+    match approach(q) {
+        Some((t_m, d_m, _)) => {
+            let pm = pow_and_grads(d_m / p[D_STAR], p[BP]).0;
+            let pt = pow_and_grads(t_m / p[T_STAR], p[BT]).0;
+            (-(pm + pt)).exp()
+        }
+        None => 0.0,
+    }
+}
+
+/// The output [B, J, E, 2].
+fn forward(
+    p: &[f32; 8],
+    intentions: &[f32],
+    nbr: &[f32],
+    valid: &[bool],
+    Dims { j, n, e }: Dims,
+) -> Vec<f32> {
+    let b = valid.len() / (n * e);
+    let mut out = vec![0.0_f32; b * j * e * 2];
+    out.par_chunks_mut(j * e * 2)
+        .enumerate()
+        .for_each(|(bi, out)| {
+            super::simd(|| {
+                for ji in 0..j {
+                    for ei in 0..e {
+                        let ego = &intentions[(ji * e + ei) * 4..][..4];
+                        let (mut rs, mut ro) = (0.0_f32, 0.0_f32);
+                        // Slots in order, as the composed `sum_dim` adds them.
+                        for ni in 0..n {
+                            let slot = (bi * n + ni) * e + ei;
+                            if !valid[slot] {
+                                continue;
+                            }
+                            let q = pair(ego, &nbr[slot * 4..][..4]);
+                            rs += subjective(p, &q);
+                            ro += objective(p, &q);
+                        }
+                        let o = &mut out[(ji * e + ei) * 2..][..2];
+                        o[0] = rs;
+                        o[1] = ro;
+                    }
+                }
+            })
+        });
+    out
+}
+
+/// Adds the gradient of `g_s r_s + g_o r_o` of one pair to `d_other` (the other's state) and
+/// `d_p` (the parameters), by hand through the same steps as [`subjective`] and [`objective`].
+#[inline(always)]
+fn pair_backward(
+    p: &[f32; 8],
+    q: &Pair,
+    [g_s, g_o]: [f32; 2],
+    d_other: &mut [f32],
+    d_p: &mut [f32; 8],
+) {
+    // Gradients w.r.t. the relative state (dx, dy, wx, wy).
+    let (mut d_dx, mut d_dy, mut d_wx, mut d_wy) = (0.0_f32, 0.0_f32, 0.0_f32, 0.0_f32);
+
+    // Subjective: rs = exp(-(Px + Py)), Px = pow(|d_lon / gx|, bx), Py likewise.
+    let d_lon = q.dx * q.cos + q.dy * q.sin;
+    let d_lat = q.dy * q.cos - q.dx * q.sin;
+    let (ux, uy) = (d_lon / p[GX], d_lat / p[GY]);
+    let (px, dpx_du, dpx_db) = pow_and_grads(ux.abs(), p[BX]);
+    let (py, dpy_du, dpy_db) = pow_and_grads(uy.abs(), p[BY]);
+    let h = -g_s * (-(px + py)).exp(); // d/d(Px + Py)
+    d_p[BX] += h * dpx_db;
+    d_p[BY] += h * dpy_db;
+    let d_ux = h * dpx_du * sign(ux);
+    let d_uy = h * dpy_du * sign(uy);
+    // u = d / g: du/dd = 1 / g, du/dg = -u / g.
+    d_p[GX] -= d_ux * ux / p[GX];
+    d_p[GY] -= d_uy * uy / p[GY];
+    let (d_lon_g, d_lat_g) = (d_ux / p[GX], d_uy / p[GY]);
+    d_dx += d_lon_g * q.cos - d_lat_g * q.sin;
+    d_dy += d_lon_g * q.sin + d_lat_g * q.cos;
+
+    // Objective: ro = exp(-(Pm + Pt)), Pm = pow(d_m / d*, bp), Pt = pow(t_m / t*, bt); masked
+    // pairs (no relative motion, diverging) have ro = 0 and no gradient. t_m >= 0 here, where
+    // the composed `clamp_min(0)` passes its gradient.
+    if let Some((t_m, d_m, w_sq)) = approach(q) {
+        let (um, ut) = (d_m / p[D_STAR], t_m / p[T_STAR]);
+        let (pm, dpm_du, dpm_db) = pow_and_grads(um, p[BP]);
+        let (pt, dpt_du, dpt_db) = pow_and_grads(ut, p[BT]);
+        let h = -g_o * (-(pm + pt)).exp();
+        d_p[BP] += h * dpm_db;
+        d_p[BT] += h * dpt_db;
+        let (d_um, d_ut) = (h * dpm_du, h * dpt_du);
+        d_p[D_STAR] -= d_um * um / p[D_STAR];
+        d_p[T_STAR] -= d_ut * ut / p[T_STAR];
+        let (d_dm, d_tm) = (d_um / p[D_STAR], d_ut / p[T_STAR]);
+        // d_m = |cross| / sqrt(W), cross = dx wy - dy wx, W = wx^2 + wy^2.
+        let cross = q.dx * q.wy - q.dy * q.wx;
+        let d_cross = d_dm * sign(cross) / w_sq.sqrt();
+        let mut d_w_sq = -d_dm * d_m / (2.0 * w_sq);
+        // t_m = -D / W, D = dx wx + dy wy.
+        let d_dot = -d_tm / w_sq;
+        d_w_sq -= d_tm * t_m / w_sq;
+        d_dx += d_cross * q.wy + d_dot * q.wx;
+        d_dy += -d_cross * q.wx + d_dot * q.wy;
+        d_wx += -d_cross * q.dy + d_dot * q.dx + 2.0 * d_w_sq * q.wx;
+        d_wy += d_cross * q.dx + d_dot * q.dy + 2.0 * d_w_sq * q.wy;
+    }
+
+    // dx = x_i - x_j and so on: the other's state enters with a minus sign.
+    d_other[0] -= d_dx;
+    d_other[1] -= d_dy;
+    d_other[2] -= d_wx;
+    d_other[3] -= d_wy;
+}
+
+#[derive(Clone, Debug)]
+struct State {
+    dims: Dims,
+    params: [f32; 8],
+    intentions: FlexTensor,
+    nbr: FlexTensor,
+    valid: Arc<Vec<bool>>,
+}
+
+#[derive(Debug)]
+struct EndpointRiskBackward;
+
+impl Backward<Flex, 2> for EndpointRiskBackward {
+    type State = State;
+
+    fn backward(self, ops: Ops<State, 2>, grads: &mut Gradients, _: &mut Checkpointer) {
+        let State {
+            dims: Dims { j, n, e },
+            params: p,
+            intentions,
+            nbr,
+            valid,
+        } = ops.state.clone();
+        let grad = take_grad(grads, &ops);
+        let (grad, intentions, nbr) = (values(&grad), values(&intentions), values(&nbr));
+        let b = valid.len() / (n * e);
+        let mut d_nbr = vec![0.0_f32; b * n * e * 4];
+        // Each batch item writes its own neighbours' gradient; the parameters' gradient is
+        // summed per item (in f64: it adds up B J N E terms), then across items.
+        let d_params = d_nbr
+            .par_chunks_mut(n * e * 4)
+            .enumerate()
+            .map(|(bi, d_nbr)| {
+                super::simd(|| {
+                    let mut total = [0.0_f64; 8];
+                    for ji in 0..j {
+                        let mut d_p = [0.0_f32; 8];
+                        for ei in 0..e {
+                            let ego = &intentions[(ji * e + ei) * 4..][..4];
+                            let g = &grad[((bi * j + ji) * e + ei) * 2..][..2];
+                            for ni in 0..n {
+                                let slot = (bi * n + ni) * e + ei;
+                                if !valid[slot] {
+                                    continue;
+                                }
+                                let local = (ni * e + ei) * 4;
+                                let q = pair(ego, &nbr[slot * 4..][..4]);
+                                pair_backward(
+                                    &p,
+                                    &q,
+                                    [g[0], g[1]],
+                                    &mut d_nbr[local..local + 4],
+                                    &mut d_p,
+                                );
+                            }
+                        }
+                        total.iter_mut().zip(d_p).for_each(|(t, d)| *t += d as f64);
+                    }
+                    total
+                })
+            })
+            .collect::<Vec<[f64; 8]>>();
+        // Summed in batch order, not in rayon's reduction tree: the same on every run.
+        let mut total = [0.0_f64; 8];
+        for item in &d_params {
+            total.iter_mut().zip(item).for_each(|(t, x)| *t += x);
+        }
+        let d_params: Vec<f32> = total.iter().map(|v| *v as f32).collect();
+        give_grad(grads, &ops, 0, flex_tensor(d_params, &[8]));
+        give_grad(grads, &ops, 1, flex_tensor(d_nbr, &[b, n, e, 4]));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::risk::{RiskField, RiskFieldConfig, RiskParams, pair_risk};
+    use burn::module::Param;
+    use burn::tensor::{Distribution, TensorData};
+    use rand::{RngExt, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    const J: usize = 7;
+    const B: usize = 3;
+    const N: usize = 4;
+    const E: usize = 5;
+
+    fn vals<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+        t.into_data().try_to_vec::<f32>().expect("f32 tensor data")
+    }
+
+    fn max_abs(a: &[f32]) -> f32 {
+        a.iter().fold(0.0, |m, x| m.max(x.abs()))
+    }
+
+    /// Largest difference relative to the largest magnitude of `want`.
+    fn rel_err(got: &[f32], want: &[f32]) -> f32 {
+        assert_eq!(got.len(), want.len());
+        let diff = got
+            .iter()
+            .zip(want)
+            .fold(0.0_f32, |m, (x, y)| m.max((x - y).abs()));
+        diff / max_abs(want).max(1e-12)
+    }
+
+    /// `Profiler::endpoint_risk` with both fields, composed from `pair_risk` as the model does.
+    fn composed(
+        params: &Tensor<1>,
+        intentions: &Tensor<3>,
+        nbr: &Tensor<4>,
+        valid: &Tensor<3, Bool>,
+    ) -> Tensor<4> {
+        let [b, n, e, _] = nbr.dims();
+        let j = intentions.dims()[0];
+        let p = |i: usize| params.clone().narrow(0, i, 1);
+        let rp = RiskParams {
+            gx: p(0),
+            gy: p(1),
+            bx: p(2),
+            by: p(3),
+            bp: p(4),
+            bt: p(5),
+            d_star: p(6),
+            t_star: p(7),
+        };
+        let ego = intentions.clone().reshape([1, j, 1, e, 4]);
+        let other = nbr.clone().reshape([b, 1, n, e, 4]);
+        let (rs, ro) = pair_risk(&rp, ego, other);
+        let pad = valid
+            .clone()
+            .bool_not()
+            .reshape([b, 1, n, e, 1])
+            .expand([b as i64, j as i64, n as i64, e as i64, 1]);
+        let sum = |r: Tensor<5>| -> Tensor<4> {
+            r.mask_fill(pad.clone(), 0.0)
+                .sum_dim(2)
+                .reshape([b, j, e, 1])
+        };
+        Tensor::cat(vec![sum(rs), sum(ro)], 3)
+    }
+
+    /// Intentions [J, E, 4], neighbours [B, N, E, 4] and validity [B, N, E] in a realistic
+    /// range, with special cases: a standing intention (j = 6), a neighbour moving exactly as
+    /// intention 2 (no relative motion), one at intention 3's position (coincident), padded
+    /// slots (slot 3 of item 0, every third slot elsewhere) and an item-step with no valid slot.
+    fn inputs(seed: u64) -> (Vec<f32>, Vec<f32>, Vec<bool>) {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut inten = Vec::with_capacity(J * E * 4);
+        for j in 0..J {
+            for e in 0..E {
+                let still = j == 6;
+                inten.extend([
+                    rng.random_range(-5.0..5.0) + 20.0 * e as f32,
+                    rng.random_range(-2.0..2.0),
+                    if still {
+                        0.0
+                    } else {
+                        rng.random_range(15.0..35.0)
+                    },
+                    if still {
+                        0.0
+                    } else {
+                        rng.random_range(-2.0..2.0)
+                    },
+                ]);
+            }
+        }
+        let mut nbr = Vec::with_capacity(B * N * E * 4);
+        let mut valid = Vec::with_capacity(B * N * E);
+        for b in 0..B {
+            for i in 0..N {
+                for e in 0..E {
+                    let ego = &inten[(e * 4)..(e * 4 + 4)];
+                    let mut s = [
+                        ego[0] + rng.random_range(-30.0..30.0),
+                        ego[1] + rng.random_range(-4.0..4.0),
+                        rng.random_range(15.0..35.0),
+                        rng.random_range(-2.0..2.0),
+                    ];
+                    let of = |j: usize| &inten[(j * E + e) * 4..][..4];
+                    if (b, i) == (0, 1) {
+                        s[2] = of(2)[2];
+                        s[3] = of(2)[3];
+                    }
+                    if (b, i) == (1, 2) {
+                        s[0] = of(3)[0];
+                        s[1] = of(3)[1];
+                    }
+                    nbr.extend(s);
+                    valid.push(match (b, i) {
+                        (0, 3) => false,
+                        (2, _) if e == 4 => false,
+                        (0, _) | (1, 2) => true,
+                        _ => (i + e) % 3 != 0,
+                    });
+                }
+            }
+        }
+        (inten, nbr, valid)
+    }
+
+    fn field(device: &Device) -> (RiskField, Tensor<1>) {
+        let raw = RiskFieldConfig::defaults_at(30.0, 1.9)
+            .init(device)
+            .raw
+            .val()
+            .detach()
+            .require_grad();
+        let field = RiskField {
+            raw: Param::from_tensor(raw.clone()),
+        };
+        (field, raw)
+    }
+
+    type Tensors = (Tensor<3>, Tensor<4>, Tensor<3, Bool>);
+
+    fn tensors(device: &Device, seed: u64) -> Tensors {
+        let (inten, nbr, valid) = inputs(seed);
+        (
+            Tensor::from_data(TensorData::new(inten, [J, E, 4]), device),
+            Tensor::from_data(TensorData::new(nbr, [B, N, E, 4]), device),
+            Tensor::from_data(TensorData::new(valid, [B, N, E]), device),
+        )
+    }
+
+    #[test]
+    fn values_and_gradients_match_the_composed_path() {
+        let device = Device::flex().autodiff();
+        device.seed(3);
+        let (inten, nbr, valid) = tensors(&device, 5);
+        let w = Tensor::<4>::random([B, J, E, 2], Distribution::Normal(0.0, 1.0), &device);
+        type Risk = fn(&Tensor<1>, &Tensor<3>, &Tensor<4>, &Tensor<3, Bool>) -> Tensor<4>;
+        // Gradients of the raw parameters (through the softplus, as training sees them) and,
+        // separately, of the constrained values as a leaf: bt sits on its bound, where the
+        // softplus passes ~1e-6 of its gradient to raw, too little to check it there.
+        let run = |f: Risk| {
+            let (field, raw) = field(&device);
+            let nbr = nbr.clone().require_grad();
+            let out = f(&field.values(), &inten, &nbr, &valid);
+            let grads = (out.clone() * w.clone()).sum().backward();
+            let g_raw = vals(raw.grad(&grads).expect("a gradient of raw"));
+            let g_nbr = vals(nbr.grad(&grads).expect("a gradient of nbr"));
+            let values = field.values().detach().require_grad();
+            let grads = (f(&values, &inten, &nbr, &valid) * w.clone())
+                .sum()
+                .backward();
+            let g_values = vals(values.grad(&grads).expect("a gradient of the values"));
+            (vals(out), g_raw, g_nbr, g_values)
+        };
+        let fused: Risk = |p, i, n, v| endpoint_risk(p, i, n, v).expect("the fused operation");
+        let (ours, g_raw, g_nbr, g_values) = run(fused);
+        let (want, w_raw, w_nbr, w_values) = run(composed);
+        // The data must exercise both fields, not only their zeros.
+        let nonzero = |k: usize| {
+            want.iter()
+                .skip(k)
+                .step_by(2)
+                .filter(|v| **v > 1e-3)
+                .count()
+        };
+        assert!(nonzero(0) > 10 && nonzero(1) > 10, "{want:?}");
+        let err = rel_err(&ours, &want);
+        assert!(err < 1e-5, "values: relative error {err}");
+        let err = rel_err(&g_nbr, &w_nbr);
+        assert!(err < 1e-4, "gradient of nbr: relative error {err}");
+        let err = rel_err(&g_raw, &w_raw);
+        assert!(
+            err < 1e-4,
+            "gradient of raw: {g_raw:?} vs {w_raw:?} ({err})"
+        );
+        // Each parameter on its own scale (they differ by orders of magnitude).
+        for (k, name) in crate::risk::RISK_PARAM_NAMES.iter().enumerate() {
+            let (g, want) = (g_values[k], w_values[k]);
+            let err = (g - want).abs() / want.abs().max(1e-6);
+            assert!(err < 1e-4, "gradient of {name}: {g} vs {want} ({err})");
+            // Every parameter gets a gradient (none is silently dropped).
+            assert!(want.abs() > 1e-6, "gradient of {name}: {want}");
+        }
+    }
+
+    #[test]
+    fn plain_forward_matches_the_composed_path() {
+        let device = Device::flex();
+        let (inten, nbr, valid) = tensors(&device, 8);
+        let params = RiskFieldConfig::defaults_at(30.0, 1.9)
+            .init(&device)
+            .values();
+        let fused = endpoint_risk(&params, &inten, &nbr, &valid).expect("the fused operation");
+        let want = vals(composed(&params, &inten, &nbr, &valid));
+        let err = rel_err(&vals(fused), &want);
+        assert!(err < 1e-5, "values: relative error {err}");
+    }
+
+    #[test]
+    fn padded_slots_contribute_nothing() {
+        let device = Device::flex().autodiff();
+        let (inten, nbr, valid) = tensors(&device, 9);
+        let params = field(&device).0.values();
+        let before = vals(endpoint_risk(&params, &inten, &nbr, &valid).expect("fused"));
+        // Move every padded slot somewhere else (onto the intentions' path, where it would
+        // count most).
+        let (_, mut moved, mask) = inputs(9);
+        for (k, v) in mask.iter().enumerate() {
+            if !v {
+                moved[k * 4..k * 4 + 4].copy_from_slice(&[20.0, 0.5, 10.0, 1.0]);
+            }
+        }
+        let moved = Tensor::<4>::from_data(TensorData::new(moved, [B, N, E, 4]), &device);
+        let after = vals(endpoint_risk(&params, &inten, &moved, &valid).expect("fused"));
+        assert_eq!(before, after);
+        // Item 2 has no valid slot at the last step: no risk there.
+        for j in 0..J {
+            let o = ((2 * J + j) * E + 4) * 2;
+            assert_eq!(&after[o..o + 2], &[0.0, 0.0]);
+        }
+    }
+}
