@@ -7,7 +7,7 @@
 //! - Trajectory outputs and coarse endpoints are residuals over the constant-velocity
 //!   extrapolation of each agent's state at t0, scaled by per-step scales measured on the
 //!   training split ([`OutputScales`]); this keeps the network's outputs of order one.
-use crate::risk::{RiskField, RiskFieldConfig, pair_risk};
+use crate::risk::{RiskField, RiskFieldConfig};
 use crate::variant::{RiskQuery, RiskSource, Variant};
 use burn::config::Config;
 use burn::module::{Initializer, Module, Param};
@@ -882,31 +882,15 @@ impl Profiler {
             // No neighbour slot at all: no risk (zero-sized tensors are avoided on purpose).
             return Tensor::zeros([b, j, e, r], &nbr.device());
         }
-        if let Some(both) =
-            crate::fused::risk::endpoint_risk(&field.values(), &self.intentions, &nbr, &valid)
-        {
-            return match fields {
-                RiskFields::Both => both,
-                RiskFields::Subjective => both.narrow(3, 0, 1),
-                RiskFields::Objective => both.narrow(3, 1, 1),
-            };
-        }
-        let ego = self.intentions.clone().reshape([1, j, 1, e, 4]);
-        let other = nbr.reshape([b, 1, n, e, 4]);
-        let (rs, ro) = pair_risk(&field.params(), ego, other); // [B, J, N, 5, 1]
-        let pad = valid
-            .bool_not()
-            .reshape([b, 1, n, e, 1])
-            .expand([b as i64, j as i64, n as i64, e as i64, 1]);
-        let sum = |r: Tensor<5>| -> Tensor<4> {
-            r.mask_fill(pad.clone(), 0.0)
-                .sum_dim(2)
-                .reshape([b, j, e, 1])
-        };
+        let values = field.values();
+        let both = crate::fused::risk::endpoint_risk(&values, &self.intentions, &nbr, &valid)
+            .unwrap_or_else(|| {
+                crate::fused::risk::endpoint_risk_composed(&values, &self.intentions, &nbr, &valid)
+            });
         match fields {
-            RiskFields::Both => Tensor::cat(vec![sum(rs), sum(ro)], 3),
-            RiskFields::Subjective => sum(rs),
-            RiskFields::Objective => sum(ro),
+            RiskFields::Both => both,
+            RiskFields::Subjective => both.narrow(3, 0, 1),
+            RiskFields::Objective => both.narrow(3, 1, 1),
         }
     }
 

@@ -154,6 +154,23 @@ pub struct RiskParams {
     pub t_star: Tensor<1>,
 }
 
+impl RiskParams {
+    /// The parameters of `values` [8], in [`RISK_PARAM_NAMES`] order.
+    pub fn from_values(values: Tensor<1>) -> Self {
+        let p = |i: usize| values.clone().narrow(0, i, 1);
+        RiskParams {
+            gx: p(0),
+            gy: p(1),
+            bx: p(2),
+            by: p(3),
+            bp: p(4),
+            bt: p(5),
+            d_star: p(6),
+            t_star: p(7),
+        }
+    }
+}
+
 impl RiskField {
     /// The constrained parameters, shape [8], in [`RISK_PARAM_NAMES`] order.
     pub fn values(&self) -> Tensor<1> {
@@ -168,18 +185,7 @@ impl RiskField {
 
     /// The constrained parameters as named scalars.
     pub fn params(&self) -> RiskParams {
-        let v = self.values();
-        let p = |i: usize| v.clone().narrow(0, i, 1);
-        RiskParams {
-            gx: p(0),
-            gy: p(1),
-            bx: p(2),
-            by: p(3),
-            bp: p(4),
-            bt: p(5),
-            d_star: p(6),
-            t_star: p(7),
-        }
+        RiskParams::from_values(self.values())
     }
 
     /// Subjective and objective risk that vehicle j causes ego i, element-wise over any shape.

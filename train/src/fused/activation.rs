@@ -3,9 +3,8 @@
 use super::{FlexInput, contiguous, flex_input, flex_tensor, give_grad, take_grad, values};
 use burn::prelude::*;
 use burn_autodiff::checkpoint::base::Checkpointer;
-use burn_autodiff::checkpoint::strategy::NoCheckpointing;
 use burn_autodiff::grads::Gradients;
-use burn_autodiff::ops::{Backward, Ops, OpsKind};
+use burn_autodiff::ops::{Backward, Ops};
 use burn_flex::{Flex, FlexTensor};
 use rayon::prelude::*;
 
@@ -20,15 +19,7 @@ pub fn gelu<const D: usize>(x: Tensor<D>) -> Tensor<D> {
         Some(FlexInput::Tracked(t)) => {
             let input = contiguous(t.primitive());
             let out = flex_tensor(map(values(&input), gelu_value), &dims);
-            let out = match GeluBackward
-                .prepare::<NoCheckpointing>([t.node()])
-                .compute_bound()
-                .stateful()
-            {
-                OpsKind::Tracked(prep) => prep.finish(input, out),
-                OpsKind::UnTracked(prep) => prep.finish(out),
-            };
-            super::from_tracked(out)
+            super::record(GeluBackward, [t.node()], input, out)
         }
         None => burn::tensor::activation::gelu(x),
     }

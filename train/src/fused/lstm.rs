@@ -4,9 +4,8 @@
 use super::{FlexInput, contiguous, flex_input, flex_tensor, give_grad, take_grad, values};
 use burn::prelude::*;
 use burn_autodiff::checkpoint::base::Checkpointer;
-use burn_autodiff::checkpoint::strategy::NoCheckpointing;
 use burn_autodiff::grads::Gradients;
-use burn_autodiff::ops::{Backward, Ops, OpsKind};
+use burn_autodiff::ops::{Backward, Ops};
 use burn_backend::ops::FloatTensorOps;
 use burn_flex::{Flex, FlexTensor};
 use rayon::prelude::*;
@@ -38,15 +37,12 @@ pub fn recurrence(zx: &Tensor<3>, wh: &Tensor<2>) -> Option<Tensor<3>> {
                 hidden_steps: fwd.hidden_steps,
                 wh: wh_ad.primitive().clone(),
             };
-            let out = match LstmBackward
-                .prepare::<NoCheckpointing>([zx_ad.node(), wh_ad.node()])
-                .compute_bound()
-                .stateful()
-            {
-                OpsKind::Tracked(prep) => prep.finish(state, out),
-                OpsKind::UnTracked(prep) => prep.finish(out),
-            };
-            Some(super::from_tracked(out))
+            Some(super::record(
+                LstmBackward,
+                [zx_ad.node(), wh_ad.node()],
+                state,
+                out,
+            ))
         }
         _ => None,
     }

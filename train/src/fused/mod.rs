@@ -18,8 +18,9 @@
 use burn::prelude::*;
 use burn::tensor::TensorData;
 use burn_autodiff::Autodiff;
+use burn_autodiff::checkpoint::strategy::NoCheckpointing;
 use burn_autodiff::grads::Gradients;
-use burn_autodiff::ops::Ops;
+use burn_autodiff::ops::{Backward, NodeGuard, Ops, OpsKind};
 use burn_flex::{Flex, FlexTensor};
 
 /// Flex's autodiff float primitive.
@@ -54,6 +55,26 @@ pub(crate) fn flex_input<const D: usize>(t: &Tensor<D>) -> Option<FlexInput> {
 /// Wraps an autodiff primitive back into a tensor.
 pub(crate) fn from_tracked<const D: usize>(p: AutodiffTensor) -> Tensor<D> {
     Tensor::from_primitive::<Autodiff<Flex>>(p)
+}
+
+/// `out` as the output of the operation `op` on the tracked `inputs` (the guards that the
+/// tracked primitives' `node()` gives): recorded with `state` for `op`'s backward pass where
+/// some input needs a gradient, untracked otherwise.
+pub(crate) fn record<const D: usize, const N: usize, O: Backward<Flex, N>>(
+    op: O,
+    inputs: [NodeGuard; N],
+    state: O::State,
+    out: FlexTensor,
+) -> Tensor<D> {
+    let out = match op
+        .prepare::<NoCheckpointing>(inputs)
+        .compute_bound()
+        .stateful()
+    {
+        OpsKind::Tracked(prep) => prep.finish(state, out),
+        OpsKind::UnTracked(prep) => prep.finish(out),
+    };
+    from_tracked(out)
 }
 
 /// Wraps a plain Flex primitive back into a tensor.

@@ -7,13 +7,12 @@
 //! a backward pass of their own. Here the forward pass is one loop over the grid, and the
 //! backward pass recomputes each pair's intermediates and differentiates them by hand.
 use super::{FlexInput, contiguous, flex_input, flex_tensor, give_grad, take_grad, values};
-use crate::risk::MIN_REL_SPEED_SQ;
+use crate::risk::{MIN_REL_SPEED_SQ, RiskParams, pair_risk};
 use burn::prelude::*;
 use burn::tensor::DType;
 use burn_autodiff::checkpoint::base::Checkpointer;
-use burn_autodiff::checkpoint::strategy::NoCheckpointing;
 use burn_autodiff::grads::Gradients;
-use burn_autodiff::ops::{Backward, Ops, OpsKind};
+use burn_autodiff::ops::{Backward, Ops};
 use burn_flex::{Flex, FlexTensor};
 use rayon::prelude::*;
 use std::sync::Arc;
@@ -94,18 +93,42 @@ pub fn endpoint_risk(
                 valid: Arc::new(valid),
             };
             let out = flex_tensor(out, &[b, j, e, 2]);
-            let out = match EndpointRiskBackward
-                .prepare::<NoCheckpointing>([p_ad.node(), nbr_ad.node()])
-                .compute_bound()
-                .stateful()
-            {
-                OpsKind::Tracked(prep) => prep.finish(state, out),
-                OpsKind::UnTracked(prep) => prep.finish(out),
-            };
-            Some(super::from_tracked(out))
+            Some(super::record(
+                EndpointRiskBackward,
+                [p_ad.node(), nbr_ad.node()],
+                state,
+                out,
+            ))
         }
         _ => None,
     }
+}
+
+/// [`endpoint_risk`] composed from Burn's operations through [`crate::risk::pair_risk`]: the
+/// path of every other backend, and the tests' reference.
+pub fn endpoint_risk_composed(
+    params: &Tensor<1>,
+    intentions: &Tensor<3>,
+    nbr: &Tensor<4>,
+    valid: &Tensor<3, Bool>,
+) -> Tensor<4> {
+    let [b, n, e, _] = nbr.dims();
+    let j = intentions.dims()[0];
+    let rp = RiskParams::from_values(params.clone());
+    let ego = intentions.clone().reshape([1, j, 1, e, 4]);
+    let other = nbr.clone().reshape([b, 1, n, e, 4]);
+    let (rs, ro) = pair_risk(&rp, ego, other);
+    let pad = valid
+        .clone()
+        .bool_not()
+        .reshape([b, 1, n, e, 1])
+        .expand([b as i64, j as i64, n as i64, e as i64, 1]);
+    let sum = |r: Tensor<5>| -> Tensor<4> {
+        r.mask_fill(pad.clone(), 0.0)
+            .sum_dim(2)
+            .reshape([b, j, e, 1])
+    };
+    Tensor::cat(vec![sum(rs), sum(ro)], 3)
 }
 
 /// Intentions, neighbour slots and horizon steps (the batch size follows from the buffers).
@@ -404,7 +427,7 @@ impl Backward<Flex, 2> for EndpointRiskBackward {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::risk::{RiskField, RiskFieldConfig, RiskParams, pair_risk};
+    use crate::risk::{RiskField, RiskFieldConfig};
     use burn::module::Param;
     use burn::tensor::{Distribution, TensorData};
     use rand::{RngExt, SeedableRng};
@@ -431,42 +454,6 @@ mod tests {
             .zip(want)
             .fold(0.0_f32, |m, (x, y)| m.max((x - y).abs()));
         diff / max_abs(want).max(1e-12)
-    }
-
-    /// `Profiler::endpoint_risk` with both fields, composed from `pair_risk` as the model does.
-    fn composed(
-        params: &Tensor<1>,
-        intentions: &Tensor<3>,
-        nbr: &Tensor<4>,
-        valid: &Tensor<3, Bool>,
-    ) -> Tensor<4> {
-        let [b, n, e, _] = nbr.dims();
-        let j = intentions.dims()[0];
-        let p = |i: usize| params.clone().narrow(0, i, 1);
-        let rp = RiskParams {
-            gx: p(0),
-            gy: p(1),
-            bx: p(2),
-            by: p(3),
-            bp: p(4),
-            bt: p(5),
-            d_star: p(6),
-            t_star: p(7),
-        };
-        let ego = intentions.clone().reshape([1, j, 1, e, 4]);
-        let other = nbr.clone().reshape([b, 1, n, e, 4]);
-        let (rs, ro) = pair_risk(&rp, ego, other);
-        let pad = valid
-            .clone()
-            .bool_not()
-            .reshape([b, 1, n, e, 1])
-            .expand([b as i64, j as i64, n as i64, e as i64, 1]);
-        let sum = |r: Tensor<5>| -> Tensor<4> {
-            r.mask_fill(pad.clone(), 0.0)
-                .sum_dim(2)
-                .reshape([b, j, e, 1])
-        };
-        Tensor::cat(vec![sum(rs), sum(ro)], 3)
     }
 
     /// Intentions [J, E, 4], neighbours [B, N, E, 4] and validity [B, N, E] in a realistic
@@ -579,7 +566,7 @@ mod tests {
         };
         let fused: Risk = |p, i, n, v| endpoint_risk(p, i, n, v).expect("the fused operation");
         let (ours, g_raw, g_nbr, g_values) = run(fused);
-        let (want, w_raw, w_nbr, w_values) = run(composed);
+        let (want, w_raw, w_nbr, w_values) = run(endpoint_risk_composed);
         // The data must exercise both fields, not only their zeros.
         let nonzero = |k: usize| {
             want.iter()
@@ -616,7 +603,7 @@ mod tests {
             .init(&device)
             .values();
         let fused = endpoint_risk(&params, &inten, &nbr, &valid).expect("the fused operation");
-        let want = vals(composed(&params, &inten, &nbr, &valid));
+        let want = vals(endpoint_risk_composed(&params, &inten, &nbr, &valid));
         let err = rel_err(&vals(fused), &want);
         assert!(err < 1e-5, "values: relative error {err}");
     }

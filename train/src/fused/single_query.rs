@@ -10,9 +10,8 @@
 use super::{FlexInput, contiguous, flex_input, flex_tensor, give_grad, take_grad, values};
 use burn::prelude::*;
 use burn_autodiff::checkpoint::base::Checkpointer;
-use burn_autodiff::checkpoint::strategy::NoCheckpointing;
 use burn_autodiff::grads::Gradients;
-use burn_autodiff::ops::{Backward, Ops, OpsKind};
+use burn_autodiff::ops::{Backward, Ops};
 use burn_flex::{Flex, FlexTensor};
 use rayon::prelude::*;
 use std::sync::Arc;
@@ -48,15 +47,12 @@ pub fn pooled_and_weights(u: &Tensor<3>, kv: &Tensor<3>, scale: f32) -> Option<T
                 weights: Arc::new(weights),
             };
             let out = flex_tensor(out, &[s, h, d + l]);
-            let out = match SingleQueryBackward
-                .prepare::<NoCheckpointing>([u_ad.node(), kv_ad.node()])
-                .compute_bound()
-                .stateful()
-            {
-                OpsKind::Tracked(prep) => prep.finish(state, out),
-                OpsKind::UnTracked(prep) => prep.finish(out),
-            };
-            Some(super::from_tracked(out))
+            Some(super::record(
+                SingleQueryBackward,
+                [u_ad.node(), kv_ad.node()],
+                state,
+                out,
+            ))
         }
         _ => None,
     }
