@@ -48,6 +48,11 @@ pub fn attention(
         // taken as zero rather than the softmax of an empty row.
         return Tensor::zeros([dims.s, dims.lq, dims.h * dims.dv], &q.device());
     }
+    if dims.lq * dims.lk >= LARGE_BLOCK {
+        if let Some(out) = blocks::attention(&q, &k, &v, key_pad.as_ref(), dims, scale, min_float) {
+            return out;
+        }
+    }
     match (flex_input(&q), flex_input(&k), flex_input(&v)) {
         (
             Some(FlexInput::Tracked(tq)),
@@ -118,6 +123,11 @@ pub fn attention(
         _ => attention_composed(q, k, v, key_pad, n_heads, scale, min_float),
     }
 }
+
+/// Queries x keys per head from which [`attention`] takes the two block products as Flex's
+/// matrix products (batched over sequences and heads) and fuses only the masked softmax: the
+/// decoder's 150-query blocks, where the per-head loops run far below the matrix kernels.
+const LARGE_BLOCK: usize = 1024;
 
 /// [`attention`] composed from Burn's tensor operations, as Burn's `MultiHeadAttention` computes
 /// it: the path of every non-Flex backend, and the tests' reference.
@@ -514,6 +524,236 @@ fn backward_sequence(
     }
 }
 
+/// The large-block path of [`attention`]: `P = softmax(scale q kᵀ)` (masked) and `P v` per
+/// sequence and head as batched matrix products over `[S * H, L, d]` head-major copies.
+mod blocks {
+    use super::{Dims, FlexInput, contiguous, flex_input, flex_tensor, mask_values, values};
+    use burn::prelude::*;
+    use burn_autodiff::checkpoint::base::Checkpointer;
+    use burn_autodiff::grads::Gradients;
+    use burn_autodiff::ops::{Backward, Ops};
+    use burn_backend::ops::FloatTensorOps;
+    use burn_flex::{Flex, FlexTensor};
+    use rayon::prelude::*;
+    use std::sync::Arc;
+
+    /// `None` where the inputs are not all on Flex (the caller then takes its other paths).
+    pub(super) fn attention(
+        q: &Tensor<3>,
+        k: &Tensor<3>,
+        v: &Tensor<3>,
+        key_pad: Option<&Tensor<2, Bool>>,
+        d: Dims,
+        scale: f32,
+        min_float: f32,
+    ) -> Option<Tensor<3>> {
+        let pad = key_pad.map(|m| Arc::new(mask_values(m.clone())));
+        match (flex_input(q)?, flex_input(k)?, flex_input(v)?) {
+            (FlexInput::Plain(q), FlexInput::Plain(k), FlexInput::Plain(v)) => {
+                let heads = Heads::of(&d, [&q, &k, &v]);
+                let (out, _) = forward(
+                    &d,
+                    &heads,
+                    pad.as_deref().map(Vec::as_slice),
+                    scale,
+                    min_float,
+                );
+                Some(super::super::from_plain(out))
+            }
+            (FlexInput::Tracked(tq), FlexInput::Tracked(tk), FlexInput::Tracked(tv)) => {
+                let heads = Heads::of(&d, [tq.primitive(), tk.primitive(), tv.primitive()]);
+                let (out, weights) = forward(
+                    &d,
+                    &heads,
+                    pad.as_deref().map(Vec::as_slice),
+                    scale,
+                    min_float,
+                );
+                let state = State {
+                    heads,
+                    weights,
+                    pad,
+                    dims: d,
+                    scale,
+                };
+                Some(super::super::record(
+                    BlocksBackward,
+                    [tq.node(), tk.node(), tv.node()],
+                    state,
+                    out,
+                ))
+            }
+            _ => None,
+        }
+    }
+
+    /// q, k, v as head-major `[S * H, L, d]` tensors.
+    #[derive(Clone, Debug)]
+    struct Heads {
+        q: FlexTensor,
+        k: FlexTensor,
+        v: FlexTensor,
+    }
+
+    impl Heads {
+        fn of(d: &Dims, [q, k, v]: [&FlexTensor; 3]) -> Self {
+            Self {
+                q: split_heads(&contiguous(q), d.s, d.lq, d.h, d.dk),
+                k: split_heads(&contiguous(k), d.s, d.lk, d.h, d.dk),
+                v: split_heads(&contiguous(v), d.s, d.lk, d.h, d.dv),
+            }
+        }
+    }
+
+    /// `[S, L, H * w]` -> `[S * H, L, w]`.
+    fn split_heads(x: &FlexTensor, s: usize, l: usize, h: usize, w: usize) -> FlexTensor {
+        let x = values(x);
+        let mut out = vec![0.0_f32; s * h * l * w];
+        out.par_chunks_mut(l * w)
+            .enumerate()
+            .for_each(|(sh, block)| {
+                let (seq, head) = (sh / h, sh % h);
+                for (i, row) in block.chunks_mut(w).enumerate() {
+                    row.copy_from_slice(&x[(seq * l + i) * h * w + head * w..][..w]);
+                }
+            });
+        flex_tensor(out, &[s * h, l, w])
+    }
+
+    /// `[S * H, L, w]` -> `[S, L, H * w]`.
+    fn merge_heads(x: &FlexTensor, s: usize, l: usize, h: usize, w: usize) -> FlexTensor {
+        let x = contiguous(x);
+        let x = values(&x);
+        let mut out = vec![0.0_f32; s * l * h * w];
+        out.par_chunks_mut(l * h * w)
+            .enumerate()
+            .for_each(|(seq, block)| {
+                for (i, row) in block.chunks_mut(h * w).enumerate() {
+                    for head in 0..h {
+                        row[head * w..][..w]
+                            .copy_from_slice(&x[((seq * h + head) * l + i) * w..][..w]);
+                    }
+                }
+            });
+        flex_tensor(out, &[s, l, h * w])
+    }
+
+    fn matmul(a: FlexTensor, b: FlexTensor) -> FlexTensor {
+        contiguous(&Flex::float_matmul(a, b))
+    }
+
+    fn transposed(x: &FlexTensor) -> FlexTensor {
+        Flex::float_swap_dims(x.clone(), 1, 2)
+    }
+
+    /// The context `[S, Lq, H * dv]` and the weights `[S * H, Lq, Lk]`.
+    fn forward(
+        d: &Dims,
+        x: &Heads,
+        pad: Option<&[bool]>,
+        scale: f32,
+        min_float: f32,
+    ) -> (FlexTensor, FlexTensor) {
+        let mut scores = matmul(x.q.clone(), transposed(&x.k));
+        let (h, lk) = (d.h, d.lk);
+        let rows = scores
+            .try_storage_mut::<f32>()
+            .expect("a fresh matmul output is uniquely owned");
+        rows.par_chunks_mut(d.lq * lk)
+            .enumerate()
+            .for_each(|(sh, block)| {
+                let pad = pad.map(|m| &m[(sh / h) * lk..][..lk]);
+                for row in block.chunks_mut(lk) {
+                    super::super::simd(|| {
+                        row.iter_mut().for_each(|r| *r *= scale);
+                        if let Some(pad) = pad {
+                            row.iter_mut().zip(pad).for_each(|(r, &m)| {
+                                if m {
+                                    *r = min_float;
+                                }
+                            });
+                        }
+                        super::softmax_row(row);
+                    })
+                }
+            });
+        let ctx = matmul(scores.clone(), x.v.clone());
+        (merge_heads(&ctx, d.s, d.lq, d.h, d.dv), scores)
+    }
+
+    #[derive(Clone, Debug)]
+    struct State {
+        heads: Heads,
+        /// `[S * H, Lq, Lk]`.
+        weights: FlexTensor,
+        pad: Option<Arc<Vec<bool>>>,
+        dims: Dims,
+        scale: f32,
+    }
+
+    #[derive(Debug)]
+    struct BlocksBackward;
+
+    impl Backward<Flex, 3> for BlocksBackward {
+        type State = State;
+
+        fn backward(self, ops: Ops<State, 3>, grads: &mut Gradients, _: &mut Checkpointer) {
+            let State {
+                heads,
+                weights,
+                pad,
+                dims: d,
+                scale,
+            } = ops.state.clone();
+            let grad = super::super::take_grad(grads, &ops);
+            let g = split_heads(&grad, d.s, d.lq, d.h, d.dv);
+            if ops.parents[2].is_some() {
+                let dv = matmul(transposed(&weights), g.clone());
+                super::super::give_grad(grads, &ops, 2, merge_heads(&dv, d.s, d.lk, d.h, d.dv));
+            }
+            if ops.parents[0].is_none() && ops.parents[1].is_none() {
+                return;
+            }
+            // dS = P * (dP - rowsum(dP * P)) * scale, zero at padded keys (constant scores).
+            let mut d_scores = matmul(g, transposed(&heads.v));
+            let p = values(&weights);
+            let (h, lk) = (d.h, d.lk);
+            let rows = d_scores
+                .try_storage_mut::<f32>()
+                .expect("a fresh matmul output is uniquely owned");
+            rows.par_chunks_mut(d.lq * lk)
+                .zip(p.par_chunks(d.lq * lk))
+                .enumerate()
+                .for_each(|(sh, (block, p))| {
+                    let pad = pad.as_deref().map(|m| &m[(sh / h) * lk..][..lk]);
+                    for (row, p) in block.chunks_mut(lk).zip(p.chunks(lk)) {
+                        super::super::simd(|| {
+                            let dot: f32 = row.iter().zip(p).map(|(a, b)| a * b).sum();
+                            row.iter_mut()
+                                .zip(p)
+                                .for_each(|(r, &w)| *r = scale * w * (*r - dot));
+                            if let Some(pad) = pad {
+                                row.iter_mut().zip(pad).for_each(|(r, &m)| {
+                                    if m {
+                                        *r = 0.0;
+                                    }
+                                });
+                            }
+                        })
+                    }
+                });
+            if ops.parents[0].is_some() {
+                let dq = matmul(d_scores.clone(), heads.k.clone());
+                super::super::give_grad(grads, &ops, 0, merge_heads(&dq, d.s, d.lq, d.h, d.dk));
+            }
+            if ops.parents[1].is_some() {
+                let dk = matmul(transposed(&d_scores), heads.q.clone());
+                super::super::give_grad(grads, &ops, 1, merge_heads(&dk, d.s, d.lk, d.h, d.dk));
+            }
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -555,11 +795,13 @@ mod tests {
         fn(Tensor<3>, Tensor<3>, Tensor<3>, Option<Tensor<2, Bool>>, usize, f32, f32) -> Tensor<3>;
 
     /// The shapes tried: (S, Lq, Lk, H, dk, dv).
-    const SHAPES: [(usize, usize, usize, usize, usize, usize); 4] = [
+    /// The last one is a large block (Lq * Lk >= LARGE_BLOCK): matrix products.
+    const SHAPES: [(usize, usize, usize, usize, usize, usize); 5] = [
         (5, 9, 9, 4, 16, 16),
         (4, 7, 12, 2, 8, 5),
         (3, 1, 5, 3, 4, 6),
         (6, 11, 3, 1, 7, 7),
+        (3, 40, 30, 2, 8, 6),
     ];
 
     fn inputs(
