@@ -48,10 +48,10 @@ pub fn attention(
         // taken as zero rather than the softmax of an empty row.
         return Tensor::zeros([dims.s, dims.lq, dims.h * dims.dv], &q.device());
     }
-    if dims.lq * dims.lk >= LARGE_BLOCK {
-        if let Some(out) = blocks::attention(&q, &k, &v, key_pad.as_ref(), dims, scale, min_float) {
-            return out;
-        }
+    if dims.lq * dims.lk >= LARGE_BLOCK
+        && let Some(out) = blocks::attention(&q, &k, &v, key_pad.as_ref(), dims, scale, min_float)
+    {
+        return out;
     }
     match (flex_input(&q), flex_input(&k), flex_input(&v)) {
         (
