@@ -15,9 +15,8 @@ use burn::prelude::*;
 use burn::tensor::DType;
 use burn::tensor::activation::softmax;
 use burn_autodiff::checkpoint::base::Checkpointer;
-use burn_autodiff::checkpoint::strategy::NoCheckpointing;
 use burn_autodiff::grads::Gradients;
-use burn_autodiff::ops::{Backward, Ops, OpsKind};
+use burn_autodiff::ops::{Backward, Ops};
 use burn_flex::{Flex, FlexTensor};
 use rayon::prelude::*;
 
@@ -65,46 +64,32 @@ pub fn attention(
                 contiguous(tk.primitive()),
                 contiguous(tv.primitive()),
             );
-            let prep = Backward::<Flex, 3>::prepare::<NoCheckpointing>(
+            // The weights are kept for the backward pass (an autodiff call whose inputs all
+            // are untracked, which training never makes, keeps them needlessly).
+            let mut weights = vec![0.0; dims.s * dims.h * dims.lq * dims.lk];
+            let out = forward(
+                &dims,
+                [values(&qc), values(&kc), values(&vc)],
+                pad.as_deref().map(Vec::as_slice),
+                scale,
+                min_float,
+                Some(&mut weights),
+            );
+            let state = State {
+                q: qc,
+                k: kc,
+                v: vc,
+                weights: Arc::new(weights),
+                pad,
+                dims,
+                scale,
+            };
+            super::record(
                 AttentionBackward,
                 [tq.node(), tk.node(), tv.node()],
+                state,
+                out,
             )
-            .compute_bound()
-            .stateful();
-            match prep {
-                OpsKind::Tracked(prep) => {
-                    let mut weights = vec![0.0; dims.s * dims.h * dims.lq * dims.lk];
-                    let out = forward(
-                        &dims,
-                        [values(&qc), values(&kc), values(&vc)],
-                        pad.as_deref().map(Vec::as_slice),
-                        scale,
-                        min_float,
-                        Some(&mut weights),
-                    );
-                    let state = State {
-                        q: qc,
-                        k: kc,
-                        v: vc,
-                        weights: Arc::new(weights),
-                        pad,
-                        dims,
-                        scale,
-                    };
-                    super::from_tracked(prep.finish(state, out))
-                }
-                OpsKind::UnTracked(prep) => {
-                    let out = forward(
-                        &dims,
-                        [values(&qc), values(&kc), values(&vc)],
-                        pad.as_deref().map(Vec::as_slice),
-                        scale,
-                        min_float,
-                        None,
-                    );
-                    super::from_tracked(prep.finish(out))
-                }
-            }
         }
         (Some(FlexInput::Plain(pq)), Some(FlexInput::Plain(pk)), Some(FlexInput::Plain(pv))) => {
             let pad = key_pad.map(mask_values);
@@ -547,8 +532,10 @@ mod blocks {
         scale: f32,
         min_float: f32,
     ) -> Option<Tensor<3>> {
+        let inputs = (flex_input(q)?, flex_input(k)?, flex_input(v)?);
+        // Read only on Flex: elsewhere (a GPU) reading the mask back would stall for nothing.
         let pad = key_pad.map(|m| Arc::new(mask_values(m.clone())));
-        match (flex_input(q)?, flex_input(k)?, flex_input(v)?) {
+        match inputs {
             (FlexInput::Plain(q), FlexInput::Plain(k), FlexInput::Plain(v)) => {
                 let heads = Heads::of(&d, [&q, &k, &v]);
                 let (out, _) = forward(
