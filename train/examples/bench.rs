@@ -22,6 +22,7 @@ fn arg(name: &str, default: &str) -> String {
 }
 
 fn main() {
+    rhp_train::allocator::keep_freed_memory();
     let n: usize = arg("--neighbours", "8").parse().expect("--neighbours N");
     let steps: usize = arg("--steps", "20").parse().expect("--steps S");
     let batch: usize = arg("--batch", "128").parse().expect("--batch B");

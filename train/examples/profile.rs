@@ -2,7 +2,7 @@
 //! forward + backward (of the sum of its output), on the benchmark's generated batch of the highD
 //! configuration. Medians over `--steps` repetitions, milliseconds, one JSON line per part.
 //!
-//! `cargo run --release -p rhp-train --example profile -- [--neighbours 8] [--steps 5]`
+//! `cargo run --release -p rhp-train --example profile -- [--neighbours 8] [--steps 5] [--only PART]`
 use burn::optim::AdamConfig;
 use burn::prelude::*;
 use rhp_train::loss::LossConfig;
@@ -35,9 +35,13 @@ fn time(steps: usize, mut f: impl FnMut()) -> f64 {
 }
 
 fn main() {
+    rhp_train::allocator::keep_freed_memory();
     let n: usize = arg("--neighbours", "8").parse().expect("--neighbours N");
     let steps: usize = arg("--steps", "5").parse().expect("--steps S");
     let b: usize = arg("--batch", "128").parse().expect("--batch B");
+    // `--only PART` times one part (e.g. under `perf record`).
+    let only = arg("--only", "");
+    let want = |part: &str| only.is_empty() || only == part;
     let f = rhp_schemas::features::STEP_FEATURES.len();
     let cfg = RhpConfig::new(
         f,
@@ -65,11 +69,13 @@ fn main() {
             let _ = ctx.into_data();
         }
     };
-    report(
-        "encoder",
-        time(steps, || enc(false)),
-        time(steps, || enc(true)),
-    );
+    if want("encoder") {
+        report(
+            "encoder",
+            time(steps, || enc(false)),
+            time(steps, || enc(true)),
+        );
+    }
 
     let d = cfg.d_model;
     let ctx = Tensor::<4>::random(
@@ -100,11 +106,13 @@ fn main() {
             let _ = r.into_data();
         }
     };
-    report(
-        "endpoint_risk",
-        time(steps, || risk(false)),
-        time(steps, || risk(true)),
-    );
+    if want("endpoint_risk") {
+        report(
+            "endpoint_risk",
+            time(steps, || risk(false)),
+            time(steps, || risk(true)),
+        );
+    }
     let risk_in = Tensor::<4>::random(
         [b, 100, HORIZONS, 2],
         burn::tensor::Distribution::Uniform(0.0, 1.0),
@@ -120,11 +128,13 @@ fn main() {
             let _ = s.into_data();
         }
     };
-    report(
-        "profiler",
-        time(steps, || prof(false)),
-        time(steps, || prof(true)),
-    );
+    if want("profiler") {
+        report(
+            "profiler",
+            time(steps, || prof(false)),
+            time(steps, || prof(true)),
+        );
+    }
     let memory = Tensor::<3>::random(
         [b, 100, d],
         burn::tensor::Distribution::Normal(0.0, 1.0),
@@ -143,11 +153,13 @@ fn main() {
             let _ = s.into_data();
         }
     };
-    report(
-        "decoder",
-        time(steps, || dec(false)),
-        time(steps, || dec(true)),
-    );
+    if want("decoder") {
+        report(
+            "decoder",
+            time(steps, || dec(false)),
+            time(steps, || dec(true)),
+        );
+    }
     let head = |backward: bool| {
         let last = ctx.clone().narrow(2, HISTORY - 1, 1).reshape([b, a, d]);
         let c = coarse_head.forward(last);
@@ -157,11 +169,13 @@ fn main() {
             let _ = c.into_data();
         }
     };
-    report(
-        "coarse_head",
-        time(steps, || head(false)),
-        time(steps, || head(true)),
-    );
+    if want("coarse_head") {
+        report(
+            "coarse_head",
+            time(steps, || head(false)),
+            time(steps, || head(true)),
+        );
+    }
 
     let loss = LossConfig::new();
     let full = |backward: bool| {
@@ -173,16 +187,20 @@ fn main() {
             let _ = l.values();
         }
     };
-    report(
-        "model+loss",
-        time(steps, || full(false)),
-        time(steps, || full(true)),
-    );
+    if want("model+loss") {
+        report(
+            "model+loss",
+            time(steps, || full(false)),
+            time(steps, || full(true)),
+        );
+    }
     let mut optim = AdamConfig::new().init();
     let mut m = Some(cfg.init(synthetic::intentions(100, 0, &device), &device));
-    let step = time(steps, || {
-        let cur = m.take().expect("model");
-        m = Some(train_step(cur, &mut optim, &data, 5e-4, &loss).0);
-    });
-    report("train_step", step, step);
+    if want("train_step") {
+        let step = time(steps, || {
+            let cur = m.take().expect("model");
+            m = Some(train_step(cur, &mut optim, &data, 5e-4, &loss).0);
+        });
+        report("train_step", step, step);
+    }
 }

@@ -160,6 +160,7 @@ pub fn read_intentions(path: &Path) -> Result<Vec<f32>> {
 
 /// Runs `rhp-train`: a fresh run or, with `--resume`, the continuation of one.
 pub fn run(args: &TrainArgs) -> Result<TrainSummary> {
+    crate::allocator::keep_freed_memory();
     if let Some(t) = args.threads {
         // Only the first call in a process sets the pool; later ones keep it.
         let _ = rayon::ThreadPoolBuilder::new()

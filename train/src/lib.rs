@@ -6,6 +6,7 @@
 //! learnable risk field), [`variant`] (the ablations), [`loss`], [`data`] (the streaming
 //! loader), [`training`] (the training loop and checkpoints), [`inference`] (loading a run and
 //! predicting), [`eval`] (the evaluation stage: metrics, baselines, tables, plots).
+pub mod allocator;
 pub mod cli;
 pub mod data;
 pub mod error;

@@ -7,6 +7,7 @@
 //! - Trajectory outputs and coarse endpoints are residuals over the constant-velocity
 //!   extrapolation of each agent's state at t0, scaled by per-step scales measured on the
 //!   training split ([`OutputScales`]); this keeps the network's outputs of order one.
+use crate::fused::norm::add_norm;
 use crate::risk::{RiskField, RiskFieldConfig};
 use crate::variant::{RiskQuery, RiskSource, Variant};
 use burn::config::Config;
@@ -20,7 +21,7 @@ use burn::nn::{
     PositionalEncodingConfig,
 };
 use burn::prelude::*;
-use burn::tensor::activation::{glu, log_softmax, relu, softplus};
+use burn::tensor::activation::{log_softmax, relu, softplus};
 
 /// History steps per window (t0 included).
 pub const HISTORY: usize = 16;
@@ -471,12 +472,17 @@ impl RhpModel {
 /// second-to-last axis is a multiple of 32 or folding it would make the product "less square"
 /// (e.g. `[1152, 16, 64]` or `[128, 100, 5, 6]` inputs): thousands of tiny products, each
 /// paying the matmul kernel's set-up, forward and backward. Folding is always right here: the
-/// weight is shared by every row.
+/// weight is shared by every row. On Flex the product and the bias are one fused operation
+/// ([`crate::fused::dense::linear`]).
 pub fn dense<const D: usize>(layer: &Linear, x: Tensor<D>) -> Tensor<D> {
     let mut dims = x.dims();
     let d_in = dims[D - 1];
     let rows = dims[..D - 1].iter().product::<usize>();
-    let y = layer.forward(x.reshape([rows, d_in]));
+    let y = crate::fused::dense::linear(
+        x.reshape([rows, d_in]),
+        layer.weight.val(),
+        layer.bias.as_ref().map(|b| b.val()),
+    );
     dims[D - 1] = y.dims()[1];
     y.reshape(dims)
 }
@@ -511,6 +517,11 @@ pub fn mha(
     dense(&attn.output, ctx)
 }
 
+/// The epsilon of every LayerNorm in the model (Burn's default), set where each is built and
+/// passed to the fused residual norms ([`crate::fused::norm`]; Burn's `LayerNorm` keeps it
+/// private).
+pub const LAYER_NORM_EPS: f64 = 1e-5;
+
 /// Configuration of one attention + GLU + residual LayerNorm block.
 #[derive(Config, Debug)]
 pub struct AttnGluConfig {
@@ -531,7 +542,9 @@ impl AttnGluConfig {
                 .with_dropout(self.dropout)
                 .init(device),
             gate: LinearConfig::new(self.d_model, 2 * self.d_model).init(device),
-            norm: LayerNormConfig::new(self.d_model).init(device),
+            norm: LayerNormConfig::new(self.d_model)
+                .with_epsilon(LAYER_NORM_EPS)
+                .init(device),
         }
     }
 }
@@ -551,7 +564,7 @@ impl AttnGlu {
     /// `x` [S, L, D] with `pad` [S, L] (true = missing, never attended to).
     pub fn forward(&self, x: Tensor<3>, pad: Tensor<2, Bool>) -> Tensor<3> {
         let att = mha(&self.attn, x.clone(), x.clone(), x.clone(), Some(pad));
-        self.norm.forward(x + glu(dense(&self.gate, att), 2))
+        crate::fused::norm::glu_add_norm(x, dense(&self.gate, att), &self.norm, LAYER_NORM_EPS)
     }
 }
 
@@ -651,12 +664,8 @@ pub fn lstm_over_embedding(embed: &Linear, lstm: &Lstm, x: Tensor<3>) -> Tensor<
     let (w_x, w_h, bias) = lstm_weights(lstm);
     if crate::fused::flex_input(&x).is_some() {
         let h = lstm.d_hidden;
-        let xe = relu(embed.forward(x.clone().reshape([r * t, f])));
-        let zx = xe.matmul(w_x.clone());
-        let zx = match &bias {
-            Some(bias) => zx + bias.clone().unsqueeze_dim::<2>(0),
-            None => zx,
-        };
+        let xe = relu(dense(embed, x.clone().reshape([r * t, f])));
+        let zx = crate::fused::dense::linear(xe, w_x.clone(), bias.clone());
         if let Some(hidden) = crate::fused::lstm::recurrence(&zx.reshape([r, t, 4 * h]), &w_h) {
             return hidden;
         }
@@ -830,7 +839,9 @@ impl ProfilerConfig {
             attn: MultiHeadAttentionConfig::new(d, self.n_heads)
                 .with_dropout(self.dropout)
                 .init(device),
-            norm: LayerNormConfig::new(d).init(device),
+            norm: LayerNormConfig::new(d)
+                .with_epsilon(LAYER_NORM_EPS)
+                .init(device),
             intentions_scaled: intentions.clone() / scale,
             intentions,
             query: self.query,
@@ -1071,7 +1082,11 @@ impl DecoderConfig {
             },
             risk_norm: if self.risk_memory {
                 (0..self.n_layers)
-                    .map(|_| LayerNormConfig::new(d).init(device))
+                    .map(|_| {
+                        LayerNormConfig::new(d)
+                            .with_epsilon(LAYER_NORM_EPS)
+                            .init(device)
+                    })
                     .collect()
             } else {
                 Vec::new()
@@ -1080,6 +1095,7 @@ impl DecoderConfig {
                 .map(|_| {
                     TransformerDecoderConfig::new(d, self.d_ff, self.n_heads, 1)
                         .with_dropout(self.dropout)
+                        .with_layer_norm_eps(LAYER_NORM_EPS)
                         .init(device)
                 })
                 .collect(),
@@ -1137,8 +1153,7 @@ impl Decoder {
                     Some(g) => att * g.val().tanh().reshape([1, 1, 1]),
                     None => att,
                 };
-                q = self.risk_norm[m]
-                    .forward(flat + att)
+                q = add_norm(flat, att, &self.risk_norm[m], LAYER_NORM_EPS)
                     .reshape([b, c, FUTURE, d]);
             }
             for sub in &layer.layers {
@@ -1162,6 +1177,14 @@ impl Decoder {
 pub fn decoder_layer(layer: &TransformerDecoderLayer, q: Tensor<4>, ctx: &Tensor<3>) -> Tensor<4> {
     let [b, c, t, d] = q.dims();
     let x = q.reshape([b * c, t, d]);
+    // `x + branch`, normalised by `norm` where the layer normalises after the sum (post-norm).
+    let add = |x: Tensor<3>, branch: Tensor<3>, norm: &LayerNorm| {
+        if layer.norm_first {
+            x + branch
+        } else {
+            add_norm(x, branch, norm, LAYER_NORM_EPS)
+        }
+    };
     let residual = if layer.norm_first {
         layer.norm_3.forward(x.clone())
     } else {
@@ -1174,19 +1197,17 @@ pub fn decoder_layer(layer: &TransformerDecoderLayer, q: Tensor<4>, ctx: &Tensor
         residual,
         None,
     );
-    let mut x = (x + layer.dropout.forward(att)).reshape([b, c * t, d]);
+    let x = add(x, layer.dropout.forward(att), &layer.norm_1).reshape([b, c * t, d]);
     let residual = if layer.norm_first {
         layer.norm_1.forward(x.clone())
     } else {
-        x = layer.norm_1.forward(x);
         x.clone()
     };
     let att = mha(&layer.cross_attn, residual, ctx.clone(), ctx.clone(), None);
-    let mut x = x + layer.dropout.forward(att);
+    let x = add(x, layer.dropout.forward(att), &layer.norm_2);
     let residual = if layer.norm_first {
         layer.norm_2.forward(x.clone())
     } else {
-        x = layer.norm_2.forward(x);
         x.clone()
     };
     let ff = &layer.pwff;
@@ -1198,10 +1219,7 @@ pub fn decoder_layer(layer: &TransformerDecoderLayer, q: Tensor<4>, ctx: &Tensor
         other => other.forward(inner),
     };
     let ff_out = dense(&ff.linear_outer, ff.dropout.forward(inner));
-    let mut x = x + layer.dropout.forward(ff_out);
-    if !layer.norm_first {
-        x = layer.norm_3.forward(x);
-    }
+    let x = add(x, layer.dropout.forward(ff_out), &layer.norm_3);
     x.reshape([b, c, t, d])
 }
 

@@ -4,6 +4,7 @@ use rhp_train::eval::cli::{EvalArgs, Outcome, run_command};
 use rhp_train::eval::tables::format_tables;
 
 fn main() {
+    rhp_train::allocator::keep_freed_memory();
     let args = EvalArgs::parse();
     let json = match &args.command {
         None => args.eval.json,

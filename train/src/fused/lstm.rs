@@ -6,7 +6,6 @@ use burn::prelude::*;
 use burn_autodiff::checkpoint::base::Checkpointer;
 use burn_autodiff::grads::Gradients;
 use burn_autodiff::ops::{Backward, Ops};
-use burn_backend::ops::FloatTensorOps;
 use burn_flex::{Flex, FlexTensor};
 use rayon::prelude::*;
 use std::sync::Arc;
@@ -24,18 +23,20 @@ pub fn recurrence(zx: &Tensor<3>, wh: &Tensor<2>) -> Option<Tensor<3>> {
     }
     match (flex_input(zx)?, flex_input(wh)?) {
         (FlexInput::Plain(zx), FlexInput::Plain(wh)) => {
-            let fwd = forward(&contiguous(&zx), &wh, [r, t, h]);
+            let fwd = forward(&contiguous(&zx), &contiguous(&wh), [r, t, h]);
             Some(super::from_plain(flex_tensor(fwd.hidden, &[r, t, h])))
         }
         (FlexInput::Tracked(zx_ad), FlexInput::Tracked(wh_ad)) => {
-            let fwd = forward(&contiguous(zx_ad.primitive()), wh_ad.primitive(), [r, t, h]);
+            let wh = contiguous(wh_ad.primitive());
+            let fwd = forward(&contiguous(zx_ad.primitive()), &wh, [r, t, h]);
             let out = flex_tensor(fwd.hidden, &[r, t, h]);
             let state = LstmState {
                 dims: [r, t, h],
                 gates: Arc::new(fwd.gates),
                 cells: Arc::new(fwd.cells),
-                hidden_steps: fwd.hidden_steps,
-                wh: wh_ad.primitive().clone(),
+                // The output shares its buffer: the hidden states are the products' operands.
+                hidden: out.clone(),
+                wh,
             };
             Some(super::record(
                 LstmBackward,
@@ -56,28 +57,35 @@ struct Forward {
     gates: Vec<f32>,
     /// Cell states [R, T, H].
     cells: Vec<f32>,
-    /// Hidden state of each step as its own [R, H] tensor (the matmul operands).
-    hidden_steps: Vec<FlexTensor>,
 }
 
 fn forward(zx: &FlexTensor, wh: &FlexTensor, [r, t, h]: [usize; 3]) -> Forward {
     let g = 4 * h;
-    let zx = values(zx);
+    let (zx, wh) = (values(zx), values(wh));
     let mut gates = vec![0.0_f32; r * t * g];
     let mut cells = vec![0.0_f32; r * t * h];
     let mut hidden = vec![0.0_f32; r * t * h];
-    let mut hidden_steps: Vec<FlexTensor> = Vec::with_capacity(t);
+    // The previous step's hidden states (a copy, as the rows' chunks of `hidden` are written
+    // in parallel) and their recurrent product `h_{t-1} wh`, reused across the steps.
+    let mut h_prev = vec![0.0_f32; r * h];
+    let mut rec_buf = vec![0.0_f32; r * g];
     for s in 0..t {
-        let rec = hidden_steps
-            .last()
-            .map(|hp| contiguous(&Flex::float_matmul(hp.clone(), wh.clone())));
-        let rec = rec.as_ref().map(values);
-        let mut h_step = vec![0.0_f32; r * h];
+        if s > 0 {
+            super::dense::product(
+                [r, g, h],
+                &mut rec_buf,
+                false,
+                (&h_prev, 1, h as isize),
+                (wh, 1, g as isize),
+                super::dense::parallelism(r, g, h),
+            );
+        }
+        let rec = (s > 0).then_some(rec_buf.as_slice());
         gates
             .par_chunks_mut(t * g)
             .zip(cells.par_chunks_mut(t * h))
             .zip(hidden.par_chunks_mut(t * h))
-            .zip(h_step.par_chunks_mut(h))
+            .zip(h_prev.par_chunks_mut(h))
             .enumerate()
             .with_min_len(32)
             .for_each(|(row, (((gates, cells), hidden), h_out))| {
@@ -109,13 +117,11 @@ fn forward(zx: &FlexTensor, wh: &FlexTensor, [r, t, h]: [usize; 3]) -> Forward {
                     }
                 })
             });
-        hidden_steps.push(flex_tensor(h_step, &[r, h]));
     }
     Forward {
         hidden,
         gates,
         cells,
-        hidden_steps,
     }
 }
 
@@ -125,7 +131,9 @@ struct LstmState {
     dims: [usize; 3],
     gates: Arc<Vec<f32>>,
     cells: Arc<Vec<f32>>,
-    hidden_steps: Vec<FlexTensor>,
+    /// The hidden states [R, T, H] (the forward pass's output).
+    hidden: FlexTensor,
+    /// [H, 4H], contiguous.
     wh: FlexTensor,
 }
 
@@ -140,21 +148,22 @@ impl Backward<Flex, 2> for LstmBackward {
             dims: [r, t, h],
             gates,
             cells,
-            hidden_steps,
+            hidden,
             wh,
         } = ops.state.clone();
         let g = 4 * h;
         let d_hidden = take_grad(grads, &ops);
         let d_hidden = values(&d_hidden);
+        let (hidden, wh) = (values(&hidden), values(&wh));
         let mut d_zx = vec![0.0_f32; r * t * g];
         let mut d_cell = vec![0.0_f32; r * h];
-        let mut d_h_rec: Option<FlexTensor> = None;
-        let mut d_wh: Option<FlexTensor> = None;
-        let wh_t = Flex::float_transpose(wh);
+        // The hidden-state gradient carried back through `wh` and the step's gate gradients,
+        // reused across the steps; the weight gradient accumulates in place.
+        let mut d_h_rec = vec![0.0_f32; r * h];
+        let mut d_z = vec![0.0_f32; r * g];
+        let mut d_wh = vec![0.0_f32; h * g];
         for s in (0..t).rev() {
-            let rec = d_h_rec.as_ref().map(contiguous);
-            let rec = rec.as_ref().map(values);
-            let mut d_z = vec![0.0_f32; r * g];
+            let rec = (s + 1 < t).then_some(d_h_rec.as_slice());
             d_z.par_chunks_mut(g)
                 .zip(d_cell.par_chunks_mut(h))
                 .zip(d_zx.par_chunks_mut(t * g))
@@ -184,18 +193,27 @@ impl Backward<Flex, 2> for LstmBackward {
                     })
                 });
             if s > 0 {
-                let d_z = flex_tensor(d_z, &[r, g]);
-                d_h_rec = Some(Flex::float_matmul(d_z.clone(), wh_t.clone()));
-                let h_prev_t = Flex::float_transpose(hidden_steps[s - 1].clone());
-                let step = Flex::float_matmul(h_prev_t, d_z);
-                d_wh = Some(match d_wh {
-                    Some(acc) => Flex::float_add(acc, step),
-                    None => step,
-                });
+                // d h_{t-1} = dz whᵀ (wh read with its strides swapped).
+                super::dense::product(
+                    [r, h, g],
+                    &mut d_h_rec,
+                    false,
+                    (&d_z, 1, g as isize),
+                    (wh, g as isize, 1),
+                    super::dense::parallelism(r, h, g),
+                );
+                // d wh += h_{t-1}ᵀ dz: step s - 1 of every row of `hidden` (row stride T H).
+                super::dense::product(
+                    [h, g, r],
+                    &mut d_wh,
+                    true,
+                    (&hidden[(s - 1) * h..], (t * h) as isize, 1),
+                    (&d_z, 1, g as isize),
+                    super::dense::parallelism(h, g, r),
+                );
             }
         }
         give_grad(grads, &ops, 0, flex_tensor(d_zx, &[r, t, g]));
-        let d_wh = d_wh.unwrap_or_else(|| flex_tensor(vec![0.0; h * g], &[h, g]));
-        give_grad(grads, &ops, 1, d_wh);
+        give_grad(grads, &ops, 1, flex_tensor(d_wh, &[h, g]));
     }
 }

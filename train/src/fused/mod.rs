@@ -28,7 +28,9 @@ pub(crate) type AutodiffTensor = burn_backend::tensor::FloatTensor<Autodiff<Flex
 
 pub mod activation;
 pub mod attention;
+pub mod dense;
 pub mod lstm;
+pub mod norm;
 pub mod risk;
 pub mod single_query;
 

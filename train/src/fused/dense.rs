@@ -1,0 +1,379 @@
+//! A dense layer `x W + b` over rows as one operation on Flex, with its products as direct
+//! `gemm` calls into buffers of our own.
+//!
+//! Why: Flex allocates every matrix product's output as a zeroed byte vector that it then
+//! copies into a 16-byte-aligned buffer (`Bytes::from_bytes_vec`), adds the bias as a second
+//! broadcast operation, and in the backward pass allocates the same way for `dy Wᵀ` and
+//! `xᵀ dy` and reduces the bias gradient as a third. On the model's layers (up to 60k rows of
+//! 64) those copies and passes cost about as much as the products. Here the output is
+//! pre-filled with the bias and the product accumulates onto it; the weight and bias gradients
+//! are summed over fixed blocks of rows (so they do not depend on the thread count).
+use super::{FlexInput, contiguous, flex_input, flex_tensor, give_grad, take_grad, values};
+use burn::prelude::*;
+use burn::tensor::DType;
+use burn_autodiff::checkpoint::base::Checkpointer;
+use burn_autodiff::grads::Gradients;
+use burn_autodiff::ops::{Backward, Ops};
+use burn_flex::{Flex, FlexTensor};
+use rayon::prelude::*;
+
+/// `x W + b` for `x` `[M, K]`, `weight` `[K, N]` (Burn's `Linear` layout), `bias` `[N]` ->
+/// `[M, N]`: the maths of `burn::tensor::module::linear`. One fused operation on Flex (with
+/// or without autodiff); the composed product and broadcast add elsewhere.
+pub fn linear(x: Tensor<2>, weight: Tensor<2>, bias: Option<Tensor<1>>) -> Tensor<2> {
+    let ([m, k], [k2, n]) = (x.dims(), weight.dims());
+    let fits = k == k2
+        && bias.as_ref().is_none_or(|b| b.dims() == [n])
+        && x.dtype() == DType::F32
+        && weight.dtype() == DType::F32
+        && bias.as_ref().is_none_or(|b| b.dtype() == DType::F32);
+    let dims = Dims { m, k, n };
+    let inputs = (
+        fits.then(|| flex_input(&x)).flatten(),
+        flex_input(&weight),
+        bias.as_ref().map(flex_input),
+    );
+    match inputs {
+        (Some(FlexInput::Plain(px)), Some(FlexInput::Plain(pw)), None) => {
+            let (xc, wc) = (contiguous(&px), contiguous(&pw));
+            super::from_plain(forward(dims, values(&xc), values(&wc), None))
+        }
+        (
+            Some(FlexInput::Plain(px)),
+            Some(FlexInput::Plain(pw)),
+            Some(Some(FlexInput::Plain(pb))),
+        ) => {
+            let (xc, wc, bc) = (contiguous(&px), contiguous(&pw), contiguous(&pb));
+            super::from_plain(forward(dims, values(&xc), values(&wc), Some(values(&bc))))
+        }
+        (Some(FlexInput::Tracked(tx)), Some(FlexInput::Tracked(tw)), None) => {
+            let (xc, wc) = (contiguous(tx.primitive()), contiguous(tw.primitive()));
+            let out = forward(dims, values(&xc), values(&wc), None);
+            let state = State { x: xc, w: wc, dims };
+            super::record(DenseBackward, [tx.node(), tw.node()], state, out)
+        }
+        (
+            Some(FlexInput::Tracked(tx)),
+            Some(FlexInput::Tracked(tw)),
+            Some(Some(FlexInput::Tracked(tb))),
+        ) => {
+            let (xc, wc, bc) = (
+                contiguous(tx.primitive()),
+                contiguous(tw.primitive()),
+                contiguous(tb.primitive()),
+            );
+            let out = forward(dims, values(&xc), values(&wc), Some(values(&bc)));
+            let state = State { x: xc, w: wc, dims };
+            super::record(DenseBackward, [tx.node(), tw.node(), tb.node()], state, out)
+        }
+        // Other backends, dtypes or misfit shapes (reported by Burn as usual).
+        _ => linear_composed(x, weight, bias),
+    }
+}
+
+/// [`linear`] composed from Burn's operations: the path of every non-Flex backend, and the
+/// tests' reference.
+pub fn linear_composed(x: Tensor<2>, weight: Tensor<2>, bias: Option<Tensor<1>>) -> Tensor<2> {
+    let y = x.matmul(weight);
+    match bias {
+        Some(b) => y + b.unsqueeze_dim::<2>(0),
+        None => y,
+    }
+}
+
+/// The sizes of one call: `x` `[m, k]`, `W` `[k, n]`.
+#[derive(Clone, Copy, Debug)]
+struct Dims {
+    m: usize,
+    k: usize,
+    n: usize,
+}
+
+/// Rows per block of the weight and bias gradients' sums: each block's partial product is one
+/// task, and the partials are added in block order.
+const ROW_BLOCK: usize = 2048;
+
+/// Products of at least this many multiply-adds run on rayon's threads inside `gemm` (Flex's
+/// threshold).
+const PARALLEL_THRESHOLD: usize = 192 * 192 * 192;
+
+/// `gemm`'s threading for an `m x k` by `k x n` product.
+pub(crate) fn parallelism(m: usize, n: usize, k: usize) -> gemm::Parallelism {
+    if m.saturating_mul(n).saturating_mul(k) >= PARALLEL_THRESHOLD {
+        gemm::Parallelism::Rayon(0)
+    } else {
+        gemm::Parallelism::None
+    }
+}
+
+/// A strided operand of [`product`]: values, column stride, row stride (in elements).
+pub(crate) type Operand<'a> = (&'a [f32], isize, isize);
+
+/// `dst` `[m, n]` (row-major) = (`dst` if `accumulate`) + `lhs` `[m, k]` x `rhs` `[k, n]`.
+pub(crate) fn product(
+    [m, n, k]: [usize; 3],
+    dst: &mut [f32],
+    accumulate: bool,
+    (lhs, lhs_cs, lhs_rs): Operand<'_>,
+    (rhs, rhs_cs, rhs_rs): Operand<'_>,
+    parallelism: gemm::Parallelism,
+) {
+    // The last element each operand's strides reach lies inside its slice.
+    let last = |rows: usize, cols: usize, cs: isize, rs: isize| {
+        (rows.saturating_sub(1) as isize * rs + cols.saturating_sub(1) as isize * cs) as usize
+    };
+    assert!(dst.len() >= m * n);
+    if m == 0 || n == 0 {
+        return;
+    }
+    if k == 0 {
+        if !accumulate {
+            dst[..m * n].fill(0.0);
+        }
+        return;
+    }
+    assert!(last(m, k, lhs_cs, lhs_rs) < lhs.len() && last(k, n, rhs_cs, rhs_rs) < rhs.len());
+    // SAFETY: every index the strides reach lies inside its slice (checked just above), `dst`
+    // is `m x n` row-major and does not alias the operands (it is borrowed mutably).
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            dst.as_mut_ptr(),
+            1,
+            n as isize,
+            accumulate,
+            lhs.as_ptr(),
+            lhs_cs,
+            lhs_rs,
+            rhs.as_ptr(),
+            rhs_cs,
+            rhs_rs,
+            1.0,
+            1.0,
+            false,
+            false,
+            false,
+            parallelism,
+        );
+    }
+}
+
+/// `x W + b` into a new `[m, n]` tensor.
+fn forward(d: Dims, x: &[f32], w: &[f32], bias: Option<&[f32]>) -> FlexTensor {
+    let mut out = match bias {
+        Some(b) => {
+            let mut out = Vec::with_capacity(d.m * d.n);
+            (0..d.m).for_each(|_| out.extend_from_slice(b));
+            out
+        }
+        None => vec![0.0; d.m * d.n],
+    };
+    product(
+        [d.m, d.n, d.k],
+        &mut out,
+        bias.is_some(),
+        (x, 1, d.k as isize),
+        (w, 1, d.n as isize),
+        parallelism(d.m, d.n, d.k),
+    );
+    flex_tensor(out, &[d.m, d.n])
+}
+
+/// What the backward pass needs: the (contiguous) input and weight.
+#[derive(Clone, Debug)]
+struct State {
+    x: FlexTensor,
+    w: FlexTensor,
+    dims: Dims,
+}
+
+/// The backward pass of [`linear`] on Flex, with (3 parents) or without (2) a bias.
+#[derive(Debug)]
+struct DenseBackward;
+
+impl<const N: usize> Backward<Flex, N> for DenseBackward {
+    type State = State;
+
+    fn backward(self, ops: Ops<State, N>, grads: &mut Gradients, _: &mut Checkpointer) {
+        let State { x, w, dims: d } = &ops.state;
+        let dy = take_grad(grads, &ops);
+        let g = values(&dy);
+        let need = |i: usize| ops.parents.get(i).is_some_and(Option::is_some);
+        if need(0) {
+            // dx = dy Wᵀ: Wᵀ is W read with its strides swapped.
+            let mut dx = vec![0.0; d.m * d.k];
+            product(
+                [d.m, d.k, d.n],
+                &mut dx,
+                false,
+                (g, 1, d.n as isize),
+                (values(w), d.n as isize, 1),
+                parallelism(d.m, d.k, d.n),
+            );
+            give_grad(grads, &ops, 0, flex_tensor(dx, &[d.m, d.k]));
+        }
+        let (need_w, need_b) = (need(1), N == 3 && need(2));
+        if need_w || need_b {
+            let (dw, db) = weight_and_bias_grads(*d, values(x), g, need_w, need_b);
+            if need_w {
+                give_grad(grads, &ops, 1, flex_tensor(dw, &[d.k, d.n]));
+            }
+            if need_b {
+                give_grad(grads, &ops, 2, flex_tensor(db, &[d.n]));
+            }
+        }
+    }
+}
+
+/// `dW = xᵀ dy` `[k, n]` and `db` = the column sums of `dy` `[n]` (each empty where not
+/// wanted): partial sums over blocks of [`ROW_BLOCK`] rows on rayon's threads, added in block
+/// order. `gemm` alone would split only the small `k x n` output, not the long row sum.
+fn weight_and_bias_grads(
+    d: Dims,
+    x: &[f32],
+    dy: &[f32],
+    need_w: bool,
+    need_b: bool,
+) -> (Vec<f32>, Vec<f32>) {
+    let blocks = d.m.div_ceil(ROW_BLOCK).max(1);
+    let partial = |i: usize| {
+        let r0 = (i * ROW_BLOCK).min(d.m);
+        let rows = ROW_BLOCK.min(d.m - r0);
+        let (xb, gb) = (
+            &x[r0 * d.k..(r0 + rows) * d.k],
+            &dy[r0 * d.n..(r0 + rows) * d.n],
+        );
+        let mut dw = Vec::new();
+        if need_w {
+            dw = vec![0.0; d.k * d.n];
+            // xᵀ is x read with its strides swapped.
+            product(
+                [d.k, d.n, rows],
+                &mut dw,
+                false,
+                (xb, d.k as isize, 1),
+                (gb, 1, d.n as isize),
+                gemm::Parallelism::None,
+            );
+        }
+        let mut db = Vec::new();
+        if need_b {
+            db = vec![0.0; d.n];
+            for row in gb.chunks_exact(d.n) {
+                db.iter_mut().zip(row).for_each(|(s, g)| *s += g);
+            }
+        }
+        (dw, db)
+    };
+    let partials: Vec<(Vec<f32>, Vec<f32>)> = (0..blocks).into_par_iter().map(partial).collect();
+    let mut parts = partials.into_iter();
+    let first = parts.next().unwrap_or_default();
+    parts.fold(first, |(mut dw, mut db), (w, b)| {
+        dw.iter_mut().zip(&w).for_each(|(s, x)| *s += x);
+        db.iter_mut().zip(&b).for_each(|(s, x)| *s += x);
+        (dw, db)
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn max_diff<const D: usize>(a: Tensor<D>, b: Tensor<D>) -> f32 {
+        (a - b).abs().max().into_scalar()
+    }
+
+    /// Values and gradients against the composed path, with and without a bias, for a row
+    /// count spanning several gradient blocks and one that is not a multiple of a block, and
+    /// with the input untracked.
+    #[test]
+    fn fused_dense_matches_the_composed_product() {
+        let device = Device::flex().autodiff();
+        device.seed(3);
+        let normal = burn::tensor::Distribution::Normal(0.0, 1.0);
+        for (m, k, n, with_bias, x_tracked) in [
+            (5, 3, 7, true, true),
+            (2 * ROW_BLOCK + 37, 21, 64, true, true),
+            (300, 64, 256, false, true),
+            (ROW_BLOCK + 1, 64, 128, true, false),
+        ] {
+            let x = Tensor::<2>::random([m, k], normal, &device);
+            let x = if x_tracked { x.require_grad() } else { x };
+            let w = Tensor::<2>::random([k, n], normal, &device).require_grad();
+            let b = with_bias.then(|| Tensor::<1>::random([n], normal, &device).require_grad());
+            // A weighting of the outputs, so that each output's gradient differs.
+            let r = Tensor::<2>::random([m, n], normal, &device);
+            let ours = linear(x.clone(), w.clone(), b.clone());
+            let theirs = linear_composed(x.clone(), w.clone(), b.clone());
+            let scale = (k as f32).sqrt();
+            assert!(
+                max_diff(ours.clone(), theirs.clone()) < 1e-5 * scale,
+                "values {m}x{k}x{n}"
+            );
+            let go = (ours * r.clone()).sum().backward();
+            let gt = (theirs * r).sum().backward();
+            let tol = 1e-4 * (m as f32).sqrt();
+            assert!(
+                max_diff(w.grad(&go).unwrap(), w.grad(&gt).unwrap()) < tol,
+                "dW {m}x{k}x{n}"
+            );
+            if let Some(b) = &b {
+                assert!(
+                    max_diff(b.grad(&go).unwrap(), b.grad(&gt).unwrap()) < tol,
+                    "db"
+                );
+            }
+            if x_tracked {
+                let dx = max_diff(x.grad(&go).unwrap(), x.grad(&gt).unwrap());
+                assert!(dx < 1e-5 * (n as f32).sqrt(), "dx {m}x{k}x{n}: {dx}");
+            } else {
+                assert!(x.grad(&go).is_none());
+            }
+        }
+        // Plain Flex (inference) takes the same forward.
+        let plain = Device::flex();
+        let x = Tensor::<2>::random([9, 4], normal, &plain);
+        let w = Tensor::<2>::random([4, 6], normal, &plain);
+        let b = Tensor::<1>::random([6], normal, &plain);
+        let diff = max_diff(
+            linear(x.clone(), w.clone(), Some(b.clone())),
+            linear_composed(x, w, Some(b)),
+        );
+        assert!(diff < 1e-5, "{diff}");
+    }
+
+    /// The weight gradient's blocked sum does not depend on how many threads compute it.
+    #[test]
+    fn weight_gradients_do_not_depend_on_the_thread_count() {
+        let (m, k, n) = (3 * ROW_BLOCK + 5, 8, 4);
+        let x: Vec<f32> = (0..m * k)
+            .map(|i| ((i * 7919) % 1000) as f32 / 999.0 - 0.5)
+            .collect();
+        let dy: Vec<f32> = (0..m * n)
+            .map(|i| ((i * 104_729) % 997) as f32 / 996.0)
+            .collect();
+        let d = Dims { m, k, n };
+        let run = |threads: usize| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap()
+                .install(|| weight_and_bias_grads(d, &x, &dy, true, true))
+        };
+        let (one, two) = (run(1), run(2));
+        assert_eq!(one, two);
+        // And against a plain f64 sum.
+        for (kk, nn) in [(0, 0), (3, 2), (7, 3)] {
+            let want: f64 = (0..m)
+                .map(|r| x[r * k + kk] as f64 * dy[r * n + nn] as f64)
+                .sum();
+            let got = one.0[kk * n + nn] as f64;
+            assert!(
+                (got - want).abs() < 1e-3 * want.abs().max(1.0),
+                "{got} vs {want}"
+            );
+        }
+    }
+}
