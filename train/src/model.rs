@@ -664,9 +664,12 @@ pub fn lstm_over_embedding(embed: &Linear, lstm: &Lstm, x: Tensor<3>) -> Tensor<
     let (w_x, w_h, bias) = lstm_weights(lstm);
     if crate::fused::flex_input(&x).is_some() {
         let h = lstm.d_hidden;
-        let xe = relu(dense(embed, x.clone().reshape([r * t, f])));
+        // Step-major rows ([T, R]) for the recurrence: in the model `x` is the (untracked)
+        // input, so the reordering copies F values a row and costs nothing backward.
+        let steps = x.clone().swap_dims(0, 1).reshape([t * r, f]);
+        let xe = relu(dense(embed, steps));
         let zx = crate::fused::dense::linear(xe, w_x.clone(), bias.clone());
-        if let Some(hidden) = crate::fused::lstm::recurrence(&zx.reshape([r, t, 4 * h]), &w_h) {
+        if let Some(hidden) = crate::fused::lstm::recurrence(&zx.reshape([t, r, 4 * h]), &w_h) {
             return hidden;
         }
     }

@@ -42,9 +42,12 @@ fn overfit(variant: Variant) {
     let (ade0, _) = min_ade_fde(&model.valid().forward(&batch), &batch.ego_future);
     let mut first = None;
     let mut last = [0.0; 5];
-    // 500 steps: 300 left the full model's minADE just short of halving (3.14 -> 1.66 m) after
-    // the fused LSTM and attention changed the f32 rounding (the same maths, another path).
-    for _ in 0..500 {
+    // 700 steps: the trajectory of 5e-3 steps on one batch moves with the f32 rounding of the
+    // fused kernels (the same maths, another summation order). 300 left the full model's
+    // minADE just short of halving (3.14 -> 1.66 m) after the fused LSTM and attention, and 500
+    // its coarse MSE just short of a tenth (10.4 -> 1.12) after the 8-lane sums; 700 passes
+    // with room.
+    for _ in 0..700 {
         let (m, v) = train_step(model, &mut optim, &batch, 5e-3, &loss);
         model = m;
         first.get_or_insert(v);

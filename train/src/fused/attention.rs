@@ -213,21 +213,19 @@ fn forward(
     let (hdk, hdv) = (d.h * d.dk, d.h * d.dv);
     let mut out = vec![0.0; d.s * d.lq * hdv];
     let block = d.h * d.lq * d.lk;
-    let seq = |s: usize, o: &mut [f32], p: &mut [f32], kt: &mut Vec<f32>| {
-        super::simd(|| {
-            forward_sequence(
-                d,
-                &q[s * d.lq * hdk..][..d.lq * hdk],
-                &k[s * d.lk * hdk..][..d.lk * hdk],
-                &v[s * d.lk * hdv..][..d.lk * hdv],
-                pad.map(|m| &m[s * d.lk..][..d.lk]),
-                scale,
-                min_float,
-                o,
-                p,
-                kt,
-            )
-        })
+    let seq = |s: usize, o: &mut [f32], p: &mut [f32], scratch: &mut Scratch| {
+        forward_sequence_simd(
+            d,
+            &q[s * d.lq * hdk..][..d.lq * hdk],
+            &k[s * d.lk * hdk..][..d.lk * hdk],
+            &v[s * d.lk * hdv..][..d.lk * hdv],
+            pad.map(|m| &m[s * d.lk..][..d.lk]),
+            scale,
+            min_float,
+            o,
+            p,
+            scratch,
+        )
     };
     match weights {
         Some(w) => out
@@ -235,22 +233,37 @@ fn forward(
             .zip(w.par_chunks_mut(block))
             .enumerate()
             .with_min_len(d.min_len())
-            .for_each_init(Vec::new, |kt, (s, (o, p))| seq(s, o, p, kt)),
+            .for_each_init(Scratch::default, |scratch, (s, (o, p))| {
+                seq(s, o, p, scratch)
+            }),
         // Inference: the weights of one sequence at a time, in a per-task buffer.
         None => out
             .par_chunks_mut(d.lq * hdv)
             .enumerate()
             .with_min_len(d.min_len())
             .for_each_init(
-                || (vec![0.0; block], Vec::new()),
-                |(p, kt), (s, o)| seq(s, o, p, kt),
+                || (vec![0.0; block], Scratch::default()),
+                |(p, scratch), (s, o)| seq(s, o, p, scratch),
             ),
     }
     flex_tensor(out, &[d.s, d.lq, hdv])
 }
 
+super::simd_kernel!(forward_sequence_simd(
+    d: &Dims,
+    q: &[f32],
+    k: &[f32],
+    v: &[f32],
+    pad: Option<&[bool]>,
+    scale: f32,
+    min_float: f32,
+    out: &mut [f32],
+    p: &mut [f32],
+    scratch: &mut Scratch,
+) => forward_sequence);
+
 /// One sequence of [`forward`]: `q` `[Lq, H*dk]`, `k` `[Lk, H*dk]`, `v` `[Lk, H*dv]`, `pad`
-/// `[Lk]` -> `out` `[Lq, H*dv]` (zeroed) and `p` `[H, Lq, Lk]`; `kt` is scratch.
+/// `[Lk]` -> `out` `[Lq, H*dv]` (zeroed) and `p` `[H, Lq, Lk]`.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
 fn forward_sequence(
@@ -263,24 +276,26 @@ fn forward_sequence(
     min_float: f32,
     out: &mut [f32],
     p: &mut [f32],
-    kt: &mut Vec<f32>,
+    scratch: &mut Scratch,
 ) {
     let (hdk, hdv, lk) = (d.h * d.dk, d.h * d.dv, d.lk);
+    let lkp = lk.next_multiple_of(8);
+    let Scratch { t: kt, row: padded } = scratch;
+    padded.clear();
+    padded.resize(lkp, 0.0);
     for h in 0..d.h {
-        // This head's keys transposed to [dk, Lk], so that the scores of a query are built by
-        // whole rows of Lk (vectorised) rather than by dot products of dk (a reduction, which
-        // does not vectorise without reordering the sum).
-        transpose_head(k, lk, hdk, h * d.dk, d.dk, kt);
+        // This head's keys transposed to [dk, Lk] (rows padded with zeros to a multiple of 8),
+        // so that the scores of a query are built by whole vectors of keys rather than by dot
+        // products of dk (reductions).
+        transpose_head(k, lk, hdk, h * d.dk, d.dk, kt, lkp);
         for i in 0..d.lq {
-            let row = &mut p[(h * d.lq + i) * lk..][..lk];
-            row.fill(0.0);
+            padded.fill(0.0);
             let qi = &q[i * hdk + h * d.dk..][..d.dk];
             for (c, &qc) in qi.iter().enumerate() {
-                let a = qc * scale;
-                for (r, &kc) in row.iter_mut().zip(&kt[c * lk..][..lk]) {
-                    *r += a * kc;
-                }
+                super::axpy(padded, qc * scale, &kt[c * lkp..][..lkp]);
             }
+            let row = &mut p[(h * d.lq + i) * lk..][..lk];
+            row.copy_from_slice(&padded[..lk]);
             if let Some(pad) = pad {
                 for (r, &m) in row.iter_mut().zip(pad) {
                     if m {
@@ -291,16 +306,14 @@ fn forward_sequence(
             softmax_row(row);
             let oi = &mut out[i * hdv + h * d.dv..][..d.dv];
             for (j, &w) in row.iter().enumerate() {
-                for (o, &x) in oi.iter_mut().zip(&v[j * hdv + h * d.dv..][..d.dv]) {
-                    *o += w * x;
-                }
+                super::axpy(oi, w, &v[j * hdv + h * d.dv..][..d.dv]);
             }
         }
     }
 }
 
 /// Columns `col..col + width` of the `rows` x `stride` matrix `m`, transposed into `t`
-/// (`[width, rows]`).
+/// (`[width, padded]`, columns from `rows` on zero).
 #[inline(always)]
 fn transpose_head(
     m: &[f32],
@@ -309,12 +322,13 @@ fn transpose_head(
     col: usize,
     width: usize,
     t: &mut Vec<f32>,
+    padded: usize,
 ) {
     t.clear();
-    t.resize(width * rows, 0.0);
+    t.resize(width * padded, 0.0);
     for j in 0..rows {
         for (c, &x) in m[j * stride + col..][..width].iter().enumerate() {
-            t[c * rows + j] = x;
+            t[c * padded + j] = x;
         }
     }
 }
@@ -324,14 +338,14 @@ fn transpose_head(
 /// key of a sequence with an unpadded one weighs exactly nothing, as in the composed path.
 #[inline(always)]
 fn softmax_row(row: &mut [f32]) {
-    let max = row.iter().fold(f32::NEG_INFINITY, |a, &b| a.max(b));
+    let max = super::max(row);
     for r in row.iter_mut() {
         let x = *r - max;
         let e = super::exp(x);
         *r = if x < -87.0 { 0.0 } else { e };
     }
     // At least 1 (the maximum's own weight), unless the scores are NaN.
-    let inv = 1.0 / row.iter().sum::<f32>();
+    let inv = 1.0 / super::sum(row);
     for r in row.iter_mut() {
         *r *= inv;
     }
@@ -383,23 +397,21 @@ impl Backward<Flex, 3> for AttentionBackward {
             .enumerate()
             .with_min_len(d.min_len())
             .for_each_init(Scratch::default, |scratch, (s, ((dqs, dks), dvs))| {
-                super::simd(|| {
-                    backward_sequence(
-                        &d,
-                        Sequence {
-                            q: &q[s * d.lq * hdk..][..d.lq * hdk],
-                            k: &k[s * d.lk * hdk..][..d.lk * hdk],
-                            v: &v[s * d.lk * hdv..][..d.lk * hdv],
-                            p: &st.weights[s * d.h * d.lq * d.lk..][..d.h * d.lq * d.lk],
-                            g: &g[s * d.lq * hdv..][..d.lq * hdv],
-                            pad: pad.map(|m| &m[s * d.lk..][..d.lk]),
-                        },
-                        st.scale,
-                        need,
-                        [dqs, dks, dvs],
-                        scratch,
-                    )
-                })
+                backward_sequence_simd(
+                    &d,
+                    Sequence {
+                        q: &q[s * d.lq * hdk..][..d.lq * hdk],
+                        k: &k[s * d.lk * hdk..][..d.lk * hdk],
+                        v: &v[s * d.lk * hdv..][..d.lk * hdv],
+                        p: &st.weights[s * d.h * d.lq * d.lk..][..d.h * d.lq * d.lk],
+                        g: &g[s * d.lq * hdv..][..d.lq * hdv],
+                        pad: pad.map(|m| &m[s * d.lk..][..d.lk]),
+                    },
+                    st.scale,
+                    need,
+                    [dqs, dks, dvs],
+                    scratch,
+                )
             });
         let shapes = [[d.s, d.lq, hdk], [d.s, d.lk, hdk], [d.s, d.lk, hdv]];
         for (i, (grad, shape)) in [dq, dk, dv].into_iter().zip(shapes).enumerate() {
@@ -426,14 +438,25 @@ struct Sequence<'a> {
     pad: Option<&'a [bool]>,
 }
 
-/// Per-task buffers of [`backward_sequence`].
+/// Per-task buffers of [`forward_sequence`] and [`backward_sequence`].
 #[derive(Default)]
 struct Scratch {
-    /// One head's values transposed, `[dv, Lk]`.
-    vt: Vec<f32>,
-    /// A query's weight gradient, then its score gradient, `[Lk]`.
-    dp: Vec<f32>,
+    /// One head's keys (forward) or values (backward) transposed, `[dk or dv, Lk]` with rows
+    /// padded to a multiple of 8.
+    t: Vec<f32>,
+    /// A query's scores (forward) or weight then score gradients (backward), `[Lk]` padded to
+    /// a multiple of 8.
+    row: Vec<f32>,
 }
+
+super::simd_kernel!(backward_sequence_simd(
+    d: &Dims,
+    x: Sequence<'_>,
+    scale: f32,
+    need: [bool; 3],
+    grads: [&mut [f32]; 3],
+    scratch: &mut Scratch,
+) => backward_sequence);
 
 /// One sequence of the backward pass, adding into `[dq, dk, dv]` (zeroed, the inputs' shapes)
 /// the gradients of the parents that `need` them. With `P` the weights and `dO` the output's
@@ -449,35 +472,33 @@ fn backward_sequence(
     scratch: &mut Scratch,
 ) {
     let (hdk, hdv, lk) = (d.h * d.dk, d.h * d.dv, d.lk);
-    let Scratch { vt, dp } = scratch;
-    dp.clear();
-    dp.resize(lk, 0.0);
+    let lkp = lk.next_multiple_of(8);
+    let Scratch { t: vt, row: padded } = scratch;
+    padded.clear();
+    padded.resize(lkp, 0.0);
     for h in 0..d.h {
         let (ck, cv) = (h * d.dk, h * d.dv);
         if need[0] || need[1] {
-            transpose_head(x.v, lk, hdv, cv, d.dv, vt);
+            transpose_head(x.v, lk, hdv, cv, d.dv, vt, lkp);
         }
         for i in 0..d.lq {
             let p = &x.p[(h * d.lq + i) * lk..][..lk];
             let gi = &x.g[i * hdv + cv..][..d.dv];
             if need[2] {
                 for (j, &w) in p.iter().enumerate() {
-                    for (o, &y) in dv[j * hdv + cv..][..d.dv].iter_mut().zip(gi) {
-                        *o += w * y;
-                    }
+                    super::axpy(&mut dv[j * hdv + cv..][..d.dv], w, gi);
                 }
             }
             if !(need[0] || need[1]) {
                 continue;
             }
-            // dP of this query by whole rows of vᵀ (vectorised over the keys).
-            dp.fill(0.0);
+            // dP of this query by whole (padded) rows of vᵀ, vectorised over the keys.
+            padded.fill(0.0);
             for (e, &ge) in gi.iter().enumerate() {
-                for (r, &y) in dp.iter_mut().zip(&vt[e * lk..][..lk]) {
-                    *r += ge * y;
-                }
+                super::axpy(padded, ge, &vt[e * lkp..][..lkp]);
             }
-            let dot: f32 = dp.iter().zip(p).map(|(a, b)| a * b).sum();
+            let dp = &mut padded[..lk];
+            let dot = super::dot(dp, p);
             // dS, with the scale folded in.
             for (r, &w) in dp.iter_mut().zip(p) {
                 *r = scale * w * (*r - dot);
@@ -492,17 +513,13 @@ fn backward_sequence(
             if need[0] {
                 let dqi = &mut dq[i * hdk + ck..][..d.dk];
                 for (j, &a) in dp.iter().enumerate() {
-                    for (o, &y) in dqi.iter_mut().zip(&x.k[j * hdk + ck..][..d.dk]) {
-                        *o += a * y;
-                    }
+                    super::axpy(dqi, a, &x.k[j * hdk + ck..][..d.dk]);
                 }
             }
             if need[1] {
                 let qi = &x.q[i * hdk + ck..][..d.dk];
                 for (j, &a) in dp.iter().enumerate() {
-                    for (o, &y) in dk[j * hdk + ck..][..d.dk].iter_mut().zip(qi) {
-                        *o += a * y;
-                    }
+                    super::axpy(&mut dk[j * hdk + ck..][..d.dk], a, qi);
                 }
             }
         }

@@ -10,13 +10,16 @@ use burn_flex::{Flex, FlexTensor};
 use rayon::prelude::*;
 use std::sync::Arc;
 
-/// `h_t, c_t` of every step of an LSTM with zero initial state: `zx` [R, T, 4H] holds each
-/// step's input projection plus biases (gates in the order input, forget, output, then the cell
-/// candidate), `wh` [H, 4H] the recurrent weights; `z_t = zx_t + h_{t-1} wh`, sigmoid gates,
-/// tanh candidate and cell activation. Returns the hidden states [R, T, H], or `None` off Flex
-/// (the caller then composes the same maths from Burn's operations).
+/// `h_t, c_t` of every step of an LSTM with zero initial state: `zx` [T, R, 4H] holds each
+/// step's input projection plus biases, step-major (gates in the order input, forget, output,
+/// then the cell candidate), `wh` [H, 4H] the recurrent weights; `z_t = zx_t + h_{t-1} wh`,
+/// sigmoid gates, tanh candidate and cell activation. Returns the hidden states [R, T, H], or
+/// `None` off Flex (the caller then composes the same maths from Burn's operations).
+///
+/// Step-major because each step reads and writes every row's gates and cell: in row-major
+/// [R, T, *] buffers the rows of one step lie 16 KiB apart, each on its own page.
 pub fn recurrence(zx: &Tensor<3>, wh: &Tensor<2>) -> Option<Tensor<3>> {
-    let [r, t, g] = zx.dims();
+    let [t, r, g] = zx.dims();
     let h = wh.dims()[0];
     if g != 4 * h || wh.dims()[1] != g || r == 0 || t == 0 || h == 0 {
         return None;
@@ -53,17 +56,18 @@ pub fn recurrence(zx: &Tensor<3>, wh: &Tensor<2>) -> Option<Tensor<3>> {
 struct Forward {
     /// Hidden states [R, T, H].
     hidden: Vec<f32>,
-    /// Activated gates [R, T, 4H]: sigmoid(i, f, o), tanh(g).
+    /// Activated gates [T, R, 4H]: sigmoid(i, f, o), tanh(g).
     gates: Vec<f32>,
-    /// Cell states [R, T, H].
+    /// Cell states [T, R, H].
     cells: Vec<f32>,
 }
 
 fn forward(zx: &FlexTensor, wh: &FlexTensor, [r, t, h]: [usize; 3]) -> Forward {
     let g = 4 * h;
     let (zx, wh) = (values(zx), values(wh));
-    let mut gates = vec![0.0_f32; r * t * g];
-    let mut cells = vec![0.0_f32; r * t * h];
+    // Gates and cells step-major ([T, R, *]); the hidden states in the output's [R, T, H].
+    let mut gates = vec![0.0_f32; t * r * g];
+    let mut cells = vec![0.0_f32; t * r * h];
     let mut hidden = vec![0.0_f32; r * t * h];
     // The previous step's hidden states (a copy, as the rows' chunks of `hidden` are written
     // in parallel) and their recurrent product `h_{t-1} wh`, reused across the steps.
@@ -81,20 +85,22 @@ fn forward(zx: &FlexTensor, wh: &FlexTensor, [r, t, h]: [usize; 3]) -> Forward {
             );
         }
         let rec = (s > 0).then_some(rec_buf.as_slice());
-        gates
-            .par_chunks_mut(t * g)
-            .zip(cells.par_chunks_mut(t * h))
+        let z_step = &zx[s * r * g..][..r * g];
+        let (cells_before, cells_now) = cells.split_at_mut(s * r * h);
+        let c_prev = (s > 0).then(|| &cells_before[(s - 1) * r * h..]);
+        gates[s * r * g..(s + 1) * r * g]
+            .par_chunks_mut(g)
+            .zip(cells_now[..r * h].par_chunks_mut(h))
             .zip(hidden.par_chunks_mut(t * h))
             .zip(h_prev.par_chunks_mut(h))
             .enumerate()
             .with_min_len(32)
-            .for_each(|(row, (((gates, cells), hidden), h_out))| {
+            .for_each(|(row, (((act, c), hidden), h_out))| {
                 super::simd(|| {
-                    let z = &zx[(row * t + s) * g..(row * t + s + 1) * g];
-                    let act = &mut gates[s * g..(s + 1) * g];
+                    let z = &z_step[row * g..][..g];
                     match rec {
                         Some(rec) => {
-                            let rec = &rec[row * g..(row + 1) * g];
+                            let rec = &rec[row * g..][..g];
                             for k in 0..g {
                                 act[k] = z[k] + rec[k];
                             }
@@ -104,15 +110,14 @@ fn forward(zx: &FlexTensor, wh: &FlexTensor, [r, t, h]: [usize; 3]) -> Forward {
                     let (sig, cand) = act.split_at_mut(3 * h);
                     sig.iter_mut().for_each(|x| *x = super::sigmoid(*x));
                     cand.iter_mut().for_each(|x| *x = super::tanh(*x));
-                    let (before, now) = cells.split_at_mut(s * h);
-                    let c_prev = (s > 0).then(|| &before[(s - 1) * h..]);
-                    let c = &mut now[..h];
+                    let c_prev = c_prev.map(|cp| &cp[row * h..][..h]);
+                    let hs = &mut hidden[s * h..][..h];
                     for k in 0..h {
                         let (i, f, o, gc) = (sig[k], sig[h + k], sig[2 * h + k], cand[k]);
                         let cp = c_prev.map_or(0.0, |cp| cp[k]);
                         c[k] = f * cp + i * gc;
                         let hk = o * super::tanh(c[k]);
-                        hidden[s * h + k] = hk;
+                        hs[k] = hk;
                         h_out[k] = hk;
                     }
                 })
@@ -155,27 +160,28 @@ impl Backward<Flex, 2> for LstmBackward {
         let d_hidden = take_grad(grads, &ops);
         let d_hidden = values(&d_hidden);
         let (hidden, wh) = (values(&hidden), values(&wh));
-        let mut d_zx = vec![0.0_f32; r * t * g];
+        // Step-major like `zx`: each step's slice is that step's gate gradients dz.
+        let mut d_zx = vec![0.0_f32; t * r * g];
         let mut d_cell = vec![0.0_f32; r * h];
-        // The hidden-state gradient carried back through `wh` and the step's gate gradients,
-        // reused across the steps; the weight gradient accumulates in place.
+        // The hidden-state gradient carried back through `wh`, reused across the steps; the
+        // weight gradient accumulates in place.
         let mut d_h_rec = vec![0.0_f32; r * h];
-        let mut d_z = vec![0.0_f32; r * g];
         let mut d_wh = vec![0.0_f32; h * g];
         for s in (0..t).rev() {
             let rec = (s + 1 < t).then_some(d_h_rec.as_slice());
+            let (act_step, c_step) = (&gates[s * r * g..][..r * g], &cells[s * r * h..][..r * h]);
+            let c_prev = (s > 0).then(|| &cells[(s - 1) * r * h..][..r * h]);
+            let d_z = &mut d_zx[s * r * g..][..r * g];
             d_z.par_chunks_mut(g)
                 .zip(d_cell.par_chunks_mut(h))
-                .zip(d_zx.par_chunks_mut(t * g))
                 .enumerate()
                 .with_min_len(32)
-                .for_each(|(row, ((dz, dc_next), dzx))| {
+                .for_each(|(row, (dz, dc_next))| {
                     super::simd(|| {
-                        let at = row * t + s;
-                        let act = &gates[at * g..(at + 1) * g];
-                        let c = &cells[at * h..(at + 1) * h];
-                        let c_prev = (s > 0).then(|| &cells[(at - 1) * h..at * h]);
-                        let dh_out = &d_hidden[at * h..(at + 1) * h];
+                        let act = &act_step[row * g..][..g];
+                        let c = &c_step[row * h..][..h];
+                        let c_prev = c_prev.map(|cp| &cp[row * h..][..h]);
+                        let dh_out = &d_hidden[(row * t + s) * h..][..h];
                         for k in 0..h {
                             let (i, f, o, gc) =
                                 (act[k], act[h + k], act[2 * h + k], act[3 * h + k]);
@@ -189,16 +195,16 @@ impl Backward<Flex, 2> for LstmBackward {
                             dz[3 * h + k] = dc * i * (1.0 - gc * gc);
                             dc_next[k] = dc * f;
                         }
-                        dzx[s * g..(s + 1) * g].copy_from_slice(dz);
                     })
                 });
             if s > 0 {
+                let d_z = &d_zx[s * r * g..][..r * g];
                 // d h_{t-1} = dz whᵀ (wh read with its strides swapped).
                 super::dense::product(
                     [r, h, g],
                     &mut d_h_rec,
                     false,
-                    (&d_z, 1, g as isize),
+                    (d_z, 1, g as isize),
                     (wh, g as isize, 1),
                     super::dense::parallelism(r, h, g),
                 );
@@ -208,12 +214,12 @@ impl Backward<Flex, 2> for LstmBackward {
                     &mut d_wh,
                     true,
                     (&hidden[(s - 1) * h..], (t * h) as isize, 1),
-                    (&d_z, 1, g as isize),
+                    (d_z, 1, g as isize),
                     super::dense::parallelism(h, g, r),
                 );
             }
         }
-        give_grad(grads, &ops, 0, flex_tensor(d_zx, &[r, t, g]));
+        give_grad(grads, &ops, 0, flex_tensor(d_zx, &[t, r, g]));
         give_grad(grads, &ops, 1, flex_tensor(d_wh, &[h, g]));
     }
 }

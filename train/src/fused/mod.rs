@@ -159,6 +159,108 @@ pub fn tanh(x: f32) -> f32 {
     2.0 / (1.0 + exp(-2.0 * x)) - 1.0
 }
 
+/// `y += a x` over the common length, 8 lanes at a time.
+///
+/// Why not a plain zip: over a run-time length LLVM vectorises with a wide unrolled main loop
+/// (e.g. 32 elements) and a scalar remainder, so the model's short rows (16-wide heads, 9 to 31
+/// keys) ran almost entirely in the scalar remainder. A fixed 8-wide inner loop is one AVX2
+/// operation whatever the length.
+#[inline(always)]
+pub(crate) fn axpy(y: &mut [f32], a: f32, x: &[f32]) {
+    let n = y.len().min(x.len());
+    let (y8, y_rest) = y[..n].as_chunks_mut::<8>();
+    let (x8, x_rest) = x[..n].as_chunks::<8>();
+    for (yc, xc) in y8.iter_mut().zip(x8) {
+        // Whole chunks loaded before the store: LLVM cannot always tell that `y` and `x` do
+        // not overlap once this is inlined, and would keep interleaved scalar loads and stores.
+        let (xv, mut yv) = (*xc, *yc);
+        for l in 0..8 {
+            yv[l] += a * xv[l];
+        }
+        *yc = yv;
+    }
+    for (y, x) in y_rest.iter_mut().zip(x_rest) {
+        *y += a * x;
+    }
+}
+
+/// `Σ a b` over the common length in 8 interleaved partial sums (a single running sum is a
+/// chain of dependent additions that the compiler may not reorder into vectors).
+#[inline(always)]
+pub(crate) fn dot(a: &[f32], b: &[f32]) -> f32 {
+    let n = a.len().min(b.len());
+    let split = n / 8 * 8;
+    let mut acc = [0.0_f32; 8];
+    for (ac, bc) in a[..split].chunks_exact(8).zip(b[..split].chunks_exact(8)) {
+        for l in 0..8 {
+            acc[l] += ac[l] * bc[l];
+        }
+    }
+    let tail: f32 = a[split..n]
+        .iter()
+        .zip(&b[split..n])
+        .map(|(x, y)| x * y)
+        .sum();
+    acc.iter().sum::<f32>() + tail
+}
+
+/// `Σ x` in 8 interleaved partial sums (see [`dot`]).
+#[inline(always)]
+pub(crate) fn sum(x: &[f32]) -> f32 {
+    let split = x.len() / 8 * 8;
+    let mut acc = [0.0_f32; 8];
+    for c in x[..split].chunks_exact(8) {
+        for l in 0..8 {
+            acc[l] += c[l];
+        }
+    }
+    acc.iter().sum::<f32>() + x[split..].iter().sum::<f32>()
+}
+
+/// The largest element (`-inf` for an empty slice), in 8 lanes (see [`dot`]).
+#[inline(always)]
+pub(crate) fn max(x: &[f32]) -> f32 {
+    let split = x.len() / 8 * 8;
+    let mut acc = [f32::NEG_INFINITY; 8];
+    for c in x[..split].chunks_exact(8) {
+        for l in 0..8 {
+            acc[l] = acc[l].max(c[l]);
+        }
+    }
+    x[split..]
+        .iter()
+        .chain(&acc)
+        .fold(f32::NEG_INFINITY, |m, &v| m.max(v))
+}
+
+/// Defines `fn $name(args) -> R` that runs `$kernel(args)` (an `#[inline(always)]` function)
+/// compiled for AVX2 and FMA where the CPU has them, else as built: the same as [`simd`] for a
+/// kernel too large for LLVM to inline into `simd`'s AVX2 copy of a closure (it then stays a
+/// separate function compiled for SSE2, its loops scalar).
+macro_rules! simd_kernel {
+    ($name:ident($($arg:ident: $ty:ty),* $(,)?) => $kernel:path) => {
+        #[allow(clippy::too_many_arguments)]
+        fn $name($($arg: $ty),*) {
+            #[cfg(target_arch = "x86_64")]
+            {
+                #[target_feature(enable = "avx2,fma")]
+                #[allow(clippy::too_many_arguments)]
+                fn avx2($($arg: $ty),*) {
+                    $kernel($($arg),*)
+                }
+                if std::arch::is_x86_feature_detected!("avx2")
+                    && std::arch::is_x86_feature_detected!("fma")
+                {
+                    // SAFETY: the CPU has the features `avx2` is compiled for (checked above).
+                    return unsafe { avx2($($arg),*) };
+                }
+            }
+            $kernel($($arg),*)
+        }
+    };
+}
+pub(crate) use simd_kernel;
+
 /// Runs `f` compiled for AVX2 and FMA where the CPU has them, else as built (SSE2 on x86-64):
 /// the kernels' loops then vectorise 8 lanes wide with fused multiply-adds. The kernels are
 /// `#[inline(always)]` so that they are compiled into the AVX2 copy of `f`.
@@ -182,6 +284,24 @@ pub(crate) fn simd<R>(f: impl FnOnce() -> R) -> R {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn lane_helpers_match_plain_loops() {
+        for n in [0, 1, 7, 8, 9, 16, 31, 33, 64] {
+            let a: Vec<f32> = (0..n).map(|i| ((i * 37) % 11) as f32 - 5.0).collect();
+            let b: Vec<f32> = (0..n).map(|i| ((i * 13) % 7) as f32 * 0.5).collect();
+            let want_dot: f32 = a.iter().zip(&b).map(|(x, y)| x * y).sum();
+            // Small integers and halves: every order of summation is exact.
+            assert_eq!(dot(&a, &b), want_dot, "dot {n}");
+            assert_eq!(sum(&a), a.iter().sum::<f32>(), "sum {n}");
+            let want_max = a.iter().fold(f32::NEG_INFINITY, |m, &v| m.max(v));
+            assert_eq!(max(&a), want_max, "max {n}");
+            let mut y = b.clone();
+            axpy(&mut y, 2.0, &a);
+            let want: Vec<f32> = b.iter().zip(&a).map(|(y, x)| y + 2.0 * x).collect();
+            assert_eq!(y, want, "axpy {n}");
+        }
+    }
 
     #[test]
     fn the_approximations_match_libm() {

@@ -217,12 +217,13 @@ fn forward(d: &Dims, x: &[f32], branch: &[f32], gamma: &[f32], beta: Option<&[f3
                         }
                     }
                 }
-                let mean = n.iter().sum::<f32>() / w as f32;
-                let var = n.iter().map(|s| (s - mean) * (s - mean)).sum::<f32>() / w as f32;
+                let mean = super::sum(n) / w as f32;
+                n.iter_mut().for_each(|s| *s -= mean);
+                let var = super::dot(n, n) / w as f32;
                 let inv = 1.0 / (var + d.epsilon).sqrt();
                 *is = inv;
                 for k in 0..w {
-                    n[k] = (n[k] - mean) * inv;
+                    n[k] *= inv;
                     o[k] = n[k] * gamma[k] + beta.map_or(0.0, |b| b[k]);
                 }
             })
@@ -272,14 +273,11 @@ impl<const N: usize> Backward<Flex, N> for NormBackward {
                 .for_each(|(r, dsr)| {
                     super::simd(|| {
                         let (gr, nr) = (&g[r * w..][..w], &n[r * w..][..w]);
-                        let (mut mean_dn, mut mean_dnn) = (0.0_f32, 0.0_f32);
                         for k in 0..w {
-                            let dn = gr[k] * gamma[k];
-                            dsr[k] = dn;
-                            mean_dn += dn;
-                            mean_dnn += dn * nr[k];
+                            dsr[k] = gr[k] * gamma[k];
                         }
-                        let (mean_dn, mean_dnn) = (mean_dn / w as f32, mean_dnn / w as f32);
+                        let mean_dn = super::sum(dsr) / w as f32;
+                        let mean_dnn = super::dot(dsr, nr) / w as f32;
                         for k in 0..w {
                             dsr[k] = inv_std[r] * (dsr[k] - mean_dn - nr[k] * mean_dnn);
                         }

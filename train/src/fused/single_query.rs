@@ -7,7 +7,9 @@
 //! Composed from Burn's operations these are two batched products of tiny matrices (L x D by
 //! D x H, with L = 5 and H = 4) per sequence, thousands of sequences per batch; their backward
 //! passes are four more. Here they are one pass over the sequences each way.
-use super::{FlexInput, contiguous, flex_input, flex_tensor, give_grad, take_grad, values};
+use super::{
+    FlexInput, axpy, contiguous, dot, flex_input, flex_tensor, give_grad, take_grad, values,
+};
 use burn::prelude::*;
 use burn_autodiff::checkpoint::base::Checkpointer;
 use burn_autodiff::grads::Gradients;
@@ -98,25 +100,11 @@ fn forward(u: &[f32], kv: &[f32], Dims { h, l, d }: Dims, scale: f32) -> (Vec<f3
 }
 
 #[inline(always)]
-fn dot(a: &[f32], b: &[f32]) -> f32 {
-    a.iter().zip(b).map(|(x, y)| x * y).sum()
-}
-
-/// `y += a x`.
-#[inline(always)]
-fn axpy(y: &mut [f32], a: f32, x: &[f32]) {
-    y.iter_mut().zip(x).for_each(|(y, x)| *y += a * x);
-}
-
-#[inline(always)]
 fn softmax(w: &mut [f32]) {
-    let max = w.iter().copied().fold(f32::NEG_INFINITY, f32::max);
-    let mut sum = 0.0;
-    for x in w.iter_mut() {
-        *x = super::exp(*x - max);
-        sum += *x;
-    }
-    w.iter_mut().for_each(|x| *x /= sum);
+    let max = super::max(w);
+    w.iter_mut().for_each(|x| *x = super::exp(*x - max));
+    let inv = 1.0 / super::sum(w);
+    w.iter_mut().for_each(|x| *x *= inv);
 }
 
 #[derive(Clone, Debug)]
