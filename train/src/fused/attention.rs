@@ -5,10 +5,13 @@
 //! matmuls over blocks of 9 to 150 rows (too small for the matmul kernel to pay its set-up), a
 //! mask fill, and a softmax of five elementwise operations with `exp` one element at a time on
 //! one thread, each allocating its output and recording a graph node. Here each (sequence,
-//! head) block is done in cache with loops whose innermost runs over contiguous memory, across
-//! rayon's threads, and the softmax weights are kept for the backward pass.
+//! head) block is done in cache, across rayon's threads, reading every head in place from the
+//! `[S, L, H*d]` inputs: small blocks (the encoder's 9 to 31 tokens) with 8-lane loops over
+//! zero-padded key rows, large ones (the decoder's 150 queries) with a `gemm` call per
+//! product. The softmax weights are kept for the backward pass.
 //!
-//! The projections around the core (query, key, value, output linears) stay Burn's modules.
+//! The projections around the core (query, key, value, output linears) are
+//! [`super::dense`] layers.
 use std::sync::Arc;
 
 use burn::prelude::*;
@@ -46,11 +49,6 @@ pub fn attention(
         // Nothing to attend to (or nothing attending): the context is empty or, with no keys,
         // taken as zero rather than the softmax of an empty row.
         return Tensor::zeros([dims.s, dims.lq, dims.h * dims.dv], &q.device());
-    }
-    if dims.lq * dims.lk >= LARGE_BLOCK
-        && let Some(out) = blocks::attention(&q, &k, &v, key_pad.as_ref(), dims, scale, min_float)
-    {
-        return out;
     }
     match (flex_input(&q), flex_input(&k), flex_input(&v)) {
         (
@@ -109,9 +107,9 @@ pub fn attention(
     }
 }
 
-/// Queries x keys per head from which [`attention`] takes the two block products as Flex's
-/// matrix products (batched over sequences and heads) and fuses only the masked softmax: the
-/// decoder's 150-query blocks, where the per-head loops run far below the matrix kernels.
+/// Queries x keys per head from which a (sequence, head) block's products are `gemm` calls
+/// ([`forward_sequence_gemm`], [`backward_sequence_gemm`]) rather than loops: the decoder's
+/// 150-query blocks, where the per-head loops run far below the matrix kernels.
 const LARGE_BLOCK: usize = 1024;
 
 /// [`attention`] composed from Burn's tensor operations, as Burn's `MultiHeadAttention` computes
@@ -213,8 +211,13 @@ fn forward(
     let (hdk, hdv) = (d.h * d.dk, d.h * d.dv);
     let mut out = vec![0.0; d.s * d.lq * hdv];
     let block = d.h * d.lq * d.lk;
+    let kernel = if d.lq * d.lk >= LARGE_BLOCK {
+        forward_sequence_gemm
+    } else {
+        forward_sequence_simd
+    };
     let seq = |s: usize, o: &mut [f32], p: &mut [f32], scratch: &mut Scratch| {
-        forward_sequence_simd(
+        kernel(
             d,
             &q[s * d.lq * hdk..][..d.lq * hdk],
             &k[s * d.lk * hdk..][..d.lk * hdk],
@@ -297,17 +300,74 @@ fn forward_sequence(
             let row = &mut p[(h * d.lq + i) * lk..][..lk];
             row.copy_from_slice(&padded[..lk]);
             if let Some(pad) = pad {
-                for (r, &m) in row.iter_mut().zip(pad) {
-                    if m {
-                        *r = min_float;
-                    }
-                }
+                mask_row(row, pad, min_float);
             }
             softmax_row(row);
             let oi = &mut out[i * hdv + h * d.dv..][..d.dv];
             for (j, &w) in row.iter().enumerate() {
                 super::axpy(oi, w, &v[j * hdv + h * d.dv..][..d.dv]);
             }
+        }
+    }
+}
+
+/// [`forward_sequence`] with each head's two products as `gemm` calls on the heads' strided
+/// columns (no copies), for large blocks.
+#[allow(clippy::too_many_arguments)]
+fn forward_sequence_gemm(
+    d: &Dims,
+    q: &[f32],
+    k: &[f32],
+    v: &[f32],
+    pad: Option<&[bool]>,
+    scale: f32,
+    min_float: f32,
+    out: &mut [f32],
+    p: &mut [f32],
+    _: &mut Scratch,
+) {
+    use super::dense::product_rows;
+    let (hdk, hdv, lk) = ((d.h * d.dk) as isize, (d.h * d.dv) as isize, d.lk);
+    let none = gemm::Parallelism::None;
+    for h in 0..d.h {
+        let (ck, cv) = (h * d.dk, h * d.dv);
+        let block = &mut p[h * d.lq * lk..][..d.lq * lk];
+        // Scores q_h k_hᵀ ([Lq, Lk]): kᵀ is k read with its strides swapped.
+        product_rows(
+            [d.lq, lk, d.dk],
+            (block, lk),
+            false,
+            (&q[ck..], 1, hdk),
+            (&k[ck..], hdk, 1),
+            none,
+        );
+        for row in block.chunks_exact_mut(lk) {
+            super::simd(|| {
+                row.iter_mut().for_each(|r| *r *= scale);
+                if let Some(pad) = pad {
+                    mask_row(row, pad, min_float);
+                }
+                softmax_row(row);
+            })
+        }
+        // Context P v_h into this head's columns of `out`.
+        product_rows(
+            [d.lq, d.dv, lk],
+            (&mut out[cv..], hdv as usize),
+            false,
+            (block, 1, lk as isize),
+            (&v[cv..], 1, hdv),
+            none,
+        );
+    }
+}
+
+/// Sets the scores of padded keys to `value`.
+#[inline(always)]
+fn mask_row(row: &mut [f32], pad: &[bool], value: f32) {
+    for (r, &m) in row.iter_mut().zip(pad) {
+        if m {
+            *r = value;
         }
     }
 }
@@ -391,13 +451,18 @@ impl Backward<Flex, 3> for AttentionBackward {
         let mut dq = vec![0.0; d.s * d.lq * hdk];
         let mut dk = vec![0.0; d.s * d.lk * hdk];
         let mut dv = vec![0.0; d.s * d.lk * hdv];
+        let kernel = if d.lq * d.lk >= LARGE_BLOCK {
+            backward_sequence_gemm
+        } else {
+            backward_sequence_simd
+        };
         dq.par_chunks_mut(d.lq * hdk)
             .zip(dk.par_chunks_mut(d.lk * hdk))
             .zip(dv.par_chunks_mut(d.lk * hdv))
             .enumerate()
             .with_min_len(d.min_len())
             .for_each_init(Scratch::default, |scratch, (s, ((dqs, dks), dvs))| {
-                backward_sequence_simd(
+                kernel(
                     &d,
                     Sequence {
                         q: &q[s * d.lq * hdk..][..d.lq * hdk],
@@ -526,234 +591,81 @@ fn backward_sequence(
     }
 }
 
-/// The large-block path of [`attention`]: `P = softmax(scale q kᵀ)` (masked) and `P v` per
-/// sequence and head as batched matrix products over `[S * H, L, d]` head-major copies.
-mod blocks {
-    use super::{Dims, FlexInput, contiguous, flex_input, flex_tensor, mask_values, values};
-    use burn::prelude::*;
-    use burn_autodiff::checkpoint::base::Checkpointer;
-    use burn_autodiff::grads::Gradients;
-    use burn_autodiff::ops::{Backward, Ops};
-    use burn_backend::ops::FloatTensorOps;
-    use burn_flex::{Flex, FlexTensor};
-    use rayon::prelude::*;
-    use std::sync::Arc;
-
-    /// `None` where the inputs are not all on Flex (the caller then takes its other paths).
-    pub(super) fn attention(
-        q: &Tensor<3>,
-        k: &Tensor<3>,
-        v: &Tensor<3>,
-        key_pad: Option<&Tensor<2, Bool>>,
-        d: Dims,
-        scale: f32,
-        min_float: f32,
-    ) -> Option<Tensor<3>> {
-        let inputs = (flex_input(q)?, flex_input(k)?, flex_input(v)?);
-        // Read only on Flex: elsewhere (a GPU) reading the mask back would stall for nothing.
-        let pad = key_pad.map(|m| Arc::new(mask_values(m.clone())));
-        match inputs {
-            (FlexInput::Plain(q), FlexInput::Plain(k), FlexInput::Plain(v)) => {
-                let heads = Heads::of(&d, [&q, &k, &v]);
-                let (out, _) = forward(
-                    &d,
-                    &heads,
-                    pad.as_deref().map(Vec::as_slice),
-                    scale,
-                    min_float,
-                );
-                Some(super::super::from_plain(out))
-            }
-            (FlexInput::Tracked(tq), FlexInput::Tracked(tk), FlexInput::Tracked(tv)) => {
-                let heads = Heads::of(&d, [tq.primitive(), tk.primitive(), tv.primitive()]);
-                let (out, weights) = forward(
-                    &d,
-                    &heads,
-                    pad.as_deref().map(Vec::as_slice),
-                    scale,
-                    min_float,
-                );
-                let state = State {
-                    heads,
-                    weights,
-                    pad,
-                    dims: d,
-                    scale,
-                };
-                Some(super::super::record(
-                    BlocksBackward,
-                    [tq.node(), tk.node(), tv.node()],
-                    state,
-                    out,
-                ))
-            }
-            _ => None,
+/// [`backward_sequence`] with each head's products as `gemm` calls on the heads' strided
+/// columns, for large blocks; `scratch.row` holds one head's `dP`, then `dS`, `[Lq, Lk]`.
+fn backward_sequence_gemm(
+    d: &Dims,
+    x: Sequence<'_>,
+    scale: f32,
+    need: [bool; 3],
+    [dq, dk, dv]: [&mut [f32]; 3],
+    scratch: &mut Scratch,
+) {
+    use super::dense::product_rows;
+    let (hdk, hdv, lk) = ((d.h * d.dk) as isize, (d.h * d.dv) as isize, d.lk);
+    let none = gemm::Parallelism::None;
+    let ds = &mut scratch.row;
+    ds.clear();
+    ds.resize(d.lq * lk, 0.0);
+    for h in 0..d.h {
+        let (ck, cv) = (h * d.dk, h * d.dv);
+        let p = &x.p[h * d.lq * lk..][..d.lq * lk];
+        let g = (&x.g[cv..], 1, hdv);
+        if need[2] {
+            // dv_h = Pᵀ dO_h.
+            product_rows(
+                [lk, d.dv, d.lq],
+                (&mut dv[cv..], hdv as usize),
+                false,
+                (p, lk as isize, 1),
+                g,
+                none,
+            );
         }
-    }
-
-    /// q, k, v as head-major `[S * H, L, d]` tensors.
-    #[derive(Clone, Debug)]
-    struct Heads {
-        q: FlexTensor,
-        k: FlexTensor,
-        v: FlexTensor,
-    }
-
-    impl Heads {
-        fn of(d: &Dims, [q, k, v]: [&FlexTensor; 3]) -> Self {
-            Self {
-                q: split_heads(&contiguous(q), d.s, d.lq, d.h, d.dk),
-                k: split_heads(&contiguous(k), d.s, d.lk, d.h, d.dk),
-                v: split_heads(&contiguous(v), d.s, d.lk, d.h, d.dv),
-            }
+        if !(need[0] || need[1]) {
+            continue;
         }
-    }
-
-    /// `[S, L, H * w]` -> `[S * H, L, w]`.
-    fn split_heads(x: &FlexTensor, s: usize, l: usize, h: usize, w: usize) -> FlexTensor {
-        let x = values(x);
-        let mut out = vec![0.0_f32; s * h * l * w];
-        out.par_chunks_mut(l * w)
-            .enumerate()
-            .for_each(|(sh, block)| {
-                let (seq, head) = (sh / h, sh % h);
-                for (i, row) in block.chunks_mut(w).enumerate() {
-                    row.copy_from_slice(&x[(seq * l + i) * h * w + head * w..][..w]);
+        // dP = dO_h v_hᵀ, then dS = scale P (dP - rowsum(dP P)), zero at padded keys.
+        product_rows(
+            [d.lq, lk, d.dv],
+            (ds, lk),
+            false,
+            g,
+            (&x.v[cv..], hdv, 1),
+            none,
+        );
+        for (row, pr) in ds.chunks_exact_mut(lk).zip(p.chunks_exact(lk)) {
+            super::simd(|| {
+                let dot = super::dot(row, pr);
+                row.iter_mut()
+                    .zip(pr)
+                    .for_each(|(r, &w)| *r = scale * w * (*r - dot));
+                if let Some(pad) = x.pad {
+                    mask_row(row, pad, 0.0);
                 }
-            });
-        flex_tensor(out, &[s * h, l, w])
-    }
-
-    /// `[S * H, L, w]` -> `[S, L, H * w]`.
-    fn merge_heads(x: &FlexTensor, s: usize, l: usize, h: usize, w: usize) -> FlexTensor {
-        let x = contiguous(x);
-        let x = values(&x);
-        let mut out = vec![0.0_f32; s * l * h * w];
-        out.par_chunks_mut(l * h * w)
-            .enumerate()
-            .for_each(|(seq, block)| {
-                for (i, row) in block.chunks_mut(h * w).enumerate() {
-                    for head in 0..h {
-                        row[head * w..][..w]
-                            .copy_from_slice(&x[((seq * h + head) * l + i) * w..][..w]);
-                    }
-                }
-            });
-        flex_tensor(out, &[s, l, h * w])
-    }
-
-    fn matmul(a: FlexTensor, b: FlexTensor) -> FlexTensor {
-        contiguous(&Flex::float_matmul(a, b))
-    }
-
-    fn transposed(x: &FlexTensor) -> FlexTensor {
-        Flex::float_swap_dims(x.clone(), 1, 2)
-    }
-
-    /// The context `[S, Lq, H * dv]` and the weights `[S * H, Lq, Lk]`.
-    fn forward(
-        d: &Dims,
-        x: &Heads,
-        pad: Option<&[bool]>,
-        scale: f32,
-        min_float: f32,
-    ) -> (FlexTensor, FlexTensor) {
-        let mut scores = matmul(x.q.clone(), transposed(&x.k));
-        let (h, lk) = (d.h, d.lk);
-        let rows = scores
-            .try_storage_mut::<f32>()
-            .expect("a fresh matmul output is uniquely owned");
-        rows.par_chunks_mut(d.lq * lk)
-            .enumerate()
-            .for_each(|(sh, block)| {
-                let pad = pad.map(|m| &m[(sh / h) * lk..][..lk]);
-                for row in block.chunks_mut(lk) {
-                    super::super::simd(|| {
-                        row.iter_mut().for_each(|r| *r *= scale);
-                        if let Some(pad) = pad {
-                            row.iter_mut().zip(pad).for_each(|(r, &m)| {
-                                if m {
-                                    *r = min_float;
-                                }
-                            });
-                        }
-                        super::softmax_row(row);
-                    })
-                }
-            });
-        let ctx = matmul(scores.clone(), x.v.clone());
-        (merge_heads(&ctx, d.s, d.lq, d.h, d.dv), scores)
-    }
-
-    #[derive(Clone, Debug)]
-    struct State {
-        heads: Heads,
-        /// `[S * H, Lq, Lk]`.
-        weights: FlexTensor,
-        pad: Option<Arc<Vec<bool>>>,
-        dims: Dims,
-        scale: f32,
-    }
-
-    #[derive(Debug)]
-    struct BlocksBackward;
-
-    impl Backward<Flex, 3> for BlocksBackward {
-        type State = State;
-
-        fn backward(self, ops: Ops<State, 3>, grads: &mut Gradients, _: &mut Checkpointer) {
-            let State {
-                heads,
-                weights,
-                pad,
-                dims: d,
-                scale,
-            } = ops.state.clone();
-            let grad = super::super::take_grad(grads, &ops);
-            let g = split_heads(&grad, d.s, d.lq, d.h, d.dv);
-            if ops.parents[2].is_some() {
-                let dv = matmul(transposed(&weights), g.clone());
-                super::super::give_grad(grads, &ops, 2, merge_heads(&dv, d.s, d.lk, d.h, d.dv));
-            }
-            if ops.parents[0].is_none() && ops.parents[1].is_none() {
-                return;
-            }
-            // dS = P * (dP - rowsum(dP * P)) * scale, zero at padded keys (constant scores).
-            let mut d_scores = matmul(g, transposed(&heads.v));
-            let p = values(&weights);
-            let (h, lk) = (d.h, d.lk);
-            let rows = d_scores
-                .try_storage_mut::<f32>()
-                .expect("a fresh matmul output is uniquely owned");
-            rows.par_chunks_mut(d.lq * lk)
-                .zip(p.par_chunks(d.lq * lk))
-                .enumerate()
-                .for_each(|(sh, (block, p))| {
-                    let pad = pad.as_deref().map(|m| &m[(sh / h) * lk..][..lk]);
-                    for (row, p) in block.chunks_mut(lk).zip(p.chunks(lk)) {
-                        super::super::simd(|| {
-                            let dot: f32 = row.iter().zip(p).map(|(a, b)| a * b).sum();
-                            row.iter_mut()
-                                .zip(p)
-                                .for_each(|(r, &w)| *r = scale * w * (*r - dot));
-                            if let Some(pad) = pad {
-                                row.iter_mut().zip(pad).for_each(|(r, &m)| {
-                                    if m {
-                                        *r = 0.0;
-                                    }
-                                });
-                            }
-                        })
-                    }
-                });
-            if ops.parents[0].is_some() {
-                let dq = matmul(d_scores.clone(), heads.k.clone());
-                super::super::give_grad(grads, &ops, 0, merge_heads(&dq, d.s, d.lq, d.h, d.dk));
-            }
-            if ops.parents[1].is_some() {
-                let dk = matmul(transposed(&d_scores), heads.q.clone());
-                super::super::give_grad(grads, &ops, 1, merge_heads(&dk, d.s, d.lk, d.h, d.dk));
-            }
+            })
+        }
+        if need[0] {
+            // dq_h = dS k_h.
+            product_rows(
+                [d.lq, d.dk, lk],
+                (&mut dq[ck..], hdk as usize),
+                false,
+                (ds, 1, lk as isize),
+                (&x.k[ck..], 1, hdk),
+                none,
+            );
+        }
+        if need[1] {
+            // dk_h = dSᵀ q_h.
+            product_rows(
+                [lk, d.dk, d.lq],
+                (&mut dk[ck..], hdk as usize),
+                false,
+                (ds, lk as isize, 1),
+                (&x.q[ck..], 1, hdk),
+                none,
+            );
         }
     }
 }

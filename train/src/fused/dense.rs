@@ -114,27 +114,42 @@ pub(crate) fn product(
     [m, n, k]: [usize; 3],
     dst: &mut [f32],
     accumulate: bool,
+    lhs: Operand<'_>,
+    rhs: Operand<'_>,
+    parallelism: gemm::Parallelism,
+) {
+    product_rows([m, n, k], (dst, n), accumulate, lhs, rhs, parallelism)
+}
+
+/// [`product`] into `m` rows of `n` that lie `dst_rs` apart in `dst` (one head's columns of a
+/// `[m, H * n]` matrix, say).
+pub(crate) fn product_rows(
+    [m, n, k]: [usize; 3],
+    (dst, dst_rs): (&mut [f32], usize),
+    accumulate: bool,
     (lhs, lhs_cs, lhs_rs): Operand<'_>,
     (rhs, rhs_cs, rhs_rs): Operand<'_>,
     parallelism: gemm::Parallelism,
 ) {
-    // The last element each operand's strides reach lies inside its slice.
-    let last = |rows: usize, cols: usize, cs: isize, rs: isize| {
-        (rows.saturating_sub(1) as isize * rs + cols.saturating_sub(1) as isize * cs) as usize
-    };
-    assert!(dst.len() >= m * n);
     if m == 0 || n == 0 {
         return;
     }
+    // The last element each operand's strides reach lies inside its slice.
+    let last = |rows: usize, cols: usize, cs: isize, rs: isize| {
+        ((rows - 1) as isize * rs + (cols - 1) as isize * cs) as usize
+    };
+    assert!(dst_rs >= n && (m - 1) * dst_rs + n <= dst.len());
     if k == 0 {
         if !accumulate {
-            dst[..m * n].fill(0.0);
+            dst.chunks_mut(dst_rs)
+                .take(m)
+                .for_each(|row| row[..n].fill(0.0));
         }
         return;
     }
     assert!(last(m, k, lhs_cs, lhs_rs) < lhs.len() && last(k, n, rhs_cs, rhs_rs) < rhs.len());
-    // SAFETY: every index the strides reach lies inside its slice (checked just above), `dst`
-    // is `m x n` row-major and does not alias the operands (it is borrowed mutably).
+    // SAFETY: every index the strides reach lies inside its slice (checked just above), and
+    // `dst` does not alias the operands (it is borrowed mutably).
     unsafe {
         gemm::gemm(
             m,
@@ -142,7 +157,7 @@ pub(crate) fn product(
             k,
             dst.as_mut_ptr(),
             1,
-            n as isize,
+            dst_rs as isize,
             accumulate,
             lhs.as_ptr(),
             lhs_cs,
