@@ -170,7 +170,7 @@ struct Dims {
     epsilon: f32,
 }
 
-/// Rows per rayon task (a row of 64 is ~0.5k flops).
+/// Rows per rayon task (a row of 64 is ~0.5k flops) and per call of a row kernel.
 const MIN_ROWS: usize = 128;
 
 /// Rows per block of the gamma and beta gradients' sums, added in block order so that they do
@@ -197,41 +197,144 @@ fn forward(d: &Dims, x: &[f32], branch: &[f32], gamma: &[f32], beta: Option<&[f3
     let mut out = vec![0.0; d.rows * w];
     let mut normalised = vec![0.0; d.rows * w];
     let mut inv_std = vec![0.0; d.rows];
-    out.par_chunks_mut(w)
-        .zip(normalised.par_chunks_mut(w))
-        .zip(inv_std.par_iter_mut())
+    out.par_chunks_mut(MIN_ROWS * w)
+        .zip(normalised.par_chunks_mut(MIN_ROWS * w))
+        .zip(inv_std.par_chunks_mut(MIN_ROWS))
         .enumerate()
-        .with_min_len(MIN_ROWS)
-        .for_each(|(r, ((o, n), is))| {
-            super::simd(|| {
-                let (xr, br) = (&x[r * w..][..w], &branch[r * bw..][..bw]);
-                // The sum, held in `n` until it is normalised.
-                match d.kind {
-                    Branch::Add => n.iter_mut().zip(xr.iter().zip(br)).for_each(|(s, (a, b))| {
-                        *s = a + b;
-                    }),
-                    Branch::Glu => {
-                        let (a, g) = br.split_at(w);
-                        for k in 0..w {
-                            n[k] = xr[k] + a[k] * sigmoid(g[k]);
-                        }
-                    }
-                }
-                let mean = super::sum(n) / w as f32;
-                n.iter_mut().for_each(|s| *s -= mean);
-                let var = super::dot(n, n) / w as f32;
-                let inv = 1.0 / (var + d.epsilon).sqrt();
-                *is = inv;
-                for k in 0..w {
-                    n[k] *= inv;
-                    o[k] = n[k] * gamma[k] + beta.map_or(0.0, |b| b[k]);
-                }
-            })
+        .for_each(|(block, ((o, n), is))| {
+            let (r0, rows) = (block * MIN_ROWS, is.len());
+            forward_rows_simd(
+                d,
+                [
+                    &x[r0 * w..][..rows * w],
+                    &branch[r0 * bw..][..rows * bw],
+                    gamma,
+                ],
+                beta,
+                o,
+                n,
+                is,
+            )
         });
     Forward {
         out,
         normalised,
         inv_std,
+    }
+}
+
+super::simd_kernel!(forward_rows_simd(
+    d: &Dims,
+    inputs: [&[f32]; 3],
+    beta: Option<&[f32]>,
+    out: &mut [f32],
+    normalised: &mut [f32],
+    inv_std: &mut [f32],
+) => forward_rows);
+
+/// Rows of [`forward`]: `[x, branch, gamma]` -> `out`, `normalised`, `inv_std`.
+#[inline(always)]
+fn forward_rows(
+    d: &Dims,
+    [x, branch, gamma]: [&[f32]; 3],
+    beta: Option<&[f32]>,
+    out: &mut [f32],
+    normalised: &mut [f32],
+    inv_std: &mut [f32],
+) {
+    let w = d.width;
+    let bw = if d.kind == Branch::Glu { 2 * w } else { w };
+    for (r, is) in inv_std.iter_mut().enumerate() {
+        let (xr, br) = (&x[r * w..][..w], &branch[r * bw..][..bw]);
+        let (o, n) = (&mut out[r * w..][..w], &mut normalised[r * w..][..w]);
+        // The sum, held in `n` until it is normalised.
+        match d.kind {
+            Branch::Add => n.iter_mut().zip(xr.iter().zip(br)).for_each(|(s, (a, b))| {
+                *s = a + b;
+            }),
+            Branch::Glu => {
+                let (a, g) = br.split_at(w);
+                for k in 0..w {
+                    n[k] = xr[k] + a[k] * sigmoid(g[k]);
+                }
+            }
+        }
+        let mean = super::sum(n) / w as f32;
+        n.iter_mut().for_each(|s| *s -= mean);
+        let var = super::dot(n, n) / w as f32;
+        let inv = 1.0 / (var + d.epsilon).sqrt();
+        *is = inv;
+        for k in 0..w {
+            n[k] *= inv;
+            o[k] = n[k] * gamma[k] + beta.map_or(0.0, |b| b[k]);
+        }
+    }
+}
+
+super::simd_kernel!(sum_grad_rows_simd(
+    d: &Dims,
+    inputs: [&[f32]; 4],
+    ds: &mut [f32],
+) => sum_grad_rows);
+
+/// Rows of the sum's gradient from `[dout, normalised, gamma, inv_std]`:
+/// `inv_std (dn - mean(dn) - n mean(dn n))` with `dn = dout gamma`.
+#[inline(always)]
+fn sum_grad_rows(d: &Dims, [g, n, gamma, inv_std]: [&[f32]; 4], ds: &mut [f32]) {
+    let w = d.width;
+    for (r, &inv) in inv_std.iter().enumerate() {
+        let (gr, nr, dsr) = (&g[r * w..][..w], &n[r * w..][..w], &mut ds[r * w..][..w]);
+        for k in 0..w {
+            dsr[k] = gr[k] * gamma[k];
+        }
+        let mean_dn = super::sum(dsr) / w as f32;
+        let mean_dnn = super::dot(dsr, nr) / w as f32;
+        for k in 0..w {
+            dsr[k] = inv * (dsr[k] - mean_dn - nr[k] * mean_dnn);
+        }
+    }
+}
+
+super::simd_kernel!(glu_grad_rows_simd(
+    d: &Dims,
+    ds: &[f32],
+    gate: &[f32],
+    out: &mut [f32],
+) => glu_grad_rows);
+
+/// Rows of [`glu_grad`].
+#[inline(always)]
+fn glu_grad_rows(d: &Dims, ds: &[f32], gate: &[f32], out: &mut [f32]) {
+    let w = d.width;
+    for (r, o) in out.chunks_exact_mut(2 * w).enumerate() {
+        let (a, b) = gate[r * 2 * w..][..2 * w].split_at(w);
+        let dsr = &ds[r * w..][..w];
+        let (da, db) = o.split_at_mut(w);
+        for k in 0..w {
+            let s = sigmoid(b[k]);
+            da[k] = dsr[k] * s;
+            db[k] = dsr[k] * a[k] * s * (1.0 - s);
+        }
+    }
+}
+
+super::simd_kernel!(shift_grads_simd(
+    d: &Dims,
+    dout: &[f32],
+    n: &[f32],
+    dg: &mut [f32],
+    db: &mut [f32],
+) => shift_grads);
+
+/// Adds `Σ dout n` into `dg` and `Σ dout` into `db` over the rows of `dout` and `n`.
+#[inline(always)]
+fn shift_grads(d: &Dims, dout: &[f32], n: &[f32], dg: &mut [f32], db: &mut [f32]) {
+    let w = d.width;
+    for (gr, nr) in dout.chunks_exact(w).zip(n.chunks_exact(w)) {
+        for k in 0..w {
+            dg[k] += gr[k] * nr[k];
+            db[k] += gr[k];
+        }
     }
 }
 
@@ -267,21 +370,17 @@ impl<const N: usize> Backward<Flex, N> for NormBackward {
         if need(0) || need(1) {
             // d(sum) of each row: inv_std (dn - mean(dn) - n mean(dn n)), dn = dout gamma.
             let mut ds = vec![0.0; d.rows * w];
-            ds.par_chunks_mut(w)
+            ds.par_chunks_mut(MIN_ROWS * w)
                 .enumerate()
-                .with_min_len(MIN_ROWS)
-                .for_each(|(r, dsr)| {
-                    super::simd(|| {
-                        let (gr, nr) = (&g[r * w..][..w], &n[r * w..][..w]);
-                        for k in 0..w {
-                            dsr[k] = gr[k] * gamma[k];
-                        }
-                        let mean_dn = super::sum(dsr) / w as f32;
-                        let mean_dnn = super::dot(dsr, nr) / w as f32;
-                        for k in 0..w {
-                            dsr[k] = inv_std[r] * (dsr[k] - mean_dn - nr[k] * mean_dnn);
-                        }
-                    })
+                .for_each(|(block, dsb)| {
+                    let (r0, rows) = (block * MIN_ROWS, dsb.len() / w);
+                    let block_inputs = [
+                        &g[r0 * w..][..rows * w],
+                        &n[r0 * w..][..rows * w],
+                        gamma,
+                        &inv_std[r0..][..rows],
+                    ];
+                    sum_grad_rows_simd(&d, block_inputs, dsb)
                 });
             if need(1) {
                 let branch_grad = match (&st.gate, d.kind) {
@@ -314,20 +413,16 @@ impl<const N: usize> Backward<Flex, N> for NormBackward {
 fn glu_grad(d: &Dims, ds: &[f32], gate: &[f32]) -> Vec<f32> {
     let w = d.width;
     let mut out = vec![0.0; d.rows * 2 * w];
-    out.par_chunks_mut(2 * w)
+    out.par_chunks_mut(MIN_ROWS * 2 * w)
         .enumerate()
-        .with_min_len(MIN_ROWS)
-        .for_each(|(r, o)| {
-            super::simd(|| {
-                let (a, b) = gate[r * 2 * w..][..2 * w].split_at(w);
-                let dsr = &ds[r * w..][..w];
-                let (da, db) = o.split_at_mut(w);
-                for k in 0..w {
-                    let s = sigmoid(b[k]);
-                    da[k] = dsr[k] * s;
-                    db[k] = dsr[k] * a[k] * s * (1.0 - s);
-                }
-            })
+        .for_each(|(block, o)| {
+            let (r0, rows) = (block * MIN_ROWS, o.len() / (2 * w));
+            glu_grad_rows_simd(
+                d,
+                &ds[r0 * w..][..rows * w],
+                &gate[r0 * 2 * w..][..rows * 2 * w],
+                o,
+            )
         });
     out
 }
@@ -343,15 +438,8 @@ fn scale_and_shift_grads(d: &Dims, dout: &[f32], n: &[f32]) -> (Vec<f32>, Vec<f3
             let (mut dg, mut db) = (vec![0.0_f32; w], vec![0.0_f32; w]);
             let r0 = (i * ROW_BLOCK).min(d.rows);
             let r1 = (r0 + ROW_BLOCK).min(d.rows);
-            super::simd(|| {
-                for r in r0..r1 {
-                    let (gr, nr) = (&dout[r * w..][..w], &n[r * w..][..w]);
-                    for k in 0..w {
-                        dg[k] += gr[k] * nr[k];
-                        db[k] += gr[k];
-                    }
-                }
-            });
+            let (gb, nb) = (&dout[r0 * w..r1 * w], &n[r0 * w..r1 * w]);
+            shift_grads_simd(d, gb, nb, &mut dg, &mut db);
             (dg, db)
         })
         .collect();

@@ -78,25 +78,52 @@ fn forward(u: &[f32], kv: &[f32], Dims { h, l, d }: Dims, scale: f32) -> (Vec<f3
         .enumerate()
         .with_min_len(16)
         .for_each(|(seq, (out, w))| {
-            super::simd(|| {
-                let kv = &kv[seq * l * d..(seq + 1) * l * d];
-                for head in 0..h {
-                    let q = &u[(seq * h + head) * d..(seq * h + head + 1) * d];
-                    let w = &mut w[head * l..(head + 1) * l];
-                    for (k, wk) in w.iter_mut().enumerate() {
-                        *wk = scale * dot(&kv[k * d..(k + 1) * d], q);
-                    }
-                    softmax(w);
-                    let row = &mut out[head * (d + l)..(head + 1) * (d + l)];
-                    let (pooled, w_out) = row.split_at_mut(d);
-                    for (k, &wk) in w.iter().enumerate() {
-                        axpy(pooled, wk, &kv[k * d..(k + 1) * d]);
-                    }
-                    w_out.copy_from_slice(w);
-                }
-            })
+            forward_sequence_simd(
+                Dims { h, l, d },
+                scale,
+                &u[seq * h * d..][..h * d],
+                &kv[seq * l * d..][..l * d],
+                out,
+                w,
+            )
         });
     (out, weights)
+}
+
+super::simd_kernel!(forward_sequence_simd(
+    dims: Dims,
+    scale: f32,
+    u: &[f32],
+    kv: &[f32],
+    out: &mut [f32],
+    w: &mut [f32],
+) => forward_sequence);
+
+/// One sequence of [`forward`]: queries `u` [H, D], tokens `kv` [L, D] -> `out` [H, D + L],
+/// weights `w` [H, L].
+#[inline(always)]
+fn forward_sequence(
+    Dims { h, l, d }: Dims,
+    scale: f32,
+    u: &[f32],
+    kv: &[f32],
+    out: &mut [f32],
+    w: &mut [f32],
+) {
+    for head in 0..h {
+        let q = &u[head * d..(head + 1) * d];
+        let w = &mut w[head * l..(head + 1) * l];
+        for (k, wk) in w.iter_mut().enumerate() {
+            *wk = scale * dot(&kv[k * d..(k + 1) * d], q);
+        }
+        softmax(w);
+        let row = &mut out[head * (d + l)..(head + 1) * (d + l)];
+        let (pooled, w_out) = row.split_at_mut(d);
+        for (k, &wk) in w.iter().enumerate() {
+            axpy(pooled, wk, &kv[k * d..(k + 1) * d]);
+        }
+        w_out.copy_from_slice(w);
+    }
 }
 
 #[inline(always)]
@@ -105,6 +132,51 @@ fn softmax(w: &mut [f32]) {
     w.iter_mut().for_each(|x| *x = super::exp(*x - max));
     let inv = 1.0 / super::sum(w);
     w.iter_mut().for_each(|x| *x *= inv);
+}
+
+super::simd_kernel!(backward_sequence_simd(
+    dims: Dims,
+    scale: f32,
+    inputs: [&[f32]; 4],
+    d_u: &mut [f32],
+    d_kv: &mut [f32],
+    d_w: &mut Vec<f32>,
+) => backward_sequence);
+
+/// One sequence of the backward pass: from the output's gradient [H, D + L], the weights
+/// [H, L], the queries [H, D] and the tokens [L, D], adds into `d_u` [H, D] and `d_kv` [L, D]
+/// (zeroed); `d_w` is scratch.
+#[inline(always)]
+fn backward_sequence(
+    Dims { h, l, d }: Dims,
+    scale: f32,
+    [grad, weights, u, kv]: [&[f32]; 4],
+    d_u: &mut [f32],
+    d_kv: &mut [f32],
+    d_w: &mut Vec<f32>,
+) {
+    d_w.clear();
+    d_w.resize(l, 0.0);
+    for head in 0..h {
+        let row = &grad[head * (d + l)..(head + 1) * (d + l)];
+        let (d_pooled, d_w_out) = row.split_at(d);
+        let w = &weights[head * l..(head + 1) * l];
+        let q = &u[head * d..(head + 1) * d];
+        // The weights reach the output directly and through the pooled tokens.
+        for k in 0..l {
+            d_w[k] = d_w_out[k] + dot(d_pooled, &kv[k * d..(k + 1) * d]);
+        }
+        let mean = dot(w, d_w);
+        let d_u = &mut d_u[head * d..(head + 1) * d];
+        for k in 0..l {
+            let d_score = scale * w[k] * (d_w[k] - mean);
+            let token = &kv[k * d..(k + 1) * d];
+            axpy(d_u, d_score, token);
+            let d_token = &mut d_kv[k * d..(k + 1) * d];
+            axpy(d_token, w[k], d_pooled);
+            axpy(d_token, d_score, q);
+        }
+    }
 }
 
 #[derive(Clone, Debug)]
@@ -139,31 +211,20 @@ impl Backward<Flex, 2> for SingleQueryBackward {
             .zip(d_kv.par_chunks_mut(l * d))
             .enumerate()
             .with_min_len(16)
-            .for_each(|(seq, (d_u, d_kv))| {
-                super::simd(|| {
-                    let kv = &kv[seq * l * d..(seq + 1) * l * d];
-                    let mut d_w = vec![0.0_f32; l];
-                    for head in 0..h {
-                        let row = &grad[(seq * h + head) * (d + l)..(seq * h + head + 1) * (d + l)];
-                        let (d_pooled, d_w_out) = row.split_at(d);
-                        let w = &weights[(seq * h + head) * l..(seq * h + head + 1) * l];
-                        let q = &u[(seq * h + head) * d..(seq * h + head + 1) * d];
-                        // The weights reach the output directly and through the pooled tokens.
-                        for k in 0..l {
-                            d_w[k] = d_w_out[k] + dot(d_pooled, &kv[k * d..(k + 1) * d]);
-                        }
-                        let mean: f32 = w.iter().zip(&d_w).map(|(w, g)| w * g).sum();
-                        let d_u = &mut d_u[head * d..(head + 1) * d];
-                        for k in 0..l {
-                            let d_score = scale * w[k] * (d_w[k] - mean);
-                            let token = &kv[k * d..(k + 1) * d];
-                            axpy(d_u, d_score, token);
-                            let d_token = &mut d_kv[k * d..(k + 1) * d];
-                            axpy(d_token, w[k], d_pooled);
-                            axpy(d_token, d_score, q);
-                        }
-                    }
-                })
+            .for_each_init(Vec::new, |d_w, (seq, (d_u, d_kv))| {
+                backward_sequence_simd(
+                    Dims { h, l, d },
+                    scale,
+                    [
+                        &grad[seq * h * (d + l)..][..h * (d + l)],
+                        &weights[seq * h * l..][..h * l],
+                        &u[seq * h * d..][..h * d],
+                        &kv[seq * l * d..][..l * d],
+                    ],
+                    d_u,
+                    d_kv,
+                    d_w,
+                )
             });
         give_grad(grads, &ops, 0, flex_tensor(d_u, &[s, h, d]));
         give_grad(grads, &ops, 1, flex_tensor(d_kv, &[s, l, d]));
