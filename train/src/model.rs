@@ -7,7 +7,7 @@
 //! - Trajectory outputs and coarse endpoints are residuals over the constant-velocity
 //!   extrapolation of each agent's state at t0, scaled by per-step scales measured on the
 //!   training split ([`OutputScales`]); this keeps the network's outputs of order one.
-use crate::fused::norm::add_norm;
+use crate::fused::norm::{add_norm, layer_norm};
 use crate::risk::{RiskField, RiskFieldConfig};
 use crate::variant::{RiskQuery, RiskSource, Variant};
 use burn::config::Config;
@@ -923,10 +923,13 @@ impl Profiler {
         let emb = emb + self.horizon.val().reshape([1, 1, e, d]);
         let keys = emb.clone().reshape([b * j, e, d]);
         let query = match self.query {
-            RiskQuery::Direct => return (self.norm.forward(keys.reshape([b, j * e, d])), None),
+            RiskQuery::Direct => {
+                let p = keys.reshape([b, j * e, d]);
+                return (layer_norm(p, &self.norm, LAYER_NORM_EPS), None);
+            }
             RiskQuery::LastOnly => {
                 let p = keys.slice([0..b * j, e - 1..e, 0..d]).reshape([b, j, d]);
-                return (self.norm.forward(p), None);
+                return (layer_norm(p, &self.norm, LAYER_NORM_EPS), None);
             }
             RiskQuery::Horizon(k) => keys.clone().slice([0..b * j, k..k + 1, 0..d]),
             RiskQuery::Mean => keys.clone().mean_dim(1),
@@ -939,7 +942,7 @@ impl Profiler {
                 .expand([(b * j) as i64, 1, d as i64]),
         };
         let (context, weights) = attend_one(&self.attn, query, keys);
-        let p = self.norm.forward(context.reshape([b, j, d]));
+        let p = layer_norm(context.reshape([b, j, d]), &self.norm, LAYER_NORM_EPS);
         // weights [B*J, 5, H] -> mean over heads and intentions -> [B, 5].
         let h = weights.dims()[2];
         let w = weights

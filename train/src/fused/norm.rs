@@ -43,6 +43,16 @@ pub fn glu_add_norm<const D: usize>(
         .unwrap_or_else(|| norm.forward(x + glu(gate, D - 1)))
 }
 
+/// `norm.forward(x)`: on Flex the fused operation with a zero (untracked) branch, which costs a
+/// zeroed buffer where Burn's autodiff composes the norm from nine operations.
+pub fn layer_norm<const D: usize>(x: Tensor<D>, norm: &LayerNorm, epsilon: f64) -> Tensor<D> {
+    if flex_input(&x).is_none() {
+        return norm.forward(x);
+    }
+    let zero = Tensor::zeros(x.shape(), &x.device());
+    add_norm(x, zero, norm, epsilon)
+}
+
 /// What is added to the residual before the norm.
 #[derive(Clone, Copy, Debug, PartialEq)]
 enum Branch {
@@ -524,6 +534,17 @@ mod tests {
                 assert!(dbeta < tol, "dbeta {rows}x{w}: {dbeta}");
             }
         }
+        // The plain norm (a zero branch): values and gradients.
+        let norm = LayerNormConfig::new(64).init(&device);
+        let x = Tensor::<2>::random([33, 64], normal, &device).require_grad();
+        let r = Tensor::<2>::random([33, 64], normal, &device);
+        let (ours, theirs) = (layer_norm(x.clone(), &norm, eps), norm.forward(x.clone()));
+        assert!(max_diff(ours.clone(), theirs.clone()) < 2e-5);
+        let go = (ours * r.clone()).sum().backward();
+        let gt = (theirs * r).sum().backward();
+        assert!(max_diff(x.grad(&go).unwrap(), x.grad(&gt).unwrap()) < 2e-4);
+        let gamma = norm.gamma.val();
+        assert!(max_diff(gamma.grad(&go).unwrap(), gamma.grad(&gt).unwrap()) < 1e-3);
         // Plain Flex (inference) takes the same forward.
         let plain = Device::flex();
         let norm = LayerNormConfig::new(8).init(&plain);
