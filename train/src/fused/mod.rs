@@ -1,16 +1,17 @@
 //! Fused CPU kernels for the model's hottest parts on Burn's Flex backend, each a custom
-//! autodiff operation with a hand-written backward pass: the LSTM recurrence ([`lstm`]), the
-//! multi-head attention core ([`attention`]), the profiler's single-query horizon attention
-//! ([`single_query`]), the endpoint risks of the intentions ([`risk`]) and GELU
-//! ([`activation`]).
+//! autodiff operation with a hand-written backward pass: the dense layers ([`dense`]), the
+//! residual LayerNorms ([`norm`]), the LSTM recurrence ([`lstm`]), the multi-head attention
+//! core ([`attention`]), the profiler's single-query horizon attention ([`single_query`]), the
+//! endpoint risks of the intentions ([`risk`]) and GELU ([`activation`]).
 //!
 //! Why: composed from Burn's tensor operations, each of these is dozens of small operations
 //! (per step, per head, per field term), each allocating its output and recording a graph node,
 //! and Flex evaluates `exp`, `tanh`, the sigmoid and `erf` one element at a time on one thread.
 //! Here each is one operation that keeps what its backward pass needs, with the element-wise
 //! work across rayon's threads, through vectorisable approximations ([`exp`], [`sigmoid`],
-//! [`tanh`]) in loops compiled for AVX2 where the CPU has it (`simd`); the matrix products
-//! stay Flex's.
+//! [`tanh`]) and 8-lane helpers (`axpy`, `dot`, `sum`, `max`) in loops compiled for AVX2 where
+//! the CPU has it (`simd`, `simd_kernel!`); the matrix products are `gemm` calls on strided
+//! operands, into buffers of our own.
 //!
 //! Every fused operation has a composed twin built from Burn's operations, which every other
 //! backend (NdArray, LibTorch, the GPU backends) runs and the tests compare against, values and
