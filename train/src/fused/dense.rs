@@ -15,7 +15,6 @@ use burn_autodiff::checkpoint::base::Checkpointer;
 use burn_autodiff::grads::Gradients;
 use burn_autodiff::ops::{Backward, Ops};
 use burn_flex::{Flex, FlexTensor};
-use rayon::prelude::*;
 
 /// `x W + b` for `x` `[M, K]`, `weight` `[K, N]` (Burn's `Linear` layout), `bias` `[N]` ->
 /// `[M, N]`: the maths of `burn::tensor::module::linear`. One fused operation on Flex (with
@@ -252,14 +251,9 @@ fn weight_and_bias_grads(
     need_w: bool,
     need_b: bool,
 ) -> (Vec<f32>, Vec<f32>) {
-    let blocks = d.m.div_ceil(ROW_BLOCK).max(1);
-    let partial = |i: usize| {
-        let r0 = (i * ROW_BLOCK).min(d.m);
-        let rows = ROW_BLOCK.min(d.m - r0);
-        let (xb, gb) = (
-            &x[r0 * d.k..(r0 + rows) * d.k],
-            &dy[r0 * d.n..(r0 + rows) * d.n],
-        );
+    super::sum_row_blocks(d.m, ROW_BLOCK, |r0, r1| {
+        let rows = r1 - r0;
+        let (xb, gb) = (&x[r0 * d.k..r1 * d.k], &dy[r0 * d.n..r1 * d.n]);
         let mut dw = Vec::new();
         if need_w {
             dw = vec![0.0; d.k * d.n];
@@ -280,14 +274,6 @@ fn weight_and_bias_grads(
                 db.iter_mut().zip(row).for_each(|(s, g)| *s += g);
             }
         }
-        (dw, db)
-    };
-    let partials: Vec<(Vec<f32>, Vec<f32>)> = (0..blocks).into_par_iter().map(partial).collect();
-    let mut parts = partials.into_iter();
-    let first = parts.next().unwrap_or_default();
-    parts.fold(first, |(mut dw, mut db), (w, b)| {
-        dw.iter_mut().zip(&w).for_each(|(s, x)| *s += x);
-        db.iter_mut().zip(&b).for_each(|(s, x)| *s += x);
         (dw, db)
     })
 }

@@ -234,6 +234,32 @@ pub(crate) fn max(x: &[f32]) -> f32 {
         .fold(f32::NEG_INFINITY, |m, &v| m.max(v))
 }
 
+/// Two sums over `rows` rows (a weight's and a bias's gradient, say) as partial sums over
+/// blocks of `block` rows, each `partial(first_row, end_row)` on rayon's threads, added in
+/// block order: the result does not depend on the thread count.
+pub(crate) fn sum_row_blocks(
+    rows: usize,
+    block: usize,
+    partial: impl Fn(usize, usize) -> (Vec<f32>, Vec<f32>) + Sync,
+) -> (Vec<f32>, Vec<f32>) {
+    use rayon::prelude::*;
+    let blocks = rows.div_ceil(block).max(1);
+    let partials: Vec<(Vec<f32>, Vec<f32>)> = (0..blocks)
+        .into_par_iter()
+        .map(|i| {
+            let r0 = (i * block).min(rows);
+            partial(r0, (r0 + block).min(rows))
+        })
+        .collect();
+    let mut parts = partials.into_iter();
+    let first = parts.next().unwrap_or_default();
+    parts.fold(first, |(mut a, mut b), (pa, pb)| {
+        a.iter_mut().zip(&pa).for_each(|(s, x)| *s += x);
+        b.iter_mut().zip(&pb).for_each(|(s, x)| *s += x);
+        (a, b)
+    })
+}
+
 /// Defines `fn $name(args) -> R` that runs `$kernel(args)` (an `#[inline(always)]` function)
 /// compiled for AVX2 and FMA where the CPU has them, else as built: the same as [`simd`] for a
 /// kernel too large for LLVM to inline into `simd`'s AVX2 copy of a closure (it then stays a

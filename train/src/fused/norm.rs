@@ -441,23 +441,10 @@ fn glu_grad(d: &Dims, ds: &[f32], gate: &[f32]) -> Vec<f32> {
 /// [`ROW_BLOCK`] rows on rayon's threads, added in block order.
 fn scale_and_shift_grads(d: &Dims, dout: &[f32], n: &[f32]) -> (Vec<f32>, Vec<f32>) {
     let w = d.width;
-    let blocks = d.rows.div_ceil(ROW_BLOCK).max(1);
-    let partials: Vec<(Vec<f32>, Vec<f32>)> = (0..blocks)
-        .into_par_iter()
-        .map(|i| {
-            let (mut dg, mut db) = (vec![0.0_f32; w], vec![0.0_f32; w]);
-            let r0 = (i * ROW_BLOCK).min(d.rows);
-            let r1 = (r0 + ROW_BLOCK).min(d.rows);
-            let (gb, nb) = (&dout[r0 * w..r1 * w], &n[r0 * w..r1 * w]);
-            shift_grads_simd(d, gb, nb, &mut dg, &mut db);
-            (dg, db)
-        })
-        .collect();
-    let mut parts = partials.into_iter();
-    let first = parts.next().unwrap_or_default();
-    parts.fold(first, |(mut dg, mut db), (g, b)| {
-        dg.iter_mut().zip(&g).for_each(|(s, x)| *s += x);
-        db.iter_mut().zip(&b).for_each(|(s, x)| *s += x);
+    super::sum_row_blocks(d.rows, ROW_BLOCK, |r0, r1| {
+        let (mut dg, mut db) = (vec![0.0_f32; w], vec![0.0_f32; w]);
+        let (gb, nb) = (&dout[r0 * w..r1 * w], &n[r0 * w..r1 * w]);
+        shift_grads_simd(d, gb, nb, &mut dg, &mut db);
         (dg, db)
     })
 }
