@@ -6,9 +6,10 @@
 //! mask fill, and a softmax of five elementwise operations with `exp` one element at a time on
 //! one thread, each allocating its output and recording a graph node. Here each (sequence,
 //! head) block is done in cache, across rayon's threads, reading every head in place from the
-//! `[S, L, H*d]` inputs: small blocks (the encoder's 9 to 31 tokens) with 8-lane loops over
-//! zero-padded key rows, large ones (the decoder's 150 queries) with a `gemm` call per
-//! product. The softmax weights are kept for the backward pass.
+//! `[S, L, H*d]` inputs: small blocks (the encoder's 9-agent spatial blocks at N = 8) with
+//! 8-lane loops over zero-padded key rows, larger ones (16 steps, 31 agents, the decoder's 150
+//! queries) with a `gemm` call per product. The softmax weights are kept for the backward
+//! pass.
 //!
 //! The projections around the core (query, key, value, output linears) are
 //! [`super::dense`] layers.
@@ -108,9 +109,12 @@ pub fn attention(
 }
 
 /// Queries x keys per head from which a (sequence, head) block's products are `gemm` calls
-/// ([`forward_sequence_gemm`], [`backward_sequence_gemm`]) rather than loops: the decoder's
-/// 150-query blocks, where the per-head loops run far below the matrix kernels.
-const LARGE_BLOCK: usize = 1024;
+/// ([`forward_sequence_gemm`], [`backward_sequence_gemm`]) rather than loops: the encoder's
+/// 16-step temporal blocks, its 31-agent spatial blocks at N = 30 and the decoder's 150-query
+/// blocks; the 9-agent spatial blocks at N = 8 stay loops. Measured side by side: 1024 -> 256
+/// took a training step from 617 to 589 ms at N = 8 and from 1234 to 1126 ms at N = 30; 64
+/// (every block a `gemm`) was no faster than 256 at N = 8.
+const LARGE_BLOCK: usize = 256;
 
 /// [`attention`] composed from Burn's tensor operations, as Burn's `MultiHeadAttention` computes
 /// it: the path of every non-Flex backend, and the tests' reference.
