@@ -260,6 +260,14 @@ pub(crate) fn sum_row_blocks(
     })
 }
 
+/// Whether the CPU has AVX2 and FMA, the features [`simd`] and `simd_kernel!` compile their
+/// fast copies for (detected once, then cached by the standard library).
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+pub(crate) fn has_avx2_fma() -> bool {
+    std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+}
+
 /// Defines `fn $name(args) -> R` that runs `$kernel(args)` (an `#[inline(always)]` function)
 /// compiled for AVX2 and FMA where the CPU has them, else as built: the same as [`simd`] for a
 /// kernel too large for LLVM to inline into `simd`'s AVX2 copy of a closure (it then stays a
@@ -275,9 +283,7 @@ macro_rules! simd_kernel {
                 fn avx2($($arg: $ty),*) {
                     $kernel($($arg),*)
                 }
-                if std::arch::is_x86_feature_detected!("avx2")
-                    && std::arch::is_x86_feature_detected!("fma")
-                {
+                if $crate::fused::has_avx2_fma() {
                     // SAFETY: the CPU has the features `avx2` is compiled for (checked above).
                     return unsafe { avx2($($arg),*) };
                 }
@@ -299,8 +305,7 @@ pub(crate) fn simd<R>(f: impl FnOnce() -> R) -> R {
         fn avx2<R>(f: impl FnOnce() -> R) -> R {
             f()
         }
-        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
-        {
+        if has_avx2_fma() {
             // SAFETY: the CPU has the features `avx2` is compiled for (checked just above).
             return unsafe { avx2(f) };
         }

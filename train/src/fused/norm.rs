@@ -196,11 +196,6 @@ struct Forward {
     inv_std: Vec<f32>,
 }
 
-#[inline(always)]
-fn sigmoid(x: f32) -> f32 {
-    super::sigmoid(x)
-}
-
 fn forward(d: &Dims, x: &[f32], branch: &[f32], gamma: &[f32], beta: Option<&[f32]>) -> Forward {
     let w = d.width;
     let bw = if d.kind == Branch::Glu { 2 * w } else { w };
@@ -265,7 +260,7 @@ fn forward_rows(
             Branch::Glu => {
                 let (a, g) = br.split_at(w);
                 for k in 0..w {
-                    n[k] = xr[k] + a[k] * sigmoid(g[k]);
+                    n[k] = xr[k] + a[k] * super::sigmoid(g[k]);
                 }
             }
         }
@@ -321,7 +316,7 @@ fn glu_grad_rows(d: &Dims, ds: &[f32], gate: &[f32], out: &mut [f32]) {
         let dsr = &ds[r * w..][..w];
         let (da, db) = o.split_at_mut(w);
         for k in 0..w {
-            let s = sigmoid(b[k]);
+            let s = super::sigmoid(b[k]);
             da[k] = dsr[k] * s;
             db[k] = dsr[k] * a[k] * s * (1.0 - s);
         }
