@@ -475,14 +475,33 @@ impl RhpModel {
 /// weight is shared by every row. On Flex the product and the bias are one fused operation
 /// ([`crate::fused::dense::linear`]).
 pub fn dense<const D: usize>(layer: &Linear, x: Tensor<D>) -> Tensor<D> {
+    over_rows(x, |rows| {
+        crate::fused::dense::linear(
+            rows,
+            layer.weight.val(),
+            layer.bias.as_ref().map(|b| b.val()),
+        )
+    })
+}
+
+/// `relu(layer.forward(x))`, as [`dense`] with the ReLU fused into the product on Flex
+/// ([`crate::fused::dense::linear_relu`]).
+pub fn dense_relu<const D: usize>(layer: &Linear, x: Tensor<D>) -> Tensor<D> {
+    over_rows(x, |rows| {
+        crate::fused::dense::linear_relu(
+            rows,
+            layer.weight.val(),
+            layer.bias.as_ref().map(|b| b.val()),
+        )
+    })
+}
+
+/// `f` on `x` folded to `[rows, D_in]` over all its leading axes, unfolded back.
+fn over_rows<const D: usize>(x: Tensor<D>, f: impl FnOnce(Tensor<2>) -> Tensor<2>) -> Tensor<D> {
     let mut dims = x.dims();
     let d_in = dims[D - 1];
     let rows = dims[..D - 1].iter().product::<usize>();
-    let y = crate::fused::dense::linear(
-        x.reshape([rows, d_in]),
-        layer.weight.val(),
-        layer.bias.as_ref().map(|b| b.val()),
-    );
+    let y = f(x.reshape([rows, d_in]));
     dims[D - 1] = y.dims()[1];
     y.reshape(dims)
 }
@@ -667,7 +686,7 @@ pub fn lstm_over_embedding(embed: &Linear, lstm: &Lstm, x: Tensor<3>) -> Tensor<
         // Step-major rows ([T, R]) for the recurrence: in the model `x` is the (untracked)
         // input, so the reordering copies F values a row and costs nothing backward.
         let steps = x.clone().swap_dims(0, 1).reshape([t * r, f]);
-        let xe = relu(dense(embed, steps));
+        let xe = dense_relu(embed, steps);
         let zx = crate::fused::dense::linear(xe, w_x.clone(), bias.clone());
         if let Some(hidden) = crate::fused::lstm::recurrence(&zx.reshape([t, r, 4 * h]), &w_h) {
             return hidden;
@@ -792,7 +811,7 @@ impl CoarseHead {
     /// `ctx` [B, A, D] (the context at t0) -> scaled residuals [B, A, 5, 4].
     pub fn forward(&self, ctx: Tensor<3>) -> Tensor<4> {
         let [b, a, _] = ctx.dims();
-        dense(&self.out, relu(dense(&self.hidden, ctx))).reshape([b, a, HORIZONS, 4])
+        dense(&self.out, dense_relu(&self.hidden, ctx)).reshape([b, a, HORIZONS, 4])
     }
 }
 
@@ -918,7 +937,7 @@ impl Profiler {
             .unsqueeze_dim::<4>(0)
             .expand([b as i64, j as i64, e as i64, 4]);
         let x = Tensor::cat(vec![inten, risk], 3);
-        let emb = dense(&self.embed_out, relu(dense(&self.embed_in, x)));
+        let emb = dense(&self.embed_out, dense_relu(&self.embed_in, x));
         let d = emb.dims()[3];
         let emb = emb + self.horizon.val().reshape([1, 1, e, d]);
         let keys = emb.clone().reshape([b * j, e, d]);
@@ -1166,9 +1185,9 @@ impl Decoder {
                 q = decoder_layer(sub, q, &ego_ctx);
             }
         }
-        let raw = dense(&self.out, relu(dense(&self.out_hidden, q.clone())));
+        let raw = dense(&self.out, dense_relu(&self.out_hidden, q.clone()));
         let pooled = q.mean_dim(2).reshape([b, c, d]);
-        let logits = dense(&self.mode_out, relu(dense(&self.mode_hidden, pooled))).reshape([b, c]);
+        let logits = dense(&self.mode_out, dense_relu(&self.mode_hidden, pooled)).reshape([b, c]);
         (raw, logits)
     }
 }

@@ -345,15 +345,7 @@ fn forward_sequence_gemm(
             (&k[ck..], hdk, 1),
             none,
         );
-        for row in block.chunks_exact_mut(lk) {
-            super::simd(|| {
-                row.iter_mut().for_each(|r| *r *= scale);
-                if let Some(pad) = pad {
-                    mask_row(row, pad, min_float);
-                }
-                softmax_row(row);
-            })
-        }
+        weights_of_scores_simd(block, lk, scale, pad, min_float);
         // Context P v_h into this head's columns of `out`.
         product_rows(
             [d.lq, d.dv, lk],
@@ -363,6 +355,33 @@ fn forward_sequence_gemm(
             (&v[cv..], 1, hdv),
             none,
         );
+    }
+}
+
+super::simd_kernel!(weights_of_scores_simd(
+    block: &mut [f32],
+    lk: usize,
+    scale: f32,
+    pad: Option<&[bool]>,
+    min_float: f32,
+) => weights_of_scores);
+
+/// The rows (`lk` keys each) of one head's scores `block`, in place, scaled, masked and
+/// normalised by [`softmax_row`].
+#[inline(always)]
+fn weights_of_scores(
+    block: &mut [f32],
+    lk: usize,
+    scale: f32,
+    pad: Option<&[bool]>,
+    min_float: f32,
+) {
+    for row in block.chunks_exact_mut(lk) {
+        super::map8(row, |r| r * scale);
+        if let Some(pad) = pad {
+            mask_row(row, pad, min_float);
+        }
+        softmax_row(row);
     }
 }
 
@@ -403,15 +422,40 @@ fn transpose_head(
 #[inline(always)]
 fn softmax_row(row: &mut [f32]) {
     let max = super::max(row);
-    for r in row.iter_mut() {
-        let x = *r - max;
+    super::map8(row, |r| {
+        let x = r - max;
         let e = super::exp(x);
-        *r = if x < -87.0 { 0.0 } else { e };
-    }
+        if x < -87.0 { 0.0 } else { e }
+    });
     // At least 1 (the maximum's own weight), unless the scores are NaN.
     let inv = 1.0 / super::sum(row);
-    for r in row.iter_mut() {
-        *r *= inv;
+    super::map8(row, |r| r * inv);
+}
+
+/// The score gradients `dS = scale P ∘ (dP − rowsum(dP ∘ P))` of one query's weight gradients
+/// `dp` (in place) and weights `p`, zero at padded keys (whose scores are constants).
+#[inline(always)]
+fn score_grads_row(dp: &mut [f32], p: &[f32], scale: f32, pad: Option<&[bool]>) {
+    let dot = super::dot(dp, p);
+    super::zip_map8(dp, p, |g, w| scale * w * (g - dot));
+    if let Some(pad) = pad {
+        mask_row(dp, pad, 0.0);
+    }
+}
+
+super::simd_kernel!(score_grads_simd(
+    ds: &mut [f32],
+    p: &[f32],
+    lk: usize,
+    scale: f32,
+    pad: Option<&[bool]>,
+) => score_grads);
+
+/// [`score_grads_row`] over the rows (`lk` keys each) of one head's `ds` and `p`.
+#[inline(always)]
+fn score_grads(ds: &mut [f32], p: &[f32], lk: usize, scale: f32, pad: Option<&[bool]>) {
+    for (row, pr) in ds.chunks_exact_mut(lk).zip(p.chunks_exact(lk)) {
+        score_grads_row(row, pr, scale, pad);
     }
 }
 
@@ -567,18 +611,7 @@ fn backward_sequence(
                 super::axpy(padded, ge, &vt[e * lkp..][..lkp]);
             }
             let dp = &mut padded[..lk];
-            let dot = super::dot(dp, p);
-            // dS, with the scale folded in.
-            for (r, &w) in dp.iter_mut().zip(p) {
-                *r = scale * w * (*r - dot);
-            }
-            if let Some(pad) = x.pad {
-                for (r, &m) in dp.iter_mut().zip(pad) {
-                    if m {
-                        *r = 0.0;
-                    }
-                }
-            }
+            score_grads_row(dp, p, scale, x.pad);
             if need[0] {
                 let dqi = &mut dq[i * hdk + ck..][..d.dk];
                 for (j, &a) in dp.iter().enumerate() {
@@ -638,17 +671,7 @@ fn backward_sequence_gemm(
             (&x.v[cv..], hdv, 1),
             none,
         );
-        for (row, pr) in ds.chunks_exact_mut(lk).zip(p.chunks_exact(lk)) {
-            super::simd(|| {
-                let dot = super::dot(row, pr);
-                row.iter_mut()
-                    .zip(pr)
-                    .for_each(|(r, &w)| *r = scale * w * (*r - dot));
-                if let Some(pad) = x.pad {
-                    mask_row(row, pad, 0.0);
-                }
-            })
-        }
+        score_grads_simd(ds, p, lk, scale, x.pad);
         if need[0] {
             // dq_h = dS k_h.
             product_rows(

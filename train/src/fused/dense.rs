@@ -15,11 +15,24 @@ use burn_autodiff::checkpoint::base::Checkpointer;
 use burn_autodiff::grads::Gradients;
 use burn_autodiff::ops::{Backward, Ops};
 use burn_flex::{Flex, FlexTensor};
+use rayon::prelude::*;
 
 /// `x W + b` for `x` `[M, K]`, `weight` `[K, N]` (Burn's `Linear` layout), `bias` `[N]` ->
 /// `[M, N]`: the maths of `burn::tensor::module::linear`. One fused operation on Flex (with
 /// or without autodiff); the composed product and broadcast add elsewhere.
 pub fn linear(x: Tensor<2>, weight: Tensor<2>, bias: Option<Tensor<1>>) -> Tensor<2> {
+    fused(x, weight, bias, false)
+}
+
+/// `relu(x W + b)`, as [`linear`] followed by `burn::tensor::activation::relu`, with the ReLU
+/// applied to each block of the product while in cache and its mask applied to the gradient in
+/// the same backward pass (no separate ReLU operations).
+pub fn linear_relu(x: Tensor<2>, weight: Tensor<2>, bias: Option<Tensor<1>>) -> Tensor<2> {
+    fused(x, weight, bias, true)
+}
+
+/// [`linear`] or [`linear_relu`] (`relu`) as one operation on Flex, composed elsewhere.
+fn fused(x: Tensor<2>, weight: Tensor<2>, bias: Option<Tensor<1>>, relu: bool) -> Tensor<2> {
     let ([m, k], [k2, n]) = (x.dims(), weight.dims());
     let fits = k == k2
         && bias.as_ref().is_none_or(|b| b.dims() == [n])
@@ -32,23 +45,26 @@ pub fn linear(x: Tensor<2>, weight: Tensor<2>, bias: Option<Tensor<1>>) -> Tenso
         flex_input(&weight),
         bias.as_ref().map(flex_input),
     );
+    let forward = |x: &FlexTensor, w: &FlexTensor, b: Option<&FlexTensor>| {
+        forward(dims, values(x), values(w), b.map(values), relu)
+    };
     match inputs {
         (Some(FlexInput::Plain(px)), Some(FlexInput::Plain(pw)), None) => {
-            let (xc, wc) = (contiguous(&px), contiguous(&pw));
-            super::from_plain(forward(dims, values(&xc), values(&wc), None))
+            super::from_plain(forward(&contiguous(&px), &contiguous(&pw), None))
         }
         (
             Some(FlexInput::Plain(px)),
             Some(FlexInput::Plain(pw)),
             Some(Some(FlexInput::Plain(pb))),
-        ) => {
-            let (xc, wc, bc) = (contiguous(&px), contiguous(&pw), contiguous(&pb));
-            super::from_plain(forward(dims, values(&xc), values(&wc), Some(values(&bc))))
-        }
+        ) => super::from_plain(forward(
+            &contiguous(&px),
+            &contiguous(&pw),
+            Some(&contiguous(&pb)),
+        )),
         (Some(FlexInput::Tracked(tx)), Some(FlexInput::Tracked(tw)), None) => {
             let (xc, wc) = (contiguous(tx.primitive()), contiguous(tw.primitive()));
-            let out = forward(dims, values(&xc), values(&wc), None);
-            let state = State { x: xc, w: wc, dims };
+            let out = forward(&xc, &wc, None);
+            let state = State::new(xc, wc, dims, relu, &out);
             super::record(DenseBackward, [tx.node(), tw.node()], state, out)
         }
         (
@@ -56,16 +72,13 @@ pub fn linear(x: Tensor<2>, weight: Tensor<2>, bias: Option<Tensor<1>>) -> Tenso
             Some(FlexInput::Tracked(tw)),
             Some(Some(FlexInput::Tracked(tb))),
         ) => {
-            let (xc, wc, bc) = (
-                contiguous(tx.primitive()),
-                contiguous(tw.primitive()),
-                contiguous(tb.primitive()),
-            );
-            let out = forward(dims, values(&xc), values(&wc), Some(values(&bc)));
-            let state = State { x: xc, w: wc, dims };
+            let (xc, wc) = (contiguous(tx.primitive()), contiguous(tw.primitive()));
+            let out = forward(&xc, &wc, Some(&contiguous(tb.primitive())));
+            let state = State::new(xc, wc, dims, relu, &out);
             super::record(DenseBackward, [tx.node(), tw.node(), tb.node()], state, out)
         }
         // Other backends, dtypes or misfit shapes (reported by Burn as usual).
+        _ if relu => linear_relu_composed(x, weight, bias),
         _ => linear_composed(x, weight, bias),
     }
 }
@@ -78,6 +91,11 @@ pub fn linear_composed(x: Tensor<2>, weight: Tensor<2>, bias: Option<Tensor<1>>)
         Some(b) => y + b.unsqueeze_dim::<2>(0),
         None => y,
     }
+}
+
+/// [`linear_relu`] composed from Burn's operations.
+pub fn linear_relu_composed(x: Tensor<2>, weight: Tensor<2>, bias: Option<Tensor<1>>) -> Tensor<2> {
+    burn::tensor::activation::relu(linear_composed(x, weight, bias))
 }
 
 /// The sizes of one call: `x` `[m, k]`, `W` `[k, n]`.
@@ -174,33 +192,54 @@ pub(crate) fn product_rows(
     }
 }
 
-/// `x W + b` into a new `[m, n]` tensor.
-fn forward(d: Dims, x: &[f32], w: &[f32], bias: Option<&[f32]>) -> FlexTensor {
-    let mut out = match bias {
-        Some(b) => {
-            let mut out = Vec::with_capacity(d.m * d.n);
-            (0..d.m).for_each(|_| out.extend_from_slice(b));
-            out
+/// Rows per task of the forward product and of `dx`: the block is pre-filled (bias or zeros)
+/// and multiplied in one task, while in cache (see [`super::par_row_blocks`]).
+const PRODUCT_BLOCK: usize = 256;
+
+/// `x W + b` (then the ReLU where `relu`) into a new `[m, n]` tensor.
+fn forward(d: Dims, x: &[f32], w: &[f32], bias: Option<&[f32]>, relu: bool) -> FlexTensor {
+    let out = super::par_row_blocks(d.m, d.n, PRODUCT_BLOCK, bias, |r0, out| {
+        let rows = out.len() / d.n;
+        product(
+            [rows, d.n, d.k],
+            out,
+            bias.is_some(),
+            (&x[r0 * d.k..], 1, d.k as isize),
+            (w, 1, d.n as isize),
+            gemm::Parallelism::None,
+        );
+        if relu {
+            // Flex's ReLU: NaN passed through, everything not above 0 (-0 too) to 0.
+            out.iter_mut().for_each(|y| {
+                if !(y.is_nan() || *y > 0.0) {
+                    *y = 0.0
+                }
+            });
         }
-        None => vec![0.0; d.m * d.n],
-    };
-    product(
-        [d.m, d.n, d.k],
-        &mut out,
-        bias.is_some(),
-        (x, 1, d.k as isize),
-        (w, 1, d.n as isize),
-        parallelism(d.m, d.n, d.k),
-    );
+    });
     flex_tensor(out, &[d.m, d.n])
 }
 
-/// What the backward pass needs: the (contiguous) input and weight.
+/// What the backward pass needs: the (contiguous) input and weight, and the output where a
+/// ReLU follows the product (its mask).
 #[derive(Clone, Debug)]
 struct State {
     x: FlexTensor,
     w: FlexTensor,
     dims: Dims,
+    relu_out: Option<FlexTensor>,
+}
+
+impl State {
+    fn new(x: FlexTensor, w: FlexTensor, dims: Dims, relu: bool, out: &FlexTensor) -> Self {
+        let relu_out = relu.then(|| out.clone());
+        Self {
+            x,
+            w,
+            dims,
+            relu_out,
+        }
+    }
 }
 
 /// The backward pass of [`linear`] on Flex, with (3 parents) or without (2) a bias.
@@ -211,21 +250,42 @@ impl<const N: usize> Backward<Flex, N> for DenseBackward {
     type State = State;
 
     fn backward(self, ops: Ops<State, N>, grads: &mut Gradients, _: &mut Checkpointer) {
-        let State { x, w, dims: d } = &ops.state;
+        let State {
+            x,
+            w,
+            dims: d,
+            relu_out,
+        } = &ops.state;
         let dy = take_grad(grads, &ops);
-        let g = values(&dy);
+        // Through the ReLU first: the gradient is zero where its output is (Burn's mask).
+        let masked = relu_out.as_ref().map(|y| {
+            let mut g = values(&dy).to_vec();
+            g.par_chunks_mut(PRODUCT_BLOCK * d.n.max(1))
+                .zip(values(y).par_chunks(PRODUCT_BLOCK * d.n.max(1)))
+                .for_each(|(g, y)| {
+                    g.iter_mut().zip(y).for_each(|(g, &y)| {
+                        if y <= 0.0 {
+                            *g = 0.0
+                        }
+                    })
+                });
+            g
+        });
+        let g = masked.as_deref().unwrap_or(values(&dy));
         let need = |i: usize| ops.parents.get(i).is_some_and(Option::is_some);
         if need(0) {
             // dx = dy Wᵀ: Wᵀ is W read with its strides swapped.
-            let mut dx = vec![0.0; d.m * d.k];
-            product(
-                [d.m, d.k, d.n],
-                &mut dx,
-                false,
-                (g, 1, d.n as isize),
-                (values(w), d.n as isize, 1),
-                parallelism(d.m, d.k, d.n),
-            );
+            let w = values(w);
+            let dx = super::par_row_blocks(d.m, d.k, PRODUCT_BLOCK, None, |r0, dx| {
+                product(
+                    [dx.len() / d.k, d.k, d.n],
+                    dx,
+                    false,
+                    (&g[r0 * d.n..], 1, d.n as isize),
+                    (w, d.n as isize, 1),
+                    gemm::Parallelism::None,
+                );
+            });
             give_grad(grads, &ops, 0, flex_tensor(dx, &[d.m, d.k]));
         }
         let (need_w, need_b) = (need(1), N == 3 && need(2));
@@ -343,6 +403,54 @@ mod tests {
             linear_composed(x, w, Some(b)),
         );
         assert!(diff < 1e-5, "{diff}");
+    }
+
+    /// The fused ReLU against `relu(linear_composed)`: values, and gradients through the mask
+    /// (about half the outputs are clamped), tracked and plain, over several product blocks.
+    #[test]
+    fn fused_relu_matches_the_composed_relu() {
+        let device = Device::flex().autodiff();
+        device.seed(5);
+        let normal = burn::tensor::Distribution::Normal(0.0, 1.0);
+        let (m, k, n) = (3 * PRODUCT_BLOCK + 11, 17, 40);
+        let x = Tensor::<2>::random([m, k], normal, &device).require_grad();
+        let w = Tensor::<2>::random([k, n], normal, &device).require_grad();
+        let b = Tensor::<1>::random([n], normal, &device).require_grad();
+        let r = Tensor::<2>::random([m, n], normal, &device);
+        let ours = linear_relu(x.clone(), w.clone(), Some(b.clone()));
+        let theirs = linear_relu_composed(x.clone(), w.clone(), Some(b.clone()));
+        let zeros = vals(ours.clone()).iter().filter(|v| **v == 0.0).count();
+        assert!(
+            zeros > m * n / 4 && zeros < 3 * m * n / 4,
+            "{zeros} of {}",
+            m * n
+        );
+        assert!(max_diff(ours.clone(), theirs.clone()) < 1e-5 * (k as f32).sqrt());
+        let go = (ours * r.clone()).sum().backward();
+        let gt = (theirs * r).sum().backward();
+        let tol = 1e-4 * (m as f32).sqrt();
+        for (name, ours, theirs) in [
+            ("dW", w.grad(&go), w.grad(&gt)),
+            ("dx", x.grad(&go), x.grad(&gt)),
+        ] {
+            let diff = max_diff(ours.unwrap(), theirs.unwrap());
+            assert!(diff < tol, "{name}: {diff}");
+        }
+        let diff = max_diff(b.grad(&go).unwrap(), b.grad(&gt).unwrap());
+        assert!(diff < tol, "db: {diff}");
+        // Plain Flex (inference), with no bias.
+        let plain = Device::flex();
+        let x = Tensor::<2>::random([9, 4], normal, &plain);
+        let w = Tensor::<2>::random([4, 6], normal, &plain);
+        let diff = max_diff(
+            linear_relu(x.clone(), w.clone(), None),
+            linear_relu_composed(x, w, None),
+        );
+        assert!(diff < 1e-5, "{diff}");
+    }
+
+    fn vals(t: Tensor<2>) -> Vec<f32> {
+        t.into_data().try_to_vec::<f32>().expect("f32 tensor data")
     }
 
     /// The weight gradient's blocked sum does not depend on how many threads compute it.

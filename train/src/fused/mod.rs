@@ -134,8 +134,15 @@ pub fn exp(x: f32) -> f32 {
     const LN2_LO: f32 = -2.121_944_4e-4;
     // 1.5 * 2^23: adding and subtracting it rounds to the nearest integer (SSE2 has no round).
     const ROUND: f32 = 12_582_912.0;
-    let x = x.clamp(-87.0, 88.0);
-    let n = (x * LOG2E + ROUND) - ROUND;
+    // Plain comparisons (`clamp` and `max` carry NaN rules that cost extra vector operations);
+    // a NaN stays NaN through the polynomial.
+    let x = if x < -87.0 { -87.0 } else { x };
+    let x = if x > 88.0 { 88.0 } else { x };
+    let shifted = x * LOG2E + ROUND;
+    let n = shifted - ROUND;
+    // n as an integer from the low mantissa bits of `shifted` (exact: |n| < 2^22), which
+    // avoids the saturating float-to-int conversion of `as`.
+    let n_int = shifted.to_bits() as i32 - ROUND.to_bits() as i32;
     let r = x - n * LN2_HI - n * LN2_LO;
     let p = 1.987_569_1e-4_f32;
     let p = p * r + 1.398_199_9e-3;
@@ -144,7 +151,7 @@ pub fn exp(x: f32) -> f32 {
     let p = p * r + 0.166_666_65;
     let p = p * r + 0.5;
     let er = (p * r * r) + r + 1.0;
-    er * f32::from_bits(((n as i32 + 127) << 23) as u32)
+    er * f32::from_bits(((n_int + 127) << 23) as u32)
 }
 
 /// The logistic sigmoid `1 / (1 + e^-x)` through [`exp`].
@@ -185,6 +192,49 @@ pub(crate) fn axpy(y: &mut [f32], a: f32, x: &[f32]) {
     }
 }
 
+/// `x = f(x)` element-wise by whole 8-lane chunks, the remainder (under 8 elements) through a
+/// zero-padded chunk, so that a short row is whole vector operations whatever its length (see
+/// [`axpy`]).
+#[inline(always)]
+pub(crate) fn map8(x: &mut [f32], f: impl Fn(f32) -> f32) {
+    // Plain loops: `[f32; 8]::map` was left out of line, scalar.
+    let lanes = |c: &mut [f32; 8]| {
+        for v in c.iter_mut() {
+            *v = f(*v);
+        }
+    };
+    let (chunks, rest) = x.as_chunks_mut::<8>();
+    chunks.iter_mut().for_each(lanes);
+    if !rest.is_empty() {
+        let (mut t, n) = ([0.0; 8], rest.len());
+        t[..n].copy_from_slice(rest);
+        lanes(&mut t);
+        rest.copy_from_slice(&t[..n]);
+    }
+}
+
+/// `y = f(y, x)` element-wise over the common length, by 8-lane chunks as [`map8`].
+#[inline(always)]
+pub(crate) fn zip_map8(y: &mut [f32], x: &[f32], f: impl Fn(f32, f32) -> f32) {
+    let lanes = |yc: &mut [f32; 8], xc: &[f32; 8]| {
+        let xc = *xc;
+        for l in 0..8 {
+            yc[l] = f(yc[l], xc[l]);
+        }
+    };
+    let n = y.len().min(x.len());
+    let (y8, y_rest) = y[..n].as_chunks_mut::<8>();
+    let (x8, x_rest) = x[..n].as_chunks::<8>();
+    y8.iter_mut().zip(x8).for_each(|(yc, xc)| lanes(yc, xc));
+    if !y_rest.is_empty() {
+        let (mut ty, mut tx, r) = ([0.0; 8], [0.0; 8], y_rest.len());
+        ty[..r].copy_from_slice(y_rest);
+        tx[..r].copy_from_slice(x_rest);
+        lanes(&mut ty, &tx);
+        y_rest.copy_from_slice(&ty[..r]);
+    }
+}
+
 /// `Σ a b` over the common length in 8 interleaved partial sums (a single running sum is a
 /// chain of dependent additions that the compiler may not reorder into vectors).
 #[inline(always)]
@@ -218,20 +268,72 @@ pub(crate) fn sum(x: &[f32]) -> f32 {
     acc.iter().sum::<f32>() + x[split..].iter().sum::<f32>()
 }
 
-/// The largest element (`-inf` for an empty slice), in 8 lanes (see [`dot`]).
+/// The largest element, NaNs ignored (`-inf` for an empty slice or all NaN), in 8 lanes (see
+/// [`dot`]).
 #[inline(always)]
 pub(crate) fn max(x: &[f32]) -> f32 {
+    // A plain comparison: `f32::max` has the same result here (the running maximum is never
+    // NaN) but its NaN rule costs extra vector operations.
+    let larger = |m: f32, v: f32| if v > m { v } else { m };
     let split = x.len() / 8 * 8;
     let mut acc = [f32::NEG_INFINITY; 8];
     for c in x[..split].chunks_exact(8) {
         for l in 0..8 {
-            acc[l] = acc[l].max(c[l]);
+            acc[l] = larger(acc[l], c[l]);
         }
     }
     x[split..]
         .iter()
         .chain(&acc)
-        .fold(f32::NEG_INFINITY, |m, &v| m.max(v))
+        .fold(f32::NEG_INFINITY, |m, &v| larger(m, v))
+}
+
+/// A new `rows` x `width` row-major matrix built by blocks of `block` rows on rayon's threads:
+/// each block's rows are set to `init_row` (zeros where `None`) and the block is then handed to
+/// `fill(first_row, block_values)` in the same task.
+///
+/// Why not `vec![0.0; n]` (or a bias pre-fill) and then a parallel pass: that is a separate
+/// single-threaded pass over memory that has gone cold by the time the kernel reads it. Here
+/// each block is written just before the kernel uses it, while it is in cache.
+pub(crate) fn par_row_blocks(
+    rows: usize,
+    width: usize,
+    block: usize,
+    init_row: Option<&[f32]>,
+    fill: impl Fn(usize, &mut [f32]) + Sync,
+) -> Vec<f32> {
+    use rayon::prelude::*;
+    use std::mem::MaybeUninit;
+    let (len, block) = (rows * width, block.max(1));
+    if let Some(row) = init_row {
+        assert_eq!(row.len(), width, "the initial row has the matrix's width");
+    }
+    let mut out: Vec<f32> = Vec::with_capacity(len);
+    if len == 0 {
+        return out;
+    }
+    out.spare_capacity_mut()[..len]
+        .par_chunks_mut(block * width)
+        .enumerate()
+        .for_each(|(i, values)| {
+            match init_row {
+                Some(row) => values.chunks_exact_mut(width).for_each(|v| {
+                    v.iter_mut().zip(row).for_each(|(v, x)| {
+                        v.write(*x);
+                    })
+                }),
+                None => values.fill(MaybeUninit::new(0.0)),
+            }
+            // SAFETY: every element of `values` was written just above (`init_row` has
+            // `width` values, asserted above), and `MaybeUninit<f32>` has the layout of `f32`.
+            let values = unsafe {
+                std::slice::from_raw_parts_mut(values.as_mut_ptr().cast::<f32>(), values.len())
+            };
+            fill(i * block, values);
+        });
+    // SAFETY: the chunks cover `..len` of the capacity, and each was initialised above.
+    unsafe { out.set_len(len) };
+    out
 }
 
 /// Two sums over `rows` rows (a weight's and a bias's gradient, say) as partial sums over
@@ -328,10 +430,22 @@ mod tests {
             assert_eq!(sum(&a), a.iter().sum::<f32>(), "sum {n}");
             let want_max = a.iter().fold(f32::NEG_INFINITY, |m, &v| m.max(v));
             assert_eq!(max(&a), want_max, "max {n}");
+            let mut with_nan = a.clone();
+            with_nan.iter_mut().step_by(3).for_each(|v| *v = f32::NAN);
+            let want_max = with_nan.iter().fold(f32::NEG_INFINITY, |m, &v| m.max(v));
+            assert_eq!(max(&with_nan), want_max, "max with NaN {n}");
             let mut y = b.clone();
             axpy(&mut y, 2.0, &a);
             let want: Vec<f32> = b.iter().zip(&a).map(|(y, x)| y + 2.0 * x).collect();
             assert_eq!(y, want, "axpy {n}");
+            let mut y = b.clone();
+            map8(&mut y, |v| 3.0 * v - 1.0);
+            let want: Vec<f32> = b.iter().map(|v| 3.0 * v - 1.0).collect();
+            assert_eq!(y, want, "map8 {n}");
+            let mut y = b.clone();
+            zip_map8(&mut y, &a, |y, x| y * x + 1.0);
+            let want: Vec<f32> = b.iter().zip(&a).map(|(y, x)| y * x + 1.0).collect();
+            assert_eq!(y, want, "zip_map8 {n}");
         }
     }
 

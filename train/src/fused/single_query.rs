@@ -129,9 +129,9 @@ fn forward_sequence(
 #[inline(always)]
 fn softmax(w: &mut [f32]) {
     let max = super::max(w);
-    w.iter_mut().for_each(|x| *x = super::exp(*x - max));
+    super::map8(w, |x| super::exp(x - max));
     let inv = 1.0 / super::sum(w);
-    w.iter_mut().for_each(|x| *x *= inv);
+    super::map8(w, |x| x * inv);
 }
 
 super::simd_kernel!(backward_sequence_simd(
