@@ -416,17 +416,13 @@ fn transpose_head(
     }
 }
 
-/// The softmax of `row` in place, max-subtracted. A weight whose exponent is below -87 is 0, as
-/// libm's `exp` would round it (to 0 or a denormal), where [`super::exp`] clamps: so a padded
-/// key of a sequence with an unpadded one weighs exactly nothing, as in the composed path.
+/// The softmax of `row` in place, max-subtracted. A weight whose exponent is below -87 is 0
+/// ([`super::exp_or_zero`]): so a padded key of a sequence with an unpadded one weighs exactly
+/// nothing, as in the composed path.
 #[inline(always)]
 fn softmax_row(row: &mut [f32]) {
     let max = super::max(row);
-    super::map8(row, |r| {
-        let x = r - max;
-        let e = super::exp(x);
-        if x < -87.0 { 0.0 } else { e }
-    });
+    super::map8(row, |r| super::exp_or_zero(r - max));
     // At least 1 (the maximum's own weight), unless the scores are NaN.
     let inv = 1.0 / super::sum(row);
     super::map8(row, |r| r * inv);

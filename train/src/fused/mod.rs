@@ -154,6 +154,43 @@ pub fn exp(x: f32) -> f32 {
     er * f32::from_bits(((n_int + 127) << 23) as u32)
 }
 
+/// `e^x` through [`exp`], but exactly 0 below -87, where libm's `exp` gives 0 or a denormal
+/// (and [`exp`] clamps): so a term far below every other weighs exactly nothing, as in the
+/// composed paths.
+#[inline(always)]
+pub fn exp_or_zero(x: f32) -> f32 {
+    let e = exp(x);
+    if x < -87.0 { 0.0 } else { e }
+}
+
+/// `ln x` for a positive, finite, normal `x` within 2 ulp, without branches or libm calls
+/// (Cephes' `logf`): `x = m 2^e` with `m` in `[sqrt 1/2, sqrt 2)`, a degree-9 polynomial in
+/// `m - 1`, and `e ln 2` added in two parts.
+#[inline(always)]
+pub fn ln(x: f32) -> f32 {
+    const LN2_HI: f32 = 0.693_359_4;
+    const LN2_LO: f32 = -2.121_944_4e-4;
+    let bits = x.to_bits();
+    let exponent = ((bits >> 23) & 0xff) as i32 - 127;
+    let mantissa = f32::from_bits((bits & 0x007f_ffff) | 0x3f80_0000); // [1, 2)
+    let high = mantissa > std::f32::consts::SQRT_2;
+    let m = if high { 0.5 * mantissa } else { mantissa };
+    let e = (exponent + high as i32) as f32;
+    let f = m - 1.0;
+    let z = f * f;
+    let p = 7.037_683_6e-2_f32;
+    let p = p * f - 1.151_461_1e-1;
+    let p = p * f + 1.167_699_9e-1;
+    let p = p * f - 1.242_014_1e-1;
+    let p = p * f + 1.424_932_3e-1;
+    let p = p * f - 1.666_805_8e-1;
+    let p = p * f + 2.000_071_5e-1;
+    let p = p * f - 2.499_999_4e-1;
+    let p = p * f + 3.333_333e-1;
+    let y = p * f * z + e * LN2_LO - 0.5 * z;
+    f + y + e * LN2_HI
+}
+
 /// The logistic sigmoid `1 / (1 + e^-x)` through [`exp`].
 #[inline(always)]
 pub fn sigmoid(x: f32) -> f32 {
@@ -376,13 +413,16 @@ pub(crate) fn has_avx2_fma() -> bool {
 /// separate function compiled for SSE2, its loops scalar).
 macro_rules! simd_kernel {
     ($name:ident($($arg:ident: $ty:ty),* $(,)?) => $kernel:path) => {
+        $crate::fused::simd_kernel!($name($($arg: $ty),*) -> () => $kernel);
+    };
+    ($name:ident($($arg:ident: $ty:ty),* $(,)?) -> $ret:ty => $kernel:path) => {
         #[allow(clippy::too_many_arguments)]
-        fn $name($($arg: $ty),*) {
+        fn $name($($arg: $ty),*) -> $ret {
             #[cfg(target_arch = "x86_64")]
             {
                 #[target_feature(enable = "avx2,fma")]
                 #[allow(clippy::too_many_arguments)]
-                fn avx2($($arg: $ty),*) {
+                fn avx2($($arg: $ty),*) -> $ret {
                     $kernel($($arg),*)
                 }
                 if $crate::fused::has_avx2_fma() {
@@ -464,6 +504,18 @@ mod tests {
             worst[2] = worst[2].max((t - (x as f64 / 8.0).tanh()).abs());
         }
         assert!(worst[0] < 3e-7, "exp relative error {}", worst[0]);
+        // ln over 1e-30 .. 1e30, relative to max(1, |ln x|) (absolute near x = 1).
+        let mut worst_ln = 0.0_f64;
+        for k in -30_000..=30_000 {
+            let x = 10f64.powf(k as f64 * 1e-3) as f32;
+            let want = (x as f64).ln();
+            let err = (ln(x) as f64 - want).abs() / want.abs().max(1.0);
+            worst_ln = worst_ln.max(err);
+        }
+        assert!(worst_ln < 3e-7, "ln error {worst_ln}");
+        assert_eq!(ln(1.0), 0.0);
+        assert_eq!(exp_or_zero(-87.5), 0.0);
+        assert!(exp_or_zero(-86.5) > 0.0);
         assert!(worst[1] < 2e-7, "sigmoid absolute error {}", worst[1]);
         assert!(worst[2] < 3e-7, "tanh absolute error {}", worst[2]);
         // Clamped, not overflowing or vanishing to 0.
