@@ -475,33 +475,27 @@ impl RhpModel {
 /// weight is shared by every row. On Flex the product and the bias are one fused operation
 /// ([`crate::fused::dense::linear`]).
 pub fn dense<const D: usize>(layer: &Linear, x: Tensor<D>) -> Tensor<D> {
-    over_rows(x, |rows| {
-        crate::fused::dense::linear(
-            rows,
-            layer.weight.val(),
-            layer.bias.as_ref().map(|b| b.val()),
-        )
-    })
+    dense_then(layer, x, false)
 }
 
 /// `relu(layer.forward(x))`, as [`dense`] with the ReLU fused into the product on Flex
 /// ([`crate::fused::dense::linear_relu`]).
 pub fn dense_relu<const D: usize>(layer: &Linear, x: Tensor<D>) -> Tensor<D> {
-    over_rows(x, |rows| {
-        crate::fused::dense::linear_relu(
-            rows,
-            layer.weight.val(),
-            layer.bias.as_ref().map(|b| b.val()),
-        )
-    })
+    dense_then(layer, x, true)
 }
 
-/// `f` on `x` folded to `[rows, D_in]` over all its leading axes, unfolded back.
-fn over_rows<const D: usize>(x: Tensor<D>, f: impl FnOnce(Tensor<2>) -> Tensor<2>) -> Tensor<D> {
+/// [`dense`], then the ReLU where `relu`, on `x` folded to `[rows, D_in]` over all its leading
+/// axes and unfolded back.
+fn dense_then<const D: usize>(layer: &Linear, x: Tensor<D>, relu: bool) -> Tensor<D> {
     let mut dims = x.dims();
     let d_in = dims[D - 1];
-    let rows = dims[..D - 1].iter().product::<usize>();
-    let y = f(x.reshape([rows, d_in]));
+    let rows = x.reshape([dims[..D - 1].iter().product::<usize>(), d_in]);
+    let (weight, bias) = (layer.weight.val(), layer.bias.as_ref().map(|b| b.val()));
+    let y = if relu {
+        crate::fused::dense::linear_relu(rows, weight, bias)
+    } else {
+        crate::fused::dense::linear(rows, weight, bias)
+    };
     dims[D - 1] = y.dims()[1];
     y.reshape(dims)
 }

@@ -9,9 +9,10 @@
 //! and Flex evaluates `exp`, `tanh`, the sigmoid and `erf` one element at a time on one thread.
 //! Here each is one operation that keeps what its backward pass needs, with the element-wise
 //! work across rayon's threads, through vectorisable approximations ([`exp`], [`sigmoid`],
-//! [`tanh`]) and 8-lane helpers (`axpy`, `dot`, `sum`, `max`) in loops compiled for AVX2 where
-//! the CPU has it (`simd`, `simd_kernel!`); the matrix products are `gemm` calls on strided
-//! operands, into buffers of our own.
+//! [`tanh`], [`ln`]) and 8-lane helpers (`axpy`, `dot`, `sum`, `max`, `map8`, `zip_map8`) in
+//! loops compiled for AVX2 where the CPU has it (`simd`, `simd_kernel!`); the matrix products
+//! are `gemm` calls on strided operands, into buffers of our own, built block by block while
+//! in cache (`par_row_blocks`).
 //!
 //! Every fused operation has a composed twin built from Burn's operations, which every other
 //! backend (NdArray, LibTorch, the GPU backends) runs and the tests compare against, values and

@@ -4,8 +4,11 @@
 //!
 //! Composed from Burn's operations this is some sixty elementwise operations over a
 //! [B, J, N, E] grid, each allocating its output and recording a graph node, most of them with
-//! a backward pass of their own. Here the forward pass is one loop over the grid, and the
-//! backward pass recomputes each pair's intermediates and differentiates them by hand.
+//! a backward pass of their own. Here the forward pass is one loop over the grid, 8 intentions at
+//! a time in vector lanes (branch-free, through the vectorisable [`super::ln`] and
+//! [`super::exp_or_zero`]), and the backward pass recomputes each pair's intermediates and
+//! differentiates them by hand, one pair at a time (there libm's scalar `powf` and a branch
+//! past the pairs without objective risk are faster).
 use super::{FlexInput, contiguous, flex_input, flex_tensor, give_grad, take_grad, values};
 use crate::risk::{MIN_REL_SPEED_SQ, RiskParams, pair_risk};
 use burn::prelude::*;
