@@ -87,6 +87,21 @@ pub struct TrainArgs {
     pub threads: Option<usize>,
 }
 
+impl TrainArgs {
+    /// The arguments of `rhp-train --store STORE --run RUN`: every other setting at its
+    /// command-line default (callers set the rest with struct update syntax).
+    pub fn new(store: &Path, run: &str) -> Self {
+        use clap::Parser;
+        let defaults = Self::try_parse_from(["rhp-train", "--run", "run"])
+            .expect("the command-line defaults parse");
+        Self {
+            store: store.to_path_buf(),
+            run: run.to_string(),
+            ..defaults
+        }
+    }
+}
+
 /// Takes the run's lock (`store/runs/RUN/.lock`; a second trainer of the same run refuses at
 /// once, naming the holder) and removes the temporary files a killed trainer left behind.
 fn lock_run(run: &RunDir) -> Result<rhp_schemas::lock::StageLock> {
@@ -284,4 +299,24 @@ fn new_config(args: &TrainArgs, files: &WindowFiles) -> Result<(TrainConfig, Vec
         .with_stats_windows(stats_windows);
     cfg.validate()?;
     Ok((cfg, intentions))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `TrainArgs::new` is the command line with only `--store` and `--run`.
+    #[test]
+    fn new_arguments_are_the_command_line_defaults() {
+        use clap::Parser;
+        let args = TrainArgs::new(Path::new("/tmp/s"), "r1");
+        let parsed = TrainArgs::parse_from(["rhp-train", "--store", "/tmp/s", "--run", "r1"]);
+        assert_eq!(format!("{args:?}"), format!("{parsed:?}"));
+        assert_eq!(
+            (args.store, args.run),
+            (PathBuf::from("/tmp/s"), "r1".to_string())
+        );
+        assert_eq!((args.batch, args.epochs, args.seed), (128, None, 0));
+        assert_eq!(args.datasets, ["highD"]);
+    }
 }

@@ -155,27 +155,16 @@ fn store() -> tempfile::TempDir {
 
 fn args(store: &Path, run: &str) -> TrainArgs {
     TrainArgs {
-        store: store.to_path_buf(),
-        datasets: vec!["highD".into()],
         intentions: Some("highD-k6".into()),
-        run: run.into(),
-        variant: "rhp".parse().unwrap(),
         epochs: Some(2),
         batch: 8,
         lr: 1e-3,
-        lr_decay: 0.4,
-        encoder_layers: 1,
-        decoder_layers: 1,
         modes: 3,
         d_model: 16,
         seed: 3,
         checkpoint_every: 3,
-        grad_clip: 5.0,
         shuffle_buffer: 20,
-        resume: false,
-        device: "cpu".into(),
-        json: false,
-        threads: None,
+        ..TrainArgs::new(store, run)
     }
 }
 

@@ -236,27 +236,16 @@ pub fn cluster_options(store: &Path, wait: bool) -> rhp_cluster::stage::ClusterO
 /// windows of `store` with `intentions`, one thread, 2 epochs at batch 16, no step checkpoints.
 pub fn train_args(store: &Path, intentions: &str, run: &str) -> rhp_train::cli::TrainArgs {
     rhp_train::cli::TrainArgs {
-        store: store.to_path_buf(),
-        datasets: vec!["highD".into()],
         intentions: Some(intentions.into()),
-        run: run.into(),
-        variant: "rhp".parse().expect("rhp is a variant"),
         epochs: Some(2),
         batch: 16,
         lr: 1e-3,
-        lr_decay: 0.4,
-        encoder_layers: 1,
-        decoder_layers: 1,
         modes: 3,
         d_model: 16,
         seed: 3,
-        checkpoint_every: 0,
-        grad_clip: 5.0,
         shuffle_buffer: 64,
-        resume: false,
-        device: "cpu".into(),
-        json: false,
         threads: Some(1),
+        ..rhp_train::cli::TrainArgs::new(store, run)
     }
 }
 
