@@ -1530,9 +1530,7 @@ mod tests {
         }
     }
 
-    fn max_diff<const D: usize>(a: Tensor<D>, b: Tensor<D>) -> f32 {
-        values((a - b).abs().max())[0]
-    }
+    use crate::fused::test_support::max_diff;
 
     #[test]
     fn fused_lstm_matches_burns_lstm_values_and_gradients() {

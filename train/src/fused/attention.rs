@@ -698,9 +698,7 @@ mod tests {
     use super::*;
     use burn::tensor::{Distribution, TensorData};
 
-    fn vals<const D: usize>(t: Tensor<D>) -> Vec<f32> {
-        t.into_data().try_to_vec::<f32>().expect("f32 tensor data")
-    }
+    use crate::fused::test_support::vals;
 
     fn max_abs(a: &[f32]) -> f32 {
         a.iter().fold(0.0, |m, x| m.max(x.abs()))

@@ -341,10 +341,7 @@ fn weight_and_bias_grads(
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    fn max_diff<const D: usize>(a: Tensor<D>, b: Tensor<D>) -> f32 {
-        (a - b).abs().max().into_scalar()
-    }
+    use crate::fused::test_support::{max_diff, vals};
 
     /// Values and gradients against the composed path, with and without a bias, for a row
     /// count spanning several gradient blocks and one that is not a multiple of a block, and
@@ -447,10 +444,6 @@ mod tests {
             linear_relu_composed(x, w, None),
         );
         assert!(diff < 1e-5, "{diff}");
-    }
-
-    fn vals(t: Tensor<2>) -> Vec<f32> {
-        t.into_data().try_to_vec::<f32>().expect("f32 tensor data")
     }
 
     /// The weight gradient's blocked sum does not depend on how many threads compute it.

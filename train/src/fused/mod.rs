@@ -456,6 +456,22 @@ pub(crate) fn simd<R>(f: impl FnOnce() -> R) -> R {
     f()
 }
 
+/// Helpers shared by the kernels' tests.
+#[cfg(test)]
+pub(crate) mod test_support {
+    use burn::prelude::*;
+
+    /// The f32 values of a tensor, row-major.
+    pub fn vals<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+        t.into_data().try_to_vec::<f32>().expect("f32 tensor data")
+    }
+
+    /// The largest absolute difference of two tensors of one shape.
+    pub fn max_diff<const D: usize>(a: Tensor<D>, b: Tensor<D>) -> f32 {
+        (a - b).abs().max().into_scalar()
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -450,9 +450,7 @@ mod tests {
     use burn::module::Param;
     use burn::nn::LayerNormConfig;
 
-    fn max_diff<const D: usize>(a: Tensor<D>, b: Tensor<D>) -> f32 {
-        (a - b).abs().max().into_scalar()
-    }
+    use crate::fused::test_support::max_diff;
 
     /// Values and gradients (x, branch, gamma, beta) against the composed path, for both
     /// kinds, a row count spanning several gradient blocks, with and without beta, and with

@@ -76,22 +76,24 @@ pub fn endpoint_risk(
         FlexInput::Plain(t) => contiguous(&t),
         FlexInput::Tracked(t) => contiguous(t.primitive()),
     };
+    // Built once; the backward pass reuses them.
+    let egos = Egos::new(values(&intentions), dims);
     let valid: Vec<bool> = valid.clone().into_data().iter::<bool>().collect();
     match (flex_input(params)?, flex_input(nbr)?) {
         (FlexInput::Plain(p), FlexInput::Plain(nbr)) => {
             let p = param_values(&p);
             let nbr = contiguous(&nbr);
-            let out = forward(&p, values(&intentions), values(&nbr), &valid, dims);
+            let out = forward(&p, &egos, values(&nbr), &valid, dims);
             Some(super::from_plain(flex_tensor(out, &[b, j, e, 2])))
         }
         (FlexInput::Tracked(p_ad), FlexInput::Tracked(nbr_ad)) => {
             let p = param_values(p_ad.primitive());
             let nbr = contiguous(nbr_ad.primitive());
-            let out = forward(&p, values(&intentions), values(&nbr), &valid, dims);
+            let out = forward(&p, &egos, values(&nbr), &valid, dims);
             let state = State {
                 dims,
                 params: p,
-                intentions,
+                egos: Arc::new(egos),
                 nbr,
                 valid: Arc::new(valid),
             };
@@ -157,6 +159,7 @@ const LANES: usize = 8;
 /// [`LANES`] intentions, their x, y, vx, vy and heading (cos, sin), with the last chunk padded
 /// by copies of the last intention (whose results are dropped, and whose gradients are
 /// weighted by 0).
+#[derive(Debug)]
 struct Egos {
     /// `[E][chunks][6][LANES]`.
     lanes: Vec<[[f32; LANES]; 6]>,
@@ -299,14 +302,13 @@ fn risks(p: &[f32; 8], q: &Pair) -> (f32, f32) {
 }
 
 /// The output [B, J, E, 2].
-fn forward(p: &[f32; 8], intentions: &[f32], nbr: &[f32], valid: &[bool], dims: Dims) -> Vec<f32> {
+fn forward(p: &[f32; 8], egos: &Egos, nbr: &[f32], valid: &[bool], dims: Dims) -> Vec<f32> {
     let Dims { j, n, e } = dims;
     let b = valid.len() / (n * e);
-    let egos = Egos::new(intentions, dims);
     let mut out = vec![0.0_f32; b * j * e * 2];
     out.par_chunks_mut(j * e * 2)
         .enumerate()
-        .for_each(|(bi, out)| item_forward_simd(p, &egos, nbr, valid, dims, bi, out));
+        .for_each(|(bi, out)| item_forward_simd(p, egos, nbr, valid, dims, bi, out));
     out
 }
 
@@ -418,7 +420,8 @@ fn pair_grads(p: &[f32; 8], q: &Pair, [g_s, g_o]: [f32; 2]) -> ([f32; 4], [f32; 
 struct State {
     dims: Dims,
     params: [f32; 8],
-    intentions: FlexTensor,
+    /// The intentions (constants) lane by lane, as the forward pass used them.
+    egos: Arc<Egos>,
     nbr: FlexTensor,
     valid: Arc<Vec<bool>>,
 }
@@ -433,18 +436,17 @@ impl Backward<Flex, 2> for EndpointRiskBackward {
         let State {
             dims: Dims { j, n, e },
             params: p,
-            intentions,
+            egos,
             nbr,
             valid,
         } = ops.state.clone();
         let grad = take_grad(grads, &ops);
-        let (grad, intentions, nbr) = (values(&grad), values(&intentions), values(&nbr));
+        let (grad, nbr) = (values(&grad), values(&nbr));
         let b = valid.len() / (n * e);
         let mut d_nbr = vec![0.0_f32; b * n * e * 4];
         // Each batch item writes its own neighbours' gradient; the parameters' gradient is
         // summed per item (in f64: it adds up B J N E terms), then across items.
         let dims = Dims { j, n, e };
-        let egos = Egos::new(intentions, dims);
         let d_params = d_nbr
             .par_chunks_mut(n * e * 4)
             .enumerate()
@@ -528,9 +530,7 @@ mod tests {
     const N: usize = 4;
     const E: usize = 5;
 
-    fn vals<const D: usize>(t: Tensor<D>) -> Vec<f32> {
-        t.into_data().try_to_vec::<f32>().expect("f32 tensor data")
-    }
+    use crate::fused::test_support::vals;
 
     fn max_abs(a: &[f32]) -> f32 {
         a.iter().fold(0.0, |m, x| m.max(x.abs()))
