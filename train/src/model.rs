@@ -8,6 +8,7 @@
 //!   extrapolation of each agent's state at t0, scaled by per-step scales measured on the
 //!   training split ([`OutputScales`]); this keeps the network's outputs of order one.
 use crate::fused::norm::{add_norm, layer_norm};
+use crate::fused::slice::narrow;
 use crate::risk::{RiskField, RiskFieldConfig};
 use crate::variant::{RiskQuery, RiskSource, Variant};
 use burn::config::Config;
@@ -348,17 +349,19 @@ pub struct RhpModel {
 }
 
 impl RhpModel {
-    /// Forward pass.
+    /// Forward pass, on a thread of rayon's pool ([`crate::fused::in_pool`]).
     pub fn forward(&self, batch: &Batch) -> Prediction {
+        crate::fused::in_pool(|| self.forward_here(batch))
+    }
+
+    /// [`Self::forward`] on the calling thread.
+    fn forward_here(&self, batch: &Batch) -> Prediction {
         let [b, a, _, f] = batch.hist.dims();
         let hist = (batch.hist.clone() - self.feature_mean.clone().reshape([1, 1, 1, f]))
             / self.feature_std.clone().reshape([1, 1, 1, f]);
         let ctx = self.encoder.forward(hist, batch.hist_valid.clone());
         let d = ctx.dims()[3];
-        let last = ctx
-            .clone()
-            .slice([0..b, 0..a, HISTORY - 1..HISTORY, 0..d])
-            .reshape([b, a, d]);
+        let last = narrow(ctx.clone(), 2, HISTORY - 1, 1).reshape([b, a, d]);
 
         let horizon_t = self.future_t.clone().select(0, self.index(&HORIZON_IDX));
         let cv = |state: Tensor<3>, t: Tensor<1>, n: usize| -> Tensor<4> {
@@ -429,9 +432,7 @@ impl RhpModel {
             }
         };
 
-        let ego_ctx = ctx
-            .slice([0..b, 0..1, 0..HISTORY, 0..d])
-            .reshape([b, HISTORY, d]);
+        let ego_ctx = narrow(ctx, 1, 0, 1).reshape([b, HISTORY, d]);
         let (raw, logits) = self.decoder.forward(ego_ctx, memory);
         let c = logits.dims()[1];
         // raw: [B, c, 25, 7] = mu (2), sigma (2), rho, v (2).
@@ -439,15 +440,13 @@ impl RhpModel {
         let cv_ego = cv(ego_state, self.future_t.clone(), FUTURE).reshape([b, 1, FUTURE, 4]);
         let pos_scale = self.pos_scale.clone().reshape([1, 1, FUTURE, 2]);
         let vel_scale = self.vel_scale.clone().reshape([1, 1, FUTURE, 2]);
-        let mu = cv_ego.clone().narrow(3, 0, 2) + raw.clone().narrow(3, 0, 2) * pos_scale.clone();
-        let sigma = (softplus(raw.clone().narrow(3, 2, 2), 1.0) + SIGMA_FLOOR) * pos_scale;
-        let rho = raw
-            .clone()
-            .narrow(3, 4, 1)
+        let mu = cv_ego.clone().narrow(3, 0, 2) + narrow(raw.clone(), 3, 0, 2) * pos_scale.clone();
+        let sigma = (softplus(narrow(raw.clone(), 3, 2, 2), 1.0) + SIGMA_FLOOR) * pos_scale;
+        let rho = narrow(raw.clone(), 3, 4, 1)
             .tanh()
             .mul_scalar(RHO_MAX)
             .reshape([b, c, FUTURE]);
-        let vel = cv_ego.narrow(3, 2, 2) + raw.narrow(3, 5, 2) * vel_scale;
+        let vel = cv_ego.narrow(3, 2, 2) + narrow(raw, 3, 5, 2) * vel_scale;
         Prediction {
             mu,
             sigma,
@@ -944,7 +943,7 @@ impl Profiler {
                 let p = keys.slice([0..b * j, e - 1..e, 0..d]).reshape([b, j, d]);
                 return (layer_norm(p, &self.norm, LAYER_NORM_EPS), None);
             }
-            RiskQuery::Horizon(k) => keys.clone().slice([0..b * j, k..k + 1, 0..d]),
+            RiskQuery::Horizon(k) => narrow(keys.clone(), 1, k, 1),
             RiskQuery::Mean => keys.clone().mean_dim(1),
             RiskQuery::Learned => self
                 .learned_query
@@ -1007,8 +1006,8 @@ fn attend_one_with(
         .flatten();
     let (weights, pooled) = match fused {
         Some(out) => {
-            let pooled = out.clone().narrow(2, 0, d); // [S, H, D]
-            (out.narrow(2, d, l).swap_dims(1, 2), pooled)
+            let pooled = narrow(out.clone(), 2, 0, d); // [S, H, D]
+            (narrow(out, 2, d, l).swap_dims(1, 2), pooled)
         }
         None => {
             let mut scores = kv.clone().matmul(u.swap_dims(1, 2)); // [S, L, H]

@@ -41,11 +41,14 @@ pub fn train_step(
     lr: f64,
     loss: &LossConfig,
 ) -> (RhpModel, [f64; 5]) {
-    let pred = model.forward(batch);
-    let terms = loss.forward(&model, &pred, batch);
-    let values = terms.values();
-    let grads = GradientsParams::from_grads(terms.total.backward(), &model);
-    (optim.step(lr, model, grads), values)
+    // The whole step (forward, backward, optimiser) on a pool thread: see `fused::in_pool`.
+    crate::fused::in_pool(move || {
+        let pred = model.forward(batch);
+        let terms = loss.forward(&model, &pred, batch);
+        let values = terms.values();
+        let grads = GradientsParams::from_grads(terms.total.backward(), &model);
+        (optim.step(lr, model, grads), values)
+    })
 }
 
 /// Everything a run is configured with (saved as `config.json`).

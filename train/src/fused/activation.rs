@@ -6,7 +6,6 @@ use burn_autodiff::checkpoint::base::Checkpointer;
 use burn_autodiff::grads::Gradients;
 use burn_autodiff::ops::{Backward, Ops};
 use burn_flex::{Flex, FlexTensor};
-use rayon::prelude::*;
 
 /// The exact GELU `x Phi(x) = x (1 + erf(x / sqrt 2)) / 2`, as `burn::tensor::activation::gelu`
 /// (and `burn::nn::Gelu`); fused on Flex, Burn's elsewhere.
@@ -25,12 +24,13 @@ pub fn gelu<const D: usize>(x: Tensor<D>) -> Tensor<D> {
     }
 }
 
+/// Values per parallel block of the element-wise passes.
+const BLOCK: usize = 8192;
+
 fn map(x: &[f32], f: impl Fn(f32) -> f32 + Sync) -> Vec<f32> {
-    let mut out = vec![0.0_f32; x.len()];
-    out.par_chunks_mut(8192)
-        .zip(x.par_chunks(8192))
-        .for_each(|(o, x)| super::simd(|| o.iter_mut().zip(x).for_each(|(o, x)| *o = f(*x))));
-    out
+    super::par_row_blocks(x.len(), 1, BLOCK, None, |i0, o| {
+        super::simd(|| o.iter_mut().zip(&x[i0..]).for_each(|(o, x)| *o = f(*x)))
+    })
 }
 
 /// `erf x` within 8e-7 (Abramowitz and Stegun 7.1.26, whose 1.5e-7 grows by the f32 rounding,
@@ -68,13 +68,15 @@ impl Backward<Flex, 1> for GeluBackward {
 
     fn backward(self, ops: Ops<FlexTensor, 1>, grads: &mut Gradients, _: &mut Checkpointer) {
         let grad = take_grad(grads, &ops);
-        let x = values(&ops.state);
-        let mut out = values(&grad).to_vec();
-        out.par_chunks_mut(8192)
-            .zip(x.par_chunks(8192))
-            .for_each(|(g, x)| {
-                super::simd(|| g.iter_mut().zip(x).for_each(|(g, x)| *g *= gelu_slope(*x)))
-            });
+        let (x, g) = (values(&ops.state), values(&grad));
+        let out = super::par_row_blocks(x.len(), 1, BLOCK, None, |i0, o| {
+            super::simd(|| {
+                o.iter_mut()
+                    .zip(&g[i0..])
+                    .zip(&x[i0..])
+                    .for_each(|((o, g), x)| *o = g * gelu_slope(*x))
+            })
+        });
         let dims = ops.state.layout().shape().clone();
         give_grad(grads, &ops, 0, flex_tensor(out, &dims));
     }

@@ -65,7 +65,7 @@ pub fn attention(
             );
             // The weights are kept for the backward pass (an autodiff call whose inputs all
             // are untracked, which training never makes, keeps them needlessly).
-            let mut weights = vec![0.0; dims.s * dims.h * dims.lq * dims.lk];
+            let mut weights = super::zeros(dims.s * dims.h * dims.lq * dims.lk);
             let out = forward(
                 &dims,
                 [values(&qc), values(&kc), values(&vc)],
@@ -213,7 +213,7 @@ fn forward(
     weights: Option<&mut Vec<f32>>,
 ) -> FlexTensor {
     let (hdk, hdv) = (d.h * d.dk, d.h * d.dv);
-    let mut out = vec![0.0; d.s * d.lq * hdv];
+    let mut out = super::zeros(d.s * d.lq * hdv);
     let block = d.h * d.lq * d.lk;
     let kernel = if d.lq * d.lk >= LARGE_BLOCK {
         forward_sequence_gemm
@@ -492,9 +492,9 @@ impl Backward<Flex, 3> for AttentionBackward {
         let pad = st.pad.as_deref().map(Vec::as_slice);
         // All three buffers even where a parent is untracked (its loops are skipped): the
         // sequences are zipped across them, and an unused buffer is small beside the weights.
-        let mut dq = vec![0.0; d.s * d.lq * hdk];
-        let mut dk = vec![0.0; d.s * d.lk * hdk];
-        let mut dv = vec![0.0; d.s * d.lk * hdv];
+        let mut dq = super::zeros(d.s * d.lq * hdk);
+        let mut dk = super::zeros(d.s * d.lk * hdk);
+        let mut dv = super::zeros(d.s * d.lk * hdv);
         let kernel = if d.lq * d.lk >= LARGE_BLOCK {
             backward_sequence_gemm
         } else {

@@ -15,7 +15,6 @@ use burn_autodiff::checkpoint::base::Checkpointer;
 use burn_autodiff::grads::Gradients;
 use burn_autodiff::ops::{Backward, Ops};
 use burn_flex::{Flex, FlexTensor};
-use rayon::prelude::*;
 
 /// `x W + b` for `x` `[M, K]`, `weight` `[K, N]` (Burn's `Linear` layout), `bias` `[N]` ->
 /// `[M, N]`: the maths of `burn::tensor::module::linear`. One fused operation on Flex (with
@@ -259,17 +258,13 @@ impl<const N: usize> Backward<Flex, N> for DenseBackward {
         let dy = take_grad(grads, &ops);
         // Through the ReLU first: the gradient is zero where its output is (Burn's mask).
         let masked = relu_out.as_ref().map(|y| {
-            let mut g = values(&dy).to_vec();
-            g.par_chunks_mut(PRODUCT_BLOCK * d.n.max(1))
-                .zip(values(y).par_chunks(PRODUCT_BLOCK * d.n.max(1)))
-                .for_each(|(g, y)| {
-                    g.iter_mut().zip(y).for_each(|(g, &y)| {
-                        if y <= 0.0 {
-                            *g = 0.0
-                        }
-                    })
-                });
-            g
+            let (dy, y) = (values(&dy), values(y));
+            super::par_row_blocks(dy.len(), 1, PRODUCT_BLOCK * d.n.max(1), None, |i0, g| {
+                g.iter_mut()
+                    .zip(&dy[i0..])
+                    .zip(&y[i0..])
+                    .for_each(|((g, &dy), &y)| *g = if y <= 0.0 { 0.0 } else { dy })
+            })
         });
         let g = masked.as_deref().unwrap_or(values(&dy));
         let need = |i: usize| ops.parents.get(i).is_some_and(Option::is_some);

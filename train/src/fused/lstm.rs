@@ -66,9 +66,9 @@ fn forward(zx: &FlexTensor, wh: &FlexTensor, [r, t, h]: [usize; 3]) -> Forward {
     let g = 4 * h;
     let (zx, wh) = (values(zx), values(wh));
     // Gates and cells step-major ([T, R, *]); the hidden states in the output's [R, T, H].
-    let mut gates = vec![0.0_f32; t * r * g];
-    let mut cells = vec![0.0_f32; t * r * h];
-    let mut hidden = vec![0.0_f32; r * t * h];
+    let mut gates = super::zeros(t * r * g);
+    let mut cells = super::zeros(t * r * h);
+    let mut hidden = super::zeros(r * t * h);
     // The previous step's hidden states (a copy, as the rows' chunks of `hidden` are written
     // in parallel) and their recurrent product `h_{t-1} wh`, reused across the steps.
     let mut h_prev = vec![0.0_f32; r * h];
@@ -161,7 +161,7 @@ impl Backward<Flex, 2> for LstmBackward {
         let d_hidden = values(&d_hidden);
         let (hidden, wh) = (values(&hidden), values(&wh));
         // Step-major like `zx`: each step's slice is that step's gate gradients dz.
-        let mut d_zx = vec![0.0_f32; t * r * g];
+        let mut d_zx = super::zeros(t * r * g);
         let mut d_cell = vec![0.0_f32; r * h];
         // The hidden-state gradient carried back through `wh`, reused across the steps; the
         // weight gradient accumulates in place.

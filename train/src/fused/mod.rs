@@ -2,7 +2,8 @@
 //! autodiff operation with a hand-written backward pass: the dense layers ([`dense`]), the
 //! residual LayerNorms ([`norm`]), the LSTM recurrence ([`lstm`]), the multi-head attention
 //! core ([`attention`]), the profiler's single-query horizon attention ([`single_query`]), the
-//! endpoint risks of the intentions ([`risk`]) and GELU ([`activation`]).
+//! endpoint risks of the intentions ([`risk`]), GELU ([`activation`]) and `narrow`'s backward
+//! pass ([`slice`]).
 //!
 //! Why: composed from Burn's tensor operations, each of these is dozens of small operations
 //! (per step, per head, per field term), each allocating its output and recording a graph node,
@@ -35,6 +36,7 @@ pub mod lstm;
 pub mod norm;
 pub mod risk;
 pub mod single_query;
+pub mod slice;
 
 /// A float tensor as Flex sees it: tracked by autodiff, or plain (inference).
 pub(crate) enum FlexInput {
@@ -374,6 +376,20 @@ pub(crate) fn par_row_blocks(
     out
 }
 
+/// Buffers from this many values up are zeroed across rayon's threads by [`zeros`].
+const PAR_ZEROS_MIN: usize = 1 << 15;
+
+/// A zeroed buffer of `len` values for a kernel to fill, zeroed in blocks across rayon's
+/// threads where it is large: `vec![0.0; len]` zeroes recycled memory on the calling thread
+/// alone, a serial pass (up to 30 MB: the decoder's attention weights) between two parallel
+/// loops.
+pub(crate) fn zeros(len: usize) -> Vec<f32> {
+    if len < PAR_ZEROS_MIN {
+        return vec![0.0; len];
+    }
+    par_row_blocks(len, 1, PAR_ZEROS_MIN / 2, None, |_, _| {})
+}
+
 /// Two sums over `rows` rows (a weight's and a bias's gradient, say) as partial sums over
 /// blocks of `block` rows, each `partial(first_row, end_row)` on rayon's threads, added in
 /// block order: the result does not depend on the thread count.
@@ -454,6 +470,21 @@ pub(crate) fn simd<R>(f: impl FnOnce() -> R) -> R {
         }
     }
     f()
+}
+
+/// Runs `op` on a worker thread of rayon's global pool (in place where the caller is one), so
+/// that the parallel loops inside it (the fused kernels', `gemm`'s, Flex's) are shared with the
+/// calling thread.
+///
+/// Why: a parallel loop started from a thread outside the pool is injected into the pool while
+/// that thread sleeps until the loop ends, and every serial operation between two loops then
+/// runs on it while the pool's workers fall asleep: one sleep and two wake-ups per loop, hundreds
+/// per training step, and a core idle meanwhile. On a worker, the caller takes its share of each
+/// loop and the serial operations run on a pool thread. Measured on the 2-core machine (Flex, 2
+/// threads, N = 8), side by side: training 269 -> 294 windows/s, with bit-identical results.
+pub fn in_pool<R: Send>(op: impl FnOnce() -> R + Send) -> R {
+    // `rayon::scope` runs its closure in the pool (documented), with nothing spawned into it.
+    rayon::scope(|_| op())
 }
 
 /// Helpers shared by the kernels' tests.

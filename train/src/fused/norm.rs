@@ -199,8 +199,8 @@ struct Forward {
 fn forward(d: &Dims, x: &[f32], branch: &[f32], gamma: &[f32], beta: Option<&[f32]>) -> Forward {
     let w = d.width;
     let bw = if d.kind == Branch::Glu { 2 * w } else { w };
-    let mut out = vec![0.0; d.rows * w];
-    let mut normalised = vec![0.0; d.rows * w];
+    let mut out = super::zeros(d.rows * w);
+    let mut normalised = super::zeros(d.rows * w);
     let mut inv_std = vec![0.0; d.rows];
     out.par_chunks_mut(MIN_ROWS * w)
         .zip(normalised.par_chunks_mut(MIN_ROWS * w))
@@ -374,7 +374,7 @@ impl<const N: usize> Backward<Flex, N> for NormBackward {
         let (n, inv_std, gamma) = (&st.normalised[..], &st.inv_std[..], values(&st.gamma));
         if need(0) || need(1) {
             // d(sum) of each row: inv_std (dn - mean(dn) - n mean(dn n)), dn = dout gamma.
-            let mut ds = vec![0.0; d.rows * w];
+            let mut ds = super::zeros(d.rows * w);
             ds.par_chunks_mut(MIN_ROWS * w)
                 .enumerate()
                 .for_each(|(block, dsb)| {
@@ -417,7 +417,7 @@ impl<const N: usize> Backward<Flex, N> for NormBackward {
 /// `d b = ds a sigmoid(b) (1 - sigmoid(b))`.
 fn glu_grad(d: &Dims, ds: &[f32], gate: &[f32]) -> Vec<f32> {
     let w = d.width;
-    let mut out = vec![0.0; d.rows * 2 * w];
+    let mut out = super::zeros(d.rows * 2 * w);
     out.par_chunks_mut(MIN_ROWS * 2 * w)
         .enumerate()
         .for_each(|(block, o)| {

@@ -305,7 +305,7 @@ fn risks(p: &[f32; 8], q: &Pair) -> (f32, f32) {
 fn forward(p: &[f32; 8], egos: &Egos, nbr: &[f32], valid: &[bool], dims: Dims) -> Vec<f32> {
     let Dims { j, n, e } = dims;
     let b = valid.len() / (n * e);
-    let mut out = vec![0.0_f32; b * j * e * 2];
+    let mut out = super::zeros(b * j * e * 2);
     out.par_chunks_mut(j * e * 2)
         .enumerate()
         .for_each(|(bi, out)| item_forward_simd(p, egos, nbr, valid, dims, bi, out));
@@ -443,7 +443,7 @@ impl Backward<Flex, 2> for EndpointRiskBackward {
         let grad = take_grad(grads, &ops);
         let (grad, nbr) = (values(&grad), values(&nbr));
         let b = valid.len() / (n * e);
-        let mut d_nbr = vec![0.0_f32; b * n * e * 4];
+        let mut d_nbr = super::zeros(b * n * e * 4);
         // Each batch item writes its own neighbours' gradient; the parameters' gradient is
         // summed per item (in f64: it adds up B J N E terms), then across items.
         let dims = Dims { j, n, e };

@@ -71,8 +71,8 @@ struct Dims {
 /// The output [S, H, D + L] and the weights [S, H, L].
 fn forward(u: &[f32], kv: &[f32], Dims { h, l, d }: Dims, scale: f32) -> (Vec<f32>, Vec<f32>) {
     let s = kv.len() / (l * d);
-    let mut out = vec![0.0_f32; s * h * (d + l)];
-    let mut weights = vec![0.0_f32; s * h * l];
+    let mut out = super::zeros(s * h * (d + l));
+    let mut weights = super::zeros(s * h * l);
     out.par_chunks_mut(h * (d + l))
         .zip(weights.par_chunks_mut(h * l))
         .enumerate()
@@ -205,8 +205,8 @@ impl Backward<Flex, 2> for SingleQueryBackward {
         let grad = take_grad(grads, &ops);
         let (grad, u, kv) = (values(&grad), values(&u), values(&kv));
         let s = kv.len() / (l * d);
-        let mut d_u = vec![0.0_f32; s * h * d];
-        let mut d_kv = vec![0.0_f32; s * l * d];
+        let mut d_u = super::zeros(s * h * d);
+        let mut d_kv = super::zeros(s * l * d);
         d_u.par_chunks_mut(h * d)
             .zip(d_kv.par_chunks_mut(l * d))
             .enumerate()
