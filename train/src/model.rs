@@ -349,9 +349,9 @@ pub struct RhpModel {
 }
 
 impl RhpModel {
-    /// Forward pass, on a thread of rayon's pool ([`crate::fused::in_pool`]).
+    /// Forward pass (on Flex on a thread of rayon's pool: [`crate::fused::in_pool_on_flex`]).
     pub fn forward(&self, batch: &Batch) -> Prediction {
-        crate::fused::in_pool(|| self.forward_here(batch))
+        crate::fused::in_pool_on_flex(&batch.hist, || self.forward_here(batch))
     }
 
     /// [`Self::forward`] on the calling thread.

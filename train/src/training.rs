@@ -41,8 +41,9 @@ pub fn train_step(
     lr: f64,
     loss: &LossConfig,
 ) -> (RhpModel, [f64; 5]) {
-    // The whole step (forward, backward, optimiser) on a pool thread: see `fused::in_pool`.
-    crate::fused::in_pool(move || {
+    // The whole step (forward, backward, optimiser) on a pool thread on Flex: see
+    // `fused::in_pool`.
+    crate::fused::in_pool_on_flex(&batch.hist, move || {
         let pred = model.forward(batch);
         let terms = loss.forward(&model, &pred, batch);
         let values = terms.values();

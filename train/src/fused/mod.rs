@@ -487,6 +487,17 @@ pub fn in_pool<R: Send>(op: impl FnOnce() -> R + Send) -> R {
     rayon::scope(|_| op())
 }
 
+/// [`in_pool`] where `t` is on Flex, whose kernels and products run on rayon's pool; `op` on the
+/// calling thread on every other backend, which bring threads of their own (LibTorch's step and
+/// its batch-1 inference ran up to 2x slower when called from a pool thread).
+pub fn in_pool_on_flex<const D: usize, R: Send>(t: &Tensor<D>, op: impl FnOnce() -> R + Send) -> R {
+    if flex_input(t).is_some() {
+        in_pool(op)
+    } else {
+        op()
+    }
+}
+
 /// Helpers shared by the kernels' tests.
 #[cfg(test)]
 pub(crate) mod test_support {
