@@ -940,7 +940,7 @@ impl Profiler {
                 return (layer_norm(p, &self.norm, LAYER_NORM_EPS), None);
             }
             RiskQuery::LastOnly => {
-                let p = keys.slice([0..b * j, e - 1..e, 0..d]).reshape([b, j, d]);
+                let p = narrow(keys, 1, e - 1, 1).reshape([b, j, d]);
                 return (layer_norm(p, &self.norm, LAYER_NORM_EPS), None);
             }
             RiskQuery::Horizon(k) => narrow(keys.clone(), 1, k, 1),
