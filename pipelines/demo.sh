@@ -22,8 +22,8 @@ BATCH=${BATCH:-16}       # the demo's ~2000 training windows: small batches give
 K=${K:-100}
 
 pipelines/setup.sh
-cargo build --workspace --bins --quiet
-BIN=target/debug
+source pipelines/lib/build.sh
+build_bins debug
 
 # Raw data is generated once per configuration (the generators are deterministic).
 if [ ! -f "$RAW/highD/.complete-$HIGHD_RECORDINGS-$MINUTES-$SEED" ]; then

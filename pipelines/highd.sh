@@ -7,12 +7,15 @@
 #
 #   pipelines/highd.sh RAW_DIR                       # store in ./store
 #   STORE=/data/rhp ABLATIONS="a b c d e f g h" pipelines/highd.sh /data/highD/data
+#   pipelines/highd.sh --preset paper RAW_DIR        # the paper's model form (docs/deviations.md)
 #
 # RAW_DIR holds highD's NN_tracks.csv, NN_tracksMeta.csv and NN_recordingMeta.csv.
 # Environment: STORE, RUN (default rhp-highd), EPOCHS (12), BATCH (128), SEED (0), DEVICE
 # (cpu; wgpu or cuda with the cargo feature), ABLATIONS (variants to train and evaluate
-# beside RHP, printed as one table), FEATURES (cargo features of the build, e.g. wgpu).
+# beside RHP, printed as one table), FEATURES (cargo features of the build, e.g. wgpu), PRESET
+# (default or paper: rhp-train --preset; also `--preset paper` as the first arguments).
 set -euo pipefail
+if [ "${1:-}" = "--preset" ]; then export PRESET=${2:?--preset default|paper}; shift 2; fi
 RAW=${1:?usage: pipelines/highd.sh RAW_DIR}
 cd "$(dirname "$0")/.."
 DATASET=highD ENCODER_LAYERS=1 DECODER_LAYERS=1 RUN=${RUN:-rhp-highd} \

@@ -10,6 +10,7 @@
 # RAW_DIR holds the events as pandas .h5 files (or their CSV / Parquet exports; see README).
 # Environment as for pipelines/highd.sh (RUN defaults to rhp-shrp2).
 set -euo pipefail
+if [ "${1:-}" = "--preset" ]; then export PRESET=${2:?--preset default|paper}; shift 2; fi
 RAW=${1:?usage: pipelines/shrp2.sh RAW_DIR}
 cd "$(dirname "$0")/.."
 DATASET=SHRP2 ENCODER_LAYERS=3 DECODER_LAYERS=2 RUN=${RUN:-rhp-shrp2} \

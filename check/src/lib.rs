@@ -154,6 +154,7 @@ pub fn artifact_for(relative: &Path, schema: &arrow::datatypes::Schema) -> Optio
         ["eval", _, _, "predictions.parquet"] => Some(evaluation::predictions()),
         ["eval", _, _, "metrics.parquet"] => Some(evaluation::metrics()),
         ["eval", _, _, "summary.parquet"] => Some(evaluation::summary()),
+        ["ablation", _] => Some(evaluation::seed_summary()),
         _ => None,
     }
 }

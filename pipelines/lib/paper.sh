@@ -11,18 +11,19 @@ DEVICE=${DEVICE:-cpu}
 K=${K:-100}
 ABLATIONS=${ABLATIONS:-}
 FEATURES=${FEATURES:-}
+PRESET=${PRESET:-default}
 lower=$(echo "$DATASET" | tr '[:upper:]' '[:lower:]')
 
 pipelines/setup.sh
 # Release build: the full datasets take hours in a debug build.
-cargo build --release --workspace --bins --quiet ${FEATURES:+--features "rhp-train/$FEATURES"}
-BIN=target/release
+source pipelines/lib/build.sh
+build_bins release ${FEATURES:+--features "rhp-train/$FEATURES"}
 
 $BIN/rhp-ingest "$lower" --raw "$RAW" --store "$STORE"
 $BIN/rhp-features --store "$STORE" --datasets "$DATASET"
 $BIN/rhp-cluster --store "$STORE" --datasets "$DATASET" --k "$K" --seed "$SEED"
 source pipelines/lib/runs.sh
 RUNS=$(train_and_evaluate "$STORE" "$DATASET" "$DATASET-k$K" "$RUN" rhp "$ABLATIONS" \
-  --epochs "$EPOCHS" --batch "$BATCH" --seed "$SEED" --device "$DEVICE" \
+  --epochs "$EPOCHS" --batch "$BATCH" --seed "$SEED" --device "$DEVICE" --preset "$PRESET" \
   --encoder-layers "$ENCODER_LAYERS" --decoder-layers "$DECODER_LAYERS")
 $BIN/rhp-eval compare --store "$STORE" --runs "$RUNS"

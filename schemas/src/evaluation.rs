@@ -23,6 +23,22 @@ pub const MIN_FDE: [&str; 5] = [
     "min_fde_4s",
     "min_fde_5s",
 ];
+/// `best_mode_ade_1s` .. `best_mode_ade_5s` (the paper's minADE).
+pub const BEST_MODE_ADE: [&str; 5] = [
+    "best_mode_ade_1s",
+    "best_mode_ade_2s",
+    "best_mode_ade_3s",
+    "best_mode_ade_4s",
+    "best_mode_ade_5s",
+];
+/// `best_mode_fde_1s` .. `best_mode_fde_5s` (the paper's minFDE).
+pub const BEST_MODE_FDE: [&str; 5] = [
+    "best_mode_fde_1s",
+    "best_mode_fde_2s",
+    "best_mode_fde_3s",
+    "best_mode_fde_4s",
+    "best_mode_fde_5s",
+];
 /// `top1_error_1s` .. `top1_error_5s`.
 pub const TOP1_ERROR: [&str; 5] = [
     "top1_error_1s",
@@ -162,7 +178,10 @@ pub fn metrics() -> Artifact {
         "collision_in_5s",
         "collision_in_10s",
     ]));
-    for (names, docs) in [MIN_ADE, MIN_FDE, TOP1_ERROR].iter().zip(METRIC_DOCS) {
+    for (names, docs) in [MIN_ADE, MIN_FDE, BEST_MODE_ADE, BEST_MODE_FDE, TOP1_ERROR]
+        .iter()
+        .zip(METRIC_DOCS)
+    {
         for (name, doc) in names.iter().zip(docs) {
             columns.push(col(name, Float64, false, "m", doc));
         }
@@ -172,7 +191,7 @@ pub fn metrics() -> Artifact {
         Int32,
         false,
         "",
-        "mode with the lowest ADE over 5 s",
+        "mode with the least summed L2 error over the 25 steps (the paper's convention picks it once per window)",
     ));
     columns.push(col("top1_mode", Int32, false, "", "most probable mode"));
     for (k, name) in HORIZON_WEIGHT.iter().enumerate() {
@@ -180,26 +199,40 @@ pub fn metrics() -> Artifact {
     }
     Artifact {
         name: "metrics",
-        version: 1,
+        version: 2,
         columns,
     }
 }
 
 // Doc lines are `&'static str`: one literal per column.
-const METRIC_DOCS: [[&str; 5]; 3] = [
+const METRIC_DOCS: [[&str; 5]; 5] = [
     [
-        "minADE at 1 s: min over modes of the mean L2 error over steps 1..5",
+        "minADE at 1 s, per-horizon minimum: min over modes of the mean L2 error over steps 1..5",
         "minADE at 2 s (steps 1..10)",
         "minADE at 3 s (steps 1..15)",
         "minADE at 4 s (steps 1..20)",
         "minADE at 5 s (steps 1..25)",
     ],
     [
-        "minFDE at 1 s: min over modes of the L2 error at step 5",
+        "minFDE at 1 s, per-horizon minimum: min over modes of the L2 error at step 5",
         "minFDE at 2 s (step 10)",
         "minFDE at 3 s (step 15)",
         "minFDE at 4 s (step 20)",
         "minFDE at 5 s (step 25)",
+    ],
+    [
+        "minADE at 1 s in the paper's convention: mean L2 error over steps 1..5 of `best_mode`",
+        "the paper's minADE at 2 s (steps 1..10 of best_mode)",
+        "the paper's minADE at 3 s (steps 1..15 of best_mode)",
+        "the paper's minADE at 4 s (steps 1..20 of best_mode)",
+        "the paper's minADE at 5 s (steps 1..25 of best_mode; equals min_ade_5s)",
+    ],
+    [
+        "minFDE at 1 s in the paper's convention: L2 error of `best_mode` at step 5 (its RMSE@1s is the root mean square of this)",
+        "the paper's minFDE at 2 s (step 10 of best_mode)",
+        "the paper's minFDE at 3 s (step 15 of best_mode)",
+        "the paper's minFDE at 4 s (step 20 of best_mode)",
+        "the paper's minFDE at 5 s (step 25 of best_mode)",
     ],
     [
         "L2 error of the most probable mode at 1 s (RMSE@1s is the root mean square of this)",
@@ -218,12 +251,13 @@ const WEIGHT_DOCS: [&str; 5] = [
     "horizon-importance weight of 5 s",
 ];
 
-/// `summary`: one row per method, dataset, group and horizon (the paper's tables, long form).
+/// `summary`: one row per method, dataset, group, convention and horizon (the paper's tables,
+/// long form).
 pub fn summary() -> Artifact {
     use DataType::*;
     Artifact {
         name: "summary",
-        version: 1,
+        version: 2,
         columns: vec![
             col("method", Utf8, false, "", "as in `metrics`"),
             col(
@@ -240,6 +274,13 @@ pub fn summary() -> Artifact {
                 "",
                 "`all`, `collision_in_5s`, `collision_in_10s`, `non_collision` (not collision_in_10s), or a scenario label (`crash`, `near_crash`, `safe`)",
             ),
+            col(
+                "convention",
+                Utf8,
+                false,
+                "",
+                "`paper`: min_ade_m / min_fde_m of the one mode per window chosen on the summed displacement over 5 s (the authors' evaluation, the paper's Table I); `per_horizon_min`: a separate minimum over modes at each horizon",
+            ),
             col("windows", Int64, false, "", "windows in the group"),
             col("horizon_s", Int32, false, "s", "horizon t (1..5)"),
             col(
@@ -247,27 +288,75 @@ pub fn summary() -> Artifact {
                 Float64,
                 false,
                 "m",
-                "mean of min_ade_<t>s over the group",
+                "mean of best_mode_ade_<t>s (paper) or min_ade_<t>s (per_horizon_min) over the group",
             ),
             col(
                 "min_fde_m",
                 Float64,
                 false,
                 "m",
-                "mean of min_fde_<t>s over the group",
+                "mean of best_mode_fde_<t>s (paper) or min_fde_<t>s (per_horizon_min) over the group",
             ),
             col(
                 "rmse_m",
                 Float64,
                 false,
                 "m",
-                "sqrt(mean of top1_error_<t>s squared) over the group",
+                "sqrt(mean of top1_error_<t>s squared) over the group: the most probable mode's RMSE, as the paper's text defines it (the same in both conventions)",
+            ),
+            col(
+                "rmse_best_mode_m",
+                Float64,
+                false,
+                "m",
+                "sqrt(mean of best_mode_fde_<t>s squared) over the group: the RMSE of best_mode, which the authors' code prints as `rmse_real` (the same in both conventions)",
             ),
         ],
     }
 }
 
-/// The evaluation artifacts, in the order of the README.
+/// `seed_summary` (`rhp-eval seeds --out`, `pipelines/ablation.sh`): one row per method,
+/// dataset, group, convention, horizon and metric, with the mean and spread over the method's
+/// runs (seeds).
+pub fn seed_summary() -> Artifact {
+    use DataType::*;
+    Artifact {
+        name: "seed_summary",
+        version: 1,
+        columns: vec![
+            col(
+                "method",
+                Utf8,
+                false,
+                "",
+                "the label of a set of runs that differ only in their seed, or a baseline (`cv`, `ca`)",
+            ),
+            col("runs", Int64, false, "", "runs (seeds) in the set"),
+            col("dataset", Utf8, false, "", "as in `summary`"),
+            col("group", Utf8, false, "", "as in `summary`"),
+            col("convention", Utf8, false, "", "as in `summary`"),
+            col("horizon_s", Int32, false, "s", "horizon t (1..5)"),
+            col("windows", Int64, false, "", "windows in the group (each run)"),
+            col(
+                "metric",
+                Utf8,
+                false,
+                "",
+                "`min_ade_m`, `min_fde_m`, `rmse_m` or `rmse_best_mode_m` (the columns of `summary`)",
+            ),
+            col("mean", Float64, false, "m", "mean of the metric over the runs"),
+            col(
+                "std",
+                Float64,
+                false,
+                "m",
+                "sample standard deviation over the runs (0 for a single run)",
+            ),
+        ],
+    }
+}
+
+/// The artifacts of one evaluation (`store/eval/<run>/<split>/`), in the order of the README.
 pub fn artifacts() -> Vec<Artifact> {
     vec![predictions(), metrics(), summary()]
 }

@@ -49,5 +49,6 @@ pub fn artifacts() -> Vec<artifact::Artifact> {
         evaluation::predictions(),
         evaluation::metrics(),
         evaluation::summary(),
+        evaluation::seed_summary(),
     ]
 }

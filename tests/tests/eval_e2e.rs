@@ -242,6 +242,9 @@ fn evaluation_files_agree_with_an_independent_computation() {
             .iter()
             .enumerate()
             .fold(0, |b, (c, m)| if m.0 > ms[b].0 { c } else { b });
+        // The paper's convention: the one mode with the least summed error over 25 steps.
+        let summed = |m: &Mode| (0..25).map(|s| err(m, s)).sum::<f64>();
+        let best = (0..ms.len()).fold(0, |b, c| if summed(&ms[c]) < summed(&ms[b]) { c } else { b });
         for h in 1..=5usize {
             let k = 5 * h;
             let ade = ms
@@ -265,6 +268,14 @@ fn evaluation_files_agree_with_an_independent_computation() {
                 "minFDE@{h}: {got_fde} vs {fde}"
             );
             assert!((got_top1 - err(&ms[top1], k - 1)).abs() < 1e-3);
+            let got_best_ade =
+                col::<Float64Array>(&metrics, &format!("best_mode_ade_{h}s")).value(r);
+            let got_best_fde =
+                col::<Float64Array>(&metrics, &format!("best_mode_fde_{h}s")).value(r);
+            let best_ade = (0..k).map(|s| err(&ms[best], s)).sum::<f64>() / k as f64;
+            assert!((got_best_ade - best_ade).abs() < 1e-3, "paper minADE@{h}");
+            assert!((got_best_fde - err(&ms[best], k - 1)).abs() < 1e-3, "paper minFDE@{h}");
+            assert!(got_best_ade >= got_ade - 1e-9 && got_best_fde >= got_fde - 1e-9);
             if h == 5 {
                 let e = sum_ade5.entry(m_method.value(r).to_string()).or_default();
                 e.0 += got_ade;
@@ -286,9 +297,15 @@ fn evaluation_files_agree_with_an_independent_computation() {
     );
     let s_h = col::<Int32Array>(&summary, "horizon_s");
     let s_ade = col::<Float64Array>(&summary, "min_ade_m");
+    let s_convention = col::<StringArray>(&summary, "convention");
     let mut checked = 0;
     for r in 0..summary.num_rows() {
-        if s_ds.value(r) == "highD" && s_group.value(r) == "all" && s_h.value(r) == 5 {
+        // minADE at 5 s is the same in both conventions.
+        if s_ds.value(r) == "highD"
+            && s_group.value(r) == "all"
+            && s_h.value(r) == 5
+            && s_convention.value(r) == "per_horizon_min"
+        {
             let (sum, count) = sum_ade5[s_method.value(r)];
             assert!((s_ade.value(r) - sum / count as f64).abs() < 1e-9);
             assert_eq!(col::<Int64Array>(&summary, "windows").value(r), n as i64);

@@ -99,6 +99,7 @@ fn main() {
             ends.clone(),
             ends_valid.clone(),
             RiskFields::Both,
+            rhp_train::form::EndpointRiskForm::Totals,
         );
         if backward {
             let _ = r.sum().backward();

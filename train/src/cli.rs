@@ -8,6 +8,7 @@ use crate::training::{
     RunDir, TrainConfig, TrainOptions, TrainState, TrainSummary, load_checkpoint, load_intentions,
     save_intentions, train,
 };
+use crate::form::Preset;
 use crate::variant::Variant;
 use burn::config::Config;
 use burn::prelude::*;
@@ -36,6 +37,22 @@ pub struct TrainArgs {
     /// Ablation variant: a..h, rhp, i, ii, iii.
     #[arg(long, default_value = "rhp")]
     pub variant: Variant,
+    /// The model's form where the project and the paper differ: `default` (the project's
+    /// choices) or `paper` (the paper's, the authors' code where the paper is silent; see
+    /// docs/deviations.md).
+    #[arg(long, default_value = "default")]
+    pub preset: Preset,
+    /// Single choices over the preset, comma-separated KEY=VALUE: output=residual|direct,
+    /// loss_units=scales|metres, sigma=softplus|exp-clip, risk_residual=norm|plain,
+    /// risk_gate=on|off, causal_decoder=on|off, endpoint_risk=totals|directional,
+    /// detach_coarse=on|off.
+    #[arg(long, value_delimiter = ',')]
+    pub form: Vec<String>,
+    /// Initial parameters of the learnable risk field: `windows` (those the windows were made
+    /// with, from their `rhp.config`), `default` (METHOD.md's), or `authors` (the authors'
+    /// highD decoder constants), each resolved at the training split's mean speed and width.
+    #[arg(long, default_value = "windows")]
+    pub risk_init: RiskInit,
     /// Epochs [default: 12; on --resume, the run's own unless given: more extends the run].
     #[arg(long)]
     pub epochs: Option<usize>,
@@ -100,6 +117,63 @@ impl TrainArgs {
             ..defaults
         }
     }
+}
+
+/// Where the learnable risk field starts (`--risk-init`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum RiskInit {
+    /// The parameters the windows were made with (`rhp-features --risk-params`).
+    Windows,
+    /// METHOD.md's defaults.
+    Default,
+    /// The authors' fixed highD constants of the decoder's future risk.
+    Authors,
+}
+
+/// The risk-field parameters the windows were made with: `params` of every file's
+/// `rhp.config`, which must agree.
+pub fn windows_risk_params(files: &WindowFiles) -> Result<rhp_features::risk::RiskParams> {
+    let mut found: Option<(PathBuf, rhp_features::risk::RiskParams)> = None;
+    for path in &files.files {
+        let bad = |message: String| Error::Read {
+            path: path.clone(),
+            message,
+        };
+        let file = std::fs::File::open(path).map_err(|source| Error::Io {
+            path: path.clone(),
+            source,
+        })?;
+        let reader =
+            parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder::try_new(file)
+                .map_err(|e| bad(e.to_string()))?;
+        let config = rhp_schemas::parquet_io::key_value(
+            reader.metadata().file_metadata().key_value_metadata(),
+            rhp_schemas::artifact::CONFIG_KEY,
+        )
+        .ok_or_else(|| bad(format!("no `{}` metadata", rhp_schemas::artifact::CONFIG_KEY)))?;
+        let json: serde_json::Value =
+            serde_json::from_str(&config).map_err(|e| bad(format!("rhp.config: {e}")))?;
+        let params: rhp_features::risk::RiskParams = serde_json::from_value(
+            json.get("params")
+                .cloned()
+                .ok_or_else(|| bad("rhp.config has no `params`".into()))?,
+        )
+        .map_err(|e| bad(format!("rhp.config params: {e}")))?;
+        match &found {
+            None => found = Some((path.clone(), params)),
+            Some((first, p)) if *p != params => {
+                return Err(Error::Input(format!(
+                    "{} and {} were made with different risk parameters (rhp-features --risk-params): train on windows of one configuration",
+                    first.display(),
+                    path.display()
+                )));
+            }
+            Some(_) => {}
+        }
+    }
+    found
+        .map(|f| f.1)
+        .ok_or_else(|| Error::Input("no windows files".into()))
 }
 
 /// Takes the run's lock (`store/runs/RUN/.lock`; a second trainer of the same run refuses at
@@ -270,7 +344,26 @@ fn new_config(args: &TrainArgs, files: &WindowFiles) -> Result<(TrainConfig, Vec
     };
     let stats_windows = 200_000;
     let stats = files.statistics("train", stats_windows)?;
-    let risk = RiskFieldConfig::defaults_at(stats.mean_speed_mps, stats.mean_width_m.max(0.5));
+    let width = stats.mean_width_m.max(0.5);
+    let risk = match args.risk_init {
+        RiskInit::Windows => {
+            RiskFieldConfig::from_features(&windows_risk_params(files)?, stats.mean_speed_mps, width)
+        }
+        RiskInit::Default => RiskFieldConfig::defaults_at(stats.mean_speed_mps, width),
+        RiskInit::Authors => RiskFieldConfig::authors_highd_at(stats.mean_speed_mps),
+    };
+    let mut form = args.preset.form();
+    let mut gated = args.preset.gated_risk_memory();
+    for assignment in &args.form {
+        // The gate predates the form (a field of its own in the model configuration).
+        match assignment.as_str() {
+            "risk_gate=on" => gated = true,
+            "risk_gate=off" => gated = false,
+            other => form
+                .set(other)
+                .map_err(|e| Error::Input(format!("--form {e}")))?,
+        }
+    }
     debug_assert_eq!(stats.pos_scale.len(), FUTURE * 2);
     let model = RhpConfig::new(
         files.features,
@@ -283,6 +376,8 @@ fn new_config(args: &TrainArgs, files: &WindowFiles) -> Result<(TrainConfig, Vec
     .with_encoder_layers(args.encoder_layers)
     .with_decoder_layers(args.decoder_layers)
     .with_modes(args.modes)
+    .with_form(form)
+    .with_gated_risk_memory(gated)
     .with_input_norm(InputNorm::new(
         stats.feature_mean.clone(),
         stats.feature_std.clone(),

@@ -45,7 +45,9 @@ impl Error {
     pub fn exit_code(&self) -> i32 {
         match self {
             Error::Input(_) | Error::Read { .. } => 2,
-            Error::Schemas(_) => 2,
+            // The store's error knows whether it is the input's fault (a schema, a manifest)
+            // or the machine's (a full disk while writing a checkpoint is not bad input).
+            Error::Schemas(e) if e.is_bad_input() => 2,
             _ => 1,
         }
     }

@@ -11,6 +11,7 @@ pub mod cli;
 pub mod data;
 pub mod error;
 pub mod eval;
+pub mod form;
 pub mod fused;
 pub mod inference;
 pub mod loss;

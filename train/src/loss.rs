@@ -3,9 +3,11 @@
 //! `L_traj = mean_t (MSE(v^a_t, v_t) + NLL(Y^a_t, u_t)) + g0 * CE(p, a)`,
 //! `L = g1 * L_coarse + g2 * L_traj`.
 //!
-//! The velocity MSE and the coarse MSE are taken in units of the training split's output
-//! scales ([`crate::model::OutputScales`]), so the terms are of comparable size whatever the
-//! dataset; the NLL is that of the bivariate Gaussian in metres.
+//! By default the velocity MSE and the coarse MSE are taken in units of the training split's
+//! output scales ([`crate::model::OutputScales`]), so the terms are of comparable size whatever
+//! the dataset; with [`LossUnits::Metres`] (the paper) they are plain MSE in m and m/s. The
+//! NLL is that of the bivariate Gaussian in metres.
+use crate::form::LossUnits;
 use crate::model::{Batch, FUTURE, HORIZON_IDX, HORIZONS, Prediction, RhpModel};
 use burn::config::Config;
 use burn::prelude::*;
@@ -107,8 +109,11 @@ impl LossConfig {
         let u = batch.ego_future.clone().narrow(2, 0, 2);
         let v = batch.ego_future.clone().narrow(2, 2, 2);
         let nll = bivariate_nll(mu, sigma, rho, u).mean().reshape([1]);
-        let vel_scale = model.vel_scale.clone().reshape([1, FUTURE, 2]);
-        let vel_mse = ((vel - v) / vel_scale)
+        let vel_err = match model.form.loss_units {
+            LossUnits::Scales => (vel - v) / model.vel_scale.clone().reshape([1, FUTURE, 2]),
+            LossUnits::Metres => vel - v,
+        };
+        let vel_mse = vel_err
             .square()
             .sum_dim(2)
             .mean()
@@ -133,8 +138,9 @@ impl LossConfig {
     }
 }
 
-/// Masked MSE of the coarse endpoints [B, A, 5, 4] in output-scale units, averaged over the
-/// (agent, horizon) pairs that have a ground truth and over the 4 components.
+/// Masked MSE of the coarse endpoints [B, A, 5, 4] in output-scale units (or m and m/s with
+/// [`LossUnits::Metres`]), averaged over the (agent, horizon) pairs that have a ground truth
+/// and over the 4 components.
 pub fn coarse_loss(model: &RhpModel, coarse: Tensor<4>, batch: &Batch) -> Tensor<1> {
     let device = coarse.device();
     let idx: Vec<i64> = HORIZON_IDX.iter().map(|i| *i as i64).collect();
@@ -154,7 +160,12 @@ pub fn coarse_loss(model: &RhpModel, coarse: Tensor<4>, batch: &Batch) -> Tensor
             .expand(batch.endpoints_valid.dims()),
     );
     let w = valid.float().unsqueeze_dim::<4>(3); // [B, A, 5, 1]
-    let se = ((coarse - batch.endpoints.clone()) / scale).square() * w.clone();
+    let err = coarse - batch.endpoints.clone();
+    let err = match model.form.loss_units {
+        LossUnits::Scales => err / scale,
+        LossUnits::Metres => err,
+    };
+    let se = err.square() * w.clone();
     let n = w.sum().mul_scalar(4.0).clamp_min(1.0);
     se.sum() / n
 }

@@ -4,10 +4,12 @@
 //! Conventions:
 //! - Agents: axis `A = N + 1`, the ego first, then the N neighbour slots (padding masked).
 //! - All positions and velocities are in the window's agent-centric frame (m, m/s).
-//! - Trajectory outputs and coarse endpoints are residuals over the constant-velocity
+//! - By default trajectory outputs and coarse endpoints are residuals over the constant-velocity
 //!   extrapolation of each agent's state at t0, scaled by per-step scales measured on the
-//!   training split ([`OutputScales`]); this keeps the network's outputs of order one.
+//!   training split ([`OutputScales`]); this keeps the network's outputs of order one. The
+//!   paper's direct outputs, and every other deviation, are chosen by [`ModelForm`].
 use crate::fused::norm::{add_norm, layer_norm};
+use crate::form::{EndpointRiskForm, ModelForm, OutputForm, RiskResidual, SigmaForm};
 use crate::fused::slice::narrow;
 use crate::risk::{RiskField, RiskFieldConfig};
 use crate::variant::{RiskQuery, RiskSource, Variant};
@@ -38,6 +40,11 @@ pub const DT_S: f64 = 0.2;
 const SIGMA_FLOOR: f64 = 1e-3;
 /// Largest |rho| (keeps `1 - rho^2` away from 0 in f32).
 pub const RHO_MAX: f64 = 0.99;
+/// Bounds of `ln sigma` (sigma in m) in [`SigmaForm::ExpClip`] (the authors' bounds).
+const LOG_SIGMA_MIN: f64 = -1.609;
+const LOG_SIGMA_MAX: f64 = 5.0;
+/// Largest |rho| in [`SigmaForm::ExpClip`] (the authors' hard clip).
+const RHO_CLIP: f64 = 0.5;
 
 /// Which of the two fields enter the endpoint risks of the profiler.
 #[derive(Config, Debug, Copy, PartialEq, Eq)]
@@ -130,6 +137,10 @@ pub struct RhpConfig {
     /// before the gate existed have no such field in `config.json` and read as `false`.
     #[config(default = true)]
     pub gated_risk_memory: bool,
+    /// The choices where the project and the paper differ ([`crate::form`]). Runs trained
+    /// before it existed read as the project's defaults.
+    #[config(default = "ModelForm::new()")]
+    pub form: ModelForm,
 }
 
 impl RhpConfig {
@@ -201,6 +212,8 @@ impl RhpConfig {
                 .with_dropout(self.dropout)
                 .with_risk_memory(profiler.is_some())
                 .with_gated_risk_memory(self.gated_risk_memory)
+                .with_risk_residual(self.form.risk_residual)
+                .with_causal(self.form.causal_decoder)
                 .init(device);
         let scale =
             |v: &Vec<f32>| Tensor::<2>::from_data(TensorData::new(v.clone(), [FUTURE, 2]), device);
@@ -225,15 +238,17 @@ impl RhpConfig {
             future_t: Tensor::from_data(TensorData::new(steps, [FUTURE]), device),
             variant: self.variant,
             risk_fields: self.risk_fields,
+            form: self.form.clone(),
         }
     }
 
-    /// Risk values per intention and horizon (2 for both fields).
+    /// Risk values per intention and horizon: per field 1 total or 4 directional components.
     pub fn n_risk_values(&self) -> usize {
-        match self.risk_fields {
+        let fields = match self.risk_fields {
             RiskFields::Both => 2,
             _ => 1,
-        }
+        };
+        fields * self.form.risk_values_per_field()
     }
 }
 
@@ -346,6 +361,9 @@ pub struct RhpModel {
     /// Fields used for the endpoint risks.
     #[module(skip)]
     pub risk_fields: RiskFields,
+    /// The choices where the project and the paper differ.
+    #[module(skip)]
+    pub form: ModelForm,
 }
 
 impl RhpModel {
@@ -383,10 +401,22 @@ impl RhpModel {
             1,
         )
         .reshape([1, 1, HORIZONS, 4]);
-        let coarse = self
-            .coarse
-            .as_ref()
-            .map(|h| cv_end.clone() + h.forward(last) * end_scale);
+        let coarse = self.coarse.as_ref().map(|h| {
+            let raw = h.forward(last);
+            match self.form.output {
+                OutputForm::Residual => cv_end.clone() + raw * end_scale,
+                OutputForm::Direct => {
+                    // Positions relative to each agent's position at t0; velocities as they are.
+                    let pos = batch
+                        .last_state
+                        .clone()
+                        .narrow(2, 0, 2)
+                        .unsqueeze_dim::<4>(2);
+                    let zeros = Tensor::zeros([b, a, 1, 2], &pos.device());
+                    raw + Tensor::cat(vec![pos, zeros], 3)
+                }
+            }
+        });
 
         let agent_valid = batch.agent_valid();
         let (memory, endpoint_risk, horizon_weights) = match &self.profiler {
@@ -394,9 +424,12 @@ impl RhpModel {
             Some(profiler) => {
                 let (ends, ends_valid) = match self.variant.risk_source() {
                     RiskSource::Predicted => (
-                        coarse
-                            .clone()
-                            .expect("variants with predicted endpoints have the coarse head"),
+                        {
+                            let c = coarse
+                                .clone()
+                                .expect("variants with predicted endpoints have the coarse head");
+                            if self.form.detach_coarse { c.detach() } else { c }
+                        },
                         agent_valid.clone().unsqueeze_dim::<3>(2).expand([
                             b as i64,
                             a as i64,
@@ -426,7 +459,13 @@ impl RhpModel {
                 // Neighbours only (the ego is the intention).
                 let nbr = ends.slice([0..b, 1..a, 0..HORIZONS, 0..4]);
                 let nbr_valid = ends_valid.slice([0..b, 1..a, 0..HORIZONS]);
-                let risk = profiler.endpoint_risk(&self.risk, nbr, nbr_valid, self.risk_fields);
+                let risk = profiler.endpoint_risk(
+                    &self.risk,
+                    nbr,
+                    nbr_valid,
+                    self.risk_fields,
+                    self.form.endpoint_risk,
+                );
                 let (p, w) = profiler.forward(risk.clone());
                 (Some(p), Some(risk), w)
             }
@@ -440,13 +479,27 @@ impl RhpModel {
         let cv_ego = cv(ego_state, self.future_t.clone(), FUTURE).reshape([b, 1, FUTURE, 4]);
         let pos_scale = self.pos_scale.clone().reshape([1, 1, FUTURE, 2]);
         let vel_scale = self.vel_scale.clone().reshape([1, 1, FUTURE, 2]);
-        let mu = cv_ego.clone().narrow(3, 0, 2) + narrow(raw.clone(), 3, 0, 2) * pos_scale.clone();
-        let sigma = (softplus(narrow(raw.clone(), 3, 2, 2), 1.0) + SIGMA_FLOOR) * pos_scale;
-        let rho = narrow(raw.clone(), 3, 4, 1)
-            .tanh()
-            .mul_scalar(RHO_MAX)
-            .reshape([b, c, FUTURE]);
-        let vel = cv_ego.narrow(3, 2, 2) + narrow(raw, 3, 5, 2) * vel_scale;
+        let (raw_mu, raw_sigma) = (narrow(raw.clone(), 3, 0, 2), narrow(raw.clone(), 3, 2, 2));
+        let (raw_rho, raw_vel) = (narrow(raw.clone(), 3, 4, 1), narrow(raw, 3, 5, 2));
+        let (mu, vel) = match self.form.output {
+            OutputForm::Residual => (
+                cv_ego.clone().narrow(3, 0, 2) + raw_mu * pos_scale.clone(),
+                cv_ego.narrow(3, 2, 2) + raw_vel * vel_scale,
+            ),
+            // The ego is at the origin at t0.
+            OutputForm::Direct => (raw_mu, raw_vel),
+        };
+        let (sigma, rho) = match self.form.sigma {
+            SigmaForm::Softplus => (
+                (softplus(raw_sigma, 1.0) + SIGMA_FLOOR) * pos_scale,
+                raw_rho.tanh().mul_scalar(RHO_MAX),
+            ),
+            SigmaForm::ExpClip => (
+                raw_sigma.clamp(LOG_SIGMA_MIN, LOG_SIGMA_MAX).exp(),
+                raw_rho.clamp(-RHO_CLIP, RHO_CLIP),
+            ),
+        };
+        let rho = rho.reshape([b, c, FUTURE]);
         Prediction {
             mu,
             sigma,
@@ -897,32 +950,63 @@ impl Profiler {
         nbr: Tensor<4>,
         valid: Tensor<3, Bool>,
         fields: RiskFields,
+        form: EndpointRiskForm,
     ) -> Tensor<4> {
         let [b, n, e, _] = nbr.dims();
         let j = self.intentions.dims()[0];
+        let per_field = match form {
+            EndpointRiskForm::Totals => 1,
+            EndpointRiskForm::Directional => 4,
+        };
         let r = match fields {
             RiskFields::Both => 2,
             _ => 1,
-        };
+        } * per_field;
         if n == 0 {
             // No neighbour slot at all: no risk (zero-sized tensors are avoided on purpose).
             return Tensor::zeros([b, j, e, r], &nbr.device());
         }
         let values = field.values();
-        let both = crate::fused::risk::endpoint_risk(&values, &self.intentions, &nbr, &valid)
-            .unwrap_or_else(|| {
-                crate::fused::risk::endpoint_risk_composed(&values, &self.intentions, &nbr, &valid)
-            });
+        let both = match form {
+            EndpointRiskForm::Totals => {
+                crate::fused::risk::endpoint_risk(&values, &self.intentions, &nbr, &valid)
+                    .unwrap_or_else(|| {
+                        crate::fused::risk::endpoint_risk_composed(
+                            &values,
+                            &self.intentions,
+                            &nbr,
+                            &valid,
+                        )
+                    })
+            }
+            // The fused kernel sums totals only; the components take the composed path.
+            EndpointRiskForm::Directional => crate::fused::risk::endpoint_risk_directional(
+                &values,
+                &self.intentions,
+                &nbr,
+                &valid,
+            ),
+        };
         match fields {
             RiskFields::Both => both,
-            RiskFields::Subjective => both.narrow(3, 0, 1),
-            RiskFields::Objective => both.narrow(3, 1, 1),
+            RiskFields::Subjective => both.narrow(3, 0, per_field),
+            RiskFields::Objective => both.narrow(3, per_field, per_field),
         }
     }
 
     /// Risk embeddings and the horizon attention: `risk` [B, J, 5, R] -> (P [B, L, D] memory for
     /// the decoder, horizon-importance weights [B, 5] where the attention is used).
     pub fn forward(&self, risk: Tensor<4>) -> (Tensor<3>, Option<Tensor<2>>) {
+        let (p, w) = self.forward_per_intention(risk);
+        (p, w.map(|w| {
+            let [b, _, e] = w.dims();
+            w.mean_dim(1).reshape([b, e])
+        }))
+    }
+
+    /// [`Self::forward`] with the horizon-importance weights of each intention [B, J, 5]
+    /// (averaged over heads only), before their average over the intentions.
+    pub fn forward_per_intention(&self, risk: Tensor<4>) -> (Tensor<3>, Option<Tensor<3>>) {
         let [b, j, e, _] = risk.dims();
         let inten = self
             .intentions_scaled
@@ -955,13 +1039,9 @@ impl Profiler {
         };
         let (context, weights) = attend_one(&self.attn, query, keys);
         let p = layer_norm(context.reshape([b, j, d]), &self.norm, LAYER_NORM_EPS);
-        // weights [B*J, 5, H] -> mean over heads and intentions -> [B, 5].
+        // weights [B*J, 5, H] -> mean over heads -> [B, J, 5].
         let h = weights.dims()[2];
-        let w = weights
-            .reshape([b, j, e, h])
-            .mean_dim(3)
-            .mean_dim(1)
-            .reshape([b, e]);
+        let w = weights.reshape([b, j, e, h]).mean_dim(3).reshape([b, j, e]);
         (p, Some(w))
     }
 }
@@ -1064,6 +1144,12 @@ pub struct DecoderConfig {
     /// gate the decoder starts as the risk-free one and lets P in as it learns to use it.
     #[config(default = true)]
     pub gated_risk_memory: bool,
+    /// The residual around that cross-attention.
+    #[config(default = "RiskResidual::Norm")]
+    pub risk_residual: RiskResidual,
+    /// Whether each mode's self-attention over its 25 steps is causal.
+    #[config(default = false)]
+    pub causal: bool,
     /// Dropout.
     #[config(default = 0.0)]
     pub dropout: f64,
@@ -1098,7 +1184,7 @@ impl DecoderConfig {
             } else {
                 Vec::new()
             },
-            risk_norm: if self.risk_memory {
+            risk_norm: if self.risk_memory && self.risk_residual == RiskResidual::Norm {
                 (0..self.n_layers)
                     .map(|_| {
                         LayerNormConfig::new(d)
@@ -1121,6 +1207,7 @@ impl DecoderConfig {
             out: LinearConfig::new(d, 7).init(device),
             mode_hidden: LinearConfig::new(d, d).init(device),
             mode_out: LinearConfig::new(d, 1).init(device),
+            causal: self.causal,
         }
     }
 }
@@ -1138,7 +1225,7 @@ pub struct Decoder {
     /// Gates `g` of the risk cross-attention, one [1] per layer (empty when ungated):
     /// its output is scaled by `tanh(g)`.
     pub risk_gate: Vec<Param<Tensor<1>>>,
-    /// Residual LayerNorm after the risk cross-attention.
+    /// Residual LayerNorm after the risk cross-attention (empty with a plain residual).
     pub risk_norm: Vec<LayerNorm>,
     /// Transformer decoder layers.
     pub layers: Vec<TransformerDecoder>,
@@ -1150,6 +1237,9 @@ pub struct Decoder {
     pub mode_hidden: Linear,
     /// Mode head output (D -> 1 logit per mode).
     pub mode_out: Linear,
+    /// Whether the self-attention over the steps is causal.
+    #[module(skip)]
+    pub causal: bool,
 }
 
 impl Decoder {
@@ -1171,11 +1261,14 @@ impl Decoder {
                     Some(g) => att * g.val().tanh().reshape([1, 1, 1]),
                     None => att,
                 };
-                q = add_norm(flat, att, &self.risk_norm[m], LAYER_NORM_EPS)
-                    .reshape([b, c, FUTURE, d]);
+                let sum = match self.risk_norm.get(m) {
+                    Some(norm) => add_norm(flat, att, norm, LAYER_NORM_EPS),
+                    None => flat + att,
+                };
+                q = sum.reshape([b, c, FUTURE, d]);
             }
             for sub in &layer.layers {
-                q = decoder_layer(sub, q, &ego_ctx);
+                q = decoder_layer(sub, q, &ego_ctx, self.causal);
             }
         }
         let raw = dense(&self.out, dense_relu(&self.out_hidden, q.clone()));
@@ -1192,7 +1285,15 @@ impl Decoder {
 /// The self-attention runs per mode, as there. The cross-attention is independent per query
 /// token and every mode of a sample attends over the same memory, so the c * 25 queries of a
 /// sample attend at once: the keys and values are projected once per sample, not c times.
-pub fn decoder_layer(layer: &TransformerDecoderLayer, q: Tensor<4>, ctx: &Tensor<3>) -> Tensor<4> {
+///
+/// With `causal`, step t of a mode attends to steps 0..=t only (Burn's attention with an
+/// autoregressive mask: the fused core takes padding masks only).
+pub fn decoder_layer(
+    layer: &TransformerDecoderLayer,
+    q: Tensor<4>,
+    ctx: &Tensor<3>,
+    causal: bool,
+) -> Tensor<4> {
     let [b, c, t, d] = q.dims();
     let x = q.reshape([b * c, t, d]);
     // `x + branch`, normalised by `norm` where the layer normalises after the sum (post-norm).
@@ -1208,13 +1309,21 @@ pub fn decoder_layer(layer: &TransformerDecoderLayer, q: Tensor<4>, ctx: &Tensor
     } else {
         x.clone()
     };
-    let att = mha(
-        &layer.self_attn,
-        residual.clone(),
-        residual.clone(),
-        residual,
-        None,
-    );
+    let att = if causal {
+        let mask = burn::nn::attention::generate_autoregressive_mask(b * c, t, &residual.device());
+        layer
+            .self_attn
+            .forward(MhaInput::self_attn(residual).mask_attn(mask))
+            .context
+    } else {
+        mha(
+            &layer.self_attn,
+            residual.clone(),
+            residual.clone(),
+            residual,
+            None,
+        )
+    };
     let x = add(x, layer.dropout.forward(att), &layer.norm_1).reshape([b, c * t, d]);
     let residual = if layer.norm_first {
         layer.norm_1.forward(x.clone())
@@ -1529,6 +1638,287 @@ mod tests {
         }
     }
 
+    /// A model of `variant` with `form`, the same initial weights for every form (the forms
+    /// differ in no parameter created before the ones they share).
+    fn with_form(variant: Variant, form: ModelForm, gated: bool, device: &Device) -> RhpModel {
+        device.seed(17);
+        config(variant, 4)
+            .with_form(form)
+            .with_gated_risk_memory(gated)
+            .init(synthetic::intentions(4, 5, device), device)
+    }
+
+    fn set(assignment: &str) -> ModelForm {
+        let mut f = ModelForm::new();
+        f.set(assignment).unwrap();
+        f
+    }
+
+    /// `output=direct`: the raw outputs are the positions and velocities themselves, where the
+    /// default adds them (scaled) to the constant-velocity extrapolation; nothing else moves.
+    #[test]
+    fn direct_outputs_are_the_residual_outputs_without_constant_velocity() {
+        let device = Device::flex();
+        let batch = synthetic::batch(3, 3, F, 21, &device);
+        for variant in [Variant::A, Variant::B] {
+            let res = with_form(variant, ModelForm::new(), true, &device).forward(&batch);
+            let dir = with_form(variant, set("output=direct"), true, &device).forward(&batch);
+            let [b, c, t, _] = res.mu.dims();
+            // Constant velocity of the ego from its state at t0 (scales are 1 here).
+            let v0 = batch.last_state.clone().slice([0..b, 0..1, 2..4]).reshape([b, 1, 1, 2]);
+            let times = Tensor::<1>::from_data(
+                TensorData::new((1..=t).map(|k| (k as f64 * DT_S) as f32).collect(), [t]),
+                &device,
+            )
+            .reshape([1, 1, t, 1]);
+            let p0 = batch.last_state.clone().slice([0..b, 0..1, 0..2]).reshape([b, 1, 1, 2]);
+            let cv = p0 + v0.clone() * times;
+            assert!(max_diff(res.mu.clone() - cv, dir.mu.clone()) < 1e-4, "{variant}");
+            assert!(max_diff(res.vel.clone() - v0, dir.vel.clone()) < 1e-4, "{variant}");
+            assert!(max_diff(res.sigma.clone(), dir.sigma.clone()) == 0.0);
+            assert!(max_diff(res.log_probs.clone().unsqueeze::<4>(), dir.log_probs.unsqueeze()) == 0.0);
+            assert_eq!(dir.mu.dims(), [b, c, t, 2]);
+            if let (Some(cr), Some(cd)) = (res.coarse, dir.coarse) {
+                // Coarse: [pos_t0, 0] + raw against cv_end + raw.
+                let [_, a, e, _] = cr.dims();
+                let last = batch.last_state.clone();
+                let pos = last.clone().narrow(2, 0, 2).unsqueeze_dim::<4>(2);
+                let vel = last.narrow(2, 2, 2).unsqueeze_dim::<4>(2);
+                let horizon_t = Tensor::<1>::from_data(
+                    TensorData::new(
+                        HORIZON_IDX.iter().map(|k| ((k + 1) as f64 * DT_S) as f32).collect(),
+                        [e],
+                    ),
+                    &device,
+                )
+                .reshape([1, 1, e, 1]);
+                let cv_end = Tensor::cat(
+                    vec![pos.clone() + vel.clone() * horizon_t, vel.expand([b, a, e, 2])],
+                    3,
+                );
+                let start = Tensor::cat(vec![pos.expand([b, a, e, 2]), Tensor::zeros([b, a, e, 2], &device)], 3);
+                assert!(max_diff(cr - cv_end, cd - start) < 1e-4, "{variant} coarse");
+            }
+        }
+    }
+
+    /// `sigma=exp-clip`: sigma = exp(clip(raw)), rho = clip(raw) from the same raw outputs
+    /// that the default maps through softplus and tanh; nothing else moves.
+    #[test]
+    fn exp_clip_sigma_and_rho_come_from_the_same_raw_outputs() {
+        let device = Device::flex();
+        let batch = synthetic::batch(3, 3, F, 22, &device);
+        let soft = with_form(Variant::A, ModelForm::new(), true, &device).forward(&batch);
+        let clip = with_form(Variant::A, set("sigma=exp-clip"), true, &device).forward(&batch);
+        let raw_sigma = values(soft.sigma.clone())
+            .iter()
+            .map(|s| ((f64::from(*s) - SIGMA_FLOOR).exp() - 1.0).ln())
+            .collect::<Vec<_>>();
+        let want: Vec<f64> = raw_sigma
+            .iter()
+            .map(|r| r.clamp(LOG_SIGMA_MIN, LOG_SIGMA_MAX).exp())
+            .collect();
+        let got = values(clip.sigma.clone());
+        for (g, w) in got.iter().zip(&want) {
+            assert!((f64::from(*g) - w).abs() < 1e-3 * w.max(1.0), "{g} vs {w}");
+        }
+        let raw_rho = values(soft.rho.clone())
+            .iter()
+            .map(|r| (f64::from(*r) / RHO_MAX).atanh())
+            .collect::<Vec<_>>();
+        for (g, r) in values(clip.rho.clone()).iter().zip(&raw_rho) {
+            assert!((f64::from(*g) - r.clamp(-RHO_CLIP, RHO_CLIP)).abs() < 1e-3);
+        }
+        assert!(max_diff(soft.mu, clip.mu) == 0.0);
+        assert!(max_diff(soft.vel, clip.vel) == 0.0);
+    }
+
+    /// `risk_residual=plain`, `causal_decoder=on` and `endpoint_risk=directional` change the
+    /// decoder (or its risk input) and leave the encoder and coarse head as they are;
+    /// `detach_coarse=on` changes no value at all, only where gradients flow.
+    #[test]
+    fn decoder_and_risk_switches_change_only_their_part() {
+        let device = Device::flex();
+        let batch = synthetic::batch(3, 3, F, 23, &device);
+        let base_model = with_form(Variant::Rhp, ModelForm::new(), false, &device);
+        let base = base_model.forward(&batch);
+        for assignment in [
+            "risk_residual=plain",
+            "causal_decoder=on",
+            "endpoint_risk=directional",
+            "detach_coarse=on",
+        ] {
+            let model = with_form(Variant::Rhp, set(assignment), false, &device);
+            let p = model.forward(&batch);
+            let coarse = max_diff(
+                base.coarse.clone().unwrap(),
+                p.coarse.clone().unwrap(),
+            );
+            assert_eq!(coarse, 0.0, "{assignment} moved the coarse head");
+            let moved = max_abs_diff(&base, &p);
+            if assignment == "detach_coarse=on" {
+                assert_eq!(moved, 0.0, "{assignment} changed a value");
+            } else {
+                assert!(moved > 1e-5, "{assignment} changed nothing");
+            }
+            match assignment {
+                "risk_residual=plain" => {
+                    assert!(model.decoder.risk_norm.is_empty());
+                    assert_eq!(base_model.decoder.risk_norm.len(), 1);
+                }
+                "endpoint_risk=directional" => {
+                    assert_eq!(p.endpoint_risk.as_ref().unwrap().dims()[3], 8);
+                }
+                _ => {}
+            }
+        }
+    }
+
+    /// `detach_coarse=on`: the risk path sends no gradient into the coarse head.
+    #[test]
+    fn detached_coarse_endpoints_take_no_gradient_from_the_risk_path() {
+        let device = Device::flex().autodiff();
+        let batch = synthetic::batch(3, 3, F, 24, &device);
+        for (assignment, flows) in [("detach_coarse=off", true), ("detach_coarse=on", false)] {
+            let model = with_form(Variant::Rhp, set(assignment), false, &device);
+            let p = model.forward(&batch);
+            let grads = p.endpoint_risk.unwrap().sum().backward();
+            let g = model
+                .coarse
+                .as_ref()
+                .unwrap()
+                .out
+                .weight
+                .val()
+                .grad(&grads)
+                .map_or(0.0, |g| values(g.abs().sum())[0]);
+            assert_eq!(g > 0.0, flows, "{assignment}: coarse-head gradient {g}");
+        }
+    }
+
+    /// The directional endpoint risks against an independent f64 computation: the features
+    /// crate's field per pair, split along the intention's axes by hand.
+    #[test]
+    fn directional_endpoint_risks_match_the_reference_components() {
+        use rhp_features::risk::{AgentState, FieldParams, pair_risk_with};
+        let device = Device::flex();
+        let (b, n, j) = (2, 3, 4);
+        let batch = synthetic::full_batch(b, n, F, 25, &device);
+        let intentions = synthetic::intentions(j, 5, &device);
+        let cfg = RiskFieldConfig::defaults_at(28.0, 1.9);
+        let field = cfg.init(&device);
+        let nbr = batch.endpoints.clone().slice([0..b, 1..n + 1, 0..HORIZONS, 0..4]);
+        let valid = batch.endpoints_valid.clone().slice([0..b, 1..n + 1, 0..HORIZONS]);
+        let got = values(crate::fused::risk::endpoint_risk_directional(
+            &field.values(),
+            &intentions,
+            &nbr,
+            &valid,
+        ));
+        let (iv, nv, vv) = (values(intentions), values(nbr), valid.into_data().to_vec::<bool>().unwrap());
+        let p = FieldParams {
+            gx: cfg.gx,
+            gy: cfg.gy,
+            bx: cfg.bx,
+            by: cfg.by,
+            d_star: cfg.d_star,
+            t_star: cfg.t_star,
+            bp: cfg.bp,
+            bt: cfg.bt,
+        };
+        let state = |v: &[f32]| AgentState {
+            x: v[0].into(),
+            y: v[1].into(),
+            vx: v[2].into(),
+            vy: v[3].into(),
+            heading: f64::from(v[3]).atan2(v[2].into()),
+            width: 1.9,
+        };
+        let mut checked = 0;
+        for s in 0..b {
+            for ji in 0..j {
+                for e in 0..HORIZONS {
+                    let ego = state(&iv[(ji * HORIZONS + e) * 4..][..4]);
+                    let mut want = [0.0f64; 8];
+                    for k in 0..n {
+                        if !vv[(s * n + k) * HORIZONS + e] {
+                            continue;
+                        }
+                        let other = state(&nv[((s * n + k) * HORIZONS + e) * 4..][..4]);
+                        let r = pair_risk_with(&ego, &other, &p);
+                        let (sin, cos) = ego.heading.sin_cos();
+                        let (dx, dy) = (other.x - ego.x, other.y - ego.y);
+                        let len = dx.hypot(dy);
+                        let (ux, uy) = ((dx * cos + dy * sin) / len, (dy * cos - dx * sin) / len);
+                        for (f, risk) in [r.subjective, r.objective].iter().enumerate() {
+                            want[4 * f] += risk * ux.max(0.0);
+                            want[4 * f + 1] += risk * (-ux).max(0.0);
+                            want[4 * f + 2] += risk * uy.max(0.0);
+                            want[4 * f + 3] += risk * (-uy).max(0.0);
+                        }
+                    }
+                    let at = ((s * j + ji) * HORIZONS + e) * 8;
+                    for c in 0..8 {
+                        let g = f64::from(got[at + c]);
+                        assert!((g - want[c]).abs() < 1e-4 + 1e-3 * want[c], "{s} {ji} {e} {c}: {g} vs {}", want[c]);
+                        checked += usize::from(want[c] > 1e-3);
+                    }
+                }
+            }
+        }
+        assert!(checked > 10, "too few non-zero components to test ({checked})");
+    }
+
+    /// `loss_units=metres`: the velocity and coarse MSE are plain; with scales of 2 they are 4
+    /// times the scaled terms, and the NLL and cross-entropy stay.
+    #[test]
+    fn metre_losses_are_the_scaled_ones_times_the_squared_scale() {
+        let device = Device::flex();
+        let batch = synthetic::batch(3, 3, F, 26, &device);
+        let mut terms = Vec::new();
+        for assignment in ["loss_units=scales", "loss_units=metres"] {
+            device.seed(17);
+            let model = config(Variant::B, 0)
+                .with_scales(OutputScales::new(vec![2.0; FUTURE * 2], vec![2.0; FUTURE * 2]))
+                .with_form(set(assignment))
+                .init(Tensor::zeros([0, HORIZONS, 4], &device), &device);
+            let p = model.forward(&batch);
+            terms.push(LossConfig::new().forward(&model, &p, &batch).values());
+        }
+        let (scaled, metres) = (terms[0], terms[1]);
+        assert!((metres[1] - 4.0 * scaled[1]).abs() < 1e-4 * metres[1], "coarse {scaled:?} {metres:?}");
+        assert!((metres[3] - 4.0 * scaled[3]).abs() < 1e-4 * metres[3], "vel {scaled:?} {metres:?}");
+        assert_eq!((metres[2], metres[4]), (scaled[2], scaled[4]));
+    }
+
+    /// The paper preset builds, runs and differentiates for every variant.
+    #[test]
+    fn the_paper_preset_runs_and_differentiates_for_every_variant() {
+        let device = Device::flex().autodiff();
+        let batch = synthetic::batch(3, 3, F, 27, &device);
+        for variant in Variant::ALL {
+            device.seed(19);
+            let model = config(variant, 4)
+                .with_form(crate::form::Preset::Paper.form())
+                .with_gated_risk_memory(false)
+                .init(synthetic::intentions(4, 4, &device), &device);
+            let p = model.forward(&batch);
+            if model.profiler.is_some() {
+                assert_eq!(p.endpoint_risk.as_ref().unwrap().dims()[3], 8, "{variant}");
+            }
+            assert!(values(p.sigma.clone()).iter().all(|s| *s >= 0.19 && *s <= 149.0));
+            assert!(values(p.rho.clone()).iter().all(|r| r.abs() <= 0.5));
+            let loss = LossConfig::new().forward(&model, &p, &batch);
+            assert!(loss.values().iter().all(|v| v.is_finite()), "{variant}");
+            let grads = loss.total.backward();
+            assert!(model.decoder.queries.val().grad(&grads).is_some(), "{variant}");
+            if variant.risk_source() == RiskSource::Predicted {
+                let g = model.risk.raw.val().grad(&grads).expect("risk field gradient");
+                assert!(values(g.abs().sum())[0] > 0.0, "{variant}: the field learns");
+            }
+        }
+    }
+
     use crate::fused::test_support::max_diff;
 
     #[test]
@@ -1658,15 +2048,41 @@ mod tests {
         let (b, c) = (3, 4);
         let q = Tensor::<4>::random([b, c, FUTURE, 16], normal, &device);
         let ctx = Tensor::<3>::random([b, HISTORY, 16], normal, &device);
-        let ours = decoder_layer(&layer.layers[0], q.clone(), &ctx);
         let memory = ctx
+            .clone()
             .unsqueeze_dim::<4>(1)
             .expand([b, c, HISTORY, 16])
             .reshape([b * c, HISTORY, 16]);
-        let theirs = layer.forward(burn::nn::transformer::TransformerDecoderInput::new(
-            q.reshape([b * c, FUTURE, 16]),
-            memory,
-        ));
-        assert!(max_diff(ours.reshape([b * c, FUTURE, 16]), theirs) < 1e-5);
+        for causal in [false, true] {
+            let ours = decoder_layer(&layer.layers[0], q.clone(), &ctx, causal);
+            let input = burn::nn::transformer::TransformerDecoderInput::new(
+                q.clone().reshape([b * c, FUTURE, 16]),
+                memory.clone(),
+            );
+            let input = if causal {
+                input.target_mask_attn(burn::nn::attention::generate_autoregressive_mask(
+                    b * c,
+                    FUTURE,
+                    &device,
+                ))
+            } else {
+                input
+            };
+            let theirs = layer.forward(input);
+            assert!(
+                max_diff(ours.reshape([b * c, FUTURE, 16]), theirs) < 1e-5,
+                "causal {causal}"
+            );
+        }
+        // The causal layer's first step sees only itself: changing later steps leaves it.
+        let later = q.clone().slice_assign(
+            [0..b, 0..c, 1..FUTURE, 0..16],
+            Tensor::zeros([b, c, FUTURE - 1, 16], &device),
+        );
+        let first = |x: Tensor<4>, causal: bool| {
+            decoder_layer(&layer.layers[0], x, &ctx, causal).narrow(2, 0, 1)
+        };
+        assert!(max_diff(first(q.clone(), true), first(later.clone(), true)) < 1e-6);
+        assert!(max_diff(first(q, false), first(later, false)) > 1e-3);
     }
 }

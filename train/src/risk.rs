@@ -79,6 +79,25 @@ impl RiskFieldConfig {
         )
     }
 
+    /// The authors' fixed constants of the decoder's future risk on highD (AUTHORS-CODE.md,
+    /// section 2.4 A) at the ego speed `speed_mps`: `gx = |v|`, `gy = 0.03 |v|`,
+    /// `bx = 0.04 |v| + 2`, `by = 5.5`, `t* = 2 s`, `bt = 3`, and their
+    /// `(d_m^2 / 1 m^2)^5`, which is `(d_m / 1 m)^10`: `d* = 1 m`, `bp = 10`. Their field works
+    /// on bumper gaps with their own sign conventions; this is only the parameter set.
+    pub fn authors_highd_at(speed_mps: f64) -> Self {
+        let v = speed_mps.abs().max(1.0);
+        Self {
+            gx: v,
+            gy: 0.03 * v,
+            bx: 0.04 * v + 2.0,
+            by: 5.5,
+            bp: 10.0,
+            bt: 3.0,
+            d_star: 1.0,
+            t_star: 2.0,
+        }
+    }
+
     /// The eight values in storage order ([`RISK_PARAM_NAMES`]).
     pub fn values(&self) -> [f64; 8] {
         [
@@ -216,6 +235,18 @@ pub fn pair_risk<const D: usize>(
     ego: Tensor<D>,
     other: Tensor<D>,
 ) -> (Tensor<D>, Tensor<D>) {
+    let (rs, ro, _) = pair_risk_with_direction(p, ego, other);
+    (rs, ro)
+}
+
+/// [`pair_risk`] and the unit vector from i towards j in i's axes `(along, across)` (zero
+/// where the two coincide), whose positive and negative parts split a risk into its front /
+/// rear and left / right components (METHOD.md, "Direction").
+pub fn pair_risk_with_direction<const D: usize>(
+    p: &RiskParams,
+    ego: Tensor<D>,
+    other: Tensor<D>,
+) -> (Tensor<D>, Tensor<D>, [Tensor<D>; 2]) {
     let comp = |t: &Tensor<D>, k: usize| t.clone().narrow(D - 1, k, 1);
     let (xi, yi, vxi, vyi) = (comp(&ego, 0), comp(&ego, 1), comp(&ego, 2), comp(&ego, 3));
     let (xj, yj, vxj, vyj) = (
@@ -238,6 +269,13 @@ pub fn pair_risk<const D: usize>(
     let sin = (vyi / speed).mask_fill(still, 0.0);
     let d_lon = dx.clone() * cos.clone() + dy.clone() * sin.clone();
     let d_lat = dy.clone() * cos - dx.clone() * sin;
+    // j - i = -d; its length, 1 where the two coincide (then both components are 0).
+    let dist_sq = d_lon.clone().square() + d_lat.clone().square();
+    let dist = dist_sq.clone().mask_fill(dist_sq.lower_elem(POW_FLOOR), 1.0).sqrt();
+    let toward = [
+        -d_lon.clone() / dist.clone(),
+        -d_lat.clone() / dist,
+    ];
 
     let rs = (-(pow((d_lon / bcast::<D>(&p.gx)).abs(), &p.bx)
         + pow((d_lat / bcast::<D>(&p.gy)).abs(), &p.by)))
@@ -253,7 +291,7 @@ pub fn pair_risk<const D: usize>(
         + pow(t_m.clamp_min(0.0) / bcast::<D>(&p.t_star), &p.bt)))
     .exp();
     let ro = ro.mask_fill(no_motion.bool_or(diverging), 0.0);
-    (rs, ro)
+    (rs, ro, toward)
 }
 
 #[cfg(test)]

@@ -161,6 +161,77 @@ pub struct LogRow {
     pub min_ade_m: Option<f64>,
     /// Validation minFDE at 5 s (m; null for training rows).
     pub min_fde_m: Option<f64>,
+    /// What the profiler did on the validation split (null for training rows and models
+    /// without it).
+    pub profiler: Option<ProfilerStats>,
+}
+
+/// Whether the risk-horizon profiler responds to the window, measured on a split: its
+/// horizon-importance weights (per window, averaged over intentions and heads) and the
+/// decoder's risk gate.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct ProfilerStats {
+    /// Mean over the decoder's layers of `tanh(g)`, the gate on the risk cross-attention
+    /// (None without a gate).
+    pub risk_gate: Option<f64>,
+    /// Mean over windows of the entropy of the 5 horizon weights (nats; ln 5 = 1.609 is uniform).
+    pub weight_entropy: Option<f64>,
+    /// Standard deviation of each horizon's weight across windows, averaged over the horizons
+    /// (0: every window gets the same weights).
+    pub weight_spread: Option<f64>,
+}
+
+/// Running sums of the horizon weights of a split, for [`ProfilerStats`].
+#[derive(Debug, Clone, Default)]
+struct WeightSums {
+    windows: usize,
+    entropy: f64,
+    sum: [f64; 5],
+    sum_sq: [f64; 5],
+}
+
+impl WeightSums {
+    /// Adds the weights [B, 5] of one batch (row-major host values).
+    fn add(&mut self, weights: &[f32]) {
+        for w in weights.chunks_exact(5) {
+            self.windows += 1;
+            for (h, v) in w.iter().enumerate() {
+                let v = f64::from(*v);
+                if v > 0.0 {
+                    self.entropy -= v * v.ln();
+                }
+                self.sum[h] += v;
+                self.sum_sq[h] += v * v;
+            }
+        }
+    }
+
+    /// (mean entropy, mean over horizons of the standard deviation across windows).
+    fn finish(&self) -> Option<(f64, f64)> {
+        (self.windows > 0).then(|| {
+            let n = self.windows as f64;
+            let spread = (0..5)
+                .map(|h| {
+                    let mean = self.sum[h] / n;
+                    (self.sum_sq[h] / n - mean * mean).max(0.0).sqrt()
+                })
+                .sum::<f64>()
+                / 5.0;
+            (self.entropy / n, spread)
+        })
+    }
+}
+
+/// The mean of `tanh(g)` over the decoder's risk gates (None without one).
+pub fn risk_gate(model: &RhpModel) -> Option<f64> {
+    let gates = &model.decoder.risk_gate;
+    (!gates.is_empty()).then(|| {
+        gates
+            .iter()
+            .map(|g| f64::from(g.val().tanh().into_scalar::<f32>()))
+            .sum::<f64>()
+            / gates.len() as f64
+    })
 }
 
 /// The `train_log` artifact.
@@ -169,7 +240,7 @@ pub fn train_log() -> Artifact {
     let f = |name, doc| col(name, Float64, false, "", doc);
     Artifact {
         name: "train_log",
-        version: 1,
+        version: 2,
         columns: vec![
             col(
                 "kind",
@@ -219,6 +290,27 @@ pub fn train_log() -> Artifact {
                 "validation minADE over 5 s",
             ),
             col("min_fde_m", Float64, true, "m", "validation minFDE at 5 s"),
+            col(
+                "risk_gate",
+                Float64,
+                true,
+                "",
+                "validation rows: tanh(g) of the decoder's gate on the risk cross-attention, mean over layers (null without a gate)",
+            ),
+            col(
+                "weight_entropy",
+                Float64,
+                true,
+                "",
+                "validation rows: mean over windows of the entropy (nats) of the 5 horizon-importance weights; ln 5 = 1.609 is uniform (null without the horizon attention)",
+            ),
+            col(
+                "weight_spread",
+                Float64,
+                true,
+                "",
+                "validation rows: standard deviation of each horizon weight across windows, mean over the 5 horizons; 0 means the same weights for every window",
+            ),
         ],
     }
 }
@@ -250,6 +342,9 @@ fn write_log(path: &Path, rows: &[LogRow]) -> Res<()> {
         opt(|r| r.samples_per_s),
         opt(|r| r.min_ade_m),
         opt(|r| r.min_fde_m),
+        opt(|r| r.profiler.and_then(|p| p.risk_gate)),
+        opt(|r| r.profiler.and_then(|p| p.weight_entropy)),
+        opt(|r| r.profiler.and_then(|p| p.weight_spread)),
     ];
     let batch = RecordBatch::try_new(schema.clone(), columns)
         .map_err(|e| Error::Internal(e.to_string()))?;
@@ -290,6 +385,9 @@ pub fn read_log(path: &Path) -> Res<Vec<LogRow>> {
             "samples_per_s",
             "min_ade_m",
             "min_fde_m",
+            "risk_gate",
+            "weight_entropy",
+            "weight_spread",
         ];
         let cols: Vec<Float64Array> = names
             .iter()
@@ -317,6 +415,11 @@ pub fn read_log(path: &Path) -> Res<Vec<LogRow>> {
                 samples_per_s: get(&cols[6], r),
                 min_ade_m: get(&cols[7], r),
                 min_fde_m: get(&cols[8], r),
+                profiler: (kind.value(r) == "val").then(|| ProfilerStats {
+                    risk_gate: get(&cols[9], r),
+                    weight_entropy: get(&cols[10], r),
+                    weight_spread: get(&cols[11], r),
+                }),
             });
         }
     }
@@ -493,6 +596,8 @@ pub struct Validation {
     pub min_ade_m: f64,
     /// minFDE at 5 s (m).
     pub min_fde_m: f64,
+    /// What the profiler did on the split.
+    pub profiler: ProfilerStats,
 }
 
 /// Evaluates `model` (its inference copy) on `split`; `None` when the split has no window.
@@ -516,9 +621,16 @@ pub fn validate(
         keep_last: true,
     });
     let (mut n, mut terms, mut ade, mut fde) = (0usize, [0.0; 5], 0.0, 0.0);
+    let mut weights = WeightSums::default();
     while let Some(batch) = stream.next_batch(&device)? {
         let b = batch.len() as f64;
         let pred = model.forward(&batch);
+        if let Some(w) = &pred.horizon_weights {
+            let host = w.to_data().convert::<f32>().try_to_vec::<f32>().map_err(|e| {
+                Error::Internal(format!("horizon weights off the device: {e:?}"))
+            })?;
+            weights.add(&host);
+        }
         let t = cfg.loss.forward(&model, &pred, &batch).values();
         let (a, f) = min_ade_fde(&pred, &batch.ego_future);
         for k in 0..5 {
@@ -532,11 +644,17 @@ pub fn validate(
         return Ok(None);
     }
     let w = n as f64;
+    let spread = weights.finish();
     Ok(Some(Validation {
         windows: n,
         terms: terms.map(|t| t / w),
         min_ade_m: ade / w,
         min_fde_m: fde / w,
+        profiler: ProfilerStats {
+            risk_gate: risk_gate(&model),
+            weight_entropy: spread.map(|s| s.0),
+            weight_spread: spread.map(|s| s.1),
+        },
     }))
 }
 
@@ -662,6 +780,7 @@ pub fn train(
                 samples_per_s: Some(batch.len() as f64 / secs.max(1e-9)),
                 min_ade_m: None,
                 min_fde_m: None,
+                profiler: None,
             });
             if cfg.checkpoint_every > 0 && state.batch_in_epoch.is_multiple_of(cfg.checkpoint_every)
             {
@@ -684,6 +803,7 @@ pub fn train(
                 samples_per_s: None,
                 min_ade_m: Some(v.min_ade_m),
                 min_fde_m: Some(v.min_fde_m),
+                profiler: Some(v.profiler),
             });
         }
         let score = val.as_ref().map(|v| v.terms[0]);
@@ -706,13 +826,17 @@ pub fn train(
         if opts.progress || !std::io::IsTerminal::is_terminal(&std::io::stderr()) {
             match &val {
                 Some(v) => eprintln!(
-                    "epoch {}/{}: {} steps, val loss {:.4}, minADE {:.3} m, minFDE {:.3} m{}",
+                    "epoch {}/{}: {} steps, val loss {:.4}, minADE {:.3} m, minFDE {:.3} m{}{}",
                     epoch + 1,
                     cfg.epochs,
                     state.step,
                     v.terms[0],
                     v.min_ade_m,
                     v.min_fde_m,
+                    match (v.profiler.weight_entropy, v.profiler.weight_spread) {
+                        (Some(e), Some(s)) => format!(", horizon weights entropy {e:.4} spread {s:.5}"),
+                        _ => String::new(),
+                    },
                     if improved { " (best)" } else { "" }
                 ),
                 None => eprintln!(

@@ -17,6 +17,10 @@ const F: usize = 6;
 static SEEDED: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
 fn overfit(variant: Variant) {
+    overfit_with(variant, rhp_train::form::Preset::Project);
+}
+
+fn overfit_with(variant: Variant, preset: rhp_train::form::Preset) {
     let _turn = SEEDED.lock().unwrap_or_else(|e| e.into_inner());
     let device = Device::flex().autodiff();
     device.seed(42);
@@ -31,6 +35,8 @@ fn overfit(variant: Variant) {
     .with_n_heads(2)
     .with_d_ff(32)
     .with_modes(3)
+    .with_form(preset.form())
+    .with_gated_risk_memory(preset.gated_risk_memory())
     .with_input_norm(InputNorm::new(
         vec![0.0; F],
         vec![20.0, 2.0, 30.0, 0.3, 1.0, 1.0],
@@ -56,7 +62,7 @@ fn overfit(variant: Variant) {
     let first = first.unwrap();
     let (ade1, fde1) = min_ade_fde(&model.valid().forward(&batch), &batch.ego_future);
     eprintln!(
-        "{variant}: minADE {ade0:.3} -> {ade1:.3} m (minFDE {fde1:.3}); loss {first:?} -> {last:?}"
+        "{variant} ({preset}): minADE {ade0:.3} -> {ade1:.3} m (minFDE {fde1:.3}); loss {first:?} -> {last:?}"
     );
     // The loss falls by an order of magnitude (it holds a Gaussian NLL, so it may end below
     // zero), and so do its MSE terms; the displacement error at least halves.
@@ -91,4 +97,9 @@ fn overfits_one_batch_rhp() {
 #[test]
 fn overfits_one_batch_variant_a() {
     overfit(Variant::A);
+}
+
+#[test]
+fn overfits_one_batch_rhp_paper_preset() {
+    overfit_with(Variant::Rhp, rhp_train::form::Preset::Paper);
 }

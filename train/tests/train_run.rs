@@ -37,8 +37,19 @@ fn host<const D: usize>(t: Tensor<D>) -> Vec<f32> {
     t.into_data().try_to_vec::<f32>().unwrap()
 }
 
-/// Writes one windows file of `rows` generated windows (splits cycle train x7, val x2, test).
+/// Writes one windows file of `rows` generated windows (splits cycle train x7, val x2, test),
+/// made with the default risk parameters.
 fn write_windows(path: &Path, rows: usize, seed: u64) {
+    write_windows_with(path, rows, seed, &rhp_features::risk::RiskParams::default());
+}
+
+/// [`write_windows`] with the risk parameters `params` recorded in its `rhp.config`.
+fn write_windows_with(
+    path: &Path,
+    rows: usize,
+    seed: u64,
+    params: &rhp_features::risk::RiskParams,
+) {
     let device = Device::flex();
     let b = synthetic::batch(rows, N, F, seed, &device);
     let a = N + 1;
@@ -111,6 +122,7 @@ fn write_windows(path: &Path, rows: usize, seed: u64) {
     let batch = RecordBatch::try_new(schema.clone(), cols).unwrap();
     let opts = WriteOptions {
         row_group_rows: 16,
+        config_json: serde_json::json!({ "stage": "windows", "params": params }).to_string(),
         ..WriteOptions::default()
     };
     write_batches(path, &schema, &[batch], &opts).unwrap();
@@ -243,6 +255,18 @@ fn a_run_writes_its_folder_and_resumes_exactly() {
     let log = read_log(&run.log()).unwrap();
     assert_eq!(log.iter().filter(|r| r.kind == "train").count(), 14);
     assert_eq!(log.iter().filter(|r| r.kind == "val").count(), 2);
+    for r in &log {
+        match (r.kind, r.profiler) {
+            ("train", p) => assert_eq!(p, None),
+            (_, Some(p)) => {
+                // The default has the risk gate, and RHP's horizon attention.
+                let gate = p.risk_gate.expect("gate");
+                assert!(gate.abs() < 1.0 && gate != 0.0, "gate {gate} opened a little");
+                assert!(p.weight_entropy.is_some() && p.weight_spread.is_some());
+            }
+            (_, None) => panic!("a validation row without profiler statistics"),
+        }
+    }
     let lrs: Vec<f64> = log
         .iter()
         .filter(|r| r.kind == "train")
@@ -349,6 +373,104 @@ fn a_run_writes_its_folder_and_resumes_exactly() {
     assert_eq!(cfg2.epochs, 2);
     let p = best.forward(&synthetic::batch(2, N, F, 5, &plain));
     assert_eq!(p.mu.dims(), [2, 3, FUTURE, 2]);
+}
+
+/// The model's field starts from the parameters the windows were made with (`--risk-init
+/// windows`, the default), METHOD.md's (`default`) or the authors' (`authors`); windows of two
+/// parameter sets are refused.
+#[test]
+fn the_risk_field_starts_from_the_windows_parameters() {
+    let dir = tempfile::tempdir().unwrap();
+    let w = dir.path().join("windows").join("highD");
+    std::fs::create_dir_all(&w).unwrap();
+    let params = rhp_features::risk::RiskParams {
+        gy_m: 2.5,
+        t_star_s: 4.0,
+        ..Default::default()
+    };
+    write_windows_with(&w.join("01.parquet"), 40, 1, &params);
+    write_intentions(&dir.path().join("intentions").join("highD-k6.parquet"), 6);
+    let one_epoch = |run: &str, init: cli::RiskInit| {
+        let a = TrainArgs {
+            epochs: Some(1),
+            risk_init: init,
+            ..args(dir.path(), run)
+        };
+        cli::run(&a).unwrap();
+        TrainConfig::load(RunDir::new(dir.path(), run).config()).unwrap()
+    };
+    let from_windows = one_epoch("w", cli::RiskInit::Windows).model.risk;
+    assert_eq!((from_windows.gy, from_windows.t_star), (2.5, 4.0));
+    let defaults = one_epoch("d", cli::RiskInit::Default).model.risk;
+    assert_eq!((defaults.gy, defaults.t_star), (1.4310, 7.5));
+    // Everything else resolves the same way: gx, bx at the same speed.
+    assert_eq!((from_windows.gx, from_windows.bx), (defaults.gx, defaults.bx));
+    let authors = one_epoch("au", cli::RiskInit::Authors).model.risk;
+    assert_eq!((authors.by, authors.bp, authors.bt, authors.d_star, authors.t_star), (5.5, 10.0, 3.0, 1.0, 2.0));
+
+    write_windows(&w.join("02.parquet"), 40, 2);
+    let err = cli::run(&args(dir.path(), "mixed")).unwrap_err();
+    assert!(
+        matches!(&err, rhp_train::Error::Input(m) if m.contains("different risk parameters")),
+        "{err}"
+    );
+}
+
+/// `--preset paper` trains, checkpoints and resumes like the default.
+#[test]
+fn the_paper_preset_trains_and_resumes_exactly() {
+    let dir = store();
+    let paper = |run: &str| TrainArgs {
+        preset: rhp_train::form::Preset::Paper,
+        ..args(dir.path(), run)
+    };
+    let full = paper("paper-full");
+    cli::run(&full).unwrap();
+    let run = RunDir::new(dir.path(), "paper-full");
+    let cfg = TrainConfig::load(run.config()).unwrap();
+    assert_eq!(cfg.model.form, rhp_train::form::Preset::Paper.form());
+    assert!(!cfg.model.gated_risk_memory);
+    let device = Device::flex().autodiff();
+    let files = WindowFiles::discover(dir.path(), &["highD".into()]).unwrap();
+    let intentions = load_intentions(&run.intentions(), &device).unwrap();
+    let iv = host(intentions.clone());
+    let killed = RunDir::new(dir.path(), "paper-killed");
+    std::fs::create_dir_all(&killed.root).unwrap();
+    let stop = TrainOptions {
+        max_steps: Some(11),
+        progress: false,
+    };
+    train(&killed, &cfg, &files, fresh(&cfg, &iv, &device), &device, &stop).unwrap();
+    let start = load_checkpoint(
+        &killed.latest_checkpoint().unwrap().unwrap(),
+        &cfg,
+        intentions.clone(),
+        &device,
+    )
+    .unwrap();
+    let (resumed, _) = train(&killed, &cfg, &files, start, &device, &TrainOptions::default()).unwrap();
+    let done = load_checkpoint(
+        &run.latest_checkpoint().unwrap().unwrap(),
+        &cfg,
+        intentions,
+        &device,
+    )
+    .unwrap()
+    .0;
+    let batch = synthetic::batch(5, N, F, 78, &device.clone().without_autodiff());
+    let diff = host((done.valid().forward(&batch).mu - resumed.valid().forward(&batch).mu).abs().max())[0];
+    assert!(diff <= 1e-5, "resumed paper-preset run differs by {diff} m");
+    // The log records the profiler's statistics on validation rows.
+    let log = read_log(&run.log()).unwrap();
+    let val: Vec<_> = log.iter().filter(|r| r.kind == "val").collect();
+    assert_eq!(val.len(), 2);
+    for r in val {
+        let p = r.profiler.expect("profiler statistics");
+        assert_eq!(p.risk_gate, None, "the paper preset has no gate");
+        let e = p.weight_entropy.expect("entropy");
+        assert!(e > 0.0 && e <= 5f64.ln() + 1e-9, "entropy {e}");
+        assert!(p.weight_spread.expect("spread") >= 0.0);
+    }
 }
 
 #[test]

@@ -9,6 +9,7 @@ fn main() {
     let json = match &args.command {
         None => args.eval.json,
         Some(rhp_train::eval::cli::EvalCommand::Compare(c)) => c.json,
+        Some(rhp_train::eval::cli::EvalCommand::Seeds(s)) => s.json,
         Some(_) => false,
     };
     let code = match run_command(&args) {
@@ -31,6 +32,14 @@ fn main() {
         }
         Ok(Outcome::Compared(rows)) => {
             print_rows(&rows, json);
+            0
+        }
+        Ok(Outcome::Seeds(rows)) => {
+            if json {
+                println!("{}", serde_json::to_string(&rows).unwrap_or_default());
+            } else {
+                print!("{}", rhp_train::eval::seeds::format_seed_tables(&rows));
+            }
             0
         }
         Err(e) => {

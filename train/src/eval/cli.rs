@@ -22,7 +22,7 @@ use std::path::{Path, PathBuf};
     about = "Evaluate a trained RHP run and the kinematic baselines on a split: predictions, metrics, summary tables and plots",
     subcommand_negates_reqs = true,
     args_conflicts_with_subcommands = true,
-    after_help = "Examples:\n  rhp-eval --store store --run rhp-highd                      # test split, best model, cv + ca\n  rhp-eval plot --store store --run rhp-highd --window highD/01/123/450\n  rhp-eval compare --store store --runs rhp-highd,a-highd     # the ablation table"
+    after_help = "Examples:\n  rhp-eval --store store --run rhp-highd                      # test split, best model, cv + ca\n  rhp-eval plot --store store --run rhp-highd --window highD/01/123/450\n  rhp-eval compare --store store --runs rhp-highd,a-highd     # the ablation table\n  rhp-eval seeds --store store --set rhp=rhp-s0,rhp-s1,rhp-s2 --set a=a-s0,a-s1,a-s2   # mean +- std over seeds"
 )]
 pub struct EvalArgs {
     /// `plot` or `compare` (without one: evaluate).
@@ -40,6 +40,8 @@ pub enum EvalCommand {
     Plot(PlotArgs),
     /// Print the tables of several evaluated runs side by side.
     Compare(CompareArgs),
+    /// Mean and spread over seeds: each method a set of runs that differ only in `--seed`.
+    Seeds(crate::eval::seeds::SeedsArgs),
 }
 
 /// Arguments of an evaluation.
@@ -129,6 +131,8 @@ pub enum Outcome {
     Plotted(Vec<PathBuf>),
     /// Rows of several runs.
     Compared(Vec<SummaryRow>),
+    /// Rows over seeds.
+    Seeds(Vec<crate::eval::seeds::SeedRow>),
 }
 
 impl RunArgs {
@@ -178,6 +182,7 @@ pub fn run_command(args: &EvalArgs) -> Result<Outcome> {
         None => Ok(Outcome::Evaluated(run(&args.eval.options()?)?)),
         Some(EvalCommand::Plot(p)) => Ok(Outcome::Plotted(plot_window(p)?)),
         Some(EvalCommand::Compare(c)) => Ok(Outcome::Compared(compare(c)?)),
+        Some(EvalCommand::Seeds(s)) => Ok(Outcome::Seeds(crate::eval::seeds::seeds(s)?)),
     }
 }
 

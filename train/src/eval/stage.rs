@@ -7,7 +7,7 @@ use crate::data::{Chunk, HostBatch, LOADER_COLUMNS, WindowFiles, read_columns};
 use crate::error::{Error, Result};
 use crate::eval::baselines::Baseline;
 use crate::eval::column;
-use crate::eval::metrics::{Summary, WindowMetrics, groups, window_metrics};
+use crate::eval::metrics::{Convention, Summary, WindowMetrics, groups, window_metrics};
 use crate::eval::plots::{self, Figure, ProfilePoint, WeightGroup, WindowPlot};
 use crate::eval::schema::{self, HORIZONS_S};
 use crate::inference::{Checkpoint, load_run};
@@ -89,6 +89,8 @@ pub struct SummaryRow {
     pub dataset: String,
     /// Group (`all`, `collision_in_5s`, ...).
     pub group: String,
+    /// Convention of `min_ade_m` and `min_fde_m`.
+    pub convention: Convention,
     /// Windows in the group.
     pub windows: u64,
     /// Horizon (s).
@@ -99,6 +101,8 @@ pub struct SummaryRow {
     pub min_fde_m: f64,
     /// RMSE of the most probable mode (m).
     pub rmse_m: f64,
+    /// RMSE of the mode chosen on the 5 s displacement (m).
+    pub rmse_best_mode_m: f64,
 }
 
 /// `store/eval/<run>/<split>/`.
@@ -449,6 +453,8 @@ impl Rows {
         for get in [
             |m: &WindowMetrics, h: usize| m.min_ade[h],
             |m: &WindowMetrics, h: usize| m.min_fde[h],
+            |m: &WindowMetrics, h: usize| m.best_mode_ade[h],
+            |m: &WindowMetrics, h: usize| m.best_mode_fde[h],
             |m: &WindowMetrics, h: usize| m.top1_error[h],
         ] {
             for h in 0..HORIZONS_S.len() {
@@ -864,17 +870,21 @@ fn evaluate(
 fn summary_rows(summary: &Summary) -> Vec<SummaryRow> {
     let mut rows = Vec::new();
     for ((method, dataset, group), cell) in &summary.cells {
-        for (h, t) in HORIZONS_S.iter().enumerate() {
-            rows.push(SummaryRow {
-                method: method.clone(),
-                dataset: dataset.clone(),
-                group: group.clone(),
-                windows: cell.windows,
-                horizon_s: *t,
-                min_ade_m: cell.min_ade(h),
-                min_fde_m: cell.min_fde(h),
-                rmse_m: cell.rmse(h),
-            });
+        for convention in Convention::ALL {
+            for (h, t) in HORIZONS_S.iter().enumerate() {
+                rows.push(SummaryRow {
+                    method: method.clone(),
+                    dataset: dataset.clone(),
+                    group: group.clone(),
+                    convention,
+                    windows: cell.windows,
+                    horizon_s: *t,
+                    min_ade_m: cell.min_ade(h, convention),
+                    min_fde_m: cell.min_fde(h, convention),
+                    rmse_m: cell.rmse(h),
+                    rmse_best_mode_m: cell.rmse_best_mode(h),
+                });
+            }
         }
     }
     rows
@@ -889,6 +899,9 @@ fn summary_batch(rows: &[SummaryRow]) -> Result<RecordBatch> {
             rows.iter().map(|r| &r.dataset),
         )),
         Arc::new(StringArray::from_iter_values(rows.iter().map(|r| &r.group))),
+        Arc::new(StringArray::from_iter_values(
+            rows.iter().map(|r| r.convention.name()),
+        )),
         Arc::new(Int64Array::from_iter_values(
             rows.iter().map(|r| r.windows as i64),
         )),
@@ -903,6 +916,9 @@ fn summary_batch(rows: &[SummaryRow]) -> Result<RecordBatch> {
         )),
         Arc::new(Float64Array::from_iter_values(
             rows.iter().map(|r| r.rmse_m),
+        )),
+        Arc::new(Float64Array::from_iter_values(
+            rows.iter().map(|r| r.rmse_best_mode_m),
         )),
     ];
     RecordBatch::try_new(Arc::new(schema::summary().schema()), cols)
@@ -920,19 +936,29 @@ pub fn read_summary(path: &Path) -> Result<Vec<SummaryRow>> {
         let s = |name: &str| column::<StringArray>(&b, name).map_err(bad);
         let f = |name: &str| column::<Float64Array>(&b, name).map_err(bad);
         let (method, dataset, group) = (s("method")?, s("dataset")?, s("group")?);
+        let convention = s("convention")?;
         let windows = column::<Int64Array>(&b, "windows").map_err(bad)?;
         let horizon = column::<Int32Array>(&b, "horizon_s").map_err(bad)?;
         let (ade, fde, rmse) = (f("min_ade_m")?, f("min_fde_m")?, f("rmse_m")?);
+        let rmse_best = f("rmse_best_mode_m")?;
         for r in 0..b.num_rows() {
+            let convention = Convention::parse(convention.value(r)).ok_or_else(|| {
+                bad(format!(
+                    "row {r}: unknown convention `{}`",
+                    convention.value(r)
+                ))
+            })?;
             rows.push(SummaryRow {
                 method: method.value(r).to_string(),
                 dataset: dataset.value(r).to_string(),
                 group: group.value(r).to_string(),
+                convention,
                 windows: windows.value(r).max(0) as u64,
                 horizon_s: horizon.value(r).max(0) as usize,
                 min_ade_m: ade.value(r),
                 min_fde_m: fde.value(r),
                 rmse_m: rmse.value(r),
+                rmse_best_mode_m: rmse_best.value(r),
             });
         }
     }

@@ -1,6 +1,9 @@
 //! The printed tables, in the paper's layout: minADE / minFDE / RMSE at 1..5 s per dataset
 //! (Table I) and ADE / FDE at 5 s per collision group (Tables III and IV), SHRP2 also per
-//! crash / near-crash / safe.
+//! crash / near-crash / safe. Every table is in the paper's convention
+//! ([`Convention::Paper`]); Table I is printed again in the per-horizon-minimum convention,
+//! each labelled.
+use crate::eval::metrics::Convention;
 use crate::eval::stage::SummaryRow;
 use std::fmt::Write;
 
@@ -25,31 +28,53 @@ fn ordered<T: Clone + PartialEq>(items: impl Iterator<Item = T>) -> Vec<T> {
     out
 }
 
-fn find<'a>(
+/// Where a table's rows are looked up: the rows of one convention.
+struct Rows<'a> {
     rows: &'a [SummaryRow],
-    method: &str,
-    dataset: &str,
-    group: &str,
-    horizon_s: usize,
-) -> Option<&'a SummaryRow> {
-    rows.iter().find(|r| {
-        r.method == method && r.dataset == dataset && r.group == group && r.horizon_s == horizon_s
-    })
+    convention: Convention,
+}
+
+impl<'a> Rows<'a> {
+    fn find(&self, method: &str, dataset: &str, group: &str, horizon_s: usize) -> Option<&'a SummaryRow> {
+        self.rows.iter().find(|r| {
+            r.convention == self.convention
+                && r.method == method
+                && r.dataset == dataset
+                && r.group == group
+                && r.horizon_s == horizon_s
+        })
+    }
+}
+
+/// What each convention's Table I says of itself.
+fn table_one_title(convention: Convention) -> &'static str {
+    match convention {
+        Convention::Paper => {
+            "Table I (the paper's convention): minADE / minFDE (m) of the one mode per window with the least summed displacement over 5 s; RMSE (m) of the most probable mode"
+        }
+        Convention::PerHorizonMin => {
+            "Table I (per-horizon minimum): minADE / minFDE (m) each a separate minimum over modes at the horizon; RMSE (m) of the most probable mode"
+        }
+    }
 }
 
 /// Both tables for `rows` (methods in their order of appearance), as text.
 ///
 /// ```
+/// use rhp_train::eval::metrics::Convention;
 /// use rhp_train::eval::stage::SummaryRow;
 /// use rhp_train::eval::tables::format_tables;
 /// let rows: Vec<SummaryRow> = (1..=5)
 ///     .map(|t| SummaryRow {
-///         method: "cv".into(), dataset: "highD".into(), group: "all".into(), windows: 10,
-///         horizon_s: t, min_ade_m: 0.1 * t as f64, min_fde_m: 0.2 * t as f64, rmse_m: 0.3 * t as f64,
+///         method: "cv".into(), dataset: "highD".into(), group: "all".into(),
+///         convention: Convention::Paper, windows: 10, horizon_s: t,
+///         min_ade_m: 0.1 * t as f64, min_fde_m: 0.2 * t as f64, rmse_m: 0.3 * t as f64,
+///         rmse_best_mode_m: 0.4 * t as f64,
 ///     })
 ///     .collect();
 /// let text = format_tables(&rows);
 /// assert!(text.contains("0.50/1.00/1.50"));
+/// assert!(text.contains("the paper's convention"));
 /// ```
 pub fn format_tables(rows: &[SummaryRow]) -> String {
     // Models first (in their order of appearance), then the baselines.
@@ -63,57 +88,67 @@ pub fn format_tables(rows: &[SummaryRow]) -> String {
     }
     let width = methods.iter().map(|m| m.len()).max().unwrap_or(6).max(6);
     let mut out = String::new();
-    let _ = writeln!(out, "Table I: minADE / minFDE / RMSE (m) at each horizon");
-    let _ = write!(
-        out,
-        "{:<8} {:<width$} {:>7}",
-        "dataset", "method", "windows"
-    );
-    for t in 1..=5 {
-        let _ = write!(out, " {:>17}", format!("{t} s"));
-    }
-    out.push('\n');
-    for ds in &datasets {
-        for m in &methods {
-            let Some(first) = find(rows, m, ds, "all", 1) else {
-                continue;
-            };
-            let _ = write!(out, "{ds:<8} {m:<width$} {:>7}", first.windows);
-            for t in 1..=5 {
-                let cell = find(rows, m, ds, "all", t).map_or("-".to_string(), |r| {
-                    format!("{:.2}/{:.2}/{:.2}", r.min_ade_m, r.min_fde_m, r.rmse_m)
-                });
-                let _ = write!(out, " {cell:>17}");
-            }
+    for convention in Convention::ALL {
+        let table = Rows { rows, convention };
+        if !out.is_empty() {
             out.push('\n');
         }
+        let _ = writeln!(out, "{}", table_one_title(convention));
+        let _ = write!(
+            out,
+            "{:<8} {:<width$} {:>7}",
+            "dataset", "method", "windows"
+        );
+        for t in 1..=5 {
+            let _ = write!(out, " {:>17}", format!("{t} s"));
+        }
+        out.push('\n');
+        for ds in &datasets {
+            for m in &methods {
+                let Some(first) = table.find(m, ds, "all", 1) else {
+                    continue;
+                };
+                let _ = write!(out, "{ds:<8} {m:<width$} {:>7}", first.windows);
+                for t in 1..=5 {
+                    let cell = table.find(m, ds, "all", t).map_or("-".to_string(), |r| {
+                        format!("{:.2}/{:.2}/{:.2}", r.min_ade_m, r.min_fde_m, r.rmse_m)
+                    });
+                    let _ = write!(out, " {cell:>17}");
+                }
+                out.push('\n');
+            }
+        }
     }
+    let table = Rows {
+        rows,
+        convention: Convention::Paper,
+    };
     let _ = writeln!(
         out,
-        "\nTables III/IV: ADE / FDE at 5 s (m) per group (windows in brackets)"
+        "\nTables III/IV (the paper's convention): minADE / minFDE at 5 s (m) per group (windows in brackets)"
     );
     for ds in &datasets {
         let groups: Vec<&str> = GROUPS
             .iter()
             .copied()
-            .filter(|g| methods.iter().any(|m| find(rows, m, ds, g, 5).is_some()))
+            .filter(|g| methods.iter().any(|m| table.find(m, ds, g, 5).is_some()))
             .collect();
         let _ = write!(out, "{:<8} {:<width$}", ds, "method");
         for g in &groups {
             let n = methods
                 .iter()
-                .find_map(|m| find(rows, m, ds, g, 5))
+                .find_map(|m| table.find(m, ds, g, 5))
                 .map_or(0, |r| r.windows);
             let _ = write!(out, " {:>22}", format!("{g} [{n}]"));
         }
         out.push('\n');
         for m in &methods {
-            if find(rows, m, ds, "all", 5).is_none() {
+            if table.find(m, ds, "all", 5).is_none() {
                 continue;
             }
             let _ = write!(out, "{:<8} {m:<width$}", "");
             for g in &groups {
-                let cell = find(rows, m, ds, g, 5).map_or("-".to_string(), |r| {
+                let cell = table.find(m, ds, g, 5).map_or("-".to_string(), |r| {
                     format!("{:.2}/{:.2}", r.min_ade_m, r.min_fde_m)
                 });
                 let _ = write!(out, " {cell:>22}");
@@ -133,12 +168,37 @@ mod tests {
             method: method.into(),
             dataset: dataset.into(),
             group: group.into(),
+            convention: Convention::Paper,
             windows: 3,
             horizon_s: t,
             min_ade_m: v,
             min_fde_m: 2.0 * v,
             rmse_m: 3.0 * v,
+            rmse_best_mode_m: 4.0 * v,
         }
+    }
+
+    /// Each Table I reads its own convention's rows, and says which it is.
+    #[test]
+    fn each_table_is_in_its_labelled_convention() {
+        let mut rows = Vec::new();
+        for t in 1..=5 {
+            rows.push(row("rhp", "highD", "all", t, 1.0));
+            rows.push(SummaryRow {
+                convention: Convention::PerHorizonMin,
+                min_fde_m: 0.5,
+                ..row("rhp", "highD", "all", t, 1.0)
+            });
+        }
+        let text = format_tables(&rows);
+        let (paper, rest) = text.split_once("Table I (per-horizon minimum)").unwrap();
+        assert!(paper.starts_with("Table I (the paper's convention)"), "{text}");
+        assert!(paper.contains("1.00/2.00/3.00") && !paper.contains("1.00/0.50/3.00"));
+        let per_h = rest.split("Tables III/IV").next().unwrap();
+        assert!(per_h.contains("1.00/0.50/3.00") && !per_h.contains("1.00/2.00/3.00"));
+        // The group table is the paper's.
+        let groups = text.split("Tables III/IV").nth(1).unwrap();
+        assert!(groups.contains("1.00/2.00"), "{text}");
     }
 
     #[test]

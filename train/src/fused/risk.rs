@@ -136,6 +136,47 @@ pub fn endpoint_risk_composed(
     Tensor::cat(vec![sum(rs), sum(ro)], 3)
 }
 
+/// The endpoint risks split by direction: [B, J, E, 8] = subjective (front, rear, left,
+/// right), then objective (the same), each the sum over valid neighbours of the risk times the
+/// positive part of the unit vector from the intention towards the neighbour, projected on the
+/// intention's own axes (along its velocity). Composed from Burn's operations on every backend.
+pub fn endpoint_risk_directional(
+    params: &Tensor<1>,
+    intentions: &Tensor<3>,
+    nbr: &Tensor<4>,
+    valid: &Tensor<3, Bool>,
+) -> Tensor<4> {
+    let [b, n, e, _] = nbr.dims();
+    let j = intentions.dims()[0];
+    let rp = RiskParams::from_values(params.clone());
+    let ego = intentions.clone().reshape([1, j, 1, e, 4]);
+    let other = nbr.clone().reshape([b, 1, n, e, 4]);
+    let (rs, ro, [along, across]) = crate::risk::pair_risk_with_direction(&rp, ego, other);
+    let pad = valid
+        .clone()
+        .bool_not()
+        .reshape([b, 1, n, e, 1])
+        .expand([b as i64, j as i64, n as i64, e as i64, 1]);
+    let parts = [
+        along.clone().clamp_min(0.0),
+        along.neg().clamp_min(0.0),
+        across.clone().clamp_min(0.0),
+        across.neg().clamp_min(0.0),
+    ];
+    let mut out = Vec::with_capacity(8);
+    for r in [rs, ro] {
+        for part in &parts {
+            out.push(
+                (r.clone() * part.clone())
+                    .mask_fill(pad.clone(), 0.0)
+                    .sum_dim(2)
+                    .reshape([b, j, e, 1]),
+            );
+        }
+    }
+    Tensor::cat(out, 3)
+}
+
 /// Intentions, neighbour slots and horizon steps (the batch size follows from the buffers).
 #[derive(Clone, Copy, Debug)]
 struct Dims {

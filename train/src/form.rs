@@ -1,0 +1,278 @@
+//! The choices where this project's RHP differs from the paper (or, where the paper is silent,
+//! from the authors' released code): one value per deviation, and the presets that pick them
+//! together. `docs/deviations.md` gives each one's reason and its measured effect.
+//!
+//! | key | project (default) | paper preset | source of the paper's choice |
+//! |---|---|---|---|
+//! | `output` | `residual`: scaled residuals over constant velocity | `direct`: metres relative to each agent's position at t0 | paper: the MLP outputs the positions |
+//! | `loss_units` | `scales`: velocity and coarse MSE over per-step scales | `metres` | paper: plain MSE |
+//! | `sigma` | `softplus`: softplus + floor, rho = 0.99 tanh | `exp-clip`: exp(clip(raw, -1.609, 5)), rho clipped to +-0.5 | authors (the paper is silent) |
+//! | `risk_residual` | `norm`: LayerNorm after the risk cross-attention | `plain`: a plain residual | authors (the paper gives only the attention) |
+//! | `risk_gate` | `on`: tanh gate starting at 0 | `off` | paper and authors: no gate |
+//! | `causal_decoder` | `off` | `on`: the decoder's self-attention is causal | authors (the paper is silent) |
+//! | `endpoint_risk` | `totals`: r_s and r_o per intention and horizon | `directional`: 4 + 4 front / rear / left / right components | paper, section 3.1 |
+//! | `detach_coarse` | `off` | `on`: no gradient from the risk path into the coarse head | authors (the paper is silent) |
+use burn::config::Config;
+use std::fmt;
+use std::str::FromStr;
+
+/// How the trajectory and coarse-endpoint outputs are formed from the network's raw values.
+#[derive(Config, Debug, Copy, PartialEq, Eq)]
+pub enum OutputForm {
+    /// Residuals over each agent's constant-velocity extrapolation, in units of the training
+    /// split's per-step output scales.
+    Residual,
+    /// Metres (and m/s) relative to each agent's position at t0, unscaled (the paper).
+    Direct,
+}
+
+/// Units of the velocity and coarse-endpoint MSE terms.
+#[derive(Config, Debug, Copy, PartialEq, Eq)]
+pub enum LossUnits {
+    /// Divided by the training split's per-step output scales.
+    Scales,
+    /// Plain metres and m/s (the paper).
+    Metres,
+}
+
+/// How the standard deviations and the correlation are formed.
+#[derive(Config, Debug, Copy, PartialEq, Eq)]
+pub enum SigmaForm {
+    /// `sigma = (softplus(raw) + 1e-3) * scale`, `rho = 0.99 tanh(raw)`.
+    Softplus,
+    /// `sigma = exp(clip(raw, -1.609, 5))` m, `rho = clip(raw, -0.5, 0.5)` (the authors'
+    /// bounds, without their second exponential in the loss).
+    ExpClip,
+}
+
+/// The residual around the decoder's cross-attention over the risk features.
+#[derive(Config, Debug, Copy, PartialEq, Eq)]
+pub enum RiskResidual {
+    /// `LayerNorm(q + attention)`.
+    Norm,
+    /// `q + attention` (the authors).
+    Plain,
+}
+
+/// The endpoint risks per intention and horizon that the profiler embeds.
+#[derive(Config, Debug, Copy, PartialEq, Eq)]
+pub enum EndpointRiskForm {
+    /// The summed subjective and objective risks (2 values with both fields).
+    Totals,
+    /// Each field's sum split into front, rear, left and right components along the
+    /// intention's own axes (8 values with both fields; the paper, section 3.1).
+    Directional,
+}
+
+/// One value per deviation from the paper (module docs).
+#[derive(Config, Debug, PartialEq)]
+pub struct ModelForm {
+    /// Output form.
+    #[config(default = "OutputForm::Residual")]
+    pub output: OutputForm,
+    /// Loss units.
+    #[config(default = "LossUnits::Scales")]
+    pub loss_units: LossUnits,
+    /// Sigma and rho.
+    #[config(default = "SigmaForm::Softplus")]
+    pub sigma: SigmaForm,
+    /// Residual around the risk cross-attention.
+    #[config(default = "RiskResidual::Norm")]
+    pub risk_residual: RiskResidual,
+    /// Causal self-attention in the decoder.
+    #[config(default = false)]
+    pub causal_decoder: bool,
+    /// Endpoint-risk form.
+    #[config(default = "EndpointRiskForm::Totals")]
+    pub endpoint_risk: EndpointRiskForm,
+    /// Stop the gradient of the risk path at the coarse endpoints.
+    #[config(default = false)]
+    pub detach_coarse: bool,
+}
+
+/// A set of choices picked together.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Preset {
+    /// This project's defaults.
+    Project,
+    /// The paper's choices (the authors' code where the paper is silent).
+    Paper,
+}
+
+impl FromStr for Preset {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "default" | "project" => Ok(Preset::Project),
+            "paper" => Ok(Preset::Paper),
+            other => Err(format!(
+                "unknown preset `{other}` (expected default or paper)"
+            )),
+        }
+    }
+}
+
+impl fmt::Display for Preset {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            Preset::Project => "default",
+            Preset::Paper => "paper",
+        })
+    }
+}
+
+impl Preset {
+    /// The model form of the preset.
+    pub fn form(self) -> ModelForm {
+        match self {
+            Preset::Project => ModelForm::new(),
+            Preset::Paper => ModelForm::new()
+                .with_output(OutputForm::Direct)
+                .with_loss_units(LossUnits::Metres)
+                .with_sigma(SigmaForm::ExpClip)
+                .with_risk_residual(RiskResidual::Plain)
+                .with_causal_decoder(true)
+                .with_endpoint_risk(EndpointRiskForm::Directional)
+                .with_detach_coarse(true),
+        }
+    }
+
+    /// Whether the decoder's risk cross-attention is gated under the preset (a field of the
+    /// model configuration older than [`ModelForm`]).
+    pub fn gated_risk_memory(self) -> bool {
+        self == Preset::Project
+    }
+}
+
+/// The keys of [`ModelForm::set`] with their values (`--help` and errors).
+pub const FORM_KEYS: &str = "output=residual|direct, loss_units=scales|metres, sigma=softplus|exp-clip, risk_residual=norm|plain, risk_gate=on|off, causal_decoder=on|off, endpoint_risk=totals|directional, detach_coarse=on|off";
+
+fn on_off(key: &str, value: &str) -> Result<bool, String> {
+    match value {
+        "on" | "true" => Ok(true),
+        "off" | "false" => Ok(false),
+        _ => Err(format!("{key}={value}: expected on or off")),
+    }
+}
+
+impl ModelForm {
+    /// Sets one choice from `key=value` (keys and values: [`FORM_KEYS`]).
+    pub fn set(&mut self, assignment: &str) -> Result<(), String> {
+        let (key, value) = assignment
+            .split_once('=')
+            .ok_or_else(|| format!("`{assignment}`: expected KEY=VALUE ({FORM_KEYS})"))?;
+        let bad = || format!("{key}={value}: unknown value ({FORM_KEYS})");
+        match key {
+            "output" => {
+                self.output = match value {
+                    "residual" => OutputForm::Residual,
+                    "direct" => OutputForm::Direct,
+                    _ => return Err(bad()),
+                }
+            }
+            "loss_units" => {
+                self.loss_units = match value {
+                    "scales" => LossUnits::Scales,
+                    "metres" => LossUnits::Metres,
+                    _ => return Err(bad()),
+                }
+            }
+            "sigma" => {
+                self.sigma = match value {
+                    "softplus" => SigmaForm::Softplus,
+                    "exp-clip" => SigmaForm::ExpClip,
+                    _ => return Err(bad()),
+                }
+            }
+            "risk_residual" => {
+                self.risk_residual = match value {
+                    "norm" => RiskResidual::Norm,
+                    "plain" => RiskResidual::Plain,
+                    _ => return Err(bad()),
+                }
+            }
+            "causal_decoder" => self.causal_decoder = on_off(key, value)?,
+            "endpoint_risk" => {
+                self.endpoint_risk = match value {
+                    "totals" => EndpointRiskForm::Totals,
+                    "directional" => EndpointRiskForm::Directional,
+                    _ => return Err(bad()),
+                }
+            }
+            "detach_coarse" => self.detach_coarse = on_off(key, value)?,
+            _ => return Err(format!("unknown key `{key}` ({FORM_KEYS})")),
+        }
+        Ok(())
+    }
+
+    /// Risk values per field and intention and horizon: 1 total or 4 components.
+    pub fn risk_values_per_field(&self) -> usize {
+        match self.endpoint_risk {
+            EndpointRiskForm::Totals => 1,
+            EndpointRiskForm::Directional => 4,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Each key changes its own field and nothing else; the paper preset differs from the
+    /// default in every field.
+    #[test]
+    fn each_key_changes_only_its_field() {
+        let base = ModelForm::new();
+        let paper = Preset::Paper.form();
+        let cases = [
+            ("output=direct", "output"),
+            ("loss_units=metres", "loss_units"),
+            ("sigma=exp-clip", "sigma"),
+            ("risk_residual=plain", "risk_residual"),
+            ("causal_decoder=on", "causal_decoder"),
+            ("endpoint_risk=directional", "endpoint_risk"),
+            ("detach_coarse=on", "detach_coarse"),
+        ];
+        let fields = |f: &ModelForm| {
+            [
+                format!("{:?}", f.output),
+                format!("{:?}", f.loss_units),
+                format!("{:?}", f.sigma),
+                format!("{:?}", f.risk_residual),
+                format!("{:?}", f.causal_decoder),
+                format!("{:?}", f.endpoint_risk),
+                format!("{:?}", f.detach_coarse),
+            ]
+        };
+        for (k, (assignment, _)) in cases.iter().enumerate() {
+            let mut f = ModelForm::new();
+            f.set(assignment).unwrap();
+            let (a, b, p) = (fields(&f), fields(&base), fields(&paper));
+            for i in 0..a.len() {
+                if i == k {
+                    assert_ne!(a[i], b[i], "{assignment}");
+                    assert_eq!(a[i], p[i], "{assignment} is the paper's value");
+                } else {
+                    assert_eq!(a[i], b[i], "{assignment} changed field {i}");
+                }
+            }
+        }
+        assert!(ModelForm::new().set("output=sideways").is_err());
+        assert!(ModelForm::new().set("colour=red").is_err());
+        assert!(ModelForm::new().set("output").is_err());
+        assert_eq!("paper".parse::<Preset>(), Ok(Preset::Paper));
+        assert_eq!("default".parse::<Preset>(), Ok(Preset::Project));
+        assert!("x".parse::<Preset>().is_err());
+    }
+
+    /// A configuration written before `ModelForm` existed reads as the project's form.
+    #[test]
+    fn missing_form_reads_as_the_project_default() {
+        let f: ModelForm = serde_json::from_str("{}").unwrap();
+        assert_eq!(f, ModelForm::new());
+        let json = serde_json::to_string(&Preset::Paper.form()).unwrap();
+        let back: ModelForm = serde_json::from_str(&json).unwrap();
+        assert_eq!(back, Preset::Paper.form());
+    }
+}
