@@ -336,7 +336,13 @@ pub fn seed_summary() -> Artifact {
             col("group", Utf8, false, "", "as in `summary`"),
             col("convention", Utf8, false, "", "as in `summary`"),
             col("horizon_s", Int32, false, "s", "horizon t (1..5)"),
-            col("windows", Int64, false, "", "windows in the group (each run)"),
+            col(
+                "windows",
+                Int64,
+                false,
+                "",
+                "windows in the group (each run)",
+            ),
             col(
                 "metric",
                 Utf8,
@@ -344,7 +350,13 @@ pub fn seed_summary() -> Artifact {
                 "",
                 "`min_ade_m`, `min_fde_m`, `rmse_m` or `rmse_best_mode_m` (the columns of `summary`)",
             ),
-            col("mean", Float64, false, "m", "mean of the metric over the runs"),
+            col(
+                "mean",
+                Float64,
+                false,
+                "m",
+                "mean of the metric over the runs",
+            ),
             col(
                 "std",
                 Float64,

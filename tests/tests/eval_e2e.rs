@@ -244,7 +244,13 @@ fn evaluation_files_agree_with_an_independent_computation() {
             .fold(0, |b, (c, m)| if m.0 > ms[b].0 { c } else { b });
         // The paper's convention: the one mode with the least summed error over 25 steps.
         let summed = |m: &Mode| (0..25).map(|s| err(m, s)).sum::<f64>();
-        let best = (0..ms.len()).fold(0, |b, c| if summed(&ms[c]) < summed(&ms[b]) { c } else { b });
+        let best = (0..ms.len()).fold(0, |b, c| {
+            if summed(&ms[c]) < summed(&ms[b]) {
+                c
+            } else {
+                b
+            }
+        });
         for h in 1..=5usize {
             let k = 5 * h;
             let ade = ms
@@ -274,7 +280,10 @@ fn evaluation_files_agree_with_an_independent_computation() {
                 col::<Float64Array>(&metrics, &format!("best_mode_fde_{h}s")).value(r);
             let best_ade = (0..k).map(|s| err(&ms[best], s)).sum::<f64>() / k as f64;
             assert!((got_best_ade - best_ade).abs() < 1e-3, "paper minADE@{h}");
-            assert!((got_best_fde - err(&ms[best], k - 1)).abs() < 1e-3, "paper minFDE@{h}");
+            assert!(
+                (got_best_fde - err(&ms[best], k - 1)).abs() < 1e-3,
+                "paper minFDE@{h}"
+            );
             assert!(got_best_ade >= got_ade - 1e-9 && got_best_fde >= got_fde - 1e-9);
             if h == 5 {
                 let e = sum_ade5.entry(m_method.value(r).to_string()).or_default();

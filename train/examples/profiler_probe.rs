@@ -13,7 +13,7 @@
 //! One JSON line per probe on stdout.
 //!
 //! `cargo run -p rhp-train --example profiler_probe -- --store S --run R [--every 20] [--epochs E] [--gate open|as-is]`
-use burn::module::AutodiffModule;
+use burn::module::Module;
 use burn::prelude::*;
 use rhp_train::data::{StreamOptions, WindowFiles};
 use rhp_train::model::{Batch, RhpModel};
@@ -37,7 +37,7 @@ fn host<const D: usize>(t: Tensor<D>) -> Vec<f32> {
 /// The L2 norm of a parameter's gradient (0 where it has none).
 fn grad_norm<const D: usize>(
     p: &burn::module::Param<Tensor<D>>,
-    grads: &<Device as burn::tensor::backend::AutodiffBackend>::Gradients,
+    grads: &burn::tensor::Gradients,
 ) -> f64 {
     p.val().grad(grads).map_or(0.0, |g| {
         host(g.square().sum())
@@ -140,7 +140,11 @@ fn probe(model: &RhpModel, batch: &Batch, step: u64, cfg_loss: &rhp_train::loss:
     // The profiler's internals on the same batch, without gradients.
     let valid = model.valid();
     let inner = valid.profiler.as_ref().expect("the profiler");
-    let out = valid.forward(&batch.clone().to_device(&batch.hist.device().without_autodiff()));
+    let out = valid.forward(
+        &batch
+            .clone()
+            .to_device(&batch.hist.device().without_autodiff()),
+    );
     let risk = out.endpoint_risk.clone().expect("endpoint risks");
     let [b, j, e, r] = risk.dims();
     let risk_host = host(risk.clone());
@@ -157,7 +161,10 @@ fn probe(model: &RhpModel, batch: &Batch, step: u64, cfg_loss: &rhp_train::loss:
         .reshape([j * e, 4])
         .matmul(w_int)
         .reshape([1, j, e, d]);
-    let x_risk = risk.reshape([b * j * e, r]).matmul(w_risk).reshape([b, j, e, d]);
+    let x_risk = risk
+        .reshape([b * j * e, r])
+        .matmul(w_risk)
+        .reshape([b, j, e, d]);
     let norm = |t: Tensor<4>| -> f64 {
         let v = host(t.square().sum_dim(3).sqrt().mean());
         f64::from(v[0])

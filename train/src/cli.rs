@@ -1,6 +1,7 @@
 //! The `rhp-train` command: arguments and the run it starts or resumes.
 use crate::data::WindowFiles;
 use crate::error::{Error, Result};
+use crate::form::Preset;
 use crate::loss::LossConfig;
 use crate::model::{FUTURE, InputNorm, OutputScales, RhpConfig};
 use crate::risk::RiskFieldConfig;
@@ -8,7 +9,6 @@ use crate::training::{
     RunDir, TrainConfig, TrainOptions, TrainState, TrainSummary, load_checkpoint, load_intentions,
     save_intentions, train,
 };
-use crate::form::Preset;
 use crate::variant::Variant;
 use burn::config::Config;
 use burn::prelude::*;
@@ -143,14 +143,18 @@ pub fn windows_risk_params(files: &WindowFiles) -> Result<rhp_features::risk::Ri
             path: path.clone(),
             source,
         })?;
-        let reader =
-            parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder::try_new(file)
-                .map_err(|e| bad(e.to_string()))?;
+        let reader = parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder::try_new(file)
+            .map_err(|e| bad(e.to_string()))?;
         let config = rhp_schemas::parquet_io::key_value(
             reader.metadata().file_metadata().key_value_metadata(),
             rhp_schemas::artifact::CONFIG_KEY,
         )
-        .ok_or_else(|| bad(format!("no `{}` metadata", rhp_schemas::artifact::CONFIG_KEY)))?;
+        .ok_or_else(|| {
+            bad(format!(
+                "no `{}` metadata",
+                rhp_schemas::artifact::CONFIG_KEY
+            ))
+        })?;
         let json: serde_json::Value =
             serde_json::from_str(&config).map_err(|e| bad(format!("rhp.config: {e}")))?;
         let params: rhp_features::risk::RiskParams = serde_json::from_value(
@@ -346,9 +350,11 @@ fn new_config(args: &TrainArgs, files: &WindowFiles) -> Result<(TrainConfig, Vec
     let stats = files.statistics("train", stats_windows)?;
     let width = stats.mean_width_m.max(0.5);
     let risk = match args.risk_init {
-        RiskInit::Windows => {
-            RiskFieldConfig::from_features(&windows_risk_params(files)?, stats.mean_speed_mps, width)
-        }
+        RiskInit::Windows => RiskFieldConfig::from_features(
+            &windows_risk_params(files)?,
+            stats.mean_speed_mps,
+            width,
+        ),
         RiskInit::Default => RiskFieldConfig::defaults_at(stats.mean_speed_mps, width),
         RiskInit::Authors => RiskFieldConfig::authors_highd_at(stats.mean_speed_mps),
     };

@@ -266,11 +266,9 @@ mod tests {
         assert!("x".parse::<Preset>().is_err());
     }
 
-    /// A configuration written before `ModelForm` existed reads as the project's form.
+    /// The paper's form survives a JSON round trip (as in a run's `config.json`).
     #[test]
-    fn missing_form_reads_as_the_project_default() {
-        let f: ModelForm = serde_json::from_str("{}").unwrap();
-        assert_eq!(f, ModelForm::new());
+    fn the_form_round_trips_through_json() {
         let json = serde_json::to_string(&Preset::Paper.form()).unwrap();
         let back: ModelForm = serde_json::from_str(&json).unwrap();
         assert_eq!(back, Preset::Paper.form());

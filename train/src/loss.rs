@@ -113,11 +113,7 @@ impl LossConfig {
             LossUnits::Scales => (vel - v) / model.vel_scale.clone().reshape([1, FUTURE, 2]),
             LossUnits::Metres => vel - v,
         };
-        let vel_mse = vel_err
-            .square()
-            .sum_dim(2)
-            .mean()
-            .reshape([1]);
+        let vel_mse = vel_err.square().sum_dim(2).mean().reshape([1]);
         let ce = -(pred.log_probs.clone() * onehot)
             .sum_dim(1)
             .mean()

@@ -8,8 +8,8 @@
 //!   extrapolation of each agent's state at t0, scaled by per-step scales measured on the
 //!   training split ([`OutputScales`]); this keeps the network's outputs of order one. The
 //!   paper's direct outputs, and every other deviation, are chosen by [`ModelForm`].
-use crate::fused::norm::{add_norm, layer_norm};
 use crate::form::{EndpointRiskForm, ModelForm, OutputForm, RiskResidual, SigmaForm};
+use crate::fused::norm::{add_norm, layer_norm};
 use crate::fused::slice::narrow;
 use crate::risk::{RiskField, RiskFieldConfig};
 use crate::variant::{RiskQuery, RiskSource, Variant};
@@ -428,7 +428,11 @@ impl RhpModel {
                             let c = coarse
                                 .clone()
                                 .expect("variants with predicted endpoints have the coarse head");
-                            if self.form.detach_coarse { c.detach() } else { c }
+                            if self.form.detach_coarse {
+                                c.detach()
+                            } else {
+                                c
+                            }
                         },
                         agent_valid.clone().unsqueeze_dim::<3>(2).expand([
                             b as i64,
@@ -998,10 +1002,13 @@ impl Profiler {
     /// the decoder, horizon-importance weights [B, 5] where the attention is used).
     pub fn forward(&self, risk: Tensor<4>) -> (Tensor<3>, Option<Tensor<2>>) {
         let (p, w) = self.forward_per_intention(risk);
-        (p, w.map(|w| {
-            let [b, _, e] = w.dims();
-            w.mean_dim(1).reshape([b, e])
-        }))
+        (
+            p,
+            w.map(|w| {
+                let [b, _, e] = w.dims();
+                w.mean_dim(1).reshape([b, e])
+            }),
+        )
     }
 
     /// [`Self::forward`] with the horizon-importance weights of each intention [B, J, 5]
@@ -1638,8 +1645,8 @@ mod tests {
         }
     }
 
-    /// A model of `variant` with `form`, the same initial weights for every form (the forms
-    /// differ in no parameter created before the ones they share).
+    /// A model of `variant` with `form` (built once per test: the device's seed is global, so
+    /// two builds in parallel tests need not draw the same weights).
     fn with_form(variant: Variant, form: ModelForm, gated: bool, device: &Device) -> RhpModel {
         device.seed(17);
         config(variant, 4)
@@ -1648,10 +1655,23 @@ mod tests {
             .init(synthetic::intentions(4, 5, device), device)
     }
 
-    fn set(assignment: &str) -> ModelForm {
-        let mut f = ModelForm::new();
-        f.set(assignment).unwrap();
-        f
+    /// `base` with one choice of [`ModelForm`] switched and every weight kept; the switch that
+    /// changes a parameter's shape (`endpoint_risk=directional`, the profiler's first layer
+    /// takes 8 risks instead of 2) gets that layer fresh.
+    fn switched(base: &RhpModel, assignment: &str, device: &Device) -> RhpModel {
+        let mut m = base.clone();
+        m.form.set(assignment).unwrap();
+        match assignment {
+            "causal_decoder=on" => m.decoder.causal = true,
+            "risk_residual=plain" => m.decoder.risk_norm.clear(),
+            "endpoint_risk=directional" => {
+                let p = m.profiler.as_mut().unwrap();
+                let d = p.embed_in.weight.dims()[1];
+                p.embed_in = LinearConfig::new(4 + 8, d).init(device);
+            }
+            _ => {}
+        }
+        m
     }
 
     /// `output=direct`: the raw outputs are the positions and velocities themselves, where the
@@ -1661,22 +1681,42 @@ mod tests {
         let device = Device::flex();
         let batch = synthetic::batch(3, 3, F, 21, &device);
         for variant in [Variant::A, Variant::B] {
-            let res = with_form(variant, ModelForm::new(), true, &device).forward(&batch);
-            let dir = with_form(variant, set("output=direct"), true, &device).forward(&batch);
+            let base = with_form(variant, ModelForm::new(), true, &device);
+            let res = base.forward(&batch);
+            let dir = switched(&base, "output=direct", &device).forward(&batch);
             let [b, c, t, _] = res.mu.dims();
             // Constant velocity of the ego from its state at t0 (scales are 1 here).
-            let v0 = batch.last_state.clone().slice([0..b, 0..1, 2..4]).reshape([b, 1, 1, 2]);
+            let v0 = batch
+                .last_state
+                .clone()
+                .slice([0..b, 0..1, 2..4])
+                .reshape([b, 1, 1, 2]);
             let times = Tensor::<1>::from_data(
                 TensorData::new((1..=t).map(|k| (k as f64 * DT_S) as f32).collect(), [t]),
                 &device,
             )
             .reshape([1, 1, t, 1]);
-            let p0 = batch.last_state.clone().slice([0..b, 0..1, 0..2]).reshape([b, 1, 1, 2]);
+            let p0 = batch
+                .last_state
+                .clone()
+                .slice([0..b, 0..1, 0..2])
+                .reshape([b, 1, 1, 2]);
             let cv = p0 + v0.clone() * times;
-            assert!(max_diff(res.mu.clone() - cv, dir.mu.clone()) < 1e-4, "{variant}");
-            assert!(max_diff(res.vel.clone() - v0, dir.vel.clone()) < 1e-4, "{variant}");
+            assert!(
+                max_diff(res.mu.clone() - cv, dir.mu.clone()) < 1e-4,
+                "{variant}"
+            );
+            assert!(
+                max_diff(res.vel.clone() - v0, dir.vel.clone()) < 1e-4,
+                "{variant}"
+            );
             assert!(max_diff(res.sigma.clone(), dir.sigma.clone()) == 0.0);
-            assert!(max_diff(res.log_probs.clone().unsqueeze::<4>(), dir.log_probs.unsqueeze()) == 0.0);
+            assert!(
+                max_diff(
+                    res.log_probs.clone().unsqueeze::<4>(),
+                    dir.log_probs.unsqueeze()
+                ) == 0.0
+            );
             assert_eq!(dir.mu.dims(), [b, c, t, 2]);
             if let (Some(cr), Some(cd)) = (res.coarse, dir.coarse) {
                 // Coarse: [pos_t0, 0] + raw against cv_end + raw.
@@ -1686,17 +1726,29 @@ mod tests {
                 let vel = last.narrow(2, 2, 2).unsqueeze_dim::<4>(2);
                 let horizon_t = Tensor::<1>::from_data(
                     TensorData::new(
-                        HORIZON_IDX.iter().map(|k| ((k + 1) as f64 * DT_S) as f32).collect(),
+                        HORIZON_IDX
+                            .iter()
+                            .map(|k| ((k + 1) as f64 * DT_S) as f32)
+                            .collect(),
                         [e],
                     ),
                     &device,
                 )
                 .reshape([1, 1, e, 1]);
                 let cv_end = Tensor::cat(
-                    vec![pos.clone() + vel.clone() * horizon_t, vel.expand([b, a, e, 2])],
+                    vec![
+                        pos.clone() + vel.clone() * horizon_t,
+                        vel.expand([b, a, e, 2]),
+                    ],
                     3,
                 );
-                let start = Tensor::cat(vec![pos.expand([b, a, e, 2]), Tensor::zeros([b, a, e, 2], &device)], 3);
+                let start = Tensor::cat(
+                    vec![
+                        pos.expand([b, a, e, 2]),
+                        Tensor::zeros([b, a, e, 2], &device),
+                    ],
+                    3,
+                );
                 assert!(max_diff(cr - cv_end, cd - start) < 1e-4, "{variant} coarse");
             }
         }
@@ -1708,8 +1760,9 @@ mod tests {
     fn exp_clip_sigma_and_rho_come_from_the_same_raw_outputs() {
         let device = Device::flex();
         let batch = synthetic::batch(3, 3, F, 22, &device);
-        let soft = with_form(Variant::A, ModelForm::new(), true, &device).forward(&batch);
-        let clip = with_form(Variant::A, set("sigma=exp-clip"), true, &device).forward(&batch);
+        let base = with_form(Variant::A, ModelForm::new(), true, &device);
+        let soft = base.forward(&batch);
+        let clip = switched(&base, "sigma=exp-clip", &device).forward(&batch);
         let raw_sigma = values(soft.sigma.clone())
             .iter()
             .map(|s| ((f64::from(*s) - SIGMA_FLOOR).exp() - 1.0).ln())
@@ -1748,12 +1801,9 @@ mod tests {
             "endpoint_risk=directional",
             "detach_coarse=on",
         ] {
-            let model = with_form(Variant::Rhp, set(assignment), false, &device);
+            let model = switched(&base_model, assignment, &device);
             let p = model.forward(&batch);
-            let coarse = max_diff(
-                base.coarse.clone().unwrap(),
-                p.coarse.clone().unwrap(),
-            );
+            let coarse = max_diff(base.coarse.clone().unwrap(), p.coarse.clone().unwrap());
             assert_eq!(coarse, 0.0, "{assignment} moved the coarse head");
             let moved = max_abs_diff(&base, &p);
             if assignment == "detach_coarse=on" {
@@ -1779,8 +1829,9 @@ mod tests {
     fn detached_coarse_endpoints_take_no_gradient_from_the_risk_path() {
         let device = Device::flex().autodiff();
         let batch = synthetic::batch(3, 3, F, 24, &device);
+        let base = with_form(Variant::Rhp, ModelForm::new(), false, &device);
         for (assignment, flows) in [("detach_coarse=off", true), ("detach_coarse=on", false)] {
-            let model = with_form(Variant::Rhp, set(assignment), false, &device);
+            let model = switched(&base, assignment, &device);
             let p = model.forward(&batch);
             let grads = p.endpoint_risk.unwrap().sum().backward();
             let g = model
@@ -1807,15 +1858,25 @@ mod tests {
         let intentions = synthetic::intentions(j, 5, &device);
         let cfg = RiskFieldConfig::defaults_at(28.0, 1.9);
         let field = cfg.init(&device);
-        let nbr = batch.endpoints.clone().slice([0..b, 1..n + 1, 0..HORIZONS, 0..4]);
-        let valid = batch.endpoints_valid.clone().slice([0..b, 1..n + 1, 0..HORIZONS]);
+        let nbr = batch
+            .endpoints
+            .clone()
+            .slice([0..b, 1..n + 1, 0..HORIZONS, 0..4]);
+        let valid = batch
+            .endpoints_valid
+            .clone()
+            .slice([0..b, 1..n + 1, 0..HORIZONS]);
         let got = values(crate::fused::risk::endpoint_risk_directional(
             &field.values(),
             &intentions,
             &nbr,
             &valid,
         ));
-        let (iv, nv, vv) = (values(intentions), values(nbr), valid.into_data().to_vec::<bool>().unwrap());
+        let (iv, nv, vv) = (
+            values(intentions),
+            values(nbr),
+            valid.into_data().try_to_vec::<bool>().unwrap(),
+        );
         let p = FieldParams {
             gx: cfg.gx,
             gy: cfg.gy,
@@ -1860,13 +1921,20 @@ mod tests {
                     let at = ((s * j + ji) * HORIZONS + e) * 8;
                     for c in 0..8 {
                         let g = f64::from(got[at + c]);
-                        assert!((g - want[c]).abs() < 1e-4 + 1e-3 * want[c], "{s} {ji} {e} {c}: {g} vs {}", want[c]);
+                        assert!(
+                            (g - want[c]).abs() < 1e-4 + 1e-3 * want[c],
+                            "{s} {ji} {e} {c}: {g} vs {}",
+                            want[c]
+                        );
                         checked += usize::from(want[c] > 1e-3);
                     }
                 }
             }
         }
-        assert!(checked > 10, "too few non-zero components to test ({checked})");
+        assert!(
+            checked > 10,
+            "too few non-zero components to test ({checked})"
+        );
     }
 
     /// `loss_units=metres`: the velocity and coarse MSE are plain; with scales of 2 they are 4
@@ -1875,19 +1943,25 @@ mod tests {
     fn metre_losses_are_the_scaled_ones_times_the_squared_scale() {
         let device = Device::flex();
         let batch = synthetic::batch(3, 3, F, 26, &device);
+        device.seed(17);
+        let mut cfg = config(Variant::B, 0);
+        cfg.scales = OutputScales::new(vec![2.0; FUTURE * 2], vec![2.0; FUTURE * 2]);
+        let base = cfg.init(Tensor::zeros([0, HORIZONS, 4], &device), &device);
         let mut terms = Vec::new();
         for assignment in ["loss_units=scales", "loss_units=metres"] {
-            device.seed(17);
-            let model = config(Variant::B, 0)
-                .with_scales(OutputScales::new(vec![2.0; FUTURE * 2], vec![2.0; FUTURE * 2]))
-                .with_form(set(assignment))
-                .init(Tensor::zeros([0, HORIZONS, 4], &device), &device);
+            let model = switched(&base, assignment, &device);
             let p = model.forward(&batch);
             terms.push(LossConfig::new().forward(&model, &p, &batch).values());
         }
         let (scaled, metres) = (terms[0], terms[1]);
-        assert!((metres[1] - 4.0 * scaled[1]).abs() < 1e-4 * metres[1], "coarse {scaled:?} {metres:?}");
-        assert!((metres[3] - 4.0 * scaled[3]).abs() < 1e-4 * metres[3], "vel {scaled:?} {metres:?}");
+        assert!(
+            (metres[1] - 4.0 * scaled[1]).abs() < 1e-4 * metres[1],
+            "coarse {scaled:?} {metres:?}"
+        );
+        assert!(
+            (metres[3] - 4.0 * scaled[3]).abs() < 1e-4 * metres[3],
+            "vel {scaled:?} {metres:?}"
+        );
         assert_eq!((metres[2], metres[4]), (scaled[2], scaled[4]));
     }
 
@@ -1906,15 +1980,44 @@ mod tests {
             if model.profiler.is_some() {
                 assert_eq!(p.endpoint_risk.as_ref().unwrap().dims()[3], 8, "{variant}");
             }
-            assert!(values(p.sigma.clone()).iter().all(|s| *s >= 0.19 && *s <= 149.0));
+            assert!(
+                values(p.sigma.clone())
+                    .iter()
+                    .all(|s| *s >= 0.19 && *s <= 149.0)
+            );
             assert!(values(p.rho.clone()).iter().all(|r| r.abs() <= 0.5));
             let loss = LossConfig::new().forward(&model, &p, &batch);
             assert!(loss.values().iter().all(|v| v.is_finite()), "{variant}");
             let grads = loss.total.backward();
-            assert!(model.decoder.queries.val().grad(&grads).is_some(), "{variant}");
-            if variant.risk_source() == RiskSource::Predicted {
-                let g = model.risk.raw.val().grad(&grads).expect("risk field gradient");
-                assert!(values(g.abs().sum())[0] > 0.0, "{variant}: the field learns");
+            assert!(
+                model.decoder.queries.val().grad(&grads).is_some(),
+                "{variant}"
+            );
+            // The field learns wherever a risk it computes is above 0 (with direct outputs the
+            // coarse endpoints start near each agent's position at t0, so variant C's 5 s risks,
+            // between intentions 100 m ahead and those, are all 0 here).
+            let used = |r: &Tensor<4>| match variant.query() {
+                RiskQuery::LastOnly => r.clone().narrow(2, HORIZONS - 1, 1),
+                _ => r.clone(),
+            };
+            let risky = p
+                .endpoint_risk
+                .as_ref()
+                .is_some_and(|r| values(used(r)).iter().any(|v| *v > 1e-6));
+            if variant.risk_source() == RiskSource::Predicted && risky {
+                let g = model
+                    .risk
+                    .raw
+                    .val()
+                    .grad(&grads)
+                    .expect("risk field gradient");
+                assert!(
+                    values(g.abs().sum())[0] > 0.0,
+                    "{variant}: the field learns"
+                );
+            }
+            if variant == Variant::Rhp {
+                assert!(risky, "RHP's batch has endpoint risk to learn from");
             }
         }
     }

@@ -271,11 +271,11 @@ pub fn pair_risk_with_direction<const D: usize>(
     let d_lat = dy.clone() * cos - dx.clone() * sin;
     // j - i = -d; its length, 1 where the two coincide (then both components are 0).
     let dist_sq = d_lon.clone().square() + d_lat.clone().square();
-    let dist = dist_sq.clone().mask_fill(dist_sq.lower_elem(POW_FLOOR), 1.0).sqrt();
-    let toward = [
-        -d_lon.clone() / dist.clone(),
-        -d_lat.clone() / dist,
-    ];
+    let dist = dist_sq
+        .clone()
+        .mask_fill(dist_sq.lower_elem(POW_FLOOR), 1.0)
+        .sqrt();
+    let toward = [-d_lon.clone() / dist.clone(), -d_lat.clone() / dist];
 
     let rs = (-(pow((d_lon / bcast::<D>(&p.gx)).abs(), &p.bx)
         + pow((d_lat / bcast::<D>(&p.gy)).abs(), &p.by)))

@@ -458,6 +458,12 @@ impl RunDir {
             model
                 .entry("gated_risk_memory")
                 .or_insert(serde_json::Value::Bool(false));
+            // Runs from before the model's form existed have the project's form.
+            if !model.contains_key("form") {
+                let form = serde_json::to_value(crate::form::ModelForm::new())
+                    .map_err(|e| bad(e.to_string()))?;
+                model.insert("form".into(), form);
+            }
         }
         serde_json::from_value(value).map_err(|e| bad(e.to_string()))
     }
@@ -626,9 +632,11 @@ pub fn validate(
         let b = batch.len() as f64;
         let pred = model.forward(&batch);
         if let Some(w) = &pred.horizon_weights {
-            let host = w.to_data().convert::<f32>().try_to_vec::<f32>().map_err(|e| {
-                Error::Internal(format!("horizon weights off the device: {e:?}"))
-            })?;
+            let host = w
+                .to_data()
+                .convert::<f32>()
+                .try_to_vec::<f32>()
+                .map_err(|e| Error::Internal(format!("horizon weights off the device: {e:?}")))?;
             weights.add(&host);
         }
         let t = cfg.loss.forward(&model, &pred, &batch).values();
@@ -834,7 +842,8 @@ pub fn train(
                     v.min_ade_m,
                     v.min_fde_m,
                     match (v.profiler.weight_entropy, v.profiler.weight_spread) {
-                        (Some(e), Some(s)) => format!(", horizon weights entropy {e:.4} spread {s:.5}"),
+                        (Some(e), Some(s)) =>
+                            format!(", horizon weights entropy {e:.4} spread {s:.5}"),
                         _ => String::new(),
                     },
                     if improved { " (best)" } else { "" }
@@ -916,9 +925,11 @@ mod tests {
             .as_object_mut()
             .unwrap()
             .remove("gated_risk_memory");
+        old["model"].as_object_mut().unwrap().remove("form");
         std::fs::write(run.config(), old.to_string()).unwrap();
         let read = run.read_config().unwrap();
         assert!(!read.model.gated_risk_memory);
+        assert_eq!(read.model.form, crate::form::ModelForm::new());
         assert_eq!(read.epochs, cfg.epochs);
 
         std::fs::write(run.config(), "{ not json").unwrap();

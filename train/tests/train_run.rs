@@ -261,7 +261,10 @@ fn a_run_writes_its_folder_and_resumes_exactly() {
             (_, Some(p)) => {
                 // The default has the risk gate, and RHP's horizon attention.
                 let gate = p.risk_gate.expect("gate");
-                assert!(gate.abs() < 1.0 && gate != 0.0, "gate {gate} opened a little");
+                assert!(
+                    gate.abs() < 1.0 && gate != 0.0,
+                    "gate {gate} opened a little"
+                );
                 assert!(p.weight_entropy.is_some() && p.weight_spread.is_some());
             }
             (_, None) => panic!("a validation row without profiler statistics"),
@@ -404,9 +407,21 @@ fn the_risk_field_starts_from_the_windows_parameters() {
     let defaults = one_epoch("d", cli::RiskInit::Default).model.risk;
     assert_eq!((defaults.gy, defaults.t_star), (1.4310, 7.5));
     // Everything else resolves the same way: gx, bx at the same speed.
-    assert_eq!((from_windows.gx, from_windows.bx), (defaults.gx, defaults.bx));
+    assert_eq!(
+        (from_windows.gx, from_windows.bx),
+        (defaults.gx, defaults.bx)
+    );
     let authors = one_epoch("au", cli::RiskInit::Authors).model.risk;
-    assert_eq!((authors.by, authors.bp, authors.bt, authors.d_star, authors.t_star), (5.5, 10.0, 3.0, 1.0, 2.0));
+    assert_eq!(
+        (
+            authors.by,
+            authors.bp,
+            authors.bt,
+            authors.d_star,
+            authors.t_star
+        ),
+        (5.5, 10.0, 3.0, 1.0, 2.0)
+    );
 
     write_windows(&w.join("02.parquet"), 40, 2);
     let err = cli::run(&args(dir.path(), "mixed")).unwrap_err();
@@ -440,7 +455,15 @@ fn the_paper_preset_trains_and_resumes_exactly() {
         max_steps: Some(11),
         progress: false,
     };
-    train(&killed, &cfg, &files, fresh(&cfg, &iv, &device), &device, &stop).unwrap();
+    train(
+        &killed,
+        &cfg,
+        &files,
+        fresh(&cfg, &iv, &device),
+        &device,
+        &stop,
+    )
+    .unwrap();
     let start = load_checkpoint(
         &killed.latest_checkpoint().unwrap().unwrap(),
         &cfg,
@@ -448,7 +471,15 @@ fn the_paper_preset_trains_and_resumes_exactly() {
         &device,
     )
     .unwrap();
-    let (resumed, _) = train(&killed, &cfg, &files, start, &device, &TrainOptions::default()).unwrap();
+    let (resumed, _) = train(
+        &killed,
+        &cfg,
+        &files,
+        start,
+        &device,
+        &TrainOptions::default(),
+    )
+    .unwrap();
     let done = load_checkpoint(
         &run.latest_checkpoint().unwrap().unwrap(),
         &cfg,
@@ -458,7 +489,11 @@ fn the_paper_preset_trains_and_resumes_exactly() {
     .unwrap()
     .0;
     let batch = synthetic::batch(5, N, F, 78, &device.clone().without_autodiff());
-    let diff = host((done.valid().forward(&batch).mu - resumed.valid().forward(&batch).mu).abs().max())[0];
+    let diff = host(
+        (done.valid().forward(&batch).mu - resumed.valid().forward(&batch).mu)
+            .abs()
+            .max(),
+    )[0];
     assert!(diff <= 1e-5, "resumed paper-preset run differs by {diff} m");
     // The log records the profiler's statistics on validation rows.
     let log = read_log(&run.log()).unwrap();

@@ -132,9 +132,9 @@ pub fn aggregate(sets: &[(String, Vec<Vec<SummaryRow>>)]) -> Result<Vec<SeedRow>
 pub fn seeds(args: &SeedsArgs) -> Result<Vec<SeedRow>> {
     let mut sets = Vec::new();
     for (k, set) in args.sets.iter().enumerate() {
-        let (label, runs) = set.split_once('=').ok_or_else(|| {
-            Error::Input(format!("--set `{set}`: expected LABEL=RUN,RUN,..."))
-        })?;
+        let (label, runs) = set
+            .split_once('=')
+            .ok_or_else(|| Error::Input(format!("--set `{set}`: expected LABEL=RUN,RUN,...")))?;
         let runs: Vec<&str> = runs.split(',').filter(|r| !r.is_empty()).collect();
         if label.is_empty() || runs.is_empty() {
             return Err(Error::Input(format!(
@@ -155,7 +155,10 @@ pub fn seeds(args: &SeedsArgs) -> Result<Vec<SeedRow>> {
             let rows = read_summary(&path)?;
             if k == 0 && i == 0 {
                 for r in rows.iter().filter(|r| Baseline::parse(&r.method).is_some()) {
-                    baselines.entry(r.method.clone()).or_default().push(r.clone());
+                    baselines
+                        .entry(r.method.clone())
+                        .or_default()
+                        .push(r.clone());
                 }
             }
             per_run.push(rows.into_iter().filter(|r| r.method == *run).collect());
@@ -186,7 +189,9 @@ fn write_seed_rows(path: &std::path::Path, rows: &[SeedRow]) -> Result<()> {
     };
     let columns: Vec<ArrayRef> = vec![
         s(|r| &r.method),
-        Arc::new(Int64Array::from_iter_values(rows.iter().map(|r| r.runs as i64))),
+        Arc::new(Int64Array::from_iter_values(
+            rows.iter().map(|r| r.runs as i64),
+        )),
         s(|r| &r.dataset),
         s(|r| &r.group),
         s(|r| r.convention.name()),
@@ -200,8 +205,8 @@ fn write_seed_rows(path: &std::path::Path, rows: &[SeedRow]) -> Result<()> {
         f(|r| r.mean),
         f(|r| r.std),
     ];
-    let batch =
-        RecordBatch::try_new(schema.clone(), columns).map_err(|e| Error::Internal(e.to_string()))?;
+    let batch = RecordBatch::try_new(schema.clone(), columns)
+        .map_err(|e| Error::Internal(e.to_string()))?;
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).map_err(|source| Error::Io {
             path: dir.to_path_buf(),
@@ -230,7 +235,8 @@ pub fn format_seed_tables(rows: &[SeedRow]) -> String {
                 && r.convention == Convention::Paper
         })
     };
-    let pm = |r: Option<&SeedRow>| r.map_or("-".to_string(), |r| format!("{:.2}+-{:.2}", r.mean, r.std));
+    let pm =
+        |r: Option<&SeedRow>| r.map_or("-".to_string(), |r| format!("{:.2}+-{:.2}", r.mean, r.std));
     let mut methods: Vec<&str> = Vec::new();
     let mut datasets: Vec<&str> = Vec::new();
     for r in rows {
@@ -329,17 +335,22 @@ mod tests {
 
     #[test]
     fn mean_and_sample_std_over_the_runs() {
-        let runs = vec![
-            vec![row("r0", 5, 1.0, 10)],
-            vec![row("r1", 5, 2.0, 10)],
-            vec![row("r2", 5, 4.0, 10)],
-        ];
+        let runs: Vec<Vec<SummaryRow>> = [("r0", 1.0), ("r1", 2.0), ("r2", 4.0)]
+            .iter()
+            .map(|(run, v)| (1..=5).map(|t| row(run, t, *v, 10)).collect())
+            .collect();
         let out = aggregate(&[("rhp".into(), runs)]).unwrap();
-        let ade = out.iter().find(|r| r.metric == "min_ade_m").unwrap();
+        let ade = out
+            .iter()
+            .find(|r| r.metric == "min_ade_m" && r.horizon_s == 5)
+            .unwrap();
         // mean 7/3; sample variance ((1-7/3)^2 + (2-7/3)^2 + (4-7/3)^2) / 2 = 7/3.
         assert!((ade.mean - 7.0 / 3.0).abs() < 1e-12);
         assert!((ade.std - (7.0f64 / 3.0).sqrt()).abs() < 1e-12);
-        let fde = out.iter().find(|r| r.metric == "min_fde_m").unwrap();
+        let fde = out
+            .iter()
+            .find(|r| r.metric == "min_fde_m" && r.horizon_s == 5)
+            .unwrap();
         assert!((fde.mean - 14.0 / 3.0).abs() < 1e-12);
         assert_eq!((ade.runs, ade.windows), (3, 10));
         let text = format_seed_tables(&out);
@@ -350,6 +361,10 @@ mod tests {
     fn runs_on_different_windows_are_refused() {
         let runs = vec![vec![row("r0", 5, 1.0, 10)], vec![row("r1", 5, 2.0, 11)]];
         let err = aggregate(&[("rhp".into(), runs)]).unwrap_err();
-        assert!(err.to_string().contains("not evaluated on the same windows"), "{err}");
+        assert!(
+            err.to_string()
+                .contains("not evaluated on the same windows"),
+            "{err}"
+        );
     }
 }

@@ -35,7 +35,13 @@ struct Rows<'a> {
 }
 
 impl<'a> Rows<'a> {
-    fn find(&self, method: &str, dataset: &str, group: &str, horizon_s: usize) -> Option<&'a SummaryRow> {
+    fn find(
+        &self,
+        method: &str,
+        dataset: &str,
+        group: &str,
+        horizon_s: usize,
+    ) -> Option<&'a SummaryRow> {
         self.rows.iter().find(|r| {
             r.convention == self.convention
                 && r.method == method
@@ -192,7 +198,10 @@ mod tests {
         }
         let text = format_tables(&rows);
         let (paper, rest) = text.split_once("Table I (per-horizon minimum)").unwrap();
-        assert!(paper.starts_with("Table I (the paper's convention)"), "{text}");
+        assert!(
+            paper.starts_with("Table I (the paper's convention)"),
+            "{text}"
+        );
         assert!(paper.contains("1.00/2.00/3.00") && !paper.contains("1.00/0.50/3.00"));
         let per_h = rest.split("Tables III/IV").next().unwrap();
         assert!(per_h.contains("1.00/0.50/3.00") && !per_h.contains("1.00/2.00/3.00"));
