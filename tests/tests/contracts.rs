@@ -1,5 +1,6 @@
-//! Cross-stage contracts: the README documents every artifact exactly as the code defines it,
-//! and the store reads back in polars' lazy engine with the documented column types.
+//! Cross-stage contracts: the column reference (docs/artifacts.md) documents every artifact
+//! exactly as the code defines it, and the store reads back in polars' lazy engine with the
+//! documented column types.
 use polars::prelude::*;
 use rhp_ingest::args::StageArgs;
 use rhp_schemas::artifact::Artifact;
@@ -12,14 +13,15 @@ fn documented_artifacts() -> Vec<Artifact> {
 }
 
 #[test]
-fn readme_documents_every_artifact() {
-    let readme =
-        std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("../README.md"))
-            .unwrap();
+fn column_reference_documents_every_artifact() {
+    let reference = std::fs::read_to_string(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../docs/artifacts.md"),
+    )
+    .unwrap();
     for a in documented_artifacts() {
         assert!(
-            readme.contains(&a.markdown()),
-            "README.md lacks the current table of `{}`; it should read:\n\n{}",
+            reference.contains(&a.markdown()),
+            "docs/artifacts.md lacks the current table of `{}`; it should read:\n\n{}",
             a.name,
             a.markdown()
         );
