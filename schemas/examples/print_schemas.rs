@@ -1,4 +1,4 @@
-//! Prints the Markdown table of every artifact (the README's column reference).
+//! Prints the Markdown table of every artifact (the column reference, docs/artifacts.md).
 //!
 //! `cargo run -p rhp-schemas --example print_schemas`
 fn main() {

@@ -64,7 +64,7 @@ impl Artifact {
         Schema::new(fields).with_metadata(HashMap::from([(SCHEMA_KEY.to_string(), self.tag())]))
     }
 
-    /// A Markdown table of the columns, for the README and `--help` texts.
+    /// A Markdown table of the columns (docs/artifacts.md, `--help` texts).
     pub fn markdown(&self) -> String {
         let mut out = format!(
             "`{}` (schema `{}`)\n\n| column | type | unit | null | meaning |\n|---|---|---|---|---|\n",

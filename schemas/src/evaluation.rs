@@ -267,7 +267,7 @@ pub fn summary() -> Artifact {
     }
 }
 
-/// The evaluation artifacts, in the order of the README.
+/// The evaluation artifacts, in the order of the column reference (docs/artifacts.md).
 pub fn artifacts() -> Vec<Artifact> {
     vec![predictions(), metrics(), summary()]
 }

@@ -37,7 +37,7 @@ pub mod tracks;
 pub use error::{Error, Result};
 
 /// Every artifact of the store that this crate defines (`windows` with the default N = 8), in
-/// pipeline order: the README's column reference is generated from these.
+/// pipeline order: the column reference (docs/artifacts.md) is generated from these.
 pub fn artifacts() -> Vec<artifact::Artifact> {
     vec![
         tracks::tracks(),

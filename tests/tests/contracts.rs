@@ -14,10 +14,9 @@ fn documented_artifacts() -> Vec<Artifact> {
 
 #[test]
 fn column_reference_documents_every_artifact() {
-    let reference = std::fs::read_to_string(
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("../docs/artifacts.md"),
-    )
-    .unwrap();
+    let reference =
+        std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("../docs/artifacts.md"))
+            .unwrap();
     for a in documented_artifacts() {
         assert!(
             reference.contains(&a.markdown()),
