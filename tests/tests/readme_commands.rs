@@ -1,6 +1,6 @@
 //! The README's commands work as written: every `rhp-*` command line in the `sh` code blocks of
 //! README.md (and the option synopses of docs/stages.md) names subcommands and flags that the
-//! built binary's `--help` lists, gives a value to every flag that takes one (one of the listed
+//! built binary's help (`-h`) lists, gives a value to every flag that takes one (one of the listed
 //! values where `--help` lists them) and none to a switch; every script it runs exists; and the
 //! README shows every CLI.
 //!
@@ -134,13 +134,29 @@ fn split_commands(line: &str) -> Vec<Vec<String>> {
     commands
         .into_iter()
         .map(|words| {
-            words
-                .into_iter()
-                .skip_while(|w| is_assignment(w))
-                .collect::<Vec<_>>()
+            let words: Vec<String> = words.into_iter().skip_while(|w| is_assignment(w)).collect();
+            without_redirections(words)
         })
         .filter(|words| !words.is_empty())
         .collect()
+}
+
+/// The words without their redirections (`> out.json`, `2>&1`, `<in`).
+fn without_redirections(words: Vec<String>) -> Vec<String> {
+    let mut kept = Vec::new();
+    let mut words = words.into_iter();
+    while let Some(w) = words.next() {
+        let operator = w.trim_start_matches(|c: char| c.is_ascii_digit() || c == '&');
+        if operator.starts_with(['>', '<']) {
+            // `>` alone: its target is the next word; `>out` and `2>&1` carry theirs.
+            if operator.trim_start_matches(['>', '<']).is_empty() {
+                words.next();
+            }
+        } else {
+            kept.push(w);
+        }
+    }
+    kept
 }
 
 fn is_assignment(word: &str) -> bool {
@@ -473,12 +489,23 @@ fn wrong_commands_are_caught() {
         rhp-check --store\n\
         rhp-ingest synth hghd --out raw\n\
         RHP_FONT=f.ttf rhp-checks --store s && pipelines/nothing.sh\n\
-        rhp-ingest highd \\\n  --raw raw --store store --hz=5 | tail -1\n\
+        rhp-ingest highd \\\n  --raw raw --store store --hz=5 2>&1 | tail -1 > out\n\
         ```\n```python\nrhp-check --nonsense\n```\n";
     let commands = shell_commands("doc.md", markdown);
     assert_eq!(commands.len(), 9, "{commands:?}");
     assert_eq!(commands[5].words, ["rhp-checks", "--store", "s"]);
     assert_eq!(commands[7].at, "doc.md:9");
+    let ingest = [
+        "rhp-ingest",
+        "highd",
+        "--raw",
+        "raw",
+        "--store",
+        "store",
+        "--hz=5",
+    ];
+    assert_eq!(commands[7].words, ingest);
+    assert_eq!(commands[8].words, ["tail", "-1"]);
     let problems = problems_of(&commands);
     let wrong: Vec<&str> = problems
         .iter()
