@@ -368,7 +368,8 @@ pub fn seed_summary() -> Artifact {
     }
 }
 
-/// The artifacts of one evaluation (`store/eval/<run>/<split>/`), in the order of the README.
+/// The artifacts of one evaluation (`store/eval/<run>/<split>/`), in the order of the column
+/// reference (docs/artifacts.md).
 pub fn artifacts() -> Vec<Artifact> {
     vec![predictions(), metrics(), summary()]
 }
