@@ -1,7 +1,8 @@
 //! `rhp-features`: the risk potential field ([`risk`]), the per-step risk every agent perceives
 //! ([`perstep`], the `risk` artifact) and the training windows ([`windows`], the `windows`
-//! artifact) with splits and scenario labels ([`split`]); [`stage`] runs it all incrementally
-//! over a store.
+//! artifact) with splits and scenario labels ([`split`]) and the authors' neighbour selection
+//! ([`paper_neighbours`]); [`assemble`] builds dense windows from the `keys` layout; [`stage`]
+//! runs it all incrementally over a store.
 //!
 //! ```
 //! use rhp_features::risk::{RiskParams, closest_approach};
@@ -12,7 +13,9 @@
 //! ```
 #![deny(missing_docs)]
 
+pub mod assemble;
 mod error;
+pub mod paper_neighbours;
 pub mod perstep;
 pub mod risk;
 pub mod split;

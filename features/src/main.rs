@@ -1,8 +1,8 @@
 //! `rhp-features`: per-step risk and training windows from the `tracks` of a store.
 use clap::Parser;
 use rhp_features::risk::RiskParams;
-use rhp_features::stage::{FeaturesConfig, run};
-use rhp_schemas::enums::Dataset;
+use rhp_features::stage::{FeaturesConfig, Preset, run};
+use rhp_schemas::enums::{Anchors, Dataset, NeighbourSelection, WindowsLayout};
 use rhp_schemas::stage::Shard;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -11,6 +11,8 @@ use std::process::ExitCode;
 /// from `store/tracks/`. Incremental: unchanged inputs and configuration are skipped.
 ///
 /// Example: rhp-features --store store --datasets highD --neighbours 8 --radius 60 --json
+/// The authors' sampling (tracks ingested at the source rate, rhp-ingest --hz 25 / --hz 10):
+///          rhp-features --store store --preset paper
 #[derive(Parser, Debug)]
 #[command(version, about, long_about, verbatim_doc_comment)]
 struct Args {
@@ -20,15 +22,31 @@ struct Args {
     /// Datasets to process, comma-separated (default: every dataset with tracks).
     #[arg(long, value_delimiter = ',')]
     datasets: Option<Vec<Dataset>>,
-    /// Neighbour slots N per window.
-    #[arg(long, default_value_t = 8)]
-    neighbours: usize,
+    /// Settings preset: `default`, or `paper` (anchors on every frame, the authors' slot
+    /// neighbours, N = 30); the options below override it.
+    #[arg(long)]
+    preset: Option<Preset>,
+    /// Neighbour slots N per window [default: 8; the paper preset: 30].
+    #[arg(long)]
+    neighbours: Option<usize>,
     /// Radius (m) of the per-step risk and of the window neighbours.
     #[arg(long, default_value_t = 60.0, allow_negative_numbers = true)]
     radius: f64,
-    /// A window every STRIDE steps.
+    /// A window every STRIDE anchors (5 Hz steps; track frames with --anchors every-frame).
     #[arg(long, default_value_t = 1)]
     stride: usize,
+    /// Which frames anchor a window: `window` (every 5 Hz step) or `every-frame` (every frame
+    /// of raw-rate tracks, the authors') [default: window; the paper preset: every-frame].
+    #[arg(long)]
+    anchors: Option<Anchors>,
+    /// Neighbour selection: `nearest` (within the radius) or `paper-slots` (the authors' 6
+    /// lane x ahead/behind slots of 5) [default: nearest; the paper preset: paper-slots].
+    #[arg(long)]
+    neighbour_selection: Option<NeighbourSelection>,
+    /// How windows are stored: `dense` (every tensor; what rhp-train reads) or `keys` (keys
+    /// and neighbour ids; tensors assembled from the risk files when read).
+    #[arg(long, default_value = "dense")]
+    layout: WindowsLayout,
     /// Risk field parameters (JSON, or TOML with a .toml extension); defaults otherwise.
     #[arg(long)]
     risk_params: Option<PathBuf>,
@@ -64,9 +82,21 @@ fn real_main(args: &Args) -> rhp_features::Result<i32> {
         config.datasets = d.clone();
         config.datasets_explicit = true;
     }
-    config.neighbours = args.neighbours;
+    if let Some(p) = args.preset {
+        config.apply_preset(p);
+    }
+    if let Some(n) = args.neighbours {
+        config.neighbours = n;
+    }
+    if let Some(a) = args.anchors {
+        config.sampling.anchors = a;
+    }
+    if let Some(s) = args.neighbour_selection {
+        config.sampling.neighbours = s;
+    }
     config.radius_m = args.radius;
     config.stride = args.stride;
+    config.layout = args.layout;
     config.shard = args.shard;
     config.keep_going = args.keep_going;
     if let Some(p) = &args.risk_params {

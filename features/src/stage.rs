@@ -11,13 +11,38 @@ use crate::{Error, Result};
 use arrow::array::{Array, StringArray};
 use rhp_schemas::enums::{Dataset, Scenario};
 use rhp_schemas::events::events;
-use rhp_schemas::features::{risk, windows};
+use rhp_schemas::enums::WindowsLayout;
+use rhp_schemas::features::{risk, windows, windows_keys, windows_keys_schema};
 use rhp_schemas::parquet_io::{WriteOptions, write_batches};
 use rhp_schemas::stage::{Output, Shard, StageOptions, Summary, Unit, run_units};
 use rhp_schemas::tracks::tracks;
 use serde::Serialize;
+use rhp_schemas::features::{PAPER_NEIGHBOURS, Sampling};
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
+
+/// A named set of `rhp-features` settings.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Preset {
+    /// The project's defaults: 5 Hz anchors, the 8 nearest neighbours within the radius.
+    Default,
+    /// The authors' sampling: anchors on every frame of raw-rate tracks, up to 30 neighbours
+    /// by their slot rule (`docs/sampling.md`).
+    Paper,
+}
+
+impl std::str::FromStr for Preset {
+    type Err = String;
+    fn from_str(s: &str) -> std::result::Result<Self, String> {
+        match s {
+            "default" => Ok(Preset::Default),
+            "paper" => Ok(Preset::Paper),
+            other => Err(format!(
+                "unknown preset `{other}` (expected one of: default, paper)"
+            )),
+        }
+    }
+}
 
 /// Configuration of a run.
 #[derive(Debug, Clone)]
@@ -32,8 +57,13 @@ pub struct FeaturesConfig {
     pub neighbours: usize,
     /// Radius (m) of the per-step risk and of the window neighbours (> 0).
     pub radius_m: f64,
-    /// A window every `stride` steps (> 0).
+    /// A window every `stride` anchors (> 0): 5 Hz steps, or track frames with anchors on
+    /// every frame.
     pub stride: usize,
+    /// Which frames anchor a window and how the neighbours are chosen (`docs/sampling.md`).
+    pub sampling: Sampling,
+    /// How windows are stored: every tensor (`dense`) or keys and neighbour ids (`keys`).
+    pub layout: WindowsLayout,
     /// Risk field parameters (validated).
     pub params: RiskParams,
     /// Only this shard's units.
@@ -52,9 +82,27 @@ impl FeaturesConfig {
             neighbours: 8,
             radius_m: 60.0,
             stride: 1,
+            sampling: Sampling::default(),
+            layout: WindowsLayout::default(),
             params: RiskParams::default(),
             shard: None,
             keep_going: false,
+        }
+    }
+
+    /// Applies a preset: [`Preset::Paper`] selects the authors' sampling (anchors on every
+    /// frame, their slot neighbours) with N = [`PAPER_NEIGHBOURS`]; [`Preset::Default`] the
+    /// project's. Other settings are kept.
+    pub fn apply_preset(&mut self, preset: Preset) {
+        match preset {
+            Preset::Default => {
+                self.sampling = Sampling::default();
+                self.neighbours = 8;
+            }
+            Preset::Paper => {
+                self.sampling = Sampling::paper();
+                self.neighbours = PAPER_NEIGHBOURS;
+            }
         }
     }
 
@@ -91,6 +139,9 @@ impl FeaturesConfig {
             "radius_m": self.radius_m,
             "neighbours": self.neighbours,
             "stride": self.stride,
+            "anchors": self.sampling.anchors,
+            "neighbour_selection": self.sampling.neighbours,
+            "layout": self.layout,
             "history_steps": rhp_schemas::features::HISTORY_STEPS,
             "future_steps": rhp_schemas::features::FUTURE_STEPS,
             "hz": rhp_schemas::features::WINDOW_HZ,
@@ -315,7 +366,10 @@ pub fn run(config: &FeaturesConfig) -> Result<FeaturesSummary> {
             "windows",
             dataset,
             win_json.clone(),
-            windows(config.neighbours).tag(),
+            match config.layout {
+                WindowsLayout::Dense => windows(config.neighbours).tag(),
+                WindowsLayout::Keys => windows_keys(config.neighbours).tag(),
+            },
         );
         let s = run_units(&options, win_units, |unit: &Unit| -> Result<Vec<Output>> {
             let input = &unit.inputs[0].0;
@@ -339,11 +393,25 @@ pub fn run(config: &FeaturesConfig) -> Result<FeaturesSummary> {
                 neighbours: config.neighbours,
                 radius_m: config.radius_m,
                 stride: config.stride,
+                sampling: config.sampling,
             };
             let windower = Windower::new(&table, &rf, wcfg, dataset, scenario)?;
             let out = win_dir.join(format!("{name}.parquet"));
-            let props = writer_properties(config.neighbours, &win_json, 1)?;
-            let rows = windower.write_file(&out, props, rayon::current_num_threads())?;
+            let rows = match config.layout {
+                WindowsLayout::Dense => {
+                    let props = writer_properties(config.neighbours, &win_json, 1)?;
+                    windower.write_file(&out, props, rayon::current_num_threads())?
+                }
+                WindowsLayout::Keys => write_batches(
+                    &out,
+                    &windows_keys_schema(config.neighbours),
+                    &windower.key_batches()?,
+                    &WriteOptions {
+                        config_json: win_json.clone(),
+                        ..WriteOptions::default()
+                    },
+                )?,
+            };
             Ok(vec![Output { path: out, rows }])
         })?;
         summary.windows.push(s);

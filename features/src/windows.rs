@@ -20,10 +20,11 @@ use parquet::file::writer::{SerializedPageWriter, TrackedWrite};
 use parquet::schema::types::{ColumnDescPtr, ColumnPath};
 use rayon::prelude::*;
 use rhp_schemas::artifact::{CONFIG_KEY, SCHEMA_KEY};
-use rhp_schemas::enums::{Dataset, Scenario};
+use crate::paper_neighbours::{FrameState, Offered};
+use rhp_schemas::enums::{Anchors, Dataset, NeighbourSelection, Scenario};
 use rhp_schemas::features::{
-    DCA_CAP_M, FUTURE_STEPS, HISTORY_STEPS, HORIZON_STEPS, MISSING_ID, STEP_FEATURES, TCA_CAP_S,
-    WINDOW_HZ, window_tensors,
+    DCA_CAP_M, FUTURE_STEPS, HISTORY_STEPS, HORIZON_STEPS, MISSING_ID, STEP_FEATURES, Sampling,
+    TCA_CAP_S, WINDOW_HZ, window_tensors,
 };
 use std::ops::Range;
 use std::path::Path;
@@ -37,10 +38,14 @@ pub const BATCH_WINDOWS: usize = 2048;
 pub struct WindowConfig {
     /// Neighbour slots N (> 0).
     pub neighbours: usize,
-    /// Radius (m) within which neighbours are taken at t0.
+    /// Radius (m) within which the nearest neighbours are taken at t0 (not used by the
+    /// authors' selection, whose candidate rule bounds the distance).
     pub radius_m: f64,
-    /// A window every `stride` steps of the recording's clock (> 0).
+    /// A window every `stride` anchors (> 0): 5 Hz steps with [`Anchors::Window`], track
+    /// frames with [`Anchors::EveryFrame`].
     pub stride: usize,
+    /// Which frames anchor a window, and how the neighbours are chosen.
+    pub sampling: Sampling,
 }
 
 /// The risk columns of a `risk` table that windows use, one entry per row.
@@ -116,7 +121,10 @@ pub struct Windower<'a> {
     step_order: Vec<u32>,
     groups: Vec<Range<usize>>,
     group_of_row: Vec<u32>,
-    frame_step: i64,
+    /// Track rows per window step (1 for 5 Hz tracks, 5 for highD at 25 Hz).
+    ratio: usize,
+    /// Frames per window step (0.2 s).
+    window_step: i64,
     max_id: Vec<i64>,
     candidates: Vec<Candidate>,
     schema: SchemaRef,
@@ -130,8 +138,10 @@ fn rot(c: f64, s: f64, x: f64, y: f64) -> (f64, f64) {
 
 impl<'a> Windower<'a> {
     /// Prepares the orders, the step of the frame clock and the windows to cut; `scenario`
-    /// gives the label of each recording of the table (`table.recordings` order). Errors: a
-    /// repeated (agent, frame), or tracks not at 5 Hz.
+    /// gives the label of each recording of the table (`table.recordings` order). Tracks may be
+    /// at 5 Hz or at a whole multiple of it (raw rate: highD 25 Hz, SHRP2 10 Hz); the windows'
+    /// steps are 5 Hz either way. Errors: a repeated (agent, frame), tracks at another rate,
+    /// or anchors on every frame of 5 Hz tracks (they need raw-rate tracks).
     pub fn new(
         table: &'a Table,
         risk: &'a RiskFeatures,
@@ -176,28 +186,67 @@ impl<'a> Windower<'a> {
                 }
             }
         }
-        if let Some((dt, row)) = dt
-            && (dt - 1.0 / WINDOW_HZ).abs() > 1e-3
-        {
+        let step_s = 1.0 / WINDOW_HZ;
+        let mut ratio = 1usize;
+        let mut fps = 0.0;
+        if let Some((dt, row)) = dt {
+            let r = (step_s / dt).round();
+            if !(r >= 1.0 && (dt * r - step_s).abs() <= 1e-3) {
+                return Err(Error::Input {
+                    path: table.path.clone(),
+                    message: format!(
+                        "row {row}: consecutive steps are {dt:.4} s apart; windows need tracks at {WINDOW_HZ} Hz or a whole multiple of it (re-run ingest with --hz 5, or at the source rate)"
+                    ),
+                });
+            }
+            ratio = r as usize;
+            fps = frame_step as f64 / dt;
+        }
+        if config.sampling.anchors == Anchors::EveryFrame && dt.is_some() && ratio == 1 {
             return Err(Error::Input {
                 path: table.path.clone(),
                 message: format!(
-                    "row {row}: consecutive steps are {dt:.4} s apart; windows need tracks at {WINDOW_HZ} Hz (re-run ingest with --hz 5)"
+                    "anchors on every frame need tracks at the source rate (rhp-ingest --hz 25 for highD, --hz 10 for SHRP2); these are at {WINDOW_HZ} Hz, whose frames are the default anchors already"
                 ),
             });
         }
-        let mut max_id = vec![i64::MIN; table.recordings.len()];
-        let mut min_frame = vec![i64::MAX; table.recordings.len()];
-        let mut has_ego = vec![false; table.recordings.len()];
+        let window_step = if frame_step == i64::MAX {
+            1
+        } else {
+            frame_step * ratio as i64
+        };
+        let nrec = table.recordings.len();
+        let mut max_id = vec![i64::MIN; nrec];
+        let mut min_frame = vec![i64::MAX; nrec];
+        let mut has_ego = vec![false; nrec];
+        // The frame at t = 0 of each recording's clock: 5 Hz anchors of raw-rate tracks are the
+        // frames a 5 Hz decimation keeps, whole 0.2 s steps from it.
+        let mut clock_origin: Vec<Option<i64>> = vec![None; nrec];
         for r in 0..n {
             let k = table.rec[r] as usize;
             max_id[k] = max_id[k].max(table.agent_id[r]);
             min_frame[k] = min_frame[k].min(table.frame[r]);
             has_ego[k] |= table.is_ego[r];
+            if clock_origin[k].is_none() {
+                clock_origin[k] = Some(table.frame[r] - (table.t[r] * fps).round() as i64);
+            }
         }
+        // The first 5 Hz frame of each recording (its first frame for 5 Hz tracks).
+        let on_grid = |rec: usize, f: i64| {
+            ratio == 1 || (f - clock_origin[rec].unwrap_or(0)).rem_euclid(window_step) == 0
+        };
+        let mut grid_min = vec![i64::MAX; nrec];
+        for r in 0..n {
+            let k = table.rec[r] as usize;
+            if on_grid(k, table.frame[r]) {
+                grid_min[k] = grid_min[k].min(table.frame[r]);
+            }
+        }
+        let stride = config.stride as i64;
         let mut candidates = Vec::new();
         if frame_step != i64::MAX {
-            let span = (HISTORY_STEPS - 1 + FUTURE_STEPS) as i64 * frame_step;
+            let span = (HISTORY_STEPS - 1 + FUTURE_STEPS) as i64 * window_step;
+            let (back, ahead) = ((HISTORY_STEPS - 1) * ratio, FUTURE_STEPS * ratio);
             for (ri, run) in runs.iter().enumerate() {
                 let rows = &order[run.clone()];
                 let first = rows[0] as usize;
@@ -206,18 +255,29 @@ impl<'a> Windower<'a> {
                 if has_ego[rec] && !table.is_ego[first] {
                     continue;
                 }
-                if rows.len() < HISTORY_STEPS + FUTURE_STEPS {
+                if rows.len() <= back + ahead {
                     continue;
                 }
-                for k in HISTORY_STEPS - 1..rows.len() - FUTURE_STEPS {
+                for k in back..rows.len() - ahead {
                     let f0 = table.frame[rows[k] as usize];
-                    let start = table.frame[rows[k + 1 - HISTORY_STEPS] as usize];
-                    let end = table.frame[rows[k + FUTURE_STEPS] as usize];
-                    let offset = f0 - min_frame[rec];
-                    if end - start == span
-                        && offset % frame_step == 0
-                        && (offset / frame_step) % config.stride as i64 == 0
-                    {
+                    let start = table.frame[rows[k - back] as usize];
+                    let end = table.frame[rows[k + ahead] as usize];
+                    if end - start != span {
+                        continue;
+                    }
+                    let anchor = match config.sampling.anchors {
+                        Anchors::Window => {
+                            let offset = f0 - grid_min[rec];
+                            on_grid(rec, f0)
+                                && offset % window_step == 0
+                                && (offset / window_step) % stride == 0
+                        }
+                        Anchors::EveryFrame => {
+                            let offset = f0 - min_frame[rec];
+                            offset % frame_step == 0 && (offset / frame_step) % stride == 0
+                        }
+                    };
+                    if anchor {
                         candidates.push(Candidate { run: ri, k });
                     }
                 }
@@ -236,11 +296,17 @@ impl<'a> Windower<'a> {
             step_order,
             groups,
             group_of_row,
-            frame_step,
+            ratio,
+            window_step,
             max_id,
             candidates,
             schema: rhp_schemas::features::windows_schema(config.neighbours),
         })
+    }
+
+    /// The file the table was read from.
+    pub fn path(&self) -> &Path {
+        &self.table.path
     }
 
     /// Number of windows this file gives.
@@ -352,7 +418,7 @@ impl<'a> Windower<'a> {
         let pq = |source| parquet_error(path, source);
         // Taken out of (not borrowed from) the thread's slot, so nothing can observe it in use.
         let mut tensors = SCRATCH.with(|c| c.take());
-        let keys = self.fill(cands, &mut tensors);
+        let keys = self.fill(cands, None, &mut tensors);
         let result = (|| {
             let mut key_cols = self.key_columns(&keys, &tensors.nbr_ids)?.into_iter();
             let mut tensor_cols = tensors.columns(self.config.neighbours).into_iter();
@@ -434,8 +500,60 @@ impl<'a> Windower<'a> {
         out[3] = vy as f32;
     }
 
-    /// The nearest `n` vehicles on the ego's road at t0 within the radius (nearest first; ties by id).
+    /// The neighbours of the window of ego row `r0` by the configured selection (nearest
+    /// first; ties by id).
     fn neighbours(&self, r0: usize) -> Vec<usize> {
+        match self.config.sampling.neighbours {
+            NeighbourSelection::Nearest => self.nearest(r0),
+            NeighbourSelection::PaperSlots => self.paper_slots(r0),
+        }
+    }
+
+    /// The authors' selection ([`crate::paper_neighbours::select`]) among every vehicle on the
+    /// ego's road at t0, in the ego's agent-centric frame.
+    fn paper_slots(&self, r0: usize) -> Vec<usize> {
+        let t = self.table;
+        let g = &self.groups[self.group_of_row[r0] as usize];
+        let hd = t.heading[r0];
+        let (c, s) = (hd.cos(), hd.sin());
+        let state = |r: usize| {
+            let (x, y) = rot(c, s, t.x[r] - t.x[r0], t.y[r] - t.y[r0]);
+            let (vx, vy) = rot(c, s, t.vx[r], t.vy[r]);
+            FrameState {
+                x,
+                y,
+                vx,
+                vy,
+                length: t.length[r],
+                width: t.width[r],
+            }
+        };
+        let mut rows = Vec::with_capacity(g.len());
+        let mut offered = Vec::with_capacity(g.len());
+        for &r in &self.step_order[g.clone()] {
+            let r = r as usize;
+            if r != r0 {
+                rows.push(r);
+                offered.push(Offered {
+                    id: t.agent_id[r],
+                    lane: t.lane_id[r],
+                    state: state(r),
+                });
+            }
+        }
+        crate::paper_neighbours::select(
+            &state(r0),
+            t.lane_id[r0],
+            &offered,
+            self.config.neighbours,
+        )
+        .into_iter()
+        .map(|i| rows[i])
+        .collect()
+    }
+
+    /// The nearest `n` vehicles on the ego's road at t0 within the radius (nearest first; ties by id).
+    fn nearest(&self, r0: usize) -> Vec<usize> {
         let t = self.table;
         let g = &self.groups[self.group_of_row[r0] as usize];
         let rows = &self.step_order[g.clone()];
@@ -458,8 +576,9 @@ impl<'a> Windower<'a> {
     }
 
     /// Writes the windows of `cands` into `out` (resized to fit; every value is written, so
-    /// the previous contents do not matter) and returns their keys.
-    fn fill(&self, cands: &[Candidate], out: &mut Tensors) -> Keys {
+    /// the previous contents do not matter) and returns their keys; the neighbours are the
+    /// configured selection's, or `given[w]` (rows at t0) for window `w` where given.
+    fn fill(&self, cands: &[Candidate], given: Option<&[Vec<usize>]>, out: &mut Tensors) -> Keys {
         let t = self.table;
         let n = self.config.neighbours;
         let (h, fut, e, nf) = (
@@ -504,19 +623,23 @@ impl<'a> Windower<'a> {
             let hd = t.heading[r0];
             let cs = (hd.cos(), hd.sin());
             let f0 = t.frame[r0];
+            let q = self.ratio;
             for s in 0..h {
-                let row = rows[cand.k + 1 + s - h] as usize;
+                let row = rows[cand.k - (h - 1 - s) * q] as usize;
                 self.features(row, o, cs, &mut ego_hist[s * nf..(s + 1) * nf]);
             }
             for s in 0..fut {
-                let row = rows[cand.k + 1 + s] as usize;
+                let row = rows[cand.k + (1 + s) * q] as usize;
                 self.state(row, o, cs, &mut ego_future[s * 4..(s + 1) * 4]);
             }
             classes[0] = t.class[r0];
             lanes[0] = t.lane_id[r0].map_or(MISSING_ID as f32, |l| l as f32);
             lengths[0] = t.length[r0] as f32;
             widths[0] = t.width[r0] as f32;
-            let nbrs = self.neighbours(r0);
+            let nbrs = match given {
+                Some(g) => g[w].clone(),
+                None => self.neighbours(r0),
+            };
             for (slot, &j0) in nbrs.iter().enumerate() {
                 let jrun = self.run_of_row[j0] as usize;
                 let p0 = self.pos_in_run[j0] as i64;
@@ -527,7 +650,9 @@ impl<'a> Windower<'a> {
                 widths[1 + slot] = t.width[j0] as f32;
                 for s in 0..h {
                     let back = (h - 1 - s) as i64;
-                    if let Some(row) = self.row_at(jrun, p0 - back, f0 - back * self.frame_step) {
+                    if let Some(row) =
+                        self.row_at(jrun, p0 - back * q as i64, f0 - back * self.window_step)
+                    {
                         let at = (slot * h + s) * nf;
                         self.features(row, o, cs, &mut nbr_hist[at..at + nf]);
                         nbr_hist_mask[slot * h + s] = 1.0;
@@ -535,35 +660,72 @@ impl<'a> Windower<'a> {
                 }
                 for (q, &step) in HORIZON_STEPS.iter().enumerate() {
                     let ahead = step as i64;
-                    if let Some(row) = self.row_at(jrun, p0 + ahead, f0 + ahead * self.frame_step) {
+                    if let Some(row) =
+                        self.row_at(jrun, p0 + ahead * q as i64, f0 + ahead * self.window_step)
+                    {
                         let at = (slot * e + q) * 4;
                         self.state(row, o, cs, &mut nbr_end[at..at + 4]);
                         nbr_end_mask[slot * e + q] = 1.0;
                     }
                 }
             }
-            let rec = t.rec[r0] as usize;
-            let ctca = self.risk.collision_tca_s[r0];
-            keys.push(Key {
-                recording: rec,
-                ego_id: t.agent_id[r0],
-                t0_frame: f0,
-                t0_s: t.t[r0],
-                road: t.road[r0],
-                origin: o,
-                heading: hd,
-                split: split_of(
-                    self.dataset,
-                    &t.recordings[rec],
-                    t.agent_id[r0],
-                    self.max_id[rec],
-                ),
-                c5: ctca.is_some_and(|c| c <= 5.0),
-                c10: ctca.is_some_and(|c| c <= 10.0),
-                num_neighbours: nbrs.len() as i32,
-            });
+            keys.push(self.key(r0, nbrs.len()));
         }
         keys
+    }
+
+    /// The key and labels of the window of ego row `r0` with `num_neighbours` filled slots.
+    fn key(&self, r0: usize, num_neighbours: usize) -> Key {
+        let t = self.table;
+        let rec = t.rec[r0] as usize;
+        let ctca = self.risk.collision_tca_s[r0];
+        Key {
+            recording: rec,
+            ego_id: t.agent_id[r0],
+            t0_frame: t.frame[r0],
+            t0_s: t.t[r0],
+            road: t.road[r0],
+            origin: (t.x[r0], t.y[r0]),
+            heading: t.heading[r0],
+            split: split_of(
+                self.dataset,
+                &t.recordings[rec],
+                t.agent_id[r0],
+                self.max_id[rec],
+            ),
+            c5: ctca.is_some_and(|c| c <= 5.0),
+            c10: ctca.is_some_and(|c| c <= 10.0),
+            num_neighbours: num_neighbours as i32,
+        }
+    }
+
+    /// The `keys` layout of this file's windows (`rhp_schemas::features::windows_keys`): the
+    /// key columns and `nbr_ids` of every window, without the tensors, one batch per
+    /// [`BATCH_WINDOWS`] (built in parallel on the rayon pool).
+    pub fn key_batches(&self) -> Result<Vec<RecordBatch>> {
+        let n = self.config.neighbours;
+        let schema = rhp_schemas::features::windows_keys_schema(n);
+        let chunks: Vec<&[Candidate]> = self.candidates.chunks(BATCH_WINDOWS).collect();
+        chunks
+            .par_iter()
+            .map(|cands| {
+                let mut keys = Keys::with_capacity(cands.len());
+                let mut ids = vec![MISSING_ID; cands.len() * n];
+                for (w, cand) in cands.iter().enumerate() {
+                    let r0 = self.order[self.runs[cand.run].clone()][cand.k] as usize;
+                    let nbrs = self.neighbours(r0);
+                    for (slot, &j) in nbrs.iter().enumerate() {
+                        ids[w * n + slot] = self.table.agent_id[j];
+                    }
+                    keys.push(self.key(r0, nbrs.len()));
+                }
+                let cols = self.key_columns(&keys, &ids)?;
+                RecordBatch::try_new(schema.clone(), cols).map_err(|source| Error::Arrow {
+                    context: format!("{}: windows keys batch", self.table.path.display()),
+                    source,
+                })
+            })
+            .collect()
     }
 
     /// The columns of the schema before the f32 tensors (keys, labels, `nbr_ids`), in order.
@@ -613,8 +775,80 @@ impl<'a> Windower<'a> {
 
     fn batch(&self, cands: &[Candidate]) -> Result<RecordBatch> {
         let mut tensors = Tensors::default();
-        let keys = self.fill(cands, &mut tensors);
-        let mut cols = self.key_columns(&keys, &tensors.nbr_ids)?;
+        let keys = self.fill(cands, None, &mut tensors);
+        let cols = self.key_columns(&keys, &tensors.nbr_ids)?;
+        self.with_tensors(cols, &tensors)
+    }
+
+    /// The windows anchored at `(recording index, ego id, t0 frame)` with the neighbours
+    /// `(recording index, agent id)` at t0 given for each (at most N), as a batch of the
+    /// windows schema whose key columns are `key_columns` (the rows' own, in schema order):
+    /// the tensors of the windows a `keys` layout file names, built exactly as the stage
+    /// builds them. Errors: a window or neighbour the table does not hold.
+    pub fn assemble_batch(
+        &self,
+        key_columns: Vec<ArrayRef>,
+        windows: &[(u32, i64, i64)],
+        neighbours: &[Vec<i64>],
+    ) -> Result<RecordBatch> {
+        let t = self.table;
+        let missing = |what: String| Error::Input {
+            path: t.path.clone(),
+            message: what,
+        };
+        let run_of = |rec: u32, id: i64| -> Option<usize> {
+            let p = self.runs.partition_point(|r| {
+                let row = self.order[r.start] as usize;
+                (t.rec[row], t.agent_id[row]) < (rec, id)
+            });
+            let row = self.order[self.runs.get(p)?.start] as usize;
+            ((t.rec[row], t.agent_id[row]) == (rec, id)).then_some(p)
+        };
+        let (back, ahead) = ((HISTORY_STEPS - 1) * self.ratio, FUTURE_STEPS * self.ratio);
+        let span = (HISTORY_STEPS - 1 + FUTURE_STEPS) as i64 * self.window_step;
+        let mut cands = Vec::with_capacity(windows.len());
+        let mut given = Vec::with_capacity(windows.len());
+        for (w, &(rec, ego, f0)) in windows.iter().enumerate() {
+            let at = |run: usize| {
+                let rows = &self.order[self.runs[run].clone()];
+                rows.binary_search_by_key(&f0, |&r| t.frame[r as usize]).ok()
+            };
+            let run = run_of(rec, ego);
+            let cand = run.and_then(|run| {
+                let k = at(run)?;
+                let rows = &self.order[self.runs[run].clone()];
+                let complete = k >= back
+                    && k + ahead < rows.len()
+                    && t.frame[rows[k + ahead] as usize] - t.frame[rows[k - back] as usize]
+                        == span;
+                complete.then_some(Candidate { run, k })
+            });
+            let cand = cand.ok_or_else(|| {
+                missing(format!(
+                    "window {w}: agent {ego} at frame {f0} has no complete window in this file"
+                ))
+            })?;
+            let mut rows = Vec::with_capacity(neighbours[w].len());
+            for &id in neighbours[w].iter().take(self.config.neighbours) {
+                let row = run_of(rec, id).and_then(|run| {
+                    at(run).map(|k| self.order[self.runs[run].clone()][k] as usize)
+                });
+                rows.push(row.ok_or_else(|| {
+                    missing(format!(
+                        "window {w}: neighbour {id} of agent {ego} is not in this file at frame {f0}"
+                    ))
+                })?);
+            }
+            cands.push(cand);
+            given.push(rows);
+        }
+        let mut tensors = Tensors::default();
+        self.fill(&cands, Some(&given), &mut tensors);
+        self.with_tensors(key_columns, &tensors)
+    }
+
+    /// `cols` (the key columns) followed by the tensor columns of `tensors`, as a windows batch.
+    fn with_tensors(&self, mut cols: Vec<ArrayRef>, tensors: &Tensors) -> Result<RecordBatch> {
         for (values, size) in tensors.columns(self.config.neighbours) {
             let field = Arc::new(arrow::datatypes::Field::new(
                 "item",

@@ -425,11 +425,11 @@ fn bad_input_is_a_clear_error_and_writes_nothing() {
     }
     assert!(!dir.path().join("risk/highD/01.parquet").exists());
     assert!(!dir.path().join("windows/highD/01.parquet").exists());
-    // Tracks at 10 Hz cannot make 5 Hz windows.
+    // Tracks at 6.7 Hz (not a whole multiple of 5 Hz) cannot make 5 Hz windows.
     let fast: Vec<Row> = constant_velocity("01", 1, 1, 0..60, 0.0, 0.0, 20.0, 0.0)
         .into_iter()
         .map(|mut r| {
-            r.t /= 2.0;
+            r.t *= 0.75;
             r
         })
         .collect();

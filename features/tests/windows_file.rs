@@ -52,6 +52,7 @@ fn written_windows_read_back_as_built() {
         neighbours: 8,
         radius_m: 60.0,
         stride: 1,
+        sampling: Default::default(),
     };
     let windower = Windower::new(
         &table,

@@ -92,6 +92,31 @@ string_enum!(
     }
 );
 
+string_enum!(
+    /// Which frames of a track anchor a window (t0); inside a window the steps are always
+    /// 5 Hz (`features::WINDOW_HZ`). See `docs/sampling.md`.
+    Anchors {
+        /// Every 5 Hz step of the recording's clock (the frames a 5 Hz decimation keeps): the
+        /// project's default, the same windows from 5 Hz tracks as from raw-rate tracks.
+        Window => "window",
+        /// Every frame of the tracks (the authors' sampling): with raw-rate tracks (highD at
+        /// 25 Hz, SHRP2 at 10 Hz) 5x (highD) or 2x (SHRP2) the anchors of `window`.
+        EveryFrame => "every-frame",
+    }
+);
+
+string_enum!(
+    /// How the neighbours of a window are chosen at t0. See `docs/sampling.md`.
+    NeighbourSelection {
+        /// The N nearest vehicles on the ego's road within the radius (the project's default).
+        Nearest => "nearest",
+        /// The authors' rule: on the ego's road, the vehicles whose selection field passes the
+        /// candidate threshold, the `features::PAPER_PER_SLOT` nearest in each of the
+        /// `features::PAPER_SLOTS` slots (left / same / right lane x ahead / behind).
+        PaperSlots => "paper-slots",
+    }
+);
+
 /// The SHRP2 release's event categories, each with its scenario label.
 pub const SHRP2_CATEGORIES: [(&str, Scenario); 7] = [
     ("SafeBaseline", Scenario::Safe),
@@ -111,6 +136,39 @@ impl Scenario {
             .iter()
             .find(|(c, _)| *c == category)
             .map(|(_, s)| *s)
+    }
+}
+
+string_enum!(
+    /// How `rhp-features` stores windows. See `docs/sampling.md`.
+    WindowsLayout {
+        /// One row per window with every tensor (`features::windows`): what the loader reads.
+        Dense => "dense",
+        /// One row per window with its keys and neighbour ids only (`features::windows_keys`);
+        /// the tensors are assembled from the `risk` file when read.
+        Keys => "keys",
+    }
+);
+
+#[allow(clippy::derivable_impls)]
+impl Default for WindowsLayout {
+    fn default() -> Self {
+        WindowsLayout::Dense
+    }
+}
+
+// The enums' derive list is the macro's, so the defaults are written out.
+#[allow(clippy::derivable_impls)]
+impl Default for Anchors {
+    fn default() -> Self {
+        Anchors::Window
+    }
+}
+
+#[allow(clippy::derivable_impls)]
+impl Default for NeighbourSelection {
+    fn default() -> Self {
+        NeighbourSelection::Nearest
     }
 }
 
@@ -146,5 +204,13 @@ mod tests {
             Some(Scenario::NearCrash)
         );
         assert_eq!(Scenario::of_shrp2_category("crash"), None);
+        assert_eq!(
+            "every-frame".parse::<Anchors>().unwrap(),
+            Anchors::EveryFrame
+        );
+        assert_eq!(
+            serde_json::to_string(&NeighbourSelection::PaperSlots).unwrap(),
+            "\"paper-slots\""
+        );
     }
 }

@@ -35,6 +35,42 @@ pub const DCA_CAP_M: f64 = 100.0;
 /// Fill value of a missing slot in `nbr_ids`, and of a missing class or lane id.
 pub const MISSING_ID: i64 = -1;
 
+/// The authors' neighbour selection: slots (left / same / right lane x ahead / behind).
+pub const PAPER_SLOTS: usize = 6;
+/// The authors' neighbour selection: vehicles kept per slot (the nearest by centre distance).
+pub const PAPER_PER_SLOT: usize = 5;
+/// The authors' neighbour selection: up to this many neighbours (`PAPER_SLOTS * PAPER_PER_SLOT`),
+/// the `N` of the `paper` preset.
+pub const PAPER_NEIGHBOURS: usize = PAPER_SLOTS * PAPER_PER_SLOT;
+/// The authors' candidate rule: a vehicle is a candidate where its subjective or its objective
+/// selection field is above this value (`RiskThreshold` of their highD preprocessing).
+pub const PAPER_CANDIDATE_THRESHOLD: f64 = 0.005;
+/// Lane width (m) that stands in for lane ids where a dataset has none (SHRP2): a vehicle whose
+/// centre is within half of it laterally of the ego's is in the ego's lane. 12 ft, the US
+/// interstate lane.
+pub const LANELESS_LANE_WIDTH_M: f64 = 3.66;
+
+/// How `rhp-features` samples windows: the anchors and the neighbour selection. The default
+/// is the project's (5 Hz anchors, nearest neighbours); [`Sampling::paper`] is the authors'.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+pub struct Sampling {
+    /// Which frames anchor a window.
+    pub anchors: crate::enums::Anchors,
+    /// How the neighbours are chosen.
+    pub neighbours: crate::enums::NeighbourSelection,
+}
+
+impl Sampling {
+    /// The authors' sampling: a window anchored on every frame of raw-rate tracks, neighbours
+    /// by their slot rule (use it with N = [`PAPER_NEIGHBOURS`]).
+    pub fn paper() -> Self {
+        Sampling {
+            anchors: crate::enums::Anchors::EveryFrame,
+            neighbours: crate::enums::NeighbourSelection::PaperSlots,
+        }
+    }
+}
+
 /// The per-step risk columns added to `tracks` to form `risk`, in file order.
 pub const RISK_COLUMNS: [&str; 15] = [
     "rs_total",
@@ -338,6 +374,33 @@ pub fn windows_schema(n: usize) -> Arc<Schema> {
     Arc::new(Schema::new(fields).with_metadata(base.metadata().clone()))
 }
 
+/// Version of the `windows_keys` schema.
+pub const WINDOWS_KEYS_VERSION: u32 = 1;
+
+/// The `keys` layout of `windows` with `n` neighbour slots (`rhp-features --layout keys`): the
+/// key, label and `nbr_ids` columns of [`windows`] without the tensors, which are assembled
+/// from the `risk` file of the same name when read (`rhp_features::assemble`), as the authors
+/// keep only keys and neighbour ids per sample. At the authors' highD sampling (every raw
+/// frame, N = 30) the dense tensors would not fit a disk (`docs/sampling.md`).
+pub fn windows_keys(n: usize) -> Artifact {
+    let tensors = window_tensors(n);
+    let columns = windows(n)
+        .columns
+        .into_iter()
+        .filter(|c| !tensors.iter().any(|t| t.name == c.name))
+        .collect();
+    Artifact {
+        name: "windows_keys",
+        version: WINDOWS_KEYS_VERSION,
+        columns,
+    }
+}
+
+/// The Arrow schema of [`windows_keys`].
+pub fn windows_keys_schema(n: usize) -> Arc<Schema> {
+    Arc::new(windows_keys(n).schema())
+}
+
 /// The number of neighbour slots of a `windows` file, read off its `nbr_ids` column type.
 pub fn windows_neighbours(schema: &Schema) -> Option<usize> {
     match schema.field_with_name("nbr_ids").ok()?.data_type() {
@@ -376,5 +439,10 @@ mod tests {
                 .is_err()
         );
         assert_eq!(step_feature_index("valid"), Some(20));
+        let keys = windows_keys_schema(30);
+        assert_eq!(keys.fields().len(), windows(30).columns.len() - 10);
+        assert_eq!(keys.fields().last().unwrap().name(), "nbr_ids");
+        assert_eq!(windows_neighbours(&keys), Some(30));
+        assert_eq!(keys.metadata()[crate::artifact::SCHEMA_KEY], "windows_keys/1");
     }
 }
