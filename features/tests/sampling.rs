@@ -280,3 +280,29 @@ fn the_paper_preset_through_the_cli() {
     assert_eq!(want.sampling, Sampling::paper());
     assert_eq!(want.neighbours, 30);
 }
+
+#[test]
+fn the_keys_layout_assembles_to_the_dense_windows() {
+    let dir = store_with(&raw_scene());
+    let mut config = FeaturesConfig::new(dir.path());
+    config.apply_preset(Preset::Paper);
+    let dense = windows_of(dir.path(), &config);
+    config.layout = rhp_schemas::enums::WindowsLayout::Keys;
+    let s = run(&config).unwrap();
+    assert_eq!(s.exit_code(), 0, "{:?}", s.lines());
+    let keys_file = dir.path().join("windows/highD/01.parquet");
+    let keys =
+        read_checked(&keys_file, &rhp_schemas::features::windows_keys(30)).expect("a keys file");
+    let source = rhp_features::assemble::RiskSource::for_keys_file(&keys_file).unwrap();
+    let assembler = rhp_features::assemble::Assembler::new(&source, 30).unwrap();
+    let assembled: Vec<RecordBatch> = keys.iter().map(|b| assembler.assemble(b).unwrap()).collect();
+    let assembled = arrow::compute::concat_batches(&assembled[0].schema(), &assembled).unwrap();
+    assert_same_windows(&assembled, &dense);
+    // A neighbour the risk file does not hold at t0 is an error naming it.
+    let mut broken = keys[0].columns().to_vec();
+    let at = keys[0].schema().index_of("t0_frame").unwrap();
+    broken[at] = std::sync::Arc::new(Int64Array::from(vec![1i64; keys[0].num_rows()]));
+    let broken = RecordBatch::try_new(keys[0].schema(), broken).unwrap();
+    let err = assembler.assemble(&broken).unwrap_err().to_string();
+    assert!(err.contains("no complete window"), "{err}");
+}
