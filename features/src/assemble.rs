@@ -65,14 +65,19 @@ impl RiskSource {
 
 /// The `risk` file that holds the tracks of a windows file of a store.
 pub fn risk_path_of(windows_file: &Path) -> Result<PathBuf> {
-    let bad = || Error::Usage(format!(
-        "{}: not a file of a store's windows/<dataset>/ folder",
-        windows_file.display()
-    ));
+    let bad = || {
+        Error::Usage(format!(
+            "{}: not a file of a store's windows/<dataset>/ folder",
+            windows_file.display()
+        ))
+    };
     let name = windows_file.file_name().ok_or_else(bad)?;
     let dataset_dir = windows_file.parent().ok_or_else(bad)?;
     let dataset = dataset_dir.file_name().ok_or_else(bad)?;
-    let store = dataset_dir.parent().and_then(Path::parent).ok_or_else(bad)?;
+    let store = dataset_dir
+        .parent()
+        .and_then(Path::parent)
+        .ok_or_else(bad)?;
     Ok(store.join("risk").join(dataset).join(name))
 }
 
@@ -94,13 +99,7 @@ impl<'a> Assembler<'a> {
             sampling: Sampling::default(),
         };
         let labels = vec![Scenario::Unlabelled; source.table.recordings.len()];
-        let windower = Windower::new(
-            &source.table,
-            &source.risk,
-            config,
-            source.dataset,
-            labels,
-        )?;
+        let windower = Windower::new(&source.table, &source.risk, config, source.dataset, labels)?;
         let recordings = source
             .table
             .recordings
@@ -139,7 +138,13 @@ impl<'a> Assembler<'a> {
                 })?
             });
         }
-        let col = |name: &str| &cols[artifact.columns.iter().position(|c| c.name == name).unwrap_or(0)];
+        let col = |name: &str| {
+            &cols[artifact
+                .columns
+                .iter()
+                .position(|c| c.name == name)
+                .unwrap_or(0)]
+        };
         let recording = col("recording").as_string::<i32>();
         let ego = col("ego_id").as_primitive::<Int64Type>();
         let t0 = col("t0_frame").as_primitive::<Int64Type>();

@@ -142,7 +142,8 @@ pub fn select(
         let k = slot(lane_of(ego_lane, o.lane, y), x);
         slots[k].push((x.hypot(y), o.id, i));
     }
-    let order = |a: &(f64, i64, usize), b: &(f64, i64, usize)| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1));
+    let order =
+        |a: &(f64, i64, usize), b: &(f64, i64, usize)| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1));
     let mut chosen = Vec::with_capacity(PAPER_NEIGHBOURS);
     for mut s in slots {
         s.sort_unstable_by(order);

@@ -9,15 +9,15 @@ use crate::table::Table;
 use crate::windows::{RiskFeatures, WindowConfig, Windower, writer_properties};
 use crate::{Error, Result};
 use arrow::array::{Array, StringArray};
+use rhp_schemas::enums::WindowsLayout;
 use rhp_schemas::enums::{Dataset, Scenario};
 use rhp_schemas::events::events;
-use rhp_schemas::enums::WindowsLayout;
+use rhp_schemas::features::{PAPER_NEIGHBOURS, Sampling};
 use rhp_schemas::features::{risk, windows, windows_keys, windows_keys_schema};
 use rhp_schemas::parquet_io::{WriteOptions, write_batches};
 use rhp_schemas::stage::{Output, Shard, StageOptions, Summary, Unit, run_units};
 use rhp_schemas::tracks::tracks;
 use serde::Serialize;
-use rhp_schemas::features::{PAPER_NEIGHBOURS, Sampling};
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 

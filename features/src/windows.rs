@@ -1,6 +1,7 @@
 //! Training windows (METHOD.md, Windows) from a `risk` table: the ego's history and future, its
 //! nearest neighbours at t0 with their histories and horizon-end states, masks, keys, the
 //! agent-centric frame, split, scenario and collision labels; streamed out in row groups.
+use crate::paper_neighbours::{FrameState, Offered};
 use crate::split::split_of;
 use crate::table::Table;
 use crate::{Error, Result};
@@ -20,7 +21,6 @@ use parquet::file::writer::{SerializedPageWriter, TrackedWrite};
 use parquet::schema::types::{ColumnDescPtr, ColumnPath};
 use rayon::prelude::*;
 use rhp_schemas::artifact::{CONFIG_KEY, SCHEMA_KEY};
-use crate::paper_neighbours::{FrameState, Offered};
 use rhp_schemas::enums::{Anchors, Dataset, NeighbourSelection, Scenario};
 use rhp_schemas::features::{
     DCA_CAP_M, FUTURE_STEPS, HISTORY_STEPS, HORIZON_STEPS, MISSING_ID, STEP_FEATURES, Sampling,
@@ -541,15 +541,10 @@ impl<'a> Windower<'a> {
                 });
             }
         }
-        crate::paper_neighbours::select(
-            &state(r0),
-            t.lane_id[r0],
-            &offered,
-            self.config.neighbours,
-        )
-        .into_iter()
-        .map(|i| rows[i])
-        .collect()
+        crate::paper_neighbours::select(&state(r0), t.lane_id[r0], &offered, self.config.neighbours)
+            .into_iter()
+            .map(|i| rows[i])
+            .collect()
     }
 
     /// The nearest `n` vehicles on the ego's road at t0 within the radius (nearest first; ties by id).
@@ -811,7 +806,8 @@ impl<'a> Windower<'a> {
         for (w, &(rec, ego, f0)) in windows.iter().enumerate() {
             let at = |run: usize| {
                 let rows = &self.order[self.runs[run].clone()];
-                rows.binary_search_by_key(&f0, |&r| t.frame[r as usize]).ok()
+                rows.binary_search_by_key(&f0, |&r| t.frame[r as usize])
+                    .ok()
             };
             let run = run_of(rec, ego);
             let cand = run.and_then(|run| {
@@ -819,8 +815,7 @@ impl<'a> Windower<'a> {
                 let rows = &self.order[self.runs[run].clone()];
                 let complete = k >= back
                     && k + ahead < rows.len()
-                    && t.frame[rows[k + ahead] as usize] - t.frame[rows[k - back] as usize]
-                        == span;
+                    && t.frame[rows[k + ahead] as usize] - t.frame[rows[k - back] as usize] == span;
                 complete.then_some(Candidate { run, k })
             });
             let cand = cand.ok_or_else(|| {

@@ -17,7 +17,11 @@ use std::path::Path;
 /// changes from frame to frame.
 fn weaving(id: i64, lane: i32, frames: std::ops::Range<i64>, x0: f64, speed: f64) -> Vec<Row> {
     let y0 = -1.75 - 3.5 * f64::from(lane - 2);
-    let (amp, w, acc) = (0.3 + 0.05 * id as f64, 0.7 + 0.1 * id as f64, 0.05 * id as f64 - 0.2);
+    let (amp, w, acc) = (
+        0.3 + 0.05 * id as f64,
+        0.7 + 0.1 * id as f64,
+        0.05 * id as f64 - 0.2,
+    );
     frames
         .map(|f| {
             let t = 0.04 * (f - 1) as f64;
@@ -213,7 +217,10 @@ fn ids_of(b: &RecordBatch, ego: i64, t0: i64) -> Vec<i64> {
     let ids = ids.as_any().downcast_ref::<FixedSizeListArray>().unwrap();
     let v = ids.value(r);
     let v = v.as_any().downcast_ref::<Int64Array>().unwrap();
-    assert!((n..v.len()).all(|k| v.value(k) == -1), "padding after the filled slots");
+    assert!(
+        (n..v.len()).all(|k| v.value(k) == -1),
+        "padding after the filled slots"
+    );
     (0..n).map(|k| v.value(k)).collect()
 }
 
@@ -238,7 +245,14 @@ fn the_slot_selection_picks_what_the_authors_rule_picks() {
     );
     // Only the neighbour columns differ: the same windows (keys, ego tensors).
     assert_eq!(keys(&slots), keys(&nearest));
-    for name in ["ego_hist", "ego_future", "split", "t0_s", "origin_x", "heading"] {
+    for name in [
+        "ego_hist",
+        "ego_future",
+        "split",
+        "t0_s",
+        "origin_x",
+        "heading",
+    ] {
         assert_eq!(
             slots.column_by_name(name).unwrap().as_ref(),
             nearest.column_by_name(name).unwrap().as_ref(),
@@ -295,7 +309,10 @@ fn the_keys_layout_assembles_to_the_dense_windows() {
         read_checked(&keys_file, &rhp_schemas::features::windows_keys(30)).expect("a keys file");
     let source = rhp_features::assemble::RiskSource::for_keys_file(&keys_file).unwrap();
     let assembler = rhp_features::assemble::Assembler::new(&source, 30).unwrap();
-    let assembled: Vec<RecordBatch> = keys.iter().map(|b| assembler.assemble(b).unwrap()).collect();
+    let assembled: Vec<RecordBatch> = keys
+        .iter()
+        .map(|b| assembler.assemble(b).unwrap())
+        .collect();
     let assembled = arrow::compute::concat_batches(&assembled[0].schema(), &assembled).unwrap();
     assert_same_windows(&assembled, &dense);
     // A neighbour the risk file does not hold at t0 is an error naming it.

@@ -12,14 +12,25 @@ K=${K:-100}
 ABLATIONS=${ABLATIONS:-}
 FEATURES=${FEATURES:-}
 lower=$(echo "$DATASET" | tr '[:upper:]' '[:lower:]')
+# PRESET=paper: the authors' sampling (docs/sampling.md): tracks at the source rate, a window
+# on every raw frame, their slot neighbours (N = 30). FEATURES_LAYOUT=keys stores keys and
+# neighbour ids only: the dense tensors of every raw frame of full highD do not fit a disk
+# (the trainer reads keys files once its loader assembles them, rhp_features::assemble).
+PRESET=${PRESET:-default}
+INGEST_HZ=5
+FEATURES_ARGS=()
+if [ "$PRESET" = paper ]; then
+  case "$DATASET" in highD) INGEST_HZ=25 ;; SHRP2) INGEST_HZ=10 ;; esac
+  FEATURES_ARGS=(--preset paper ${FEATURES_LAYOUT:+--layout "$FEATURES_LAYOUT"})
+fi
 
 pipelines/setup.sh
 # Release build: the full datasets take hours in a debug build.
 cargo build --release --workspace --bins --quiet ${FEATURES:+--features "rhp-train/$FEATURES"}
 BIN=target/release
 
-$BIN/rhp-ingest "$lower" --raw "$RAW" --store "$STORE"
-$BIN/rhp-features --store "$STORE" --datasets "$DATASET"
+$BIN/rhp-ingest "$lower" --raw "$RAW" --store "$STORE" --hz "$INGEST_HZ"
+$BIN/rhp-features --store "$STORE" --datasets "$DATASET" ${FEATURES_ARGS[@]+"${FEATURES_ARGS[@]}"}
 $BIN/rhp-cluster --store "$STORE" --datasets "$DATASET" --k "$K" --seed "$SEED"
 source pipelines/lib/runs.sh
 RUNS=$(train_and_evaluate "$STORE" "$DATASET" "$DATASET-k$K" "$RUN" rhp "$ABLATIONS" \

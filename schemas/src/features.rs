@@ -443,6 +443,9 @@ mod tests {
         assert_eq!(keys.fields().len(), windows(30).columns.len() - 10);
         assert_eq!(keys.fields().last().unwrap().name(), "nbr_ids");
         assert_eq!(windows_neighbours(&keys), Some(30));
-        assert_eq!(keys.metadata()[crate::artifact::SCHEMA_KEY], "windows_keys/1");
+        assert_eq!(
+            keys.metadata()[crate::artifact::SCHEMA_KEY],
+            "windows_keys/1"
+        );
     }
 }

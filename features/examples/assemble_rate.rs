@@ -1,0 +1,37 @@
+//! Windows per second of `rhp_features::assemble` on a `keys` layout file of a store: the risk
+//! file read and indexed once, then every batch of the keys file assembled to dense windows.
+//!
+//! `cargo run --release -p rhp-features --example assemble_rate -- store/windows/highD/01.parquet 30`
+use rhp_features::assemble::{Assembler, RiskSource};
+use std::time::Instant;
+
+fn main() {
+    let args: Vec<String> = std::env::args().collect();
+    if args.len() != 3 {
+        eprintln!("usage: assemble_rate KEYS_FILE N");
+        std::process::exit(2);
+    }
+    let path = std::path::PathBuf::from(&args[1]);
+    let n: usize = args[2].parse().expect("N");
+    let t = Instant::now();
+    let source = RiskSource::for_keys_file(&path).expect("risk file");
+    let assembler = Assembler::new(&source, n).expect("assembler");
+    let open_s = t.elapsed().as_secs_f64();
+    let batches =
+        rhp_schemas::parquet_io::read_checked(&path, &rhp_schemas::features::windows_keys(n))
+            .expect("keys file");
+    let t = Instant::now();
+    let mut rows = 0;
+    for b in batches.iter().flat_map(|b| {
+        (0..b.num_rows())
+            .step_by(2048)
+            .map(move |s| b.slice(s, 2048.min(b.num_rows() - s)))
+    }) {
+        rows += assembler.assemble(&b).expect("assemble").num_rows();
+    }
+    let s = t.elapsed().as_secs_f64();
+    println!(
+        "risk file read and indexed in {open_s:.2} s; {rows} windows assembled in {s:.2} s: {:.0} windows/s (one thread)",
+        rows as f64 / s
+    );
+}
