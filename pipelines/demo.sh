@@ -46,6 +46,11 @@ source pipelines/lib/runs.sh
 # near-crash / safe as well).
 RUNS=$(EVAL_DATASETS=highD,SHRP2 train_and_evaluate "$STORE" highD "highD-k$K" demo-rhp-highd rhp "${ABLATIONS-a}" \
   --epochs "$EPOCHS" --batch "$BATCH" --seed "$SEED")
+if [ -n "${BASELINES:-}" ]; then
+  # BASELINES="cs-lstm s-lstm": the learned baselines beside them (docs/baselines.md).
+  RUNS="$RUNS,$(EVAL_DATASETS=highD,SHRP2 train_and_evaluate_baselines "$STORE" highD demo-rhp-highd "$BASELINES" \
+    --epochs "$EPOCHS" --batch "$BATCH" --seed "$SEED")"
+fi
 echo
 $BIN/rhp-eval compare --store "$STORE" --runs "$RUNS"
 echo

@@ -7,11 +7,13 @@
 #
 #   pipelines/highd.sh RAW_DIR                       # store in ./store
 #   STORE=/data/rhp ABLATIONS="a b c d e f g h" pipelines/highd.sh /data/highD/data
+#   BASELINES="cs-lstm s-lstm" pipelines/highd.sh /data/highD/data   # with CS-LSTM and S-LSTM
 #
 # RAW_DIR holds highD's NN_tracks.csv, NN_tracksMeta.csv and NN_recordingMeta.csv.
 # Environment: STORE, RUN (default rhp-highd), EPOCHS (12), BATCH (128), SEED (0), DEVICE
 # (cpu; wgpu or cuda with the cargo feature), ABLATIONS (variants to train and evaluate
-# beside RHP, printed as one table), FEATURES (cargo features of the build, e.g. wgpu).
+# beside RHP, printed as one table), BASELINES (learned baselines trained and evaluated beside
+# them: `cs-lstm s-lstm`, docs/baselines.md), FEATURES (cargo features of the build, e.g. wgpu).
 set -euo pipefail
 RAW=${1:?usage: pipelines/highd.sh RAW_DIR}
 cd "$(dirname "$0")/.."

@@ -6,6 +6,7 @@
 #
 #   pipelines/shrp2.sh RAW_DIR                       # store in ./store
 #   STORE=/data/rhp ABLATIONS="a rhp i ii iii" pipelines/shrp2.sh /data/shrp2/bev
+#   BASELINES="cs-lstm s-lstm" pipelines/shrp2.sh /data/shrp2/bev   # with CS-LSTM and S-LSTM
 #
 # RAW_DIR holds the events as pandas .h5 files (or their CSV / Parquet exports; see README).
 # Environment as for pipelines/highd.sh (RUN defaults to rhp-shrp2).

@@ -10,6 +10,7 @@ SEED=${SEED:-0}
 DEVICE=${DEVICE:-cpu}
 K=${K:-100}
 ABLATIONS=${ABLATIONS:-}
+BASELINES=${BASELINES:-}
 FEATURES=${FEATURES:-}
 lower=$(echo "$DATASET" | tr '[:upper:]' '[:lower:]')
 
@@ -25,4 +26,9 @@ source pipelines/lib/runs.sh
 RUNS=$(train_and_evaluate "$STORE" "$DATASET" "$DATASET-k$K" "$RUN" rhp "$ABLATIONS" \
   --epochs "$EPOCHS" --batch "$BATCH" --seed "$SEED" --device "$DEVICE" \
   --encoder-layers "$ENCODER_LAYERS" --decoder-layers "$DECODER_LAYERS")
+if [ -n "$BASELINES" ]; then
+  # The learned baselines (CS-LSTM, S-LSTM) on the same windows, the same epochs and batch.
+  RUNS="$RUNS,$(train_and_evaluate_baselines "$STORE" "$DATASET" "$RUN" "$BASELINES" \
+    --epochs "$EPOCHS" --batch "$BATCH" --seed "$SEED" --device "$DEVICE")"
+fi
 $BIN/rhp-eval compare --store "$STORE" --runs "$RUNS"

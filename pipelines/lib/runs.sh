@@ -6,25 +6,58 @@
 # `rhp-eval compare`. EVAL_DATASETS (comma-separated) evaluates on other datasets' windows
 # too (default: the run's training datasets). A finished run is left as it is (training is not incremental by design:
 # a new configuration needs a new run name, or --resume with more --epochs extends it).
+#
+# train_and_evaluate_baselines STORE DATASETS RUN "MODELS" [rhp-train options...] does the
+# same for the learned baselines (MODELS: `cs-lstm s-lstm`; runs named as the ablations, e.g.
+# rhp-highd -> cs-lstm-highd), which need no intentions.
+
+# train_one STORE NAME [rhp-train options...]: trains NAME unless it is finished (resumes a
+# killed run), then evaluates it.
+train_one() {
+  local store=$1 name=$2
+  shift 2
+  if [ ! -f "$store/runs/$name/best/model.bpk" ]; then
+    if [ -f "$store/runs/$name/checkpoints/latest.json" ]; then
+      # A killed run: continue it where it stopped.
+      $BIN/rhp-train --store "$store" --run "$name" --resume >&2 || return 1
+    else
+      $BIN/rhp-train --store "$store" --run "$name" "$@" >&2 || return 1
+    fi
+  else
+    echo "rhp-train: run $name exists; skipped" >&2
+  fi
+  $BIN/rhp-eval --store "$store" --run "$name" ${EVAL_DATASETS:+--datasets "$EVAL_DATASETS"} >&2 || return 1
+}
+
+# The run name of `kind` (a variant or a model) beside RUN: RUN with `kind` in place of `rhp`
+# (RUN-kind where RUN has no `rhp`).
+run_name() {
+  local run=$1 kind=$2 name
+  name=${run/rhp/$kind}
+  [ "$name" = "$run" ] && name="$run-$kind"
+  echo "$name"
+}
+
 train_and_evaluate() {
   local store=$1 datasets=$2 intentions=$3 run=$4 variant=$5 ablations=$6
   shift 6
   local runs="" v name
   for v in $variant $ablations; do
-    if [ "$v" = "$variant" ]; then name=$run; else name=${run/rhp/$v}; fi
-    [ "$name" = "$run" ] && [ "$v" != "$variant" ] && name="$run-$v"
-    if [ ! -f "$store/runs/$name/best/model.bpk" ]; then
-      if [ -f "$store/runs/$name/checkpoints/latest.json" ]; then
-        # A killed run: continue it where it stopped.
-        $BIN/rhp-train --store "$store" --run "$name" --resume >&2 || return 1
-      else
-        $BIN/rhp-train --store "$store" --datasets "$datasets" --intentions "$intentions" \
-          --run "$name" --variant "$v" "$@" >&2 || return 1
-      fi
-    else
-      echo "rhp-train: run $name exists; skipped" >&2
-    fi
-    $BIN/rhp-eval --store "$store" --run "$name" ${EVAL_DATASETS:+--datasets "$EVAL_DATASETS"} >&2 || return 1
+    if [ "$v" = "$variant" ]; then name=$run; else name=$(run_name "$run" "$v"); fi
+    train_one "$store" "$name" --datasets "$datasets" --intentions "$intentions" \
+      --variant "$v" "$@" || return 1
+    runs="${runs:+$runs,}$name"
+  done
+  echo "$runs"
+}
+
+train_and_evaluate_baselines() {
+  local store=$1 datasets=$2 run=$3 models=$4
+  shift 4
+  local runs="" m name
+  for m in $models; do
+    name=$(run_name "$run" "$m")
+    train_one "$store" "$name" --datasets "$datasets" --model "$m" "$@" || return 1
     runs="${runs:+$runs,}$name"
   done
   echo "$runs"

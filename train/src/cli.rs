@@ -4,9 +4,9 @@ use crate::error::{Error, Result};
 use crate::loss::LossConfig;
 use crate::model::{FUTURE, InputNorm, OutputScales, RhpConfig};
 use crate::risk::RiskFieldConfig;
+use crate::model_kind::{ModelKind, train_run};
 use crate::training::{
-    RunDir, TrainConfig, TrainOptions, TrainState, TrainSummary, load_checkpoint, load_intentions,
-    save_intentions, train,
+    RunDir, TrainConfig, TrainOptions, TrainState, TrainSummary, load_intentions, save_intentions,
 };
 use crate::variant::Variant;
 use burn::config::Config;
@@ -33,7 +33,10 @@ pub struct TrainArgs {
     /// Run name (`store/runs/<RUN>/`).
     #[arg(long)]
     pub run: String,
-    /// Ablation variant: a..h, rhp, i, ii, iii.
+    /// The network: `rhp`, or the learned baselines `cs-lstm` and `s-lstm` (docs/baselines.md).
+    #[arg(long, default_value = "rhp")]
+    pub model: ModelKind,
+    /// Ablation variant of the RHP model: a..h, rhp, i, ii, iii.
     #[arg(long, default_value = "rhp")]
     pub variant: Variant,
     /// Epochs [default: 12; on --resume, the run's own unless given: more extends the run].
@@ -203,8 +206,7 @@ pub fn run(args: &TrainArgs) -> Result<TrainSummary> {
         }
         let intentions = load_intentions(&run.intentions(), &device)?;
         let files = WindowFiles::discover(&args.store, &cfg.datasets)?;
-        let start = load_checkpoint(&ckpt, &cfg, intentions, &device)?;
-        return Ok(train(&run, &cfg, &files, start, &device, &opts)?.1);
+        return train_run(&run, &cfg, &files, Some(&ckpt), intentions, &device, &opts);
     }
     if run.latest().exists() {
         return Err(Error::Input(format!(
@@ -224,8 +226,9 @@ pub fn run(args: &TrainArgs) -> Result<TrainSummary> {
         source,
     })?;
     save_intentions(&run.intentions(), &intentions)?;
-    let start = fresh(&cfg, &intentions, &device);
-    Ok(train(&run, &cfg, &files, start, &device, &opts)?.1)
+    let j = intentions.len() / 20;
+    let intentions = Tensor::<3>::from_data(TensorData::new(intentions, [j, 5, 4]), &device);
+    train_run(&run, &cfg, &files, None, intentions, &device, &opts)
 }
 
 /// A fresh model, optimiser and state for `cfg` (seeded).
@@ -242,19 +245,16 @@ pub fn fresh(
     let j = intentions.len() / 20;
     let t = Tensor::<3>::from_data(TensorData::new(intentions.to_vec(), [j, 5, 4]), device);
     let model = cfg.model.init(t, device);
-    let state = TrainState {
-        epoch: 0,
-        batch_in_epoch: 0,
-        step: 0,
-        lr: cfg.lr,
-        best_val: None,
-        best_epoch: None,
-    };
-    (model, cfg.optimizer(), state)
+    (model, cfg.optimizer(), TrainState::start(cfg))
 }
 
 fn new_config(args: &TrainArgs, files: &WindowFiles) -> Result<(TrainConfig, Vec<f32>)> {
-    let needs = args.variant.risk_source() != crate::variant::RiskSource::None;
+    // The learned baselines use no risk: their runs hold the risk-free variant's statistics.
+    let variant = match args.model {
+        ModelKind::Rhp => args.variant,
+        _ => Variant::A,
+    };
+    let needs = variant.risk_source() != crate::variant::RiskSource::None;
     let (name, intentions) = match (&args.intentions, needs) {
         (Some(n), _) => (
             n.clone(),
@@ -278,7 +278,7 @@ fn new_config(args: &TrainArgs, files: &WindowFiles) -> Result<(TrainConfig, Vec
         risk,
         OutputScales::new(stats.pos_scale.clone(), stats.vel_scale.clone()),
     )
-    .with_variant(args.variant)
+    .with_variant(variant)
     .with_d_model(args.d_model)
     .with_encoder_layers(args.encoder_layers)
     .with_decoder_layers(args.decoder_layers)
@@ -296,7 +296,9 @@ fn new_config(args: &TrainArgs, files: &WindowFiles) -> Result<(TrainConfig, Vec
         .with_seed(args.seed)
         .with_checkpoint_every(args.checkpoint_every)
         .with_shuffle_buffer(args.shuffle_buffer)
-        .with_stats_windows(stats_windows);
+        .with_stats_windows(stats_windows)
+        .with_kind(args.model)
+        .with_learned((args.model != ModelKind::Rhp).then(crate::baselines::LearnedConfig::new));
     cfg.validate()?;
     Ok((cfg, intentions))
 }

@@ -44,6 +44,24 @@ pub fn load_run(
     let dir = RunDir::new(store, run);
     let cfg = dir.read_config()?;
     let intentions = load_intentions(&dir.intentions(), device)?;
+    let path = model_file(&dir, which)?;
+    let model = cfg
+        .model
+        .init(intentions, device)
+        .try_load_file(&path)
+        .map_err(|e| Error::Checkpoint {
+            path: path.clone(),
+            message: e.to_string(),
+        })?;
+    Ok((cfg, model))
+}
+
+/// The model file of a run's saved model `which` (an input error where there is none).
+pub fn model_file(
+    dir: &crate::training::RunDir,
+    which: Checkpoint,
+) -> crate::Result<std::path::PathBuf> {
+    use crate::Error;
     let path = match which {
         Checkpoint::Best => dir.best().join("model.bpk"),
         Checkpoint::Last => dir
@@ -57,13 +75,5 @@ pub fn load_run(
             path.display()
         )));
     }
-    let model = cfg
-        .model
-        .init(intentions, device)
-        .try_load_file(&path)
-        .map_err(|e| Error::Checkpoint {
-            path: path.clone(),
-            message: e.to_string(),
-        })?;
-    Ok((cfg, model))
+    Ok(path)
 }

@@ -5,8 +5,11 @@
 //! Layout (Burn-examples style): [`model`] (the network, one module per part), [`risk`] (the
 //! learnable risk field), [`variant`] (the ablations), [`loss`], [`data`] (the streaming
 //! loader), [`training`] (the training loop and checkpoints), [`inference`] (loading a run and
-//! predicting), [`eval`] (the evaluation stage: metrics, baselines, tables, plots).
+//! predicting), [`eval`] (the evaluation stage: metrics, baselines, tables, plots),
+//! [`baselines`] (the learned baselines CS-LSTM and S-LSTM) and [`model_kind`] (which network
+//! a run trains).
 pub mod allocator;
+pub mod baselines;
 pub mod cli;
 pub mod data;
 pub mod error;
@@ -15,6 +18,7 @@ pub mod fused;
 pub mod inference;
 pub mod loss;
 pub mod model;
+pub mod model_kind;
 pub mod risk;
 pub mod synthetic;
 pub mod training;

@@ -35,7 +35,7 @@ pub const HORIZONS: usize = 5;
 /// Time step (s).
 pub const DT_S: f64 = 0.2;
 /// Smallest sigma relative to its scale (keeps the Gaussian NLL finite).
-const SIGMA_FLOOR: f64 = 1e-3;
+pub const SIGMA_FLOOR: f64 = 1e-3;
 /// Largest |rho| (keeps `1 - rho^2` away from 0 in f32).
 pub const RHO_MAX: f64 = 0.99;
 

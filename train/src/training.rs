@@ -17,6 +17,7 @@ type Res<T> = crate::error::Result<T>;
 use crate::inference::min_ade_fde;
 use crate::loss::LossConfig;
 use crate::model::{Batch, RhpConfig, RhpModel};
+use crate::model_kind::{ModelKind, Trainable};
 use arrow::array::{ArrayRef, Float64Array, Int64Array, RecordBatch, StringArray};
 use arrow::datatypes::DataType;
 use burn::config::Config;
@@ -34,18 +35,18 @@ use std::time::Instant;
 
 /// One optimisation step on `batch` at learning rate `lr`: returns the updated model and the
 /// loss terms before the step (total, coarse, nll, vel, ce).
-pub fn train_step(
-    model: RhpModel,
+pub fn train_step<M: Trainable>(
+    model: M,
     optim: &mut ModuleOptimizer,
     batch: &Batch,
     lr: f64,
     loss: &LossConfig,
-) -> (RhpModel, [f64; 5]) {
+) -> (M, [f64; 5]) {
     // The whole step (forward, backward, optimiser) on a pool thread on Flex: see
     // `fused::in_pool`.
     crate::fused::in_pool_on_flex(&batch.hist, move || {
-        let pred = model.forward(batch);
-        let terms = loss.forward(&model, &pred, batch);
+        let pred = model.predict(batch);
+        let terms = model.loss(&pred, batch, loss);
         let values = terms.values();
         let grads = GradientsParams::from_grads(terms.total.backward(), &model);
         (optim.step(lr, model, grads), values)
@@ -55,7 +56,8 @@ pub fn train_step(
 /// Everything a run is configured with (saved as `config.json`).
 #[derive(Config, Debug)]
 pub struct TrainConfig {
-    /// The model (with the training split's statistics in it).
+    /// The RHP model (with the training split's statistics in it); for the other kinds, the
+    /// statistics they are built from (input normalisation, output scales).
     pub model: RhpConfig,
     /// Loss weights.
     pub loss: LossConfig,
@@ -93,6 +95,12 @@ pub struct TrainConfig {
     /// Windows the statistics were measured on at most.
     #[config(default = 200000)]
     pub stats_windows: usize,
+    /// The network: `rhp`, or a learned baseline (`cs-lstm`, `s-lstm`). Runs from before the
+    /// field read as `rhp`.
+    #[config(default = "ModelKind::Rhp")]
+    pub kind: ModelKind,
+    /// The learned baseline's sizes (kinds other than `rhp`).
+    pub learned: Option<crate::baselines::LearnedConfig>,
 }
 
 impl TrainConfig {
@@ -110,6 +118,15 @@ impl TrainConfig {
             return Err(Error::Input(format!(
                 "--lr must be > 0 and --lr-decay in (0, 1] (got {} and {})",
                 self.lr, self.lr_decay
+            )));
+        }
+        if let Some(learned) = &self.learned {
+            learned.validate().map_err(Error::Input)?;
+        }
+        if (self.kind == ModelKind::Rhp) != self.learned.is_none() {
+            return Err(Error::Input(format!(
+                "a {} run needs `learned` sizes exactly when it is not an RHP run",
+                self.kind
             )));
         }
         self.model.validate().map_err(Error::Input)
@@ -140,6 +157,20 @@ pub struct TrainState {
     pub best_val: Option<f64>,
     /// Epoch of the best validation loss.
     pub best_epoch: Option<usize>,
+}
+
+impl TrainState {
+    /// The state of a run that has not trained yet.
+    pub fn start(cfg: &TrainConfig) -> Self {
+        Self {
+            epoch: 0,
+            batch_in_epoch: 0,
+            step: 0,
+            lr: cfg.lr,
+            best_val: None,
+            best_epoch: None,
+        }
+    }
 }
 
 /// One row of `train_log.parquet`.
@@ -344,7 +375,7 @@ impl RunDir {
 
     /// Reads `config.json`. Model options added after a run was trained read with the value
     /// that run was trained with (not today's default), so older runs keep loading:
-    /// `model.gated_risk_memory` is `false` where absent.
+    /// `model.gated_risk_memory` is `false` where absent, `kind` is `rhp`.
     pub fn read_config(&self) -> Res<TrainConfig> {
         let path = self.config();
         let bad = |e: String| Error::Input(format!("{}: {e}", path.display()));
@@ -355,6 +386,9 @@ impl RunDir {
             model
                 .entry("gated_risk_memory")
                 .or_insert(serde_json::Value::Bool(false));
+        }
+        if let Some(run) = value.as_object_mut() {
+            run.entry("kind").or_insert(serde_json::Value::from("rhp"));
         }
         serde_json::from_value(value).map_err(|e| bad(e.to_string()))
     }
@@ -434,9 +468,9 @@ pub fn load_intentions(path: &Path, device: &Device) -> Res<Tensor<3>> {
 
 /// Writes one checkpoint (model, optimiser, state) and points `latest.json` at it; removes
 /// older step checkpoints.
-pub fn save_checkpoint(
+pub fn save_checkpoint<M: Module>(
     run: &RunDir,
-    model: &RhpModel,
+    model: &M,
     optim: &ModuleOptimizer,
     state: &TrainState,
 ) -> Res<()> {
@@ -468,12 +502,18 @@ pub fn load_checkpoint(
     intentions: Tensor<3>,
     device: &Device,
 ) -> Res<(RhpModel, ModuleOptimizer, TrainState)> {
+    load_checkpoint_into(dir, cfg, cfg.model.init(intentions, device))
+}
+
+/// Loads a checkpoint folder into `model` (freshly built, of the run's kind) and a fresh
+/// optimiser.
+pub fn load_checkpoint_into<M: Module>(
+    dir: &Path,
+    cfg: &TrainConfig,
+    model: M,
+) -> Res<(M, ModuleOptimizer, TrainState)> {
     let m = dir.join("model.bpk");
-    let model = cfg
-        .model
-        .init(intentions, device)
-        .try_load_file(&m)
-        .map_err(|e| record_err(&m, e))?;
+    let model = model.try_load_file(&m).map_err(|e| record_err(&m, e))?;
     let o = dir.join("optim.bpk");
     let optim = cfg.optimizer().load(&o).map_err(|e| record_err(&o, e))?;
     let s = dir.join("state.json");
@@ -496,8 +536,8 @@ pub struct Validation {
 }
 
 /// Evaluates `model` (its inference copy) on `split`; `None` when the split has no window.
-pub fn validate(
-    model: &RhpModel,
+pub fn validate<M: Trainable>(
+    model: &M,
     files: &WindowFiles,
     cfg: &TrainConfig,
     split: &str,
@@ -518,8 +558,8 @@ pub fn validate(
     let (mut n, mut terms, mut ade, mut fde) = (0usize, [0.0; 5], 0.0, 0.0);
     while let Some(batch) = stream.next_batch(&device)? {
         let b = batch.len() as f64;
-        let pred = model.forward(&batch);
-        let t = cfg.loss.forward(&model, &pred, &batch).values();
+        let pred = model.predict(&batch);
+        let t = model.loss(&pred, &batch, &cfg.loss).values();
         let (a, f) = min_ade_fde(&pred, &batch.ego_future);
         for k in 0..5 {
             terms[k] += t[k] * b;
@@ -572,14 +612,14 @@ pub struct TrainOptions {
 
 /// Trains (or resumes) the run in `run` on `files` from `start` (a fresh model and optimiser,
 /// or a loaded checkpoint) and returns the final model with a summary.
-pub fn train(
+pub fn train<M: Trainable>(
     run: &RunDir,
     cfg: &TrainConfig,
     files: &WindowFiles,
-    start: (RhpModel, ModuleOptimizer, TrainState),
+    start: (M, ModuleOptimizer, TrainState),
     device: &Device,
     opts: &TrainOptions,
-) -> Res<(RhpModel, TrainSummary)> {
+) -> Res<(M, TrainSummary)> {
     let (mut model, mut optim, mut state) = start;
     let mut log = if state.step > 0 && run.log().exists() {
         let mut rows = read_log(&run.log())?;
@@ -740,15 +780,15 @@ pub fn train(
     )
 }
 
-fn finish(
-    model: RhpModel,
+fn finish<M>(
+    model: M,
     state: TrainState,
     steps_this_call: u64,
     samples: usize,
     train_secs: f64,
     t0: Instant,
     last_ade: Option<f64>,
-) -> Res<(RhpModel, TrainSummary)> {
+) -> Res<(M, TrainSummary)> {
     Ok((
         model,
         TrainSummary {
@@ -792,9 +832,12 @@ mod tests {
             .as_object_mut()
             .unwrap()
             .remove("gated_risk_memory");
+        // Nor a model kind: those were RHP runs.
+        assert!(old.as_object_mut().unwrap().remove("kind").is_some());
         std::fs::write(run.config(), old.to_string()).unwrap();
         let read = run.read_config().unwrap();
         assert!(!read.model.gated_risk_memory);
+        assert_eq!(read.kind, ModelKind::Rhp);
         assert_eq!(read.epochs, cfg.epochs);
 
         std::fs::write(run.config(), "{ not json").unwrap();

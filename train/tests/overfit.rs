@@ -92,3 +92,63 @@ fn overfits_one_batch_rhp() {
 fn overfits_one_batch_variant_a() {
     overfit(Variant::A);
 }
+
+/// The learned baselines overfit the same kind of batch: the loss falls (NLL, so below zero
+/// allowed) and the displacement error of the fitted mode at least halves.
+fn overfit_baseline(kind: rhp_train::model_kind::ModelKind) {
+    use rhp_train::baselines::{LearnedConfig, RunStatistics};
+    use rhp_train::model_kind::{ModelKind, Trainable};
+    let _turn = SEEDED.lock().unwrap_or_else(|e| e.into_inner());
+    let device = Device::flex().autodiff();
+    device.seed(42);
+    let cfg = LearnedConfig::new()
+        .with_input_embedding(16)
+        .with_encoder_size(32)
+        .with_decoder_size(32)
+        .with_dynamics_embedding(16)
+        .with_conv_depth(16)
+        .with_conv_3x1_depth(8)
+        .with_social_embedding(16);
+    let stats = RunStatistics {
+        xy_mean: [0.0, 0.0],
+        xy_std: [20.0, 2.0],
+        scales: OutputScales::ones(),
+    };
+    let batch = synthetic::batch(6, 3, F, 3, &device);
+    let loss = LossConfig::new();
+    fn run<M: Trainable>(mut model: M, batch: &rhp_train::model::Batch, loss: &LossConfig) -> ([f64; 5], [f64; 5], f64, f64) {
+        let mut optim = AdamConfig::new().init();
+        let (ade0, _) = min_ade_fde(&model.valid().predict(batch), &batch.ego_future);
+        let mut first = None;
+        let mut last = [0.0; 5];
+        for _ in 0..400 {
+            let (m, v) = train_step(model, &mut optim, batch, 5e-3, loss);
+            model = m;
+            first.get_or_insert(v);
+            last = v;
+        }
+        let (ade1, _) = min_ade_fde(&model.valid().predict(batch), &batch.ego_future);
+        (first.unwrap(), last, ade0, ade1)
+    }
+    let (first, last, ade0, ade1) = match kind {
+        ModelKind::CsLstm => run(cfg.init_cs_lstm(&stats, &device), &batch, &loss),
+        ModelKind::SLstm => run(cfg.init_s_lstm(&stats, &device), &batch, &loss),
+        ModelKind::Rhp => unreachable!("the RHP model has its own test"),
+    };
+    eprintln!("{kind}: minADE {ade0:.3} -> {ade1:.3} m; loss {first:?} -> {last:?}");
+    assert!(last[0] < first[0] - 2.0, "{kind}: loss {} -> {}", first[0], last[0]);
+    assert!(ade1 < ade0 / 2.0, "{kind}: minADE {ade0} -> {ade1}");
+    if kind == ModelKind::CsLstm {
+        assert!(last[4] < first[4] / 10.0, "{kind}: manoeuvre CE {} -> {}", first[4], last[4]);
+    }
+}
+
+#[test]
+fn overfits_one_batch_cs_lstm() {
+    overfit_baseline(rhp_train::model_kind::ModelKind::CsLstm);
+}
+
+#[test]
+fn overfits_one_batch_s_lstm() {
+    overfit_baseline(rhp_train::model_kind::ModelKind::SLstm);
+}

@@ -377,3 +377,123 @@ fn bad_input_is_an_input_error() {
     let a = args(dir.path(), "y");
     assert_eq!(cli::run(&a).unwrap_err().exit_code(), 2);
 }
+
+/// CS-LSTM and S-LSTM runs: the same folder, the kind in `config.json`, a killed run resumed
+/// to the uninterrupted one's parameters, save / load equality, and their evaluation beside the
+/// kinematic baselines (CS-LSTM with its six manoeuvre modes, S-LSTM with one).
+#[test]
+fn learned_baseline_runs_train_resume_and_evaluate() {
+    use rhp_train::inference::Checkpoint;
+    use rhp_train::model_kind::{ModelKind, init_model, load_any_run, train_run};
+    let dir = store();
+    for (kind, modes) in [(ModelKind::CsLstm, 6), (ModelKind::SLstm, 1)] {
+        let name = kind.name();
+        let mut a = args(dir.path(), name);
+        a.model = kind;
+        a.intentions = None;
+        let summary = cli::run(&a).unwrap();
+        assert_eq!((summary.steps, summary.epochs), (14, 2), "{name}");
+        let run = RunDir::new(dir.path(), name);
+        let cfg = run.read_config().unwrap();
+        assert_eq!(cfg.kind, kind);
+        let text = std::fs::read_to_string(run.config()).unwrap();
+        assert!(text.contains(&format!("\"kind\": \"{name}\"")), "{text}");
+        assert!(cfg.learned.is_some());
+        let log = read_log(&run.log()).unwrap();
+        assert_eq!(log.iter().filter(|r| r.kind == "val").count(), 2);
+        assert!(log.iter().all(|r| r.terms[1] == 0.0 && r.terms[3] == 0.0));
+        assert_eq!(
+            log.iter().any(|r| r.terms[4] != 0.0),
+            kind == ModelKind::CsLstm,
+            "{name}: the manoeuvre cross-entropy"
+        );
+
+        // Killed after 11 steps (last checkpoint at step 10), resumed: the uninterrupted run's
+        // parameters.
+        let device = Device::flex().autodiff();
+        let files = WindowFiles::discover(dir.path(), &["highD".into()]).unwrap();
+        let killed_name = format!("{name}-killed");
+        let killed = RunDir::new(dir.path(), &killed_name);
+        std::fs::create_dir_all(&killed.root).unwrap();
+        std::fs::copy(run.config(), killed.config()).unwrap();
+        std::fs::copy(run.intentions(), killed.intentions()).unwrap();
+        let intentions = || load_intentions(&run.intentions(), &device).unwrap();
+        let stop = TrainOptions {
+            max_steps: Some(11),
+            progress: false,
+        };
+        let s = train_run(&killed, &cfg, &files, None, intentions(), &device, &stop).unwrap();
+        assert_eq!(s.steps, 11);
+        let ckpt = killed.latest_checkpoint().unwrap().unwrap();
+        let s = train_run(
+            &killed,
+            &cfg,
+            &files,
+            Some(&ckpt),
+            intentions(),
+            &device,
+            &TrainOptions::default(),
+        )
+        .unwrap();
+        assert_eq!((s.steps, s.steps_this_call), (14, 4), "{name}");
+        let plain = Device::flex();
+        let batch = synthetic::batch(5, N, F, 77, &plain);
+        let (_, full) = load_any_run(dir.path(), name, Checkpoint::Last, &plain).unwrap();
+        let (_, resumed) = load_any_run(dir.path(), &killed_name, Checkpoint::Last, &plain).unwrap();
+        assert_eq!(resumed.kind(), kind);
+        let (p, q) = (full.forward(&batch), resumed.forward(&batch));
+        assert_eq!(p.mu.dims(), [5, modes, FUTURE, 2]);
+        let diff = host((p.mu.clone() - q.mu).abs().max())[0];
+        assert!(diff <= 1e-5, "{name}: resumed run differs by {diff} m");
+
+        // Save, load: the same predictions.
+        let path = dir.path().join(format!("{name}.bpk"));
+        full.clone().save_file(&path).unwrap();
+        let loaded = init_model(&cfg, intentions().inner(), &plain)
+            .unwrap()
+            .try_load_file(&path)
+            .unwrap();
+        let r = loaded.forward(&batch);
+        assert_eq!(host(r.mu), host(p.mu));
+        assert_eq!(host(r.log_probs), host(p.log_probs));
+
+        // Evaluated like the RHP model: the run's modes and probabilities beside cv.
+        let report = rhp_train::eval::stage::run(&rhp_train::eval::stage::EvalOptions {
+            store: dir.path().to_path_buf(),
+            run: name.to_string(),
+            split: "test".into(),
+            datasets: None,
+            checkpoint: Checkpoint::Best,
+            baselines: vec![rhp_train::eval::baselines::Baseline::ConstantVelocity],
+            batch: 4,
+            device: "cpu".into(),
+            plot_windows: 0,
+            plots: false,
+            seed: 0,
+            wait_for_lock: true,
+        })
+        .unwrap();
+        let methods: std::collections::BTreeSet<&str> =
+            report.summary.iter().map(|r| r.method.as_str()).collect();
+        assert_eq!(methods, [name, "cv"].into_iter().collect(), "{name}");
+        let preds = rhp_schemas::parquet_io::read_checked(
+            &report.dir.join("predictions.parquet"),
+            &rhp_train::eval::schema::predictions(),
+        )
+        .unwrap();
+        let (mut rows, mut prob) = (0usize, 0.0f64);
+        for b in &preds {
+            let m = b.column_by_name("method").unwrap().as_any().downcast_ref::<StringArray>().unwrap();
+            let pr = b.column_by_name("probability").unwrap().as_any().downcast_ref::<Float64Array>().unwrap();
+            for r in 0..b.num_rows() {
+                if m.value(r) == name {
+                    rows += 1;
+                    prob += pr.value(r);
+                }
+            }
+        }
+        // 9 test windows (one in ten rows).
+        assert_eq!(rows, 9 * modes, "{name}");
+        assert!((prob - 9.0).abs() < 1e-4, "{name}: probabilities sum to {prob}");
+    }
+}

@@ -10,7 +10,7 @@ use crate::eval::column;
 use crate::eval::metrics::{Summary, WindowMetrics, groups, window_metrics};
 use crate::eval::plots::{self, Figure, ProfilePoint, WeightGroup, WindowPlot};
 use crate::eval::schema::{self, HORIZONS_S};
-use crate::inference::{Checkpoint, load_run};
+use crate::inference::Checkpoint;
 use crate::model::{FUTURE, HISTORY, Prediction};
 use crate::training::RunDir;
 use arrow::array::{
@@ -705,7 +705,9 @@ fn evaluate(
     config_json: &str,
 ) -> Result<(Vec<Output>, Vec<PathBuf>)> {
     let device = crate::cli::device(&options.device)?;
-    let (_cfg, model) = load_run(&options.store, &options.run, options.checkpoint, &device)?;
+    // A run of any kind (the RHP model or a learned baseline), labelled by the run's name.
+    let (_cfg, model) =
+        crate::model_kind::load_any_run(&options.store, &options.run, options.checkpoint, &device)?;
     let model = {
         use burn::module::Module;
         model.valid()

@@ -1,0 +1,231 @@
+//! Which network a run trains: the RHP model or one of the learned baselines
+//! ([`crate::baselines`]), and what the trainer and the evaluation need of each ([`Trainable`]).
+//!
+//! A run's `config.json` names its kind (`"kind": "rhp" | "cs-lstm" | "s-lstm"`; runs from
+//! before the field read as `rhp`) and, for a baseline, its sizes (`"learned"`). Every kind is
+//! built from the same training-split statistics (the `model` section: input normalisation and
+//! output scales), trained by the same loop, checkpointed and resumed the same way, and
+//! evaluated by the same code: only the network and its loss differ.
+use crate::baselines::cs_lstm::CsLstm;
+use crate::baselines::s_lstm::SLstm;
+use crate::baselines::{LearnedConfig, RunStatistics};
+use crate::data::WindowFiles;
+use crate::error::{Error, Result};
+use crate::inference::Checkpoint;
+use crate::loss::{LossConfig, LossTerms};
+use crate::model::{Batch, Prediction, RhpModel};
+use crate::training::{
+    RunDir, TrainConfig, TrainOptions, TrainState, TrainSummary, load_checkpoint_into, train,
+};
+use burn::module::Module;
+use burn::prelude::*;
+use serde::{Deserialize, Serialize};
+use std::fmt;
+use std::path::Path;
+use std::str::FromStr;
+
+/// The network of a run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ModelKind {
+    /// The RHP model (with its ablation variant).
+    Rhp,
+    /// CS-LSTM, convolutional social pooling with six manoeuvre modes.
+    CsLstm,
+    /// S-LSTM, social pooling, one mode.
+    SLstm,
+}
+
+impl ModelKind {
+    /// Every kind, in the order of `--model`'s help.
+    pub const ALL: [ModelKind; 3] = [ModelKind::Rhp, ModelKind::CsLstm, ModelKind::SLstm];
+
+    /// The name on the command line and in `config.json` (`rhp`, `cs-lstm`, `s-lstm`).
+    pub fn name(self) -> &'static str {
+        match self {
+            ModelKind::Rhp => "rhp",
+            ModelKind::CsLstm => "cs-lstm",
+            ModelKind::SLstm => "s-lstm",
+        }
+    }
+}
+
+impl fmt::Display for ModelKind {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl FromStr for ModelKind {
+    type Err = String;
+
+    fn from_str(s: &str) -> std::result::Result<Self, Self::Err> {
+        let lower = s.to_ascii_lowercase();
+        ModelKind::ALL
+            .into_iter()
+            .find(|k| k.name() == lower)
+            .ok_or_else(|| format!("unknown model `{s}` (expected rhp, cs-lstm or s-lstm)"))
+    }
+}
+
+/// What the trainer and the evaluation need of a network.
+pub trait Trainable: Module + 'static {
+    /// The predicted modes of a batch.
+    fn predict(&self, batch: &Batch) -> Prediction;
+    /// The training loss of `pred` (this network's prediction of `batch`) with the run's weights.
+    fn loss(&self, pred: &Prediction, batch: &Batch, weights: &LossConfig) -> LossTerms;
+}
+
+impl Trainable for RhpModel {
+    fn predict(&self, batch: &Batch) -> Prediction {
+        self.forward(batch)
+    }
+    fn loss(&self, pred: &Prediction, batch: &Batch, weights: &LossConfig) -> LossTerms {
+        weights.forward(self, pred, batch)
+    }
+}
+
+impl Trainable for CsLstm {
+    fn predict(&self, batch: &Batch) -> Prediction {
+        self.forward(batch)
+    }
+    fn loss(&self, pred: &Prediction, batch: &Batch, weights: &LossConfig) -> LossTerms {
+        CsLstm::loss(self, pred, batch, weights.g0)
+    }
+}
+
+impl Trainable for SLstm {
+    fn predict(&self, batch: &Batch) -> Prediction {
+        self.forward(batch)
+    }
+    fn loss(&self, pred: &Prediction, batch: &Batch, weights: &LossConfig) -> LossTerms {
+        SLstm::loss(self, pred, batch, weights.g0)
+    }
+}
+
+/// A loaded network of any kind.
+#[derive(Module, Debug)]
+pub enum AnyModel {
+    /// The RHP model.
+    Rhp(RhpModel),
+    /// CS-LSTM.
+    CsLstm(CsLstm),
+    /// S-LSTM.
+    SLstm(SLstm),
+}
+
+impl AnyModel {
+    /// The predicted modes of a batch.
+    pub fn forward(&self, batch: &Batch) -> Prediction {
+        match self {
+            AnyModel::Rhp(m) => m.forward(batch),
+            AnyModel::CsLstm(m) => m.forward(batch),
+            AnyModel::SLstm(m) => m.forward(batch),
+        }
+    }
+
+    /// The kind.
+    pub fn kind(&self) -> ModelKind {
+        match self {
+            AnyModel::Rhp(_) => ModelKind::Rhp,
+            AnyModel::CsLstm(_) => ModelKind::CsLstm,
+            AnyModel::SLstm(_) => ModelKind::SLstm,
+        }
+    }
+}
+
+/// The baseline sizes of a run of `kind` (an error for RHP runs and for baselines without).
+fn learned(cfg: &TrainConfig) -> Result<&LearnedConfig> {
+    cfg.learned.as_ref().ok_or_else(|| {
+        Error::Input(format!(
+            "run of kind {} without its `learned` configuration",
+            cfg.kind
+        ))
+    })
+}
+
+/// A freshly initialised network of the run's kind (seeded by the caller); `intentions`
+/// [J, 5, 4] for the RHP model.
+pub fn init_model(cfg: &TrainConfig, intentions: Tensor<3>, device: &Device) -> Result<AnyModel> {
+    let stats = || RunStatistics::of(&cfg.model);
+    Ok(match cfg.kind {
+        ModelKind::Rhp => AnyModel::Rhp(cfg.model.init(intentions, device)),
+        ModelKind::CsLstm => AnyModel::CsLstm(learned(cfg)?.init_cs_lstm(&stats(), device)),
+        ModelKind::SLstm => AnyModel::SLstm(learned(cfg)?.init_s_lstm(&stats(), device)),
+    })
+}
+
+/// Trains the run from a fresh network (`checkpoint` `None`, the optimiser and state fresh) or
+/// from a checkpoint folder, whatever its kind: the one training loop, [`train`].
+pub fn train_run(
+    run: &RunDir,
+    cfg: &TrainConfig,
+    files: &WindowFiles,
+    checkpoint: Option<&Path>,
+    intentions: Tensor<3>,
+    device: &Device,
+    opts: &TrainOptions,
+) -> Result<TrainSummary> {
+    if checkpoint.is_none() {
+        device.seed(cfg.seed);
+    }
+    let model = init_model(cfg, intentions, device)?;
+    fn go<M: Trainable>(
+        run: &RunDir,
+        cfg: &TrainConfig,
+        files: &WindowFiles,
+        checkpoint: Option<&Path>,
+        model: M,
+        device: &Device,
+        opts: &TrainOptions,
+    ) -> Result<TrainSummary> {
+        let start = match checkpoint {
+            Some(dir) => load_checkpoint_into(dir, cfg, model)?,
+            None => (model, cfg.optimizer(), TrainState::start(cfg)),
+        };
+        Ok(train(run, cfg, files, start, device, opts)?.1)
+    }
+    match model {
+        AnyModel::Rhp(m) => go(run, cfg, files, checkpoint, m, device, opts),
+        AnyModel::CsLstm(m) => go(run, cfg, files, checkpoint, m, device, opts),
+        AnyModel::SLstm(m) => go(run, cfg, files, checkpoint, m, device, opts),
+    }
+}
+
+/// Loads a run's configuration and saved network of any kind (for evaluation) on `device`.
+pub fn load_any_run(
+    store: &Path,
+    run: &str,
+    which: Checkpoint,
+    device: &Device,
+) -> Result<(TrainConfig, AnyModel)> {
+    let dir = RunDir::new(store, run);
+    let cfg = dir.read_config()?;
+    let intentions = crate::training::load_intentions(&dir.intentions(), device)?;
+    let path = crate::inference::model_file(&dir, which)?;
+    let model = init_model(&cfg, intentions, device)?
+        .try_load_file(&path)
+        .map_err(|e| Error::Checkpoint {
+            path: path.clone(),
+            message: e.to_string(),
+        })?;
+    Ok((cfg, model))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn kinds_parse_and_print_their_names() {
+        for k in ModelKind::ALL {
+            assert_eq!(k.name().parse::<ModelKind>().unwrap(), k);
+            assert_eq!(
+                serde_json::to_string(&k).unwrap(),
+                format!("\"{}\"", k.name())
+            );
+        }
+        assert_eq!("CS-LSTM".parse::<ModelKind>().unwrap(), ModelKind::CsLstm);
+        assert!("lstm".parse::<ModelKind>().unwrap_err().contains("cs-lstm"));
+    }
+}
