@@ -335,7 +335,7 @@ fn a_run_writes_its_folder_and_resumes_exactly() {
     let q = resumed.valid().forward(&batch);
     assert_eq!(host(r.mu), host(q.mu));
     assert_eq!(host(r.log_probs), host(q.log_probs));
-    let _ = save_checkpoint; // (checkpoints are exercised through `train`)
+    let _ = save_checkpoint::<rhp_train::model::RhpModel>; // (checkpoints are exercised through `train`)
 
     // The run's best model loads for evaluation.
     let plain = Device::flex();
