@@ -3,8 +3,8 @@ use crate::data::WindowFiles;
 use crate::error::{Error, Result};
 use crate::loss::LossConfig;
 use crate::model::{FUTURE, InputNorm, OutputScales, RhpConfig};
-use crate::risk::RiskFieldConfig;
 use crate::model_kind::{ModelKind, train_run};
+use crate::risk::RiskFieldConfig;
 use crate::training::{
     RunDir, TrainConfig, TrainOptions, TrainState, TrainSummary, load_intentions, save_intentions,
 };

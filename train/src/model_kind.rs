@@ -203,12 +203,18 @@ pub fn load_any_run(
     let cfg = dir.read_config()?;
     let intentions = crate::training::load_intentions(&dir.intentions(), device)?;
     let path = crate::inference::model_file(&dir, which)?;
-    let model = init_model(&cfg, intentions, device)?
-        .try_load_file(&path)
-        .map_err(|e| Error::Checkpoint {
-            path: path.clone(),
+    // The trainer saves the network itself (not this enum, whose records name the variant).
+    fn load<M: Module>(model: M, path: &Path) -> Result<M> {
+        model.try_load_file(path).map_err(|e| Error::Checkpoint {
+            path: path.to_path_buf(),
             message: e.to_string(),
-        })?;
+        })
+    }
+    let model = match init_model(&cfg, intentions, device)? {
+        AnyModel::Rhp(m) => AnyModel::Rhp(load(m, &path)?),
+        AnyModel::CsLstm(m) => AnyModel::CsLstm(load(m, &path)?),
+        AnyModel::SLstm(m) => AnyModel::SLstm(load(m, &path)?),
+    };
     Ok((cfg, model))
 }
 

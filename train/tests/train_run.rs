@@ -439,7 +439,8 @@ fn learned_baseline_runs_train_resume_and_evaluate() {
         let plain = Device::flex();
         let batch = synthetic::batch(5, N, F, 77, &plain);
         let (_, full) = load_any_run(dir.path(), name, Checkpoint::Last, &plain).unwrap();
-        let (_, resumed) = load_any_run(dir.path(), &killed_name, Checkpoint::Last, &plain).unwrap();
+        let (_, resumed) =
+            load_any_run(dir.path(), &killed_name, Checkpoint::Last, &plain).unwrap();
         assert_eq!(resumed.kind(), kind);
         let (p, q) = (full.forward(&batch), resumed.forward(&batch));
         assert_eq!(p.mu.dims(), [5, modes, FUTURE, 2]);
@@ -453,6 +454,7 @@ fn learned_baseline_runs_train_resume_and_evaluate() {
             .unwrap()
             .try_load_file(&path)
             .unwrap();
+        assert_eq!(loaded.kind(), kind);
         let r = loaded.forward(&batch);
         assert_eq!(host(r.mu), host(p.mu));
         assert_eq!(host(r.log_probs), host(p.log_probs));
@@ -483,8 +485,18 @@ fn learned_baseline_runs_train_resume_and_evaluate() {
         .unwrap();
         let (mut rows, mut prob) = (0usize, 0.0f64);
         for b in &preds {
-            let m = b.column_by_name("method").unwrap().as_any().downcast_ref::<StringArray>().unwrap();
-            let pr = b.column_by_name("probability").unwrap().as_any().downcast_ref::<Float64Array>().unwrap();
+            let m = b
+                .column_by_name("method")
+                .unwrap()
+                .as_any()
+                .downcast_ref::<StringArray>()
+                .unwrap();
+            let pr = b
+                .column_by_name("probability")
+                .unwrap()
+                .as_any()
+                .downcast_ref::<Float64Array>()
+                .unwrap();
             for r in 0..b.num_rows() {
                 if m.value(r) == name {
                     rows += 1;
@@ -494,6 +506,9 @@ fn learned_baseline_runs_train_resume_and_evaluate() {
         }
         // 9 test windows (one in ten rows).
         assert_eq!(rows, 9 * modes, "{name}");
-        assert!((prob - 9.0).abs() < 1e-4, "{name}: probabilities sum to {prob}");
+        assert!(
+            (prob - 9.0).abs() < 1e-4,
+            "{name}: probabilities sum to {prob}"
+        );
     }
 }

@@ -120,14 +120,7 @@ impl CsLstm {
         let [b, a, h] = encoded.dims();
         let device = encoded.device();
         let xy = host(batch.last_state.clone().narrow(2, 0, 2));
-        let full = host(
-            batch
-                .hist_valid
-                .clone()
-                .float()
-                .sum_dim(2)
-                .reshape([b, a]),
-        );
+        let full = host(batch.hist_valid.clone().float().sum_dim(2).reshape([b, a]));
         let present: Vec<bool> = full
             .iter()
             .enumerate()
@@ -169,7 +162,8 @@ impl CsLstm {
         let lat = log_softmax(dense(&self.lateral, enc.clone()), 1);
         let long = log_softmax(dense(&self.longitudinal, enc.clone()), 1);
         let (nl, ng) = (LATERAL.len(), LONGITUDINAL.len());
-        let log_probs = (lat.reshape([b, nl, 1]) + long.reshape([b, 1, ng])).reshape([b, MANOEUVRES]);
+        let log_probs =
+            (lat.reshape([b, nl, 1]) + long.reshape([b, 1, ng])).reshape([b, MANOEUVRES]);
         // One row per window and manoeuvre: the encoding with the two one-hot classes.
         let classes: Vec<f32> = (0..MANOEUVRES)
             .flat_map(|m| {
@@ -178,9 +172,10 @@ impl CsLstm {
                     .chain((0..ng).map(move |j| f32::from(u8::from(j == m % ng))))
             })
             .collect();
-        let classes = Tensor::<2>::from_data(TensorData::new(classes, [MANOEUVRES, nl + ng]), &device)
-            .unsqueeze_dim::<3>(0)
-            .expand([b as i64, MANOEUVRES as i64, (nl + ng) as i64]);
+        let classes =
+            Tensor::<2>::from_data(TensorData::new(classes, [MANOEUVRES, nl + ng]), &device)
+                .unsqueeze_dim::<3>(0)
+                .expand([b as i64, MANOEUVRES as i64, (nl + ng) as i64]);
         let rows = Tensor::cat(
             vec![
                 enc.unsqueeze_dim::<3>(1)
@@ -246,7 +241,10 @@ mod tests {
         let mut far = crate::synthetic::batch(3, 2, 6, 9, &device);
         let [b, a, t, f] = far.hist.dims();
         let ego = |x: Tensor<4>| x.narrow(1, 0, 1);
-        let shift = Tensor::<1>::from_data(TensorData::new(vec![200.0f32, 0.0, 0.0, 0.0, 0.0, 0.0], [f]), &device);
+        let shift = Tensor::<1>::from_data(
+            TensorData::new(vec![200.0f32, 0.0, 0.0, 0.0, 0.0, 0.0], [f]),
+            &device,
+        );
         far.hist = Tensor::cat(
             vec![
                 ego(alone.hist.clone()),
@@ -256,13 +254,21 @@ mod tests {
             1,
         );
         far.hist_valid = alone.hist_valid.clone().repeat_dim(1, a);
-        far.last_state = far.hist.clone().narrow(2, t - 1, 1).narrow(3, 0, 4).reshape([b, a, 4]);
+        far.last_state = far
+            .hist
+            .clone()
+            .narrow(2, t - 1, 1)
+            .narrow(3, 0, 4)
+            .reshape([b, a, 4]);
         far.ego_future = alone.ego_future.clone();
         let (p, q) = (model.forward(&alone), model.forward(&far));
         assert!(max_diff(&p, &q) < 1e-6, "{}", max_diff(&p, &q));
         // A neighbour beside the ego changes it.
         let mut near = far.clone();
-        let back = Tensor::<1>::from_data(TensorData::new(vec![-195.0f32, 3.5, 0.0, 0.0, 0.0, 0.0], [f]), &device);
+        let back = Tensor::<1>::from_data(
+            TensorData::new(vec![-195.0f32, 3.5, 0.0, 0.0, 0.0, 0.0], [f]),
+            &device,
+        );
         near.hist = Tensor::cat(
             vec![
                 far.hist.clone().narrow(1, 0, 1),
@@ -271,7 +277,12 @@ mod tests {
             ],
             1,
         );
-        near.last_state = near.hist.clone().narrow(2, t - 1, 1).narrow(3, 0, 4).reshape([b, a, 4]);
+        near.last_state = near
+            .hist
+            .clone()
+            .narrow(2, t - 1, 1)
+            .narrow(3, 0, 4)
+            .reshape([b, a, 4]);
         assert!(max_diff(&p, &model.forward(&near)) > 1e-4);
         // Half a history: out of the grid again.
         let mut partial = near.clone();
@@ -279,7 +290,8 @@ mod tests {
         for s in 0..b {
             valid[(s * a + 1) * t] = 0.0;
         }
-        partial.hist_valid = Tensor::<3>::from_data(TensorData::new(valid, [b, a, t]), &device).greater_elem(0.5);
+        partial.hist_valid =
+            Tensor::<3>::from_data(TensorData::new(valid, [b, a, t]), &device).greater_elem(0.5);
         assert!(max_diff(&p, &model.forward(&partial)) < 1e-6);
     }
 
@@ -294,9 +306,18 @@ mod tests {
         batch.hist_valid = Tensor::<3>::ones([b, a, t], &device).greater_elem(0.5);
         let p = model.forward(&batch);
         let terms = model.loss(&p, &batch, 1.0);
-        let labels: Vec<i64> = model.manoeuvres.labels(&batch).try_to_vec_as::<i64>().unwrap();
+        let labels: Vec<i64> = model
+            .manoeuvres
+            .labels(&batch)
+            .try_to_vec_as::<i64>()
+            .unwrap();
         let lp = host(p.log_probs.clone());
-        let ce: f32 = labels.iter().enumerate().map(|(s, l)| -lp[s * 6 + *l as usize]).sum::<f32>() / 4.0;
+        let ce: f32 = labels
+            .iter()
+            .enumerate()
+            .map(|(s, l)| -lp[s * 6 + *l as usize])
+            .sum::<f32>()
+            / 4.0;
         let v = terms.values();
         assert!((v[4] - ce as f64).abs() < 1e-5, "{} vs {ce}", v[4]);
         assert!((v[0] - v[2] - v[4]).abs() < 1e-5 && v[1] == 0.0 && v[3] == 0.0);

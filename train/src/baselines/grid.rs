@@ -145,7 +145,11 @@ mod tests {
             .filter(|(_, r)| **r != 4)
             .map(|(c, r)| (c, *r))
             .collect();
-        assert_eq!(filled, vec![(13 + 8, 1)], "the lower slot wins the shared cell");
+        assert_eq!(
+            filled,
+            vec![(13 + 8, 1)],
+            "the lower slot wins the shared cell"
+        );
         // Every agent as a centre: slot 1 sees the ego 10 m behind, in its own lane strip.
         let rows = g.occupancy(&xy, &present, 1, 4, 4);
         assert_eq!(rows[39 + 13 + 4], 0);

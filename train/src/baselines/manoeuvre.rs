@@ -143,7 +143,11 @@ mod tests {
     fn lateral_and_longitudinal_classes_follow_the_thresholds() {
         let m = ManoeuvreConfig::new();
         let (start, t0) = ([-90.0, 0.0], [0.0, 0.0]); // 30 m/s over the history
-        assert_eq!(m.label(start, t0, &straight(30.0, |_| 0.0)), 0, "keep, normal");
+        assert_eq!(
+            m.label(start, t0, &straight(30.0, |_| 0.0)),
+            0,
+            "keep, normal"
+        );
         // Right by 2 m at 4 s: a lane change to the right (class 2), normal.
         assert_eq!(m.label(start, t0, &straight(30.0, |t| -0.5 * t)), 4);
         // 1.7 m at 4 s is under half a lane: kept.
@@ -151,7 +155,11 @@ mod tests {
         // Mean future speed 23 m/s < 0.8 * 30: braking; 25 m/s is not.
         assert_eq!(m.label(start, t0, &straight(23.0, |_| 0.0)), 1);
         assert_eq!(m.label(start, t0, &straight(25.0, |_| 0.0)), 0);
-        assert_eq!(m.label(start, t0, &straight(23.0, |t| 0.6 * t)), 3, "left, braking");
+        assert_eq!(
+            m.label(start, t0, &straight(23.0, |t| 0.6 * t)),
+            3,
+            "left, braking"
+        );
         // Standing still: not braking, whatever the future.
         assert_eq!(m.label([0.0, 0.0], t0, &straight(0.0, |_| 0.0)), 0);
     }
@@ -173,7 +181,10 @@ mod tests {
             })
             .collect();
         let future: Vec<[f64; 2]> = road.iter().map(|p| to_agent(p[0], p[1])).collect();
-        assert!(future[19][1] < -3.0, "the heading frame reads a swerve right");
+        assert!(
+            future[19][1] < -3.0,
+            "the heading frame reads a swerve right"
+        );
         assert_eq!(m.label(to_agent(-90.0, -1.2), [0.0, 0.0], &future), 0);
     }
 
@@ -192,7 +203,12 @@ mod tests {
                 [hist[i] as f64, hist[i + 1] as f64]
             };
             let future: Vec<[f64; 2]> = (0..FUTURE)
-                .map(|k| [fut[(s * FUTURE + k) * 4] as f64, fut[(s * FUTURE + k) * 4 + 1] as f64])
+                .map(|k| {
+                    [
+                        fut[(s * FUTURE + k) * 4] as f64,
+                        fut[(s * FUTURE + k) * 4 + 1] as f64,
+                    ]
+                })
                 .collect();
             assert_eq!(*label, m.label(at(0), at(HISTORY - 1), &future) as i64);
         }

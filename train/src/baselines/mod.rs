@@ -96,9 +96,8 @@ impl RunStatistics {
     /// The statistics of an RHP configuration (identity normalisation where it has none).
     pub fn of(model: &crate::model::RhpConfig) -> Self {
         let norm = &model.input_norm;
-        let pick = |v: &Vec<f32>, default: f32| {
-            [0, 1].map(|i| v.get(i).copied().unwrap_or(default))
-        };
+        let pick =
+            |v: &Vec<f32>, default: f32| [0, 1].map(|i| v.get(i).copied().unwrap_or(default));
         Self {
             xy_mean: pick(&norm.mean, 0.0),
             xy_std: pick(&norm.std, 1.0),
@@ -160,7 +159,11 @@ impl Constants {
     /// finite differences (the baselines predict positions only).
     pub fn prediction(&self, batch: &Batch, raw: Tensor<4>, log_probs: Tensor<2>) -> Prediction {
         let [b, c, t, _] = raw.dims();
-        let ego = batch.last_state.clone().narrow(1, 0, 1).reshape([b, 1, 1, 4]);
+        let ego = batch
+            .last_state
+            .clone()
+            .narrow(1, 0, 1)
+            .reshape([b, 1, 1, 4]);
         let (pos, vel) = (ego.clone().narrow(3, 0, 2), ego.narrow(3, 2, 2));
         let scale = self.pos_scale.clone().reshape([1, 1, t, 2]);
         let cv = pos.clone() + vel * self.future_t.clone().reshape([1, 1, t, 1]);
@@ -373,8 +376,8 @@ mod tests {
             burn::tensor::Distribution::Normal(0.0, 1.0),
             &device,
         );
-        let zx = input_projection(&lstm, x.clone().swap_dims(0, 1).reshape([28, 5]))
-            .reshape([7, 4, 32]);
+        let zx =
+            input_projection(&lstm, x.clone().swap_dims(0, 1).reshape([28, 5])).reshape([7, 4, 32]);
         let burns = lstm.forward(x, None).0;
         let fused = recurrence(&lstm, zx.clone());
         assert!(host((fused - burns.clone()).abs().max())[0] < 1e-5);
@@ -399,7 +402,9 @@ mod tests {
             for k in [0, 24] {
                 let t = (k + 1) as f32 * 0.2;
                 let i = ((s * 3 + 2) * FUTURE + k) * 2;
-                assert!((mu[i] - (x + vx * t)).abs() < 1e-3 && (mu[i + 1] - (y + vy * t)).abs() < 1e-3);
+                assert!(
+                    (mu[i] - (x + vx * t)).abs() < 1e-3 && (mu[i + 1] - (y + vy * t)).abs() < 1e-3
+                );
                 assert!((vel[i] - vx).abs() < 1e-2 && (vel[i + 1] - vy).abs() < 1e-2);
             }
         }

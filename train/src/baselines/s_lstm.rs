@@ -80,11 +80,7 @@ impl SLstm {
             .iter()
             .map(|v| *v > 0.5)
             .collect(); // [B, T, A]
-        let mask = batch
-            .hist_valid
-            .clone()
-            .float()
-            .reshape([b * a, t]);
+        let mask = batch.hist_valid.clone().float().reshape([b * a, t]);
         let (_, w_h, _) = crate::model::lstm_weights(&self.encoder);
         let zero_row = Tensor::<2>::zeros([1, hsize], &device);
         let mut state: Option<(Tensor<2>, Tensor<2>)> = None;
@@ -92,15 +88,19 @@ impl SLstm {
             let e = emb.clone().narrow(1, s, 1).reshape([b * a, emb.dims()[2]]);
             // The social tensor of every agent from the others' previous states (zero at the
             // first step), one table row per cell: the state of the agent there or zeros.
-            let h_prev = state
-                .as_ref()
-                .map_or_else(|| Tensor::zeros([b * a, hsize], &device), |(h, _)| h.clone());
-            let at_step = |k: usize, width: usize| (k * t + s) * a * width..(k * t + s + 1) * a * width;
+            let h_prev = state.as_ref().map_or_else(
+                || Tensor::zeros([b * a, hsize], &device),
+                |(h, _)| h.clone(),
+            );
+            let at_step =
+                |k: usize, width: usize| (k * t + s) * a * width..(k * t + s + 1) * a * width;
             let step_pos: Vec<f32> = (0..b).flat_map(|k| pos[at_step(k, 2)].to_vec()).collect();
-            let step_present: Vec<bool> =
-                (0..b).flat_map(|k| present[at_step(k, 1)].to_vec()).collect();
+            let step_present: Vec<bool> = (0..b)
+                .flat_map(|k| present[at_step(k, 1)].to_vec())
+                .collect();
             let rows = self.grid.occupancy(&step_pos, &step_present, b, a, a);
-            let index = Tensor::<1, Int>::from_data(TensorData::new(rows, [b * a * cells]), &device);
+            let index =
+                Tensor::<1, Int>::from_data(TensorData::new(rows, [b * a * cells]), &device);
             let table = Tensor::cat(vec![h_prev, zero_row.clone()], 0);
             let pooled = dense_relu(
                 &self.social,
@@ -126,8 +126,11 @@ impl SLstm {
         let device = batch.hist.device();
         let raw = decode(&self.decoder, &self.out, self.encode(batch));
         let t = raw.dims()[1];
-        self.constants
-            .prediction(batch, raw.reshape([b, 1, t, 5]), Tensor::zeros([b, 1], &device))
+        self.constants.prediction(
+            batch,
+            raw.reshape([b, 1, t, 5]),
+            Tensor::zeros([b, 1], &device),
+        )
     }
 
     /// The training loss: the NLL of the one mode.
