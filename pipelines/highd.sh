@@ -8,12 +8,14 @@
 #   pipelines/highd.sh RAW_DIR                       # store in ./store
 #   STORE=/data/rhp ABLATIONS="a b c d e f g h" pipelines/highd.sh /data/highD/data
 #   pipelines/highd.sh --preset paper RAW_DIR        # the paper's model form (docs/deviations.md)
+#   BASELINES="cs-lstm s-lstm" pipelines/highd.sh /data/highD/data   # with CS-LSTM and S-LSTM
 #
 # RAW_DIR holds highD's NN_tracks.csv, NN_tracksMeta.csv and NN_recordingMeta.csv.
 # Environment: STORE, RUN (default rhp-highd), EPOCHS (12), BATCH (128), SEED (0), DEVICE
 # (cpu; wgpu or cuda with the cargo feature), ABLATIONS (variants to train and evaluate
-# beside RHP, printed as one table), FEATURES (cargo features of the build, e.g. wgpu), PRESET
-# (default or paper: rhp-train --preset; also `--preset paper` as the first arguments).
+# beside RHP, printed as one table), BASELINES (learned baselines trained and evaluated beside
+# them: `cs-lstm s-lstm`, docs/baselines.md), FEATURES (cargo features of the build, e.g. wgpu),
+# PRESET (default or paper: rhp-train --preset; also `--preset paper` as the first arguments).
 set -euo pipefail
 if [ "${1:-}" = "--preset" ]; then export PRESET=${2:?--preset default|paper}; shift 2; fi
 RAW=${1:?usage: pipelines/highd.sh RAW_DIR}
