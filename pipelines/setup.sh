@@ -1,12 +1,15 @@
 #!/usr/bin/env bash
 # Installs what a fresh machine lacks for building and testing (idempotent, quick when done):
-# the HDF5 C library for the SHRP2 reader, a TrueType font for the plots' text, and pandas + PyTables for the tests that check the
-# generated .h5 files with real pandas.
+# the HDF5 C library for the SHRP2 reader, a TrueType font for the plots' text, Mesa's lavapipe
+# (a Vulkan implementation on the CPU) for the wgpu training test, and pandas + PyTables for the
+# tests that check the generated .h5 files with real pandas.
 set -euo pipefail
 need_apt=()
 dpkg -s libhdf5-dev >/dev/null 2>&1 || need_apt+=(libhdf5-dev)
 dpkg -s pkg-config >/dev/null 2>&1 || need_apt+=(pkg-config)
 dpkg -s fonts-dejavu-core >/dev/null 2>&1 || need_apt+=(fonts-dejavu-core)
+dpkg -s mesa-vulkan-drivers >/dev/null 2>&1 || need_apt+=(mesa-vulkan-drivers)
+dpkg -s libvulkan1 >/dev/null 2>&1 || need_apt+=(libvulkan1)
 if [ ${#need_apt[@]} -gt 0 ]; then
   SUDO=""; [ "$(id -u)" -eq 0 ] || SUDO=sudo
   $SUDO apt-get update -qq

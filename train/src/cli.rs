@@ -6,7 +6,7 @@ use crate::model::{FUTURE, InputNorm, OutputScales, RhpConfig};
 use crate::risk::RiskFieldConfig;
 use crate::training::{
     RunDir, TrainConfig, TrainOptions, TrainState, TrainSummary, load_checkpoint, load_intentions,
-    save_intentions, train,
+    save_intentions, train_on,
 };
 use crate::variant::Variant;
 use burn::config::Config;
@@ -79,6 +79,11 @@ pub struct TrainArgs {
     /// each with the cargo feature of the same name.
     #[arg(long, default_value = "cpu")]
     pub device: String,
+    /// Train data-parallel on these devices instead of `--device` (comma-separated, e.g.
+    /// `cuda:0,cuda:1`; `NAME:K` is device K of a backend): each batch is split across them;
+    /// the first holds the model, validates and checkpoints.
+    #[arg(long, value_delimiter = ',')]
+    pub devices: Option<Vec<String>>,
     /// Print the summary as JSON on stdout.
     #[arg(long)]
     pub json: bool,
@@ -112,7 +117,37 @@ fn lock_run(run: &RunDir) -> Result<rhp_schemas::lock::StageLock> {
 
 /// The Burn device for a `--device` name (with autodiff): `cpu`/`flex`, and with their cargo
 /// features `ndarray`, `wgpu`, `cuda`, `tch` (LibTorch CPU) and `tch-cuda` (LibTorch CUDA 0).
+/// `cuda:K`, `wgpu:K` and `tch-cuda:K` name the backend's device K (`wgpu:K`: the K-th
+/// discrete GPU).
 pub fn device(name: &str) -> Result<Device> {
+    if let Some((kind, index)) = name.split_once(':') {
+        let k: usize = index.parse().map_err(|_| {
+            Error::Input(format!("device `{name}`: `{index}` is not a device index"))
+        })?;
+        let d = match kind {
+            #[cfg(feature = "wgpu")]
+            "wgpu" => Device::wgpu(burn::tensor::DeviceKind::DiscreteGpu(k)),
+            #[cfg(feature = "cuda")]
+            "cuda" => Device::cuda(k),
+            #[cfg(feature = "tch")]
+            #[allow(deprecated)]
+            "tch-cuda" => {
+                if !tch::Cuda::is_available() || k >= tch::Cuda::device_count().max(0) as usize {
+                    return Err(Error::Input(format!(
+                        "--device {name}: LibTorch sees no CUDA device {k}"
+                    )));
+                }
+                Device::libtorch_cuda(k)
+            }
+            _ if k == 0 => return device(kind),
+            _ => {
+                return Err(Error::Input(format!(
+                    "device `{name}`: `{kind}` has no device {k} (indices: cuda, wgpu, tch-cuda)"
+                )));
+            }
+        };
+        return Ok(d.autodiff());
+    }
     let d = match name {
         "cpu" | "flex" => Device::flex(),
         // Deprecated in Burn 0.22; kept for the CPU-backend comparison of the benchmark.
@@ -182,7 +217,14 @@ pub fn run(args: &TrainArgs) -> Result<TrainSummary> {
             .num_threads(t.max(1))
             .build_global();
     }
-    let device = device(&args.device)?;
+    let devices = match &args.devices {
+        Some(names) if !names.is_empty() => names
+            .iter()
+            .map(|d| device(d))
+            .collect::<Result<Vec<_>>>()?,
+        _ => vec![device(&args.device)?],
+    };
+    let device = devices[0].clone();
     let run = RunDir::new(&args.store, &args.run);
     let progress = std::io::IsTerminal::is_terminal(&std::io::stderr());
     let opts = TrainOptions {
@@ -204,7 +246,7 @@ pub fn run(args: &TrainArgs) -> Result<TrainSummary> {
         let intentions = load_intentions(&run.intentions(), &device)?;
         let files = WindowFiles::discover(&args.store, &cfg.datasets)?;
         let start = load_checkpoint(&ckpt, &cfg, intentions, &device)?;
-        return Ok(train(&run, &cfg, &files, start, &device, &opts)?.1);
+        return Ok(train_on(&run, &cfg, &files, start, &devices, &opts)?.1);
     }
     if run.latest().exists() {
         return Err(Error::Input(format!(
@@ -225,10 +267,12 @@ pub fn run(args: &TrainArgs) -> Result<TrainSummary> {
     })?;
     save_intentions(&run.intentions(), &intentions)?;
     let start = fresh(&cfg, &intentions, &device);
-    Ok(train(&run, &cfg, &files, start, &device, &opts)?.1)
+    Ok(train_on(&run, &cfg, &files, start, &devices, &opts)?.1)
 }
 
-/// A fresh model, optimiser and state for `cfg` (seeded).
+/// A fresh model, optimiser and state for `cfg` (seeded). The initial weights are drawn on
+/// Flex whatever the device and then loaded onto it, so that a seed starts every backend
+/// (whose random generators differ) from the same model.
 pub fn fresh(
     cfg: &TrainConfig,
     intentions: &[f32],
@@ -238,10 +282,20 @@ pub fn fresh(
     burn::optim::ModuleOptimizer,
     TrainState,
 ) {
-    device.seed(cfg.seed);
+    use burn::module::Module;
     let j = intentions.len() / 20;
-    let t = Tensor::<3>::from_data(TensorData::new(intentions.to_vec(), [j, 5, 4]), device);
-    let model = cfg.model.init(t, device);
+    let on =
+        |d: &Device| Tensor::<3>::from_data(TensorData::new(intentions.to_vec(), [j, 5, 4]), d);
+    let flex = Device::flex().autodiff();
+    flex.seed(cfg.seed);
+    let mut model = cfg.model.init(on(&flex), &flex);
+    if *device != flex {
+        device.seed(cfg.seed);
+        model = cfg
+            .model
+            .init(on(device), device)
+            .load_record(model.into_record());
+    }
     let state = TrainState {
         epoch: 0,
         batch_in_epoch: 0,

@@ -13,7 +13,10 @@ use crate::model::{Batch, FUTURE, HISTORY, HORIZON_IDX, HORIZONS};
 use arrow::array::{Array, AsArray, RecordBatch};
 use arrow::datatypes::Float32Type;
 use parquet::arrow::ProjectionMask;
-use parquet::arrow::arrow_reader::{ParquetRecordBatchReader, ParquetRecordBatchReaderBuilder};
+use parquet::arrow::arrow_reader::{
+    ArrowReaderMetadata, ArrowReaderOptions, ParquetRecordBatchReader,
+    ParquetRecordBatchReaderBuilder,
+};
 use rand::seq::SliceRandom;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -49,6 +52,25 @@ pub struct WindowFiles {
     pub neighbours: usize,
     /// Per-step features F.
     pub features: usize,
+    /// Each file's footer, read once (a row group's reader starts from it).
+    metadata: Vec<ArrowReaderMetadata>,
+    /// Decode threads of a stream (0: [`default_readers`]).
+    pub readers: usize,
+}
+
+/// Decode threads of a stream by default: one per core, at most 4 (beyond that, copying the
+/// windows into batches on the consuming thread is the limit).
+pub fn default_readers() -> usize {
+    std::thread::available_parallelism().map_or(1, |n| n.get().clamp(1, 4))
+}
+
+/// The decode threads a stream of [`WindowFiles::readers`] `readers` runs.
+pub fn readers_for(readers: usize) -> usize {
+    if readers == 0 {
+        default_readers()
+    } else {
+        readers
+    }
 }
 
 impl WindowFiles {
@@ -81,15 +103,21 @@ impl WindowFiles {
     pub fn open(files: Vec<PathBuf>) -> Result<Self> {
         let mut row_groups = Vec::new();
         let mut neighbours = None;
+        let mut metadata = Vec::with_capacity(files.len());
         for (k, path) in files.iter().enumerate() {
             let file = std::fs::File::open(path).map_err(|source| Error::Io {
                 path: path.clone(),
                 source,
             })?;
-            let b = ParquetRecordBatchReaderBuilder::try_new(file).map_err(|e| Error::Read {
-                path: path.clone(),
-                message: e.to_string(),
-            })?;
+            let meta =
+                ArrowReaderMetadata::load(&file, ArrowReaderOptions::new()).map_err(|e| {
+                    Error::Read {
+                        path: path.clone(),
+                        message: e.to_string(),
+                    }
+                })?;
+            let b = ParquetRecordBatchReaderBuilder::new_with_metadata(file, meta.clone());
+            metadata.push(meta);
             let n = windows_neighbours(b.schema()).ok_or_else(|| Error::Read {
                 path: path.clone(),
                 message: "no `nbr_ids` fixed-size-list column: not a windows file".into(),
@@ -117,7 +145,15 @@ impl WindowFiles {
             row_groups,
             neighbours: neighbours.ok_or_else(|| Error::Input("no windows files".into()))?,
             features: STEP_FEATURES.len(),
+            metadata,
+            readers: 0,
         })
+    }
+
+    /// The same files streamed with `readers` decode threads (0: [`default_readers`]).
+    pub fn with_readers(mut self, readers: usize) -> Self {
+        self.readers = readers;
+        self
     }
 
     /// Total rows over all files (every split).
@@ -193,12 +229,44 @@ pub fn read_columns(
     b.build().map_err(|e| read_err(e.to_string()))
 }
 
-fn read_chunk(path: &Path, row_group: usize, split: &str, n: usize) -> Result<Chunk> {
+/// The rows of `split` in one row group of a file whose footer is `meta`.
+fn read_chunk(
+    path: &Path,
+    meta: &ArrowReaderMetadata,
+    row_group: usize,
+    split: &str,
+    n: usize,
+) -> Result<Chunk> {
     let read_err = |e: String| Error::Read {
         path: path.to_path_buf(),
         message: e,
     };
-    let reader = read_columns(path, &LOADER_COLUMNS, Some(vec![row_group]), 64 * 1024)?;
+    let file = std::fs::File::open(path).map_err(|source| Error::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    let b = ParquetRecordBatchReaderBuilder::new_with_metadata(file, meta.clone());
+    let roots: Vec<usize> = LOADER_COLUMNS
+        .iter()
+        .map(|c| {
+            b.schema()
+                .index_of(c)
+                .map_err(|e| read_err(format!("column `{c}`: {e}")))
+        })
+        .collect::<Result<_>>()?;
+    let rows = meta
+        .metadata()
+        .row_groups()
+        .get(row_group)
+        .map_or(0, |g| g.num_rows() as usize);
+    let mask = ProjectionMask::roots(b.parquet_schema(), roots);
+    // The whole row group as one record batch.
+    let reader = b
+        .with_projection(mask)
+        .with_batch_size(rows.max(1))
+        .with_row_groups(vec![row_group])
+        .build()
+        .map_err(|e| read_err(e.to_string()))?;
     let f = STEP_FEATURES.len();
     let mut chunk = Chunk::default();
     for batch in reader {
@@ -322,13 +390,13 @@ pub struct HostBatch {
 
 impl HostBatch {
     fn push(&mut self, c: &Chunk, r: usize, n: usize, f: usize) {
-        let s = |v: &Vec<f32>, size: usize| v[r * size..(r + 1) * size].to_vec();
         // Ego first, then the neighbours: [A, 16, F] per window.
         self.hist
             .extend_from_slice(&c.ego_hist[r * HISTORY * f..(r + 1) * HISTORY * f]);
         self.hist
             .extend_from_slice(&c.nbr_hist[r * n * HISTORY * f..(r + 1) * n * HISTORY * f]);
-        self.nbr_hist_mask.extend(s(&c.nbr_hist_mask, n * HISTORY));
+        self.nbr_hist_mask
+            .extend_from_slice(&c.nbr_hist_mask[r * n * HISTORY..(r + 1) * n * HISTORY]);
         self.ego_future
             .extend_from_slice(&c.ego_future[r * FUTURE * 4..(r + 1) * FUTURE * 4]);
         self.nbr_endpoints
@@ -347,43 +415,94 @@ impl HostBatch {
         out
     }
 
+    /// Splits the batch into at most `parts` batches of consecutive windows, sizes differing
+    /// by at most one (the first ones larger), none empty: the shards of a data-parallel step.
+    pub fn split(self, parts: usize) -> Vec<HostBatch> {
+        let parts = parts.clamp(1, self.rows.max(1));
+        if parts == 1 {
+            return vec![self];
+        }
+        let rows = self.rows;
+        let (base, extra) = (rows / parts, rows % parts);
+        let sizes: Vec<usize> = (0..parts).map(|i| base + usize::from(i < extra)).collect();
+        // The windows of `v` (equal-sized rows) in consecutive runs of `sizes`.
+        let cut = |v: Vec<f32>| -> Vec<Vec<f32>> {
+            let per = v.len() / rows;
+            let mut start = 0;
+            sizes
+                .iter()
+                .map(|r| {
+                    let part = v[start..start + r * per].to_vec();
+                    start += r * per;
+                    part
+                })
+                .collect()
+        };
+        let mut hist = cut(self.hist).into_iter();
+        let mut nbr_hist_mask = cut(self.nbr_hist_mask).into_iter();
+        let mut ego_future = cut(self.ego_future).into_iter();
+        let mut nbr_endpoints = cut(self.nbr_endpoints).into_iter();
+        let mut nbr_endpoints_mask = cut(self.nbr_endpoints_mask).into_iter();
+        sizes
+            .iter()
+            .map(|r| HostBatch {
+                rows: *r,
+                hist: hist.next().unwrap_or_default(),
+                nbr_hist_mask: nbr_hist_mask.next().unwrap_or_default(),
+                ego_future: ego_future.next().unwrap_or_default(),
+                nbr_endpoints: nbr_endpoints.next().unwrap_or_default(),
+                nbr_endpoints_mask: nbr_endpoints_mask.next().unwrap_or_default(),
+            })
+            .collect()
+    }
+
     /// Moves the buffers to `device` as a [`Batch`] (raw features; the model normalises).
+    /// Every tensor is assembled here and uploaded once (no concatenation, slicing or
+    /// gathering on the device).
     pub fn into_batch(self, n: usize, f: usize, device: &Device) -> Batch {
         let b = self.rows;
         let a = n + 1;
-        let hist = Tensor::<4>::from_data(TensorData::new(self.hist, [b, a, HISTORY, f]), device);
-        let nbr_mask =
-            Tensor::<3>::from_data(TensorData::new(self.nbr_hist_mask, [b, n, HISTORY]), device);
-        let ego_mask = Tensor::<3>::ones([b, 1, HISTORY], device);
-        let hist_valid = Tensor::cat(vec![ego_mask, nbr_mask], 1).greater_elem(0.5);
-        let last_state = hist
-            .clone()
-            .slice([0..b, 0..a, HISTORY - 1..HISTORY, 0..4])
-            .reshape([b, a, 4]);
-        let ego_future =
-            Tensor::<3>::from_data(TensorData::new(self.ego_future, [b, FUTURE, 4]), device);
-        let idx: Vec<i64> = HORIZON_IDX.iter().map(|i| *i as i64).collect();
-        let idx = Tensor::<1, Int>::from_data(TensorData::new(idx, [HORIZONS]), device);
-        let ego_end = ego_future
-            .clone()
-            .select(1, idx)
-            .reshape([b, 1, HORIZONS, 4]);
-        let nbr_end = Tensor::<4>::from_data(
-            TensorData::new(self.nbr_endpoints, [b, n, HORIZONS, 4]),
-            device,
-        );
-        let end_mask = Tensor::<3>::from_data(
-            TensorData::new(self.nbr_endpoints_mask, [b, n, HORIZONS]),
-            device,
-        );
-        let ego_end_mask = Tensor::<3>::ones([b, 1, HORIZONS], device);
+        let mut hist_valid = Vec::with_capacity(b * a * HISTORY);
+        let mut last_state = Vec::with_capacity(b * a * 4);
+        let mut endpoints = Vec::with_capacity(b * a * HORIZONS * 4);
+        let mut endpoints_valid = Vec::with_capacity(b * a * HORIZONS);
+        let present = |m: &f32| *m > 0.5;
+        for r in 0..b {
+            // The ego is present at every step and has every endpoint; the neighbours' masks.
+            hist_valid.extend(std::iter::repeat_n(true, HISTORY));
+            hist_valid.extend(
+                self.nbr_hist_mask[r * n * HISTORY..(r + 1) * n * HISTORY]
+                    .iter()
+                    .map(present),
+            );
+            for k in 0..a {
+                let t0 = ((r * a + k) * HISTORY + HISTORY - 1) * f;
+                last_state.extend_from_slice(&self.hist[t0..t0 + 4]);
+            }
+            for h in HORIZON_IDX {
+                let at = (r * FUTURE + h) * 4;
+                endpoints.extend_from_slice(&self.ego_future[at..at + 4]);
+            }
+            endpoints.extend_from_slice(
+                &self.nbr_endpoints[r * n * HORIZONS * 4..(r + 1) * n * HORIZONS * 4],
+            );
+            endpoints_valid.extend(std::iter::repeat_n(true, HORIZONS));
+            endpoints_valid.extend(
+                self.nbr_endpoints_mask[r * n * HORIZONS..(r + 1) * n * HORIZONS]
+                    .iter()
+                    .map(present),
+            );
+        }
         Batch {
-            hist,
-            hist_valid,
-            last_state,
-            ego_future,
-            endpoints: Tensor::cat(vec![ego_end, nbr_end], 1),
-            endpoints_valid: Tensor::cat(vec![ego_end_mask, end_mask], 1).greater_elem(0.5),
+            hist: Tensor::from_data(TensorData::new(self.hist, [b, a, HISTORY, f]), device),
+            hist_valid: Tensor::from_data(TensorData::new(hist_valid, [b, a, HISTORY]), device),
+            last_state: Tensor::from_data(TensorData::new(last_state, [b, a, 4]), device),
+            ego_future: Tensor::from_data(TensorData::new(self.ego_future, [b, FUTURE, 4]), device),
+            endpoints: Tensor::from_data(TensorData::new(endpoints, [b, a, HORIZONS, 4]), device),
+            endpoints_valid: Tensor::from_data(
+                TensorData::new(endpoints_valid, [b, a, HORIZONS]),
+                device,
+            ),
         }
     }
 }
@@ -411,8 +530,10 @@ pub struct StreamOptions {
 
 /// One epoch's batches, read by a background thread.
 pub struct EpochStream {
-    rx: Receiver<Result<Arc<Chunk>>>,
-    handle: Option<JoinHandle<()>>,
+    /// One channel per reader thread, taken round-robin from `next_reader`.
+    rx: Vec<Receiver<Result<Arc<Chunk>>>>,
+    next_reader: usize,
+    handles: Vec<JoinHandle<()>>,
     buffer: Vec<(Arc<Chunk>, usize)>,
     pending: Option<(Arc<Chunk>, usize)>,
     rng: ChaCha8Rng,
@@ -428,29 +549,43 @@ impl WindowFiles {
         let mut rng = ChaCha8Rng::seed_from_u64(
             opts.seed ^ (opts.epoch as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15),
         );
-        let mut order: Vec<(PathBuf, usize)> = self
-            .row_groups
-            .iter()
-            .map(|(k, g, _)| (self.files[*k].clone(), *g))
-            .collect();
+        let mut order: Vec<(usize, usize)> =
+            self.row_groups.iter().map(|(k, g, _)| (*k, *g)).collect();
         if opts.shuffle {
             order.shuffle(&mut rng);
         }
-        let (tx, rx): (SyncSender<Result<Arc<Chunk>>>, _) = sync_channel(opts.prefetch.max(1));
-        let split = opts.split.clone();
+        // Reader w decodes the row groups w, w + k, w + 2k, ... of the order into its own
+        // bounded channel; the stream takes them round-robin, so the chunks arrive in the
+        // order's sequence whatever the thread count.
+        let k = readers_for(self.readers).min(order.len()).max(1);
+        let depth = opts.prefetch.max(1).div_ceil(k);
         let n = self.neighbours;
-        let handle = std::thread::spawn(move || {
-            for (path, g) in order {
-                let chunk = read_chunk(&path, g, &split, n).map(Arc::new);
-                let failed = chunk.is_err();
-                if tx.send(chunk).is_err() || failed {
-                    return;
+        let mut rx = Vec::with_capacity(k);
+        let mut handles = Vec::with_capacity(k);
+        for w in 0..k {
+            let (tx, r): (SyncSender<Result<Arc<Chunk>>>, _) = sync_channel(depth);
+            let mine: Vec<(PathBuf, ArrowReaderMetadata, usize)> = order
+                .iter()
+                .skip(w)
+                .step_by(k)
+                .map(|(k, g)| (self.files[*k].clone(), self.metadata[*k].clone(), *g))
+                .collect();
+            let split = opts.split.clone();
+            handles.push(std::thread::spawn(move || {
+                for (path, meta, g) in mine {
+                    let chunk = read_chunk(&path, &meta, g, &split, n).map(Arc::new);
+                    let failed = chunk.is_err();
+                    if tx.send(chunk).is_err() || failed {
+                        return;
+                    }
                 }
-            }
-        });
+            }));
+            rx.push(r);
+        }
         EpochStream {
             rx,
-            handle: Some(handle),
+            next_reader: 0,
+            handles,
             buffer: Vec::new(),
             pending: None,
             rng,
@@ -476,8 +611,12 @@ impl EpochStream {
                 }
                 continue;
             }
-            match self.rx.recv() {
+            // A closed channel at its turn: that reader has sent all its row groups, and
+            // every earlier one has been taken, so the epoch's row groups are all read.
+            let k = self.next_reader % self.rx.len();
+            match self.rx[k].recv() {
                 Ok(Ok(chunk)) => {
+                    self.next_reader += 1;
                     if chunk.rows > 0 {
                         self.pending = Some((chunk, 0));
                     }
@@ -522,6 +661,23 @@ impl EpochStream {
             .map(|h| h.into_batch(self.n, self.f, device)))
     }
 
+    /// The next batch split into one shard per device (consecutive windows, see
+    /// [`HostBatch::split`]), each moved to its device; fewer shards than devices when the
+    /// batch has fewer windows. With one device, [`next_batch`](Self::next_batch).
+    pub fn next_shards(&mut self, devices: &[Device]) -> Result<Option<Vec<Batch>>> {
+        let Some(host) = self.next_host()? else {
+            return Ok(None);
+        };
+        let (n, f) = (self.n, self.f);
+        Ok(Some(
+            host.split(devices.len())
+                .into_iter()
+                .zip(devices)
+                .map(|(h, d)| h.into_batch(n, f, d))
+                .collect(),
+        ))
+    }
+
     /// Skips `k` batches (resuming inside an epoch).
     pub fn skip(&mut self, k: usize) -> Result<()> {
         for _ in 0..k {
@@ -535,10 +691,9 @@ impl EpochStream {
 
 impl Drop for EpochStream {
     fn drop(&mut self) {
-        // Unblock and end the reader thread.
-        let (_, dummy) = sync_channel(0);
-        drop(std::mem::replace(&mut self.rx, dummy));
-        if let Some(h) = self.handle.take() {
+        // Unblock and end the reader threads: their sends fail once the receivers are gone.
+        self.rx.clear();
+        for h in self.handles.drain(..) {
             let _ = h.join();
         }
     }
@@ -578,7 +733,7 @@ impl WindowFiles {
         let mut res = vec![0f64; FUTURE * 4];
         let (mut speed, mut width, mut windows) = (0f64, 0f64, 0usize);
         'outer: for (k, g, _) in &self.row_groups {
-            let c = read_chunk(&self.files[*k], *g, split, n)?;
+            let c = read_chunk(&self.files[*k], &self.metadata[*k], *g, split, n)?;
             for r in 0..c.rows {
                 if windows >= max_windows {
                     break 'outer;
@@ -649,5 +804,149 @@ impl WindowFiles {
             mean_speed_mps: speed / w,
             mean_width_m: width / w,
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::RngExt;
+
+    fn host<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+        t.into_data()
+            .convert::<f32>()
+            .try_into_vec::<f32>()
+            .unwrap()
+    }
+
+    fn host_bool<const D: usize>(t: Tensor<D, Bool>) -> Vec<bool> {
+        t.into_data()
+            .convert::<bool>()
+            .try_into_vec::<bool>()
+            .unwrap()
+    }
+
+    /// A host batch of `b` windows with random values and masks.
+    fn random_host(b: usize, n: usize, f: usize, seed: u64) -> HostBatch {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut v = |len: usize| (0..len).map(|_| rng.random_range(-50.0..50.0)).collect();
+        let hist = v(b * (n + 1) * HISTORY * f);
+        let ego_future = v(b * FUTURE * 4);
+        let nbr_endpoints = v(b * n * HORIZONS * 4);
+        let mut rng = ChaCha8Rng::seed_from_u64(seed + 1);
+        let mut m = |len: usize| {
+            (0..len)
+                .map(|_| f32::from(rng.random_range(0..2u8)))
+                .collect()
+        };
+        HostBatch {
+            rows: b,
+            hist,
+            nbr_hist_mask: m(b * n * HISTORY),
+            ego_future,
+            nbr_endpoints,
+            nbr_endpoints_mask: m(b * n * HORIZONS),
+        }
+    }
+
+    /// The batch's tensors against the formulas they stand for, built from the host buffers
+    /// with tensor operations: masks with the ego present, the last history step, the ego's
+    /// endpoints taken from its future at the horizons.
+    #[test]
+    fn batches_hold_what_the_tensor_formulas_give() {
+        let (b, n, f) = (5, 3, STEP_FEATURES.len());
+        let h = random_host(b, n, f, 7);
+        let d = Device::flex();
+        let hist =
+            Tensor::<4>::from_data(TensorData::new(h.hist.clone(), [b, n + 1, HISTORY, f]), &d);
+        let nbr_mask = Tensor::<3>::from_data(
+            TensorData::new(h.nbr_hist_mask.clone(), [b, n, HISTORY]),
+            &d,
+        );
+        let valid =
+            Tensor::cat(vec![Tensor::ones([b, 1, HISTORY], &d), nbr_mask], 1).greater_elem(0.5);
+        let last = hist
+            .clone()
+            .slice([0..b, 0..n + 1, HISTORY - 1..HISTORY, 0..4])
+            .reshape([b, n + 1, 4]);
+        let fut = Tensor::<3>::from_data(TensorData::new(h.ego_future.clone(), [b, FUTURE, 4]), &d);
+        let idx: Vec<i64> = HORIZON_IDX.iter().map(|i| *i as i64).collect();
+        let idx = Tensor::<1, Int>::from_data(TensorData::new(idx, [HORIZONS]), &d);
+        let ego_end = fut.clone().select(1, idx).reshape([b, 1, HORIZONS, 4]);
+        let nbr_end = Tensor::<4>::from_data(
+            TensorData::new(h.nbr_endpoints.clone(), [b, n, HORIZONS, 4]),
+            &d,
+        );
+        let ends = Tensor::cat(vec![ego_end, nbr_end], 1);
+        let end_mask = Tensor::<3>::from_data(
+            TensorData::new(h.nbr_endpoints_mask.clone(), [b, n, HORIZONS]),
+            &d,
+        );
+        let ends_valid =
+            Tensor::cat(vec![Tensor::ones([b, 1, HORIZONS], &d), end_mask], 1).greater_elem(0.5);
+
+        let batch = h.into_batch(n, f, &d);
+        assert_eq!(host(batch.hist), host(hist));
+        assert_eq!(host_bool(batch.hist_valid), host_bool(valid));
+        assert_eq!(host(batch.last_state), host(last));
+        assert_eq!(host(batch.ego_future), host(fut));
+        assert_eq!(host(batch.endpoints), host(ends));
+        assert_eq!(host_bool(batch.endpoints_valid), host_bool(ends_valid));
+    }
+
+    #[test]
+    fn shards_are_consecutive_windows_of_near_equal_size() {
+        let (n, f) = (2, STEP_FEATURES.len());
+        let whole = random_host(8, n, f, 3);
+        let hist = whole.hist.clone();
+        let fut = whole.ego_future.clone();
+        let parts = whole.split(3);
+        assert_eq!(parts.iter().map(|p| p.rows).collect::<Vec<_>>(), [3, 3, 2]);
+        let join = |v: fn(&HostBatch) -> &Vec<f32>| -> Vec<f32> {
+            parts.iter().flat_map(|p| v(p).iter().copied()).collect()
+        };
+        assert_eq!(join(|p| &p.hist), hist);
+        assert_eq!(join(|p| &p.ego_future), fut);
+        assert_eq!(parts[2].nbr_endpoints.len(), 2 * n * HORIZONS * 4);
+        // More parts than windows: one window each.
+        assert_eq!(random_host(2, n, f, 1).split(4).len(), 2);
+        assert_eq!(random_host(2, n, f, 1).split(1).len(), 1);
+    }
+
+    /// The decode threads change nothing of the stream: the same batches in the same order
+    /// with 1, 2 and 3 readers (and more readers than row groups).
+    #[test]
+    fn the_stream_is_the_same_whatever_the_reader_threads() {
+        let dir = tempfile::tempdir().unwrap();
+        let w = dir.path().join("windows").join("highD");
+        std::fs::create_dir_all(&w).unwrap();
+        crate::synthetic::write_windows(&w.join("01.parquet"), 70, 3, 1, 16).unwrap();
+        crate::synthetic::write_windows(&w.join("02.parquet"), 45, 3, 2, 8).unwrap();
+        let files = WindowFiles::discover(dir.path(), &["highD".into()]).unwrap();
+        let epoch = |readers: usize| -> Vec<Vec<f32>> {
+            let mut s = files.clone().with_readers(readers).stream(StreamOptions {
+                split: "train".into(),
+                batch: 9,
+                shuffle_buffer: 20,
+                seed: 4,
+                epoch: 1,
+                prefetch: 3,
+                shuffle: true,
+                keep_last: true,
+            });
+            let mut out = Vec::new();
+            while let Some(b) = s.next_batch(&Device::flex()).unwrap() {
+                out.push(host(b.hist));
+            }
+            out
+        };
+        let one = epoch(1);
+        let windows: usize =
+            one.iter().map(|b| b.len()).sum::<usize>() / (4 * HISTORY * STEP_FEATURES.len());
+        // 7 train windows in every 10 rows.
+        assert_eq!(windows, 49 + 33);
+        for k in [2, 3, 64] {
+            assert_eq!(epoch(k), one, "{k} readers");
+        }
     }
 }

@@ -22,7 +22,7 @@ use arrow::datatypes::DataType;
 use burn::config::Config;
 use burn::grad_clipping::GradientClippingConfig;
 use burn::module::Module;
-use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer, MultiGradientsParams};
 use burn::prelude::*;
 use rhp_schemas::artifact::{Artifact, col};
 use rhp_schemas::atomic::write_bytes_atomic;
@@ -50,6 +50,88 @@ pub fn train_step(
         let grads = GradientsParams::from_grads(terms.total.backward(), &model);
         (optim.step(lr, model, grads), values)
     })
+}
+
+/// Valid (agent, horizon) pairs of a batch: the count [`crate::loss::coarse_loss`] averages
+/// over (ego and neighbours present at t0, with a ground-truth endpoint).
+fn coarse_pairs(batch: &Batch) -> f64 {
+    let valid = batch.endpoints_valid.clone().bool_and(
+        batch
+            .agent_valid()
+            .unsqueeze_dim::<3>(2)
+            .expand(batch.endpoints_valid.dims()),
+    );
+    valid.float().sum().into_scalar::<f32>() as f64
+}
+
+/// One data-parallel optimisation step: `shards[i]`, a part of one batch, on `devices[i]`, each
+/// on its own thread with a replica of `model`; the gradients meet in Burn's multi-device
+/// optimiser step ([`ModuleOptimizer::step_multi`], which sums them and updates each parameter
+/// on one of the devices), and the updated model returns to `devices[0]`. Returns the model and
+/// the loss terms of the whole batch, as [`train_step`] does.
+///
+/// Each shard's loss is weighted by its share of what the batch's loss averages over, the
+/// windows for the per-window terms and the valid (agent, horizon) pairs for the coarse term,
+/// so that the summed gradients are those of the whole batch on one device.
+pub fn train_step_multi(
+    model: RhpModel,
+    optim: &mut ModuleOptimizer,
+    shards: &[Batch],
+    devices: &[Device],
+    lr: f64,
+    loss: &LossConfig,
+) -> Res<(RhpModel, [f64; 5])> {
+    if shards.is_empty() || shards.len() > devices.len() {
+        return Err(Error::Internal(format!(
+            "{} shards for {} devices",
+            shards.len(),
+            devices.len()
+        )));
+    }
+    let windows: usize = shards.iter().map(Batch::len).sum();
+    let pairs: Vec<f64> = shards.iter().map(coarse_pairs).collect();
+    let all_pairs: f64 = pairs.iter().sum();
+    let g1 = loss.g1;
+    let results = std::thread::scope(|scope| {
+        let handles: Vec<_> = shards
+            .iter()
+            .zip(devices)
+            .zip(&pairs)
+            .map(|((shard, device), p)| {
+                let replica = model.clone().fork(device);
+                let w = shard.len() as f64 / windows as f64;
+                let c = if all_pairs > 0.0 { p / all_pairs } else { 0.0 };
+                scope.spawn(move || {
+                    crate::fused::in_pool_on_flex(&shard.hist, move || {
+                        let pred = replica.forward(shard);
+                        let terms = loss.forward(&replica, &pred, shard);
+                        let values = terms.values();
+                        // total = g1 coarse + (the per-window terms).
+                        let coarse = terms.coarse.mul_scalar(g1);
+                        let weighted =
+                            coarse.clone().mul_scalar(c) + (terms.total - coarse).mul_scalar(w);
+                        let grads = GradientsParams::from_grads(weighted.backward(), &replica);
+                        (grads, device.clone(), values, w, c)
+                    })
+                })
+            })
+            .collect();
+        handles.into_iter().map(|h| h.join()).collect::<Vec<_>>()
+    });
+    let mut grads = MultiGradientsParams::default();
+    let mut terms = [0.0; 5];
+    for r in results {
+        let (g, device, v, w, c) =
+            r.map_err(|_| Error::Internal("a data-parallel shard's step panicked".into()))?;
+        terms[0] += g1 * v[1] * c + (v[0] - g1 * v[1]) * w;
+        terms[1] += v[1] * c;
+        for k in 2..5 {
+            terms[k] += v[k] * w;
+        }
+        grads.grads.push((g, device));
+    }
+    let model = optim.step_multi(lr, model, grads).fork(&devices[0]);
+    Ok((model, terms))
 }
 
 /// Everything a run is configured with (saved as `config.json`).
@@ -580,6 +662,24 @@ pub fn train(
     device: &Device,
     opts: &TrainOptions,
 ) -> Res<(RhpModel, TrainSummary)> {
+    train_on(run, cfg, files, start, std::slice::from_ref(device), opts)
+}
+
+/// [`train`] data-parallel on `devices` (the model on `devices[0]`, where validation and
+/// checkpoints happen): each batch is split into one shard per device
+/// ([`train_step_multi`]). The batches, their order and the checkpoints are those of a run on
+/// one device, so a run resumes on any number of devices.
+pub fn train_on(
+    run: &RunDir,
+    cfg: &TrainConfig,
+    files: &WindowFiles,
+    start: (RhpModel, ModuleOptimizer, TrainState),
+    devices: &[Device],
+    opts: &TrainOptions,
+) -> Res<(RhpModel, TrainSummary)> {
+    let Some(device) = devices.first() else {
+        return Err(Error::Input("no training device".into()));
+    };
     let (mut model, mut optim, mut state) = start;
     let mut log = if state.step > 0 && run.log().exists() {
         let mut rows = read_log(&run.log())?;
@@ -632,11 +732,15 @@ pub fn train(
                     last_ade,
                 );
             }
-            let Some(batch) = stream.next_batch(device)? else {
+            let Some(shards) = stream.next_shards(devices)? else {
                 break;
             };
+            let windows: usize = shards.iter().map(Batch::len).sum();
             let ts = Instant::now();
-            let (m, terms) = train_step(model, &mut optim, &batch, lr, &cfg.loss);
+            let (m, terms) = match shards.as_slice() {
+                [batch] => train_step(model, &mut optim, batch, lr, &cfg.loss),
+                _ => train_step_multi(model, &mut optim, &shards, devices, lr, &cfg.loss)?,
+            };
             model = m;
             if !terms[0].is_finite() {
                 return Err(Error::Internal(format!(
@@ -646,7 +750,7 @@ pub fn train(
             }
             let secs = ts.elapsed().as_secs_f64();
             train_secs += secs;
-            samples += batch.len();
+            samples += windows;
             state.step += 1;
             state.batch_in_epoch += 1;
             steps_this_call += 1;
@@ -659,7 +763,7 @@ pub fn train(
                 epoch,
                 terms,
                 lr,
-                samples_per_s: Some(batch.len() as f64 / secs.max(1e-9)),
+                samples_per_s: Some(windows as f64 / secs.max(1e-9)),
                 min_ade_m: None,
                 min_fde_m: None,
             });

@@ -1,37 +1,20 @@
 //! The training stage end to end on generated `windows` files: a run's folder, save/load,
 //! a killed-and-resumed run against an uninterrupted one, and bad input.
-use arrow::array::{
-    ArrayRef, BooleanArray, FixedSizeListArray, Float32Array, Float64Array, Int32Array, Int64Array,
-    RecordBatch, StringArray,
-};
-use arrow::datatypes::{DataType, Field};
 use burn::module::Module;
 use burn::prelude::*;
-use rhp_schemas::features::{STEP_FEATURES, windows_schema};
-use rhp_schemas::parquet_io::{WriteOptions, write_batches};
+use rhp_schemas::features::STEP_FEATURES;
 use rhp_train::cli::{self, TrainArgs, fresh};
 use rhp_train::data::{StreamOptions, WindowFiles};
-use rhp_train::model::{FUTURE, HISTORY, HORIZONS};
+use rhp_train::model::FUTURE;
 use rhp_train::synthetic;
 use rhp_train::training::{
     RunDir, TrainConfig, TrainOptions, load_checkpoint, load_intentions, read_log, save_checkpoint,
     train,
 };
 use std::path::Path;
-use std::sync::Arc;
 
 const N: usize = 4;
 const F: usize = STEP_FEATURES.len();
-
-fn f32_list(values: Vec<f32>, len: usize) -> ArrayRef {
-    let item = Arc::new(Field::new("item", DataType::Float32, false));
-    Arc::new(FixedSizeListArray::new(
-        item,
-        len as i32,
-        Arc::new(Float32Array::from(values)),
-        None,
-    ))
-}
 
 fn host<const D: usize>(t: Tensor<D>) -> Vec<f32> {
     t.into_data().try_to_vec::<f32>().unwrap()
@@ -39,108 +22,11 @@ fn host<const D: usize>(t: Tensor<D>) -> Vec<f32> {
 
 /// Writes one windows file of `rows` generated windows (splits cycle train x7, val x2, test).
 fn write_windows(path: &Path, rows: usize, seed: u64) {
-    let device = Device::flex();
-    let b = synthetic::batch(rows, N, F, seed, &device);
-    let a = N + 1;
-    let hist = host(b.hist.clone());
-    let (mut ego_hist, mut nbr_hist) = (Vec::new(), Vec::new());
-    let per = HISTORY * F;
-    for r in 0..rows {
-        ego_hist.extend_from_slice(&hist[r * a * per..r * a * per + per]);
-        nbr_hist.extend_from_slice(&hist[r * a * per + per..(r + 1) * a * per]);
-    }
-    let valid = host(b.hist_valid.clone().float());
-    let nbr_mask: Vec<f32> = (0..rows)
-        .flat_map(|r| valid[(r * a + 1) * HISTORY..(r + 1) * a * HISTORY].to_vec())
-        .collect();
-    let ends = host(b.endpoints.clone());
-    let e4 = HORIZONS * 4;
-    let nbr_ends: Vec<f32> = (0..rows)
-        .flat_map(|r| ends[(r * a + 1) * e4..(r + 1) * a * e4].to_vec())
-        .collect();
-    let ev = host(b.endpoints_valid.clone().float());
-    let nbr_ev: Vec<f32> = (0..rows)
-        .flat_map(|r| ev[(r * a + 1) * HORIZONS..(r + 1) * a * HORIZONS].to_vec())
-        .collect();
-    let schema = windows_schema(N);
-    let split = |r: usize| match r % 10 {
-        7 | 8 => "val",
-        9 => "test",
-        _ => "train",
-    };
-    let mut cols: Vec<ArrayRef> = Vec::new();
-    for field in schema.fields() {
-        let name = field.name().as_str();
-        let col: ArrayRef = match name {
-            "dataset" => Arc::new(StringArray::from_iter_values((0..rows).map(|_| "highD"))),
-            "recording" => Arc::new(StringArray::from_iter_values((0..rows).map(|_| "01"))),
-            "split" => Arc::new(StringArray::from_iter_values((0..rows).map(split))),
-            "scenario" => Arc::new(StringArray::from_iter_values(
-                (0..rows).map(|_| "unlabelled"),
-            )),
-            "ego_hist" => f32_list(ego_hist.clone(), HISTORY * F),
-            "nbr_hist" => f32_list(nbr_hist.clone(), N * HISTORY * F),
-            "nbr_hist_mask" => f32_list(nbr_mask.clone(), N * HISTORY),
-            "ego_future" => f32_list(host(b.ego_future.clone()), FUTURE * 4),
-            "nbr_endpoints" => f32_list(nbr_ends.clone(), N * HORIZONS * 4),
-            "nbr_endpoints_mask" => f32_list(nbr_ev.clone(), N * HORIZONS),
-            "classes" | "lane_ids" => f32_list(vec![0.0; rows * a], a),
-            "lengths" => f32_list(vec![4.5; rows * a], a),
-            "widths" => f32_list(vec![1.9; rows * a], a),
-            "nbr_ids" => {
-                let item = Arc::new(Field::new("item", DataType::Int64, false));
-                Arc::new(FixedSizeListArray::new(
-                    item,
-                    N as i32,
-                    Arc::new(Int64Array::from(vec![-1; rows * N])),
-                    None,
-                ))
-            }
-            _ => match field.data_type() {
-                DataType::Int64 => {
-                    Arc::new(Int64Array::from_iter_values((0..rows).map(|r| r as i64)))
-                }
-                DataType::Int32 => Arc::new(Int32Array::from(vec![0; rows])),
-                DataType::Float64 => Arc::new(Float64Array::from(vec![0.0; rows])),
-                DataType::Boolean => Arc::new(BooleanArray::from(vec![false; rows])),
-                t => panic!("column {name}: unhandled type {t}"),
-            },
-        };
-        cols.push(col);
-    }
-    let batch = RecordBatch::try_new(schema.clone(), cols).unwrap();
-    let opts = WriteOptions {
-        row_group_rows: 16,
-        ..WriteOptions::default()
-    };
-    write_batches(path, &schema, &[batch], &opts).unwrap();
+    synthetic::write_windows(path, rows, N, seed, 16).unwrap();
 }
 
 fn write_intentions(path: &Path, j: usize) {
-    use rhp_schemas::intentions::intentions_schema;
-    let device = Device::flex();
-    let v = host(synthetic::intentions(j, 5, &device));
-    let schema = intentions_schema();
-    let path_xy: Vec<f32> = vec![0.0; j * 50];
-    let batch = RecordBatch::try_new(
-        schema.clone(),
-        vec![
-            Arc::new(Int32Array::from_iter_values(0..j as i32)),
-            Arc::new(Int64Array::from(vec![1; j])),
-            Arc::new(Float64Array::from(vec![1.0 / j as f64; j])),
-            Arc::new(Float64Array::from(vec![0.0; j])),
-            f32_list(v, 20),
-            f32_list(path_xy, 50),
-        ],
-    )
-    .unwrap();
-    std::fs::create_dir_all(path.parent().unwrap()).unwrap();
-    let meta = r#"{"config": {}, "result": {"k": 6, "seed": 0, "inertia_m2": 0.0, "sample_size": 6, "windows_seen": 6, "iterations": 1, "best_init": 0, "windows_hash": ""}}"#;
-    let opts = WriteOptions {
-        config_json: meta.into(),
-        ..WriteOptions::default()
-    };
-    write_batches(path, &schema, &[batch], &opts).unwrap();
+    synthetic::write_intentions(path, j).unwrap();
 }
 
 fn store() -> tempfile::TempDir {
