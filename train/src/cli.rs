@@ -124,11 +124,11 @@ pub fn device(name: &str) -> Result<Device> {
         let k: usize = index.parse().map_err(|_| {
             Error::Input(format!("device `{name}`: `{index}` is not a device index"))
         })?;
-        let d = match kind {
+        return match kind {
             #[cfg(feature = "wgpu")]
-            "wgpu" => Device::wgpu(burn::tensor::DeviceKind::DiscreteGpu(k)),
+            "wgpu" => Ok(Device::wgpu(burn::tensor::DeviceKind::DiscreteGpu(k)).autodiff()),
             #[cfg(feature = "cuda")]
-            "cuda" => Device::cuda(k),
+            "cuda" => Ok(Device::cuda(k).autodiff()),
             #[cfg(feature = "tch")]
             #[allow(deprecated)]
             "tch-cuda" => {
@@ -137,16 +137,13 @@ pub fn device(name: &str) -> Result<Device> {
                         "--device {name}: LibTorch sees no CUDA device {k}"
                     )));
                 }
-                Device::libtorch_cuda(k)
+                Ok(Device::libtorch_cuda(k).autodiff())
             }
-            _ if k == 0 => return device(kind),
-            _ => {
-                return Err(Error::Input(format!(
-                    "device `{name}`: `{kind}` has no device {k} (indices: cuda, wgpu, tch-cuda)"
-                )));
-            }
+            _ if k == 0 => device(kind),
+            _ => Err(Error::Input(format!(
+                "device `{name}`: `{kind}` has no device {k} (indices: cuda, wgpu, tch-cuda)"
+            ))),
         };
-        return Ok(d.autodiff());
     }
     let d = match name {
         "cpu" | "flex" => Device::flex(),
@@ -289,6 +286,10 @@ pub fn fresh(
     let flex = Device::flex().autodiff();
     flex.seed(cfg.seed);
     let mut model = cfg.model.init(on(&flex), &flex);
+    // Burn draws a parameter's values at its first use; drawn now, in the module's order, they
+    // depend on the seed alone, not on what touches them first (a forward pass, a copy to
+    // another device: a lazy parameter's copy draws values of its own).
+    model.visit(&mut DrawParameters);
     if *device != flex {
         device.seed(cfg.seed);
         model = cfg
@@ -305,6 +306,21 @@ pub fn fresh(
         best_epoch: None,
     };
     (model, cfg.optimizer(), state)
+}
+
+/// Initialises every lazily initialised parameter of the module it visits.
+struct DrawParameters;
+
+impl burn::module::ModuleVisitor for DrawParameters {
+    fn visit_float<const D: usize>(&mut self, param: &burn::module::Param<Tensor<D>>) {
+        let _ = param.val();
+    }
+    fn visit_int<const D: usize>(&mut self, param: &burn::module::Param<Tensor<D, Int>>) {
+        let _ = param.val();
+    }
+    fn visit_bool<const D: usize>(&mut self, param: &burn::module::Param<Tensor<D, Bool>>) {
+        let _ = param.val();
+    }
 }
 
 fn new_config(args: &TrainArgs, files: &WindowFiles) -> Result<(TrainConfig, Vec<f32>)> {
