@@ -99,6 +99,11 @@ pub struct TrainArgs {
     /// each with the cargo feature of the same name.
     #[arg(long, default_value = "cpu")]
     pub device: String,
+    /// Train data-parallel on these devices instead of `--device` (comma-separated, e.g.
+    /// `cuda:0,cuda:1`; `NAME:K` is device K of a backend): each batch is split across them;
+    /// the first holds the model, validates and checkpoints.
+    #[arg(long, value_delimiter = ',')]
+    pub devices: Option<Vec<String>>,
     /// Print the summary as JSON on stdout.
     #[arg(long)]
     pub json: bool,
@@ -193,7 +198,34 @@ fn lock_run(run: &RunDir) -> Result<rhp_schemas::lock::StageLock> {
 
 /// The Burn device for a `--device` name (with autodiff): `cpu`/`flex`, and with their cargo
 /// features `ndarray`, `wgpu`, `cuda`, `tch` (LibTorch CPU) and `tch-cuda` (LibTorch CUDA 0).
+/// `cuda:K`, `wgpu:K` and `tch-cuda:K` name the backend's device K (`wgpu:K`: the K-th
+/// discrete GPU).
 pub fn device(name: &str) -> Result<Device> {
+    if let Some((kind, index)) = name.split_once(':') {
+        let k: usize = index.parse().map_err(|_| {
+            Error::Input(format!("device `{name}`: `{index}` is not a device index"))
+        })?;
+        return match kind {
+            #[cfg(feature = "wgpu")]
+            "wgpu" => Ok(Device::wgpu(burn::tensor::DeviceKind::DiscreteGpu(k)).autodiff()),
+            #[cfg(feature = "cuda")]
+            "cuda" => Ok(Device::cuda(k).autodiff()),
+            #[cfg(feature = "tch")]
+            #[allow(deprecated)]
+            "tch-cuda" => {
+                if !tch::Cuda::is_available() || k >= tch::Cuda::device_count().max(0) as usize {
+                    return Err(Error::Input(format!(
+                        "--device {name}: LibTorch sees no CUDA device {k}"
+                    )));
+                }
+                Ok(Device::libtorch_cuda(k).autodiff())
+            }
+            _ if k == 0 => device(kind),
+            _ => Err(Error::Input(format!(
+                "device `{name}`: `{kind}` has no device {k} (indices: cuda, wgpu, tch-cuda)"
+            ))),
+        };
+    }
     let d = match name {
         "cpu" | "flex" => Device::flex(),
         // Deprecated in Burn 0.22; kept for the CPU-backend comparison of the benchmark.
@@ -263,7 +295,14 @@ pub fn run(args: &TrainArgs) -> Result<TrainSummary> {
             .num_threads(t.max(1))
             .build_global();
     }
-    let device = device(&args.device)?;
+    let devices = match &args.devices {
+        Some(names) if !names.is_empty() => names
+            .iter()
+            .map(|d| device(d))
+            .collect::<Result<Vec<_>>>()?,
+        _ => vec![device(&args.device)?],
+    };
+    let device = devices[0].clone();
     let run = RunDir::new(&args.store, &args.run);
     let progress = std::io::IsTerminal::is_terminal(&std::io::stderr());
     let opts = TrainOptions {
@@ -284,7 +323,7 @@ pub fn run(args: &TrainArgs) -> Result<TrainSummary> {
         }
         let intentions = load_intentions(&run.intentions(), &device)?;
         let files = WindowFiles::discover(&args.store, &cfg.datasets)?;
-        return train_run(&run, &cfg, &files, Some(&ckpt), intentions, &device, &opts);
+        return train_run(&run, &cfg, &files, Some(&ckpt), intentions, &devices, &opts);
     }
     if run.latest().exists() {
         return Err(Error::Input(format!(
@@ -306,10 +345,12 @@ pub fn run(args: &TrainArgs) -> Result<TrainSummary> {
     save_intentions(&run.intentions(), &intentions)?;
     let j = intentions.len() / 20;
     let intentions = Tensor::<3>::from_data(TensorData::new(intentions, [j, 5, 4]), &device);
-    train_run(&run, &cfg, &files, None, intentions, &device, &opts)
+    train_run(&run, &cfg, &files, None, intentions, &devices, &opts)
 }
 
-/// A fresh model, optimiser and state for `cfg` (seeded).
+/// A fresh model, optimiser and state for `cfg` (seeded). The initial weights are drawn on
+/// Flex whatever the device and then loaded onto it, so that a seed starts every backend
+/// (whose random generators differ) from the same model.
 pub fn fresh(
     cfg: &TrainConfig,
     intentions: &[f32],
@@ -319,11 +360,40 @@ pub fn fresh(
     burn::optim::ModuleOptimizer,
     TrainState,
 ) {
-    device.seed(cfg.seed);
+    use burn::module::Module;
     let j = intentions.len() / 20;
-    let t = Tensor::<3>::from_data(TensorData::new(intentions.to_vec(), [j, 5, 4]), device);
-    let model = cfg.model.init(t, device);
+    let on =
+        |d: &Device| Tensor::<3>::from_data(TensorData::new(intentions.to_vec(), [j, 5, 4]), d);
+    let flex = Device::flex().autodiff();
+    flex.seed(cfg.seed);
+    let mut model = cfg.model.init(on(&flex), &flex);
+    // Burn draws a parameter's values at its first use; drawn now, in the module's order, they
+    // depend on the seed alone, not on what touches them first (a forward pass, a copy to
+    // another device: a lazy parameter's copy draws values of its own).
+    model.visit(&mut DrawParameters);
+    if *device != flex {
+        device.seed(cfg.seed);
+        model = cfg
+            .model
+            .init(on(device), device)
+            .load_record(model.into_record());
+    }
     (model, cfg.optimizer(), TrainState::start(cfg))
+}
+
+/// Initialises every lazily initialised parameter of the module it visits.
+struct DrawParameters;
+
+impl burn::module::ModuleVisitor for DrawParameters {
+    fn visit_float<const D: usize>(&mut self, param: &burn::module::Param<Tensor<D>>) {
+        let _ = param.val();
+    }
+    fn visit_int<const D: usize>(&mut self, param: &burn::module::Param<Tensor<D, Int>>) {
+        let _ = param.val();
+    }
+    fn visit_bool<const D: usize>(&mut self, param: &burn::module::Param<Tensor<D, Bool>>) {
+        let _ = param.val();
+    }
 }
 
 fn new_config(args: &TrainArgs, files: &WindowFiles) -> Result<(TrainConfig, Vec<f32>)> {

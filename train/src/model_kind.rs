@@ -170,32 +170,45 @@ pub fn train_run(
     files: &WindowFiles,
     checkpoint: Option<&Path>,
     intentions: Tensor<3>,
-    device: &Device,
+    devices: &[Device],
     opts: &TrainOptions,
 ) -> Result<TrainSummary> {
-    if checkpoint.is_none() {
-        device.seed(cfg.seed);
-    }
-    let model = init_model(cfg, intentions, device)?;
+    let Some(device) = devices.first() else {
+        return Err(Error::Input("no training device".into()));
+    };
     fn go<M: Trainable>(
         run: &RunDir,
         cfg: &TrainConfig,
         files: &WindowFiles,
         checkpoint: Option<&Path>,
         model: M,
-        device: &Device,
+        devices: &[Device],
         opts: &TrainOptions,
     ) -> Result<TrainSummary> {
         let start = match checkpoint {
             Some(dir) => load_checkpoint_into(dir, cfg, model)?,
             None => (model, cfg.optimizer(), TrainState::start(cfg)),
         };
-        Ok(train(run, cfg, files, start, device, opts)?.1)
+        Ok(train_on(run, cfg, files, start, devices, opts)?.1)
     }
+    if checkpoint.is_none() && cfg.kind == ModelKind::Rhp {
+        // A fresh RHP model draws its weights on Flex, the same on every backend.
+        let host = intentions
+            .into_data()
+            .convert::<f32>()
+            .try_to_vec::<f32>()
+            .map_err(|e| Error::Internal(format!("intentions off the device: {e:?}")))?;
+        let (model, optim, state) = crate::cli::fresh(cfg, &host, device);
+        return Ok(train_on(run, cfg, files, (model, optim, state), devices, opts)?.1);
+    }
+    if checkpoint.is_none() {
+        device.seed(cfg.seed);
+    }
+    let model = init_model(cfg, intentions, device)?;
     match model {
-        AnyModel::Rhp(m) => go(run, cfg, files, checkpoint, m, device, opts),
-        AnyModel::CsLstm(m) => go(run, cfg, files, checkpoint, m, device, opts),
-        AnyModel::SLstm(m) => go(run, cfg, files, checkpoint, m, device, opts),
+        AnyModel::Rhp(m) => go(run, cfg, files, checkpoint, m, devices, opts),
+        AnyModel::CsLstm(m) => go(run, cfg, files, checkpoint, m, devices, opts),
+        AnyModel::SLstm(m) => go(run, cfg, files, checkpoint, m, devices, opts),
     }
 }
 
