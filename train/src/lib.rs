@@ -5,8 +5,10 @@
 //! Layout (Burn-examples style): [`model`] (the network, one module per part), [`risk`] (the
 //! learnable risk field), [`variant`] (the ablations), [`loss`], [`data`] (the streaming
 //! loader), [`training`] (the training loop and checkpoints), [`inference`] (loading a run and
-//! predicting), [`eval`] (the evaluation stage: metrics, baselines, tables, plots).
+//! predicting), [`eval`] (the evaluation stage: metrics, baselines, tables, plots); [`authors`]
+//! (the authors' released network, its checkpoint import and inputs).
 pub mod allocator;
+pub mod authors;
 pub mod cli;
 pub mod data;
 pub mod error;

@@ -3,6 +3,24 @@ use clap::Parser;
 use rhp_train::cli::{TrainArgs, run};
 
 fn main() {
+    // `rhp-train import-authors ...`: the authors' released checkpoints as a run.
+    if std::env::args().nth(1).as_deref() == Some("import-authors") {
+        use rhp_train::authors::run::{ImportArgs, import_command};
+        let args = ImportArgs::parse_from(std::env::args().skip(1));
+        match import_command(&args) {
+            Ok(info) => eprintln!(
+                "imported the authors' {} network ({} intentions per template set, {} files)",
+                info.dataset,
+                info.intentions,
+                info.files.len()
+            ),
+            Err(e) => {
+                eprintln!("rhp-train import-authors: {e}");
+                std::process::exit(e.exit_code());
+            }
+        }
+        return;
+    }
     let args = TrainArgs::parse();
     match run(&args) {
         Ok(summary) => {

@@ -147,23 +147,34 @@ pub fn run(options: &EvalOptions) -> Result<EvalReport> {
         )));
     }
     let run_dir = RunDir::new(&options.store, &options.run);
-    if !run_dir.config().exists() {
+    // An imported run of the authors' checkpoints (rhp-train import-authors) has its own files.
+    let authors_run = crate::authors::run::is_authors_run(&run_dir.root);
+    if !authors_run && !run_dir.config().exists() {
         return Err(Error::Input(format!(
             "{}: no such run (train it with rhp-train --run {})",
             run_dir.root.display(),
             options.run
         )));
     }
-    let cfg = run_dir.read_config()?;
-    let datasets = options.datasets.as_ref().unwrap_or(&cfg.datasets);
-    let files = WindowFiles::discover(&options.store, datasets)?;
-    let model_file = match options.checkpoint {
-        Checkpoint::Best => run_dir.best().join("model.bpk"),
-        Checkpoint::Last => run_dir
-            .latest_checkpoint()?
-            .ok_or_else(|| Error::Input(format!("{}: no checkpoint", run_dir.root.display())))?
-            .join("model.bpk"),
+    let (run_datasets, model_files) = if authors_run {
+        let info = crate::authors::run::read_info(&run_dir.root)?;
+        (
+            info.datasets,
+            crate::authors::run::run_inputs(&run_dir.root)?,
+        )
+    } else {
+        let cfg = run_dir.read_config()?;
+        let model_file = match options.checkpoint {
+            Checkpoint::Best => run_dir.best().join("model.bpk"),
+            Checkpoint::Last => run_dir
+                .latest_checkpoint()?
+                .ok_or_else(|| Error::Input(format!("{}: no checkpoint", run_dir.root.display())))?
+                .join("model.bpk"),
+        };
+        (cfg.datasets, vec![run_dir.config(), model_file])
     };
+    let datasets = options.datasets.as_ref().unwrap_or(&run_datasets);
+    let files = WindowFiles::discover(&options.store, datasets)?;
     let config = EvalConfig {
         run: &options.run,
         split: &options.split,
@@ -201,7 +212,7 @@ pub fn run(options: &EvalOptions) -> Result<EvalReport> {
     };
     let mut inputs: Vec<(PathBuf, String)> =
         files.files.iter().map(|p| (p.clone(), rel(p))).collect();
-    for p in [run_dir.config(), model_file.clone()] {
+    for p in model_files {
         if !p.exists() {
             return Err(Error::Input(format!("{}: no such file", p.display())));
         }
@@ -607,6 +618,86 @@ fn window_plot(
     }
 }
 
+/// The model a run holds: one trained here, or the authors' imported checkpoints.
+enum EvalModel {
+    Rhp(crate::model::RhpModel, Device),
+    Authors(Box<crate::authors::run::AuthorsPredictor>),
+}
+
+impl EvalModel {
+    fn load(options: &EvalOptions, device: &Device, plain: &Device) -> Result<Self> {
+        let root = RunDir::new(&options.store, &options.run).root;
+        if crate::authors::run::is_authors_run(&root) {
+            let (_, net) = crate::authors::run::load_run(&root, plain)?;
+            let p = crate::authors::run::AuthorsPredictor::new(net, &options.store, plain.clone());
+            return Ok(Self::Authors(Box::new(p)));
+        }
+        let (_cfg, model) = load_run(&options.store, &options.run, options.checkpoint, device)?;
+        use burn::module::Module;
+        Ok(Self::Rhp(model.valid(), plain.clone()))
+    }
+
+    /// Predictions of chunk rows `rows` (keys `keys`), one per window.
+    fn predict(
+        &mut self,
+        chunk: &Chunk,
+        keys: &[WindowKey],
+        rows: std::ops::Range<usize>,
+        n: usize,
+        run: &str,
+    ) -> Result<Vec<MethodPrediction>> {
+        match self {
+            Self::Rhp(model, plain) => {
+                let batch =
+                    HostBatch::from_chunk(chunk, rows, n).into_batch(n, STEP_FEATURES.len(), plain);
+                model_predictions(model.forward(&batch), run)
+            }
+            Self::Authors(p) => authors_predictions(p, keys, run),
+        }
+    }
+}
+
+/// The authors' network's predictions of windows (inputs from `tracks`), in our frame.
+fn authors_predictions(
+    p: &mut crate::authors::run::AuthorsPredictor,
+    keys: &[WindowKey],
+    run: &str,
+) -> Result<Vec<MethodPrediction>> {
+    let anchors: Vec<crate::authors::run::WindowAnchor> = keys
+        .iter()
+        .map(|k| crate::authors::run::WindowAnchor {
+            dataset: k.dataset.clone(),
+            recording: k.recording.clone(),
+            ego_id: k.ego_id,
+            t0_frame: k.t0_frame,
+            heading: k.heading,
+        })
+        .collect();
+    p.predict(&anchors)?
+        .into_iter()
+        .zip(keys)
+        .map(|(pred, k)| {
+            let pred = pred.ok_or_else(|| {
+                Error::Input(format!(
+                    "{}: the ego's 16 history steps are not in tracks",
+                    k.key()
+                ))
+            })?;
+            Ok(MethodPrediction {
+                method: run.to_string(),
+                modes: (0..pred.mu.len())
+                    .map(|m| ModePrediction {
+                        mu: pred.mu[m].clone(),
+                        probability: pred.probability[m],
+                        spread: Some(pred.spread[m].clone()),
+                    })
+                    .collect(),
+                horizon_weights: None,
+            })
+        })
+        .collect()
+}
+
 /// The model's predictions of a batch on the host, one per window.
 fn model_predictions(out: Prediction, run: &str) -> Result<Vec<MethodPrediction>> {
     let [b, c, t, _] = out.mu.dims();
@@ -705,12 +796,8 @@ fn evaluate(
     config_json: &str,
 ) -> Result<(Vec<Output>, Vec<PathBuf>)> {
     let device = crate::cli::device(&options.device)?;
-    let (_cfg, model) = load_run(&options.store, &options.run, options.checkpoint, &device)?;
-    let model = {
-        use burn::module::Module;
-        model.valid()
-    };
     let plain = device.clone().without_autodiff();
+    let mut model = EvalModel::load(options, &device, &plain)?;
     let n = files.neighbours;
     std::fs::create_dir_all(dir).map_err(|source| Error::Io {
         path: dir.to_path_buf(),
@@ -775,10 +862,13 @@ fn evaluate(
                                 let mut rows = Rows::default();
                                 for start in (0..chunk.rows).step_by(options.batch) {
                                     let end = (start + options.batch).min(chunk.rows);
-                                    let batch = HostBatch::from_chunk(&chunk, start..end, n)
-                                        .into_batch(n, f, &plain);
-                                    let model_preds =
-                                        model_predictions(model.forward(&batch), &options.run)?;
+                                    let model_preds = model.predict(
+                                        &chunk,
+                                        &keys[start..end],
+                                        start..end,
+                                        n,
+                                        &options.run,
+                                    )?;
                                     for (i, model_pred) in model_preds.into_iter().enumerate() {
                                         let r = start + i;
                                         let mut preds = vec![model_pred];

@@ -1,0 +1,824 @@
+//! The authors' network in Burn (inference): encoder (`_gda.tar`), coarse endpoint predictor
+//! (`_f.tar`), risk profiler and decoder (`_g.tar`), with their parameters in PyTorch's own
+//! layouts (Linear weights `[out, in]`, packed attention projections) so a state dict maps
+//! one to one. Only Burn's composed tensor operations are used (none of [`crate::fused`]).
+//!
+//! Units and orders are theirs: grid features in feet with positions as (y, x); coarse
+//! endpoints in metres as (x, y, vx, vy); templates in feet as (x, y, vx, vy[, psi]); outputs
+//! `[B, 6, 25, 7]` = (mu_y, mu_x, sigma_y, sigma_x, rho, v_y, v_x) in feet (highD's column 0
+//! is lateral), probabilities `[B, 6]`.
+use super::state_dict::StateDict;
+use super::templates::Templates;
+use super::{AuthorsDataset, FEATURES, FT, FUTURE, HISTORY, HORIZONS, MODES};
+use crate::error::{Error, Result};
+use burn::module::{Module, Param};
+use burn::prelude::*;
+use burn::tensor::activation::{elu, relu, sigmoid, softmax};
+
+/// Hidden width of every part.
+pub const D: usize = 64;
+/// Heads and head width of their own attentions (inner width 192).
+const HEADS: usize = 4;
+const HEAD_W: usize = 48;
+/// Their score scale of the custom attentions: 1 / sqrt(64), not 1 / sqrt(48).
+const CUSTOM_SCALE: f64 = 0.125;
+/// Feed-forward width of the transformer decoder layers.
+const D_FF: usize = 384;
+/// LayerNorm epsilon (PyTorch's default).
+const LN_EPS: f64 = 1e-5;
+
+/// A PyTorch `nn.Linear`: `y = x W^T + b` with `W` `[out, in]`.
+#[derive(Module, Debug)]
+pub struct TorchLinear {
+    weight: Param<Tensor<2>>,
+    bias: Param<Tensor<1>>,
+}
+
+impl TorchLinear {
+    fn load(
+        sd: &mut StateDict,
+        prefix: &str,
+        n_in: usize,
+        n_out: usize,
+        dev: &Device,
+    ) -> Result<Self> {
+        let w = sd.take(&format!("{prefix}.weight"), &[n_out, n_in])?;
+        let b = sd.take(&format!("{prefix}.bias"), &[n_out])?;
+        Ok(Self::from_values(w, b, n_in, n_out, dev))
+    }
+
+    fn from_values(w: Vec<f32>, b: Vec<f32>, n_in: usize, n_out: usize, dev: &Device) -> Self {
+        Self {
+            weight: Param::from_tensor(Tensor::from_data(TensorData::new(w, [n_out, n_in]), dev)),
+            bias: Param::from_tensor(Tensor::from_data(TensorData::new(b, [n_out]), dev)),
+        }
+    }
+
+    /// Applies the layer to the last axis of `x`.
+    pub fn forward<const R: usize>(&self, x: Tensor<R>) -> Tensor<R> {
+        let dims = x.dims();
+        let n_in = dims[R - 1];
+        let rows = x.shape().num_elements() / n_in.max(1);
+        let w = self.weight.val();
+        let n_out = w.dims()[0];
+        let y = x.reshape([rows, n_in]).matmul(w.transpose()) + self.bias.val().unsqueeze::<2>();
+        let mut out = dims;
+        out[R - 1] = n_out;
+        y.reshape(out)
+    }
+}
+
+/// A PyTorch `nn.LayerNorm` over the last axis (biased variance, eps 1e-5, affine).
+#[derive(Module, Debug)]
+pub struct TorchLayerNorm {
+    weight: Param<Tensor<1>>,
+    bias: Param<Tensor<1>>,
+}
+
+impl TorchLayerNorm {
+    fn load(sd: &mut StateDict, prefix: &str, dev: &Device) -> Result<Self> {
+        let w = sd.take(&format!("{prefix}.weight"), &[D])?;
+        let b = sd.take(&format!("{prefix}.bias"), &[D])?;
+        Ok(Self {
+            weight: Param::from_tensor(Tensor::from_data(TensorData::new(w, [D]), dev)),
+            bias: Param::from_tensor(Tensor::from_data(TensorData::new(b, [D]), dev)),
+        })
+    }
+
+    fn forward<const R: usize>(&self, x: Tensor<R>) -> Tensor<R> {
+        let mean = x.clone().mean_dim(R - 1);
+        let centred = x - mean;
+        let var = centred.clone().square().mean_dim(R - 1);
+        let normed = centred / (var + LN_EPS).sqrt();
+        let mut shape = [1usize; R];
+        shape[R - 1] = D;
+        normed * self.weight.val().reshape(shape) + self.bias.val().reshape(shape)
+    }
+}
+
+/// Head-major multi-head attention over axis 1 of `[M, L, heads * width]` tensors:
+/// head `h` uses columns `h * width .. (h + 1) * width` of q, k and v, and the heads are
+/// concatenated back in order. `mask` (`[Lq, Lk]`, additive) blocks keys.
+fn attend(
+    q: Tensor<3>,
+    k: Tensor<3>,
+    v: Tensor<3>,
+    heads: usize,
+    scale: f64,
+    mask: Option<Tensor<2>>,
+) -> Tensor<3> {
+    let [m, lq, inner] = q.dims();
+    let lk = k.dims()[1];
+    let w = inner / heads;
+    let split = |t: Tensor<3>, l: usize| t.reshape([m, l, heads, w]).swap_dims(1, 2);
+    let (q, k, v) = (split(q, lq), split(k, lk), split(v, lk));
+    let mut scores = q.matmul(k.swap_dims(2, 3)) * scale;
+    if let Some(mask) = mask {
+        scores = scores + mask.unsqueeze::<4>();
+    }
+    softmax(scores, 3)
+        .matmul(v)
+        .swap_dims(1, 2)
+        .reshape([m, lq, inner])
+}
+
+/// Their own attention projections: qff, kff, vff (64 -> 192) and ffn (192 -> 64).
+#[derive(Module, Debug)]
+pub struct Projections {
+    q: TorchLinear,
+    k: TorchLinear,
+    v: TorchLinear,
+    /// Unused by the encoder's spatial attention, used by the horizon attention.
+    ffn: TorchLinear,
+}
+
+impl Projections {
+    fn load(sd: &mut StateDict, prefix: &str, dev: &Device) -> Result<Self> {
+        let inner = HEADS * HEAD_W;
+        Ok(Self {
+            q: TorchLinear::load(sd, &format!("{prefix}.qff"), D, inner, dev)?,
+            k: TorchLinear::load(sd, &format!("{prefix}.kff"), D, inner, dev)?,
+            v: TorchLinear::load(sd, &format!("{prefix}.vff"), D, inner, dev)?,
+            ffn: TorchLinear::load(sd, &format!("{prefix}.ffn"), inner, D, dev)?,
+        })
+    }
+}
+
+/// Their GLU: `A(x) * sigmoid(G(x))`, no nonlinearity on A.
+#[derive(Module, Debug)]
+pub struct Glu {
+    activation: TorchLinear,
+    gate: TorchLinear,
+}
+
+impl Glu {
+    fn load(sd: &mut StateDict, prefix: &str, dev: &Device) -> Result<Self> {
+        let inner = HEADS * HEAD_W;
+        Ok(Self {
+            activation: TorchLinear::load(
+                sd,
+                &format!("{prefix}.activation_layer"),
+                inner,
+                D,
+                dev,
+            )?,
+            gate: TorchLinear::load(sd, &format!("{prefix}.gated_layer"), inner, D, dev)?,
+        })
+    }
+
+    fn forward<const R: usize>(&self, x: Tensor<R>) -> Tensor<R> {
+        self.activation.forward(x.clone()) * sigmoid(self.gate.forward(x))
+    }
+}
+
+/// One encoder block: spatial attention over agents, GLU, Add&Norm, positional encoding,
+/// temporal attention over steps, GLU, Add&Norm with the block input (the same LayerNorm).
+#[derive(Module, Debug)]
+pub struct EncoderBlock {
+    spatial: Projections,
+    first_glu: Glu,
+    second_glu: Glu,
+    pe: Param<Tensor<4>>,
+    qt: TorchLinear,
+    kt: TorchLinear,
+    vt: TorchLinear,
+    norm: TorchLayerNorm,
+}
+
+impl EncoderBlock {
+    fn load(sd: &mut StateDict, prefix: &str, dev: &Device) -> Result<Self> {
+        let inner = HEADS * HEAD_W;
+        let p = |s: &str| format!("{prefix}.{s}");
+        let pe = sd.take(&p("position_encoding.pe"), &[1, 1, HISTORY, D])?;
+        Ok(Self {
+            spatial: Projections::load(sd, &p("spatial"), dev)?,
+            first_glu: Glu::load(sd, &p("first_glu"), dev)?,
+            second_glu: Glu::load(sd, &p("second_glu"), dev)?,
+            pe: Param::from_tensor(Tensor::from_data(
+                TensorData::new(pe, [1, 1, HISTORY, D]),
+                dev,
+            )),
+            qt: TorchLinear::load(sd, &p("qt"), D, inner, dev)?,
+            kt: TorchLinear::load(sd, &p("kt"), D, inner, dev)?,
+            vt: TorchLinear::load(sd, &p("vt"), D, inner, dev)?,
+            norm: TorchLayerNorm::load(sd, &p("addAndNorm.normalize"), dev)?,
+        })
+    }
+
+    /// `[B, N, T, 64]` -> `[B, N, T, 64]`; no padding mask (padded agents are keys too).
+    fn forward(&self, x: Tensor<4>) -> Tensor<4> {
+        let [b, n, t, _] = x.dims();
+        let g = x.clone().swap_dims(1, 2); // [B, T, N, 64]
+        let flat = |y: Tensor<4>, rows: usize, l: usize| y.reshape([rows, l, HEADS * HEAD_W]);
+        let sp = &self.spatial;
+        let s = attend(
+            flat(sp.q.forward(g.clone()), b * t, n),
+            flat(sp.k.forward(g.clone()), b * t, n),
+            flat(sp.v.forward(g.clone()), b * t, n),
+            HEADS,
+            CUSTOM_SCALE,
+            None,
+        )
+        .reshape([b, t, n, HEADS * HEAD_W]);
+        let u = self.norm.forward(g + self.first_glu.forward(s));
+        let u = u.swap_dims(1, 2) + self.pe.val().narrow(2, 0, t);
+        let tv = attend(
+            flat(self.qt.forward(u.clone()), b * n, t),
+            flat(self.kt.forward(u.clone()), b * n, t),
+            flat(self.vt.forward(u), b * n, t),
+            HEADS,
+            CUSTOM_SCALE,
+            None,
+        )
+        .reshape([b, n, t, HEADS * HEAD_W]);
+        self.norm.forward(x + self.second_glu.forward(tv))
+    }
+}
+
+/// A PyTorch `nn.LSTM` (1 layer, batch first, gates i, f, g, o, zero initial state).
+#[derive(Module, Debug)]
+pub struct TorchLstm {
+    w_ih: Param<Tensor<2>>,
+    w_hh: Param<Tensor<2>>,
+    bias: Param<Tensor<1>>,
+}
+
+impl TorchLstm {
+    fn load(sd: &mut StateDict, n_in: usize, dev: &Device) -> Result<Self> {
+        let g = 4 * D;
+        let w_ih = sd.take("lstm.weight_ih_l0", &[g, n_in])?;
+        let w_hh = sd.take("lstm.weight_hh_l0", &[g, D])?;
+        let b_ih = sd.take("lstm.bias_ih_l0", &[g])?;
+        let b_hh = sd.take("lstm.bias_hh_l0", &[g])?;
+        let t2 = |v: Vec<f32>, s: [usize; 2]| {
+            Param::from_tensor(Tensor::from_data(TensorData::new(v, s), dev))
+        };
+        let b_ih = Tensor::<1>::from_data(TensorData::new(b_ih, [g]), dev);
+        let b_hh = Tensor::<1>::from_data(TensorData::new(b_hh, [g]), dev);
+        Ok(Self {
+            w_ih: t2(w_ih, [g, n_in]),
+            w_hh: t2(w_hh, [g, D]),
+            bias: Param::from_tensor(b_ih + b_hh),
+        })
+    }
+
+    /// `[M, T, in]` -> all hidden states `[M, T, 64]`.
+    fn forward(&self, x: Tensor<3>) -> Tensor<3> {
+        let [m, t, n_in] = x.dims();
+        let dev = x.device();
+        let xg = (x.reshape([m * t, n_in]).matmul(self.w_ih.val().transpose())
+            + self.bias.val().unsqueeze::<2>())
+        .reshape([m, t, 4 * D]);
+        let w_hh = self.w_hh.val().transpose();
+        let mut h = Tensor::<2>::zeros([m, D], &dev);
+        let mut c = Tensor::<2>::zeros([m, D], &dev);
+        let mut out = Vec::with_capacity(t);
+        for s in 0..t {
+            let g = xg.clone().narrow(1, s, 1).reshape([m, 4 * D]) + h.matmul(w_hh.clone());
+            let gate = |i: usize| g.clone().narrow(1, i * D, D);
+            let (i, f, gg, o) = (
+                sigmoid(gate(0)),
+                sigmoid(gate(1)),
+                gate(2).tanh(),
+                sigmoid(gate(3)),
+            );
+            c = f * c + i * gg;
+            h = o * c.clone().tanh();
+            out.push(h.clone().unsqueeze_dim::<3>(1));
+        }
+        Tensor::cat(out, 1)
+    }
+}
+
+/// A PyTorch `nn.MultiheadAttention` (packed in_proj: rows 0..64 query, 64..128 key,
+/// 128..192 value; 4 heads of 16, scale 1/4), batch-first here.
+#[derive(Module, Debug)]
+pub struct TorchMha {
+    q: TorchLinear,
+    k: TorchLinear,
+    v: TorchLinear,
+    out: TorchLinear,
+}
+
+impl TorchMha {
+    fn load(sd: &mut StateDict, prefix: &str, dev: &Device) -> Result<Self> {
+        let w = sd.take(&format!("{prefix}.in_proj_weight"), &[3 * D, D])?;
+        let b = sd.take(&format!("{prefix}.in_proj_bias"), &[3 * D])?;
+        let part = |i: usize| {
+            TorchLinear::from_values(
+                w[i * D * D..(i + 1) * D * D].to_vec(),
+                b[i * D..(i + 1) * D].to_vec(),
+                D,
+                D,
+                dev,
+            )
+        };
+        Ok(Self {
+            q: part(0),
+            k: part(1),
+            v: part(2),
+            out: TorchLinear::load(sd, &format!("{prefix}.out_proj"), D, D, dev)?,
+        })
+    }
+
+    fn forward(&self, query: Tensor<3>, kv: Tensor<3>, mask: Option<Tensor<2>>) -> Tensor<3> {
+        let scale = 1.0 / ((D / HEADS) as f64).sqrt();
+        let ctx = attend(
+            self.q.forward(query),
+            self.k.forward(kv.clone()),
+            self.v.forward(kv),
+            HEADS,
+            scale,
+            mask,
+        );
+        self.out.forward(ctx)
+    }
+}
+
+/// A PyTorch `nn.TransformerDecoderLayer` (post-norm, ReLU, dropout 0).
+#[derive(Module, Debug)]
+pub struct TorchDecoderLayer {
+    self_attn: TorchMha,
+    cross_attn: TorchMha,
+    linear1: TorchLinear,
+    linear2: TorchLinear,
+    norm1: TorchLayerNorm,
+    norm2: TorchLayerNorm,
+    norm3: TorchLayerNorm,
+}
+
+impl TorchDecoderLayer {
+    fn load(sd: &mut StateDict, prefix: &str, dev: &Device) -> Result<Self> {
+        let p = |s: &str| format!("{prefix}.{s}");
+        Ok(Self {
+            self_attn: TorchMha::load(sd, &p("self_attn"), dev)?,
+            cross_attn: TorchMha::load(sd, &p("multihead_attn"), dev)?,
+            linear1: TorchLinear::load(sd, &p("linear1"), D, D_FF, dev)?,
+            linear2: TorchLinear::load(sd, &p("linear2"), D_FF, D, dev)?,
+            norm1: TorchLayerNorm::load(sd, &p("norm1"), dev)?,
+            norm2: TorchLayerNorm::load(sd, &p("norm2"), dev)?,
+            norm3: TorchLayerNorm::load(sd, &p("norm3"), dev)?,
+        })
+    }
+
+    fn forward(&self, x: Tensor<3>, memory: Tensor<3>, causal: Tensor<2>) -> Tensor<3> {
+        let x = self
+            .norm1
+            .forward(x.clone() + self.self_attn.forward(x.clone(), x, Some(causal)));
+        let x = self
+            .norm2
+            .forward(x.clone() + self.cross_attn.forward(x, memory, None));
+        let ff = self.linear2.forward(relu(self.linear1.forward(x.clone())));
+        self.norm3.forward(x + ff)
+    }
+}
+
+/// (d, t, beta_p, beta_t) of the objective field: highD's constants, or SHRP2's clamped
+/// learned values.
+enum FieldParams {
+    Fixed([f64; 4]),
+    Learned([Tensor<4>; 4]),
+}
+
+/// Their objective field (alpha = beta = 1) from the gaps and closing speeds `[B, J, M, 5]`.
+fn objective(
+    gx: &Tensor<4>,
+    gy: &Tensor<4>,
+    dvx: &Tensor<4>,
+    dvy: &Tensor<4>,
+    params: FieldParams,
+) -> Tensor<4> {
+    let v2 = dvx.clone().square() + dvy.clone().square();
+    let moving = v2.clone().sqrt().not_equal_elem(0.0).float()
+        * (gx.clone().square() + gy.clone().square())
+            .greater_elem(0.0)
+            .float();
+    let cross = dvx.clone() * gy.clone() - dvy.clone() * gx.clone();
+    let dm2 = cross.square() / (v2.clone() + 1e-4);
+    let td = -(dvx.clone() * gx.clone() + dvy.clone() * gy.clone()) / (v2 + 1e-4);
+    // Negative times (moving apart) become 1e4 s, as their clamp of the reciprocal does.
+    let td = (td + 1e-4).recip().clamp_min(1e-4).recip();
+    let (miss, time) = match params {
+        FieldParams::Fixed([d, t, bp, bt]) => ((dm2 / d).powf_scalar(bp), (td / t).powf_scalar(bt)),
+        FieldParams::Learned([d, t, bp, bt]) => {
+            let shape = dm2.dims();
+            (
+                (dm2 / d).powf(bp.expand(shape)),
+                (td / t).powf(bt.expand(shape)),
+            )
+        }
+    };
+    miss.neg().exp() * time.neg().exp() * moving
+}
+
+/// The dataset configuration as a module constant.
+#[derive(Debug, Clone, Copy)]
+struct Config(AuthorsDataset);
+
+/// The whole network with the templates it was imported with.
+#[derive(Module, Debug)]
+pub struct AuthorsNet {
+    #[module(skip)]
+    dataset: Config,
+    // Encoder.
+    linear1: TorchLinear,
+    lstm: TorchLstm,
+    blocks: Vec<EncoderBlock>,
+    // Coarse endpoint predictor.
+    goal_pred: TorchLinear,
+    // Decoder.
+    queries: Param<Tensor<4>>,
+    risk_para: Param<Tensor<1>>,
+    risk_attn: TorchMha,
+    decoder_layers: Vec<TorchDecoderLayer>,
+    obs1: TorchLinear,
+    obs2: TorchLinear,
+    obs3: TorchLinear,
+    mlp_prob: TorchLinear,
+    prob_predictor: TorchLinear,
+    risk_embed: TorchLinear,
+    horizon_attn: Projections,
+    /// `[sets, J, 5, channels]`, feet, (x, y, vx, vy[, psi]).
+    templates: Param<Tensor<4>>,
+}
+
+/// The network's inputs for a batch (their loader's collate layout).
+#[derive(Debug, Clone)]
+pub struct AuthorsInput {
+    /// `[B, N, 16, 13]` grid features (feet, (y, x) order).
+    pub grid: Tensor<4>,
+    /// `[B, N]` 1 for filled agent rows.
+    pub adj: Tensor<2>,
+    /// `[B]` template set per sample: highD's direction flag (1 = toward +x); 0 on SHRP2.
+    pub direction: Tensor<1, Int>,
+}
+
+/// What the network returns.
+#[derive(Debug, Clone)]
+pub struct AuthorsOutput {
+    /// `[B, 6, 25, 7]`: mu (2, ft), sigma (2, `exp(clip(raw, -1.609, 5))`), rho (clipped
+    /// +-0.5), velocity (2, ft/s), in the grid's (y, x) order.
+    pub trajectory: Tensor<4>,
+    /// `[B, 6]` mode probabilities.
+    pub probability: Tensor<2>,
+    /// `[B, N, 5, 4]` coarse endpoints (m, (x, y, vx, vy), relative to the ego).
+    pub endpoints: Tensor<4>,
+    /// `[B, J, 5, 4]` directional subjective risk of every template (x right, x left, y up, y down).
+    pub subjective_risk: Tensor<4>,
+    /// `[B, J, 5, 4]` directional objective risk.
+    pub objective_risk: Tensor<4>,
+}
+
+impl AuthorsNet {
+    /// The network of the three state dicts and the templates, every key and shape checked
+    /// (and no key left over).
+    pub fn from_state_dicts(
+        dataset: AuthorsDataset,
+        mut encoder: StateDict,
+        mut predictor: StateDict,
+        mut decoder: StateDict,
+        templates: &Templates,
+        dev: &Device,
+    ) -> Result<Self> {
+        let want_sets = match dataset {
+            AuthorsDataset::HighD => 2,
+            AuthorsDataset::Shrp2 => 1,
+        };
+        if templates.sets != want_sets || templates.channels != dataset.template_channels() {
+            return Err(Error::Input(format!(
+                "{dataset} needs {want_sets} template set(s) of {} channels, got {} of {}",
+                dataset.template_channels(),
+                templates.sets,
+                templates.channels
+            )));
+        }
+        let e = &mut encoder;
+        let linear1 = TorchLinear::load(e, "linear1", FEATURES, 32, dev)?;
+        let lstm = TorchLstm::load(e, 32, dev)?;
+        let blocks = (0..dataset.encoder_blocks())
+            .map(|i| EncoderBlock::load(e, &format!("encoder_blocks.{i}"), dev))
+            .collect::<Result<Vec<_>>>()?;
+        let goal_pred =
+            TorchLinear::load(&mut predictor, "goal_pred", HISTORY * D, HORIZONS * 4, dev)?;
+        let g = &mut decoder;
+        let q = g.take("Q", &[FUTURE, 1, MODES, D])?;
+        let risk_para = g.take("risk_para", &[11])?;
+        let risk_attn = TorchMha::load(g, "risk_attn_layers", dev)?;
+        let decoder_layers = (0..dataset.decoder_layers())
+            .map(|i| TorchDecoderLayer::load(g, &format!("tx_decoder.{i}"), dev))
+            .collect::<Result<Vec<_>>>()?;
+        let obs = |g: &mut StateDict, i: usize, n_out: usize| {
+            TorchLinear::load(
+                g,
+                &format!("output_model.observation_model.{i}"),
+                D,
+                n_out,
+                dev,
+            )
+        };
+        let (obs1, obs2, obs3) = (obs(g, 0, D)?, obs(g, 2, D)?, obs(g, 4, 7)?);
+        let mlp_prob = TorchLinear::load(g, "mlp_prob", FUTURE, 1, dev)?;
+        let prob_predictor = TorchLinear::load(g, "prob_predictor", D, 1, dev)?;
+        let risk_embed =
+            TorchLinear::load(g, "riskembed1.0", dataset.risk_embedding_inputs(), D, dev)?;
+        let horizon_attn = Projections::load(g, "transition_encode", dev)?;
+        encoder.finish()?;
+        predictor.finish()?;
+        decoder.finish()?;
+        let tshape = [templates.sets, templates.j, HORIZONS, templates.channels];
+        Ok(Self {
+            dataset: Config(dataset),
+            linear1,
+            lstm,
+            blocks,
+            goal_pred,
+            queries: Param::from_tensor(Tensor::from_data(
+                TensorData::new(q, [FUTURE, 1, MODES, D]),
+                dev,
+            )),
+            risk_para: Param::from_tensor(Tensor::from_data(TensorData::new(risk_para, [11]), dev)),
+            risk_attn,
+            decoder_layers,
+            obs1,
+            obs2,
+            obs3,
+            mlp_prob,
+            prob_predictor,
+            risk_embed,
+            horizon_attn,
+            templates: Param::from_tensor(Tensor::from_data(
+                TensorData::new(templates.values.clone(), tshape),
+                dev,
+            )),
+        })
+    }
+
+    /// The configuration.
+    pub fn dataset(&self) -> AuthorsDataset {
+        self.dataset.0
+    }
+
+    /// Intentions per template set.
+    pub fn intentions(&self) -> usize {
+        self.templates.val().dims()[1]
+    }
+
+    /// The encoder: `[B, N, 16, 13]` -> `[B, N, 16, 64]` (adj is not used: no padding mask).
+    pub fn encode(&self, grid: Tensor<4>) -> Tensor<4> {
+        let [b, n, t, f] = grid.dims();
+        let x = elu(self.linear1.forward(grid.reshape([b * n, t, f])), 1.0);
+        let mut h = self.lstm.forward(x).reshape([b, n, t, D]);
+        for block in &self.blocks {
+            h = block.forward(h);
+        }
+        h
+    }
+
+    /// The coarse endpoint predictor: `[B, N, 5, 4]` in metres, (x, y, vx, vy), zero on
+    /// padded rows.
+    pub fn endpoints(&self, grid: Tensor<4>, adj: Tensor<2>, values: Tensor<4>) -> Tensor<4> {
+        let [b, n, t, _] = values.dims();
+        let o = self
+            .goal_pred
+            .forward(values.reshape([b, n, t * D]))
+            .reshape([b, n, HORIZONS, 4]);
+        let last = grid.dims()[2] - 1;
+        let rel = grid.narrow(2, last, 1).narrow(3, 9, 2); // [B, N, 1, 2] (y, x) ft
+        let [sx, sy, svx, svy] = self.dataset.0.endpoint_scale();
+        let col = |i: usize| o.clone().narrow(3, i, 1);
+        let x = col(0) * sx + rel.clone().narrow(3, 1, 1) * FT;
+        let y = col(1) * sy + rel.narrow(3, 0, 1) * FT;
+        let mask = adj.reshape([b, n, 1, 1]);
+        Tensor::cat(vec![x, y, col(2) * svx, col(3) * svy], 3) * mask
+    }
+
+    /// The directional future risk of every template against the neighbours' coarse
+    /// endpoints: (subjective, objective), each `[B, J, 5, 4]`; and the selected templates
+    /// `[B, J, 5, C]` (ft).
+    fn risk(
+        &self,
+        direction: Tensor<1, Int>,
+        endpoints: Tensor<4>,
+        grid: Tensor<4>,
+    ) -> (Tensor<4>, Tensor<4>, Tensor<4>) {
+        let ds = self.dataset.0;
+        let [b, n, _, _] = endpoints.dims();
+        let m = n - 1;
+        let all = self.templates.val();
+        let [_, j, _, c] = all.dims();
+        let e = match ds {
+            AuthorsDataset::HighD => all.select(0, direction),
+            AuthorsDataset::Shrp2 => all.expand([b, j, HORIZONS, c]),
+        };
+        let ec = |i: usize| e.clone().narrow(3, i, 1).reshape([b, j, 1, HORIZONS]) * FT;
+        let (ex, ey, evx, evy) = (ec(0), ec(1), ec(2), ec(3));
+        let nb = endpoints.narrow(1, 1, m); // [B, M, 5, 4]
+        let fc = |i: usize| nb.clone().narrow(3, i, 1).reshape([b, 1, m, HORIZONS]);
+        let (fx, fy, fvx, fvy) = (fc(0), fc(1), fc(2), fc(3));
+        let dims0 = grid.clone().narrow(2, 0, 1).narrow(3, 5, 2); // [B, N, 1, 2] at step 0
+        let ed = |i: usize| {
+            dims0
+                .clone()
+                .narrow(1, 0, 1)
+                .narrow(3, i, 1)
+                .reshape([b, 1, 1, 1])
+                * FT
+        };
+        let fd = |i: usize| {
+            dims0
+                .clone()
+                .narrow(1, 1, m)
+                .narrow(3, i, 1)
+                .reshape([b, 1, m, 1])
+                * FT
+        };
+        let (el, ew) = (ed(0), ed(1));
+        let fl = match ds {
+            // SHRP2 overwrites every neighbour's length with 2 m.
+            AuthorsDataset::Shrp2 => fd(0).zeros_like() + 2.0,
+            AuthorsDataset::HighD => fd(0),
+        };
+        let fw = fd(1);
+        let eps = 1e-2;
+        let gap = |d: Tensor<4>, size: Tensor<4>| {
+            (d.clone().abs() - size * 0.5).clamp_min(0.0) * d.clone() / (d.abs() + eps)
+        };
+        let gx = gap(ex - fx.clone(), el + fl);
+        let gy = gap(ey - fy, ew + fw);
+        let norm = (gx.clone().square() + gy.clone().square() + 1e-8).sqrt();
+        let cos = (gx.clone() / norm.clone()).abs();
+        let sin = (gy.clone() / norm).abs() * 5.0;
+        let right = gx.clone().greater_elem(0.0).float();
+        let up = gy.clone().greater_elem(0.0).float();
+        let sign_x = gx.clone() / (gx.clone().abs() + eps);
+        let sign_y = gy.clone() / (gy.clone().abs() + eps);
+        let dvx = -(evx.clone() - fvx) * sign_x;
+        let dvy = match ds {
+            AuthorsDataset::HighD => -(evy.clone() - fvy) * sign_y,
+            // With psi = 0 their SHRP2 closing speed keeps only the neighbour's vy.
+            AuthorsDataset::Shrp2 => fvy * sign_y,
+        };
+        let speed_x = evx.abs();
+        let present = fx.not_equal_elem(0.0).float();
+        let (s, o) = match ds {
+            AuthorsDataset::HighD => {
+                let shape = gx.dims();
+                let bx = (speed_x.clone() * 0.04 + 2.0).expand(shape);
+                let sx = (gx.clone() / speed_x.clone()).abs().powf(bx);
+                let sy = (gy.clone() / (speed_x * 0.03)).abs().powf_scalar(5.5);
+                let s = (-(sx) - sy).exp() * present.clone();
+                (
+                    s,
+                    objective(
+                        &gx,
+                        &gy,
+                        &dvx,
+                        &dvy,
+                        FieldParams::Fixed([1.0, 2.0, 5.0, 3.0]),
+                    ),
+                )
+            }
+            AuthorsDataset::Shrp2 => {
+                let p = self.risk_para.val();
+                let pi = |i: usize| p.clone().narrow(0, i, 1).reshape([1, 1, 1, 1]);
+                let speed_y = evy.abs();
+                let gxs = (speed_x.clone() * (pi(0) + 1.5) + pi(1) + 2.0).clamp_min(1.0);
+                let gys = (speed_y * (pi(2) + 1.5) + pi(3) + 1.0).clamp_min(1.0);
+                let bx = (speed_x * (pi(4) + 0.04) + pi(5) + 2.0).clamp_min(1.0);
+                let by = (pi(6) + 5.5).clamp_min(1.0);
+                let shape = gx.dims();
+                let sx = (gx.clone() / gxs).abs().powf(bx.expand(shape));
+                let sy = (gy.clone() / gys).abs().powf(by.expand(shape));
+                let s = (-(sx) - sy).exp() * present.clone();
+                let learned = [
+                    (pi(7) + 5.0).clamp_min(1.0),
+                    (pi(8) + 7.5).clamp_min(1.0),
+                    (pi(9) + 5.0).clamp_min(1.0),
+                    (pi(10) + 3.0).clamp_min(1.0),
+                ];
+                (
+                    s,
+                    objective(&gx, &gy, &dvx, &dvy, FieldParams::Learned(learned)),
+                )
+            }
+        };
+        let o = o * present;
+        let directional = |r: Tensor<4>| {
+            let rx = r.clone() * cos.clone();
+            let ry = r * sin.clone();
+            let sum = |t: Tensor<4>| t.sum_dim(2).reshape([b, j, HORIZONS, 1]);
+            Tensor::cat(
+                vec![
+                    sum(rx.clone() * right.clone()),
+                    sum(rx * (right.clone().neg() + 1.0)),
+                    sum(ry.clone() * up.clone()),
+                    sum(ry * (up.clone().neg() + 1.0)),
+                ],
+                3,
+            )
+        };
+        (directional(s), directional(o), e)
+    }
+
+    /// The decoder: `[B, 6, 25, 7]` trajectories and `[B, 6]` probabilities from the ego's
+    /// encoding `[B, 16, 64]` and the risk profile `[B, J, 64]`.
+    fn decode(&self, ego: Tensor<3>, profile: Tensor<3>) -> (Tensor<4>, Tensor<2>) {
+        let [b, t_hist, _] = ego.dims();
+        let j = profile.dims()[1];
+        let dev = ego.device();
+        // Batch index b * 6 + k, as their repeat of each sample over the modes.
+        let per_mode = |x: Tensor<3>, l: usize| {
+            x.unsqueeze_dim::<4>(1)
+                .expand([b, MODES, l, D])
+                .reshape([b * MODES, l, D])
+        };
+        let memory = per_mode(profile, j);
+        let context = per_mode(ego, t_hist);
+        let mut out = self
+            .queries
+            .val()
+            .reshape([FUTURE, MODES, D])
+            .swap_dims(0, 1)
+            .unsqueeze_dim::<4>(0)
+            .expand([b, MODES, FUTURE, D])
+            .reshape([b * MODES, FUTURE, D]);
+        // PyTorch's boolean causal mask as an additive one: -inf above the diagonal.
+        let causal: Vec<f32> = (0..FUTURE * FUTURE)
+            .map(|i| {
+                if i % FUTURE > i / FUTURE {
+                    f32::NEG_INFINITY
+                } else {
+                    0.0
+                }
+            })
+            .collect();
+        let causal = Tensor::<2>::from_data(TensorData::new(causal, [FUTURE, FUTURE]), &dev);
+        for layer in &self.decoder_layers {
+            out = out.clone() + self.risk_attn.forward(out, memory.clone(), None);
+            out = layer.forward(out, context.clone(), causal.clone());
+        }
+        let raw = self
+            .obs3
+            .forward(relu(
+                self.obs2.forward(relu(self.obs1.forward(out.clone()))),
+            ))
+            .reshape([b, MODES, FUTURE, 7]);
+        let part = |i: usize, w: usize| raw.clone().narrow(3, i, w);
+        let traj = Tensor::cat(
+            vec![
+                part(0, 2),
+                part(2, 2).clamp(-1.609, 5.0).exp(),
+                part(4, 1).clamp(-0.5, 0.5),
+                part(5, 2),
+            ],
+            3,
+        );
+        let h = out.reshape([b, MODES, FUTURE, D]).swap_dims(2, 3); // [B, 6, 64, 25]
+        let per_mode_logit = self
+            .prob_predictor
+            .forward(self.mlp_prob.forward(h).reshape([b, MODES, D]))
+            .reshape([b, MODES]);
+        (traj, softmax(per_mode_logit, 1))
+    }
+
+    /// The whole network, in the order of their evaluation.
+    pub fn forward(&self, input: &AuthorsInput) -> AuthorsOutput {
+        let ds = self.dataset.0;
+        let values = self.encode(input.grid.clone());
+        let endpoints = self.endpoints(input.grid.clone(), input.adj.clone(), values.clone());
+        let (s, o, e) = self.risk(
+            input.direction.clone(),
+            endpoints.clone(),
+            input.grid.clone(),
+        );
+        let [b, j, h, c] = e.dims();
+        let scale = Tensor::<1>::from_data(
+            TensorData::new(ds.template_scale().to_vec(), [c]),
+            &e.device(),
+        );
+        let e_norm = e / scale.reshape([1, 1, 1, c]);
+        let features = Tensor::cat(vec![s.clone(), o.clone(), e_norm], 3);
+        let r = self.risk_embed.forward(features); // [B, J, 5, 64]
+        let ha = &self.horizon_attn;
+        let inner = HEADS * HEAD_W;
+        let q =
+            ha.q.forward(r.clone().narrow(2, 0, 1))
+                .reshape([b * j, 1, inner]);
+        let k = ha.k.forward(r.clone()).reshape([b * j, h, inner]);
+        let v = ha.v.forward(r).reshape([b * j, h, inner]);
+        let profile = ha
+            .ffn
+            .forward(attend(q, k, v, HEADS, CUSTOM_SCALE, None))
+            .reshape([b, j, D]);
+        let t = values.dims()[2];
+        let ego = values.narrow(1, 0, 1).reshape([b, t, D]);
+        let (trajectory, probability) = self.decode(ego, profile);
+        AuthorsOutput {
+            trajectory,
+            probability,
+            endpoints,
+            subjective_risk: s,
+            objective_risk: o,
+        }
+    }
+}
