@@ -58,7 +58,7 @@ fn read_case(ds: AuthorsDataset) -> Case {
 }
 
 fn host<const R: usize>(t: Tensor<R>) -> Vec<f32> {
-    t.into_data().to_vec::<f32>().unwrap()
+    t.into_data().try_to_vec::<f32>().unwrap()
 }
 
 /// Largest |a - b| over the elements selected by `pick` (index within the row of `width`).

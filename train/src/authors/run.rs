@@ -332,12 +332,12 @@ impl AuthorsPredictor {
             direction: Tensor::from_data(TensorData::new(dir, [b]), dev),
         };
         let out = self.net.forward(&input);
-        let host = |t: Tensor<4>| t.into_data().to_vec::<f32>();
+        let host = |t: Tensor<4>| t.into_data().try_to_vec::<f32>();
         let traj = host(out.trajectory).map_err(|e| Error::Internal(format!("{e:?}")))?;
         let prob = out
             .probability
             .into_data()
-            .to_vec::<f32>()
+            .try_to_vec::<f32>()
             .map_err(|e| Error::Internal(format!("{e:?}")))?;
         Ok((traj, prob))
     }

@@ -828,7 +828,6 @@ fn evaluate(
         rs_idx: step_feature_index("rs_total"),
         ro_idx: step_feature_index("ro_total"),
     };
-    let f = STEP_FEATURES.len();
     let columns: Vec<&str> = KEY_COLUMNS.iter().chain(&LOADER_COLUMNS).copied().collect();
     let mut failure: Option<Error> = None;
     // Both files stream: a row group of windows at a time is in memory.
