@@ -6,9 +6,11 @@
 //! learnable risk field), [`variant`] (the ablations), [`loss`], [`data`] (the streaming
 //! loader), [`training`] (the training loop and checkpoints), [`inference`] (loading a run and
 //! predicting), [`eval`] (the evaluation stage: metrics, baselines, tables, plots),
-//! [`baselines`] (the learned baselines CS-LSTM and S-LSTM) and [`model_kind`] (which network
-//! a run trains).
+//! [`baselines`] (the learned baselines CS-LSTM and S-LSTM), [`model_kind`] (which network
+//! a run trains) and [`authors`] (the authors' released network, its checkpoint import and
+//! inputs).
 pub mod allocator;
+pub mod authors;
 pub mod baselines;
 pub mod cli;
 pub mod data;
