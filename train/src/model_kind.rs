@@ -15,7 +15,7 @@ use crate::inference::Checkpoint;
 use crate::loss::{LossConfig, LossTerms};
 use crate::model::{Batch, Prediction, RhpModel};
 use crate::training::{
-    RunDir, TrainConfig, TrainOptions, TrainState, TrainSummary, load_checkpoint_into, train,
+    RunDir, TrainConfig, TrainOptions, TrainState, TrainSummary, load_checkpoint_into, train_on,
 };
 use burn::module::Module;
 use burn::prelude::*;

@@ -624,9 +624,10 @@ fn window_plot(
     }
 }
 
-/// The model a run holds: one trained here, or the authors' imported checkpoints.
+/// The model a run holds: one trained here (RHP or a learned baseline), or the authors'
+/// imported checkpoints.
 enum EvalModel {
-    Rhp(crate::model::RhpModel, Device),
+    Trained(crate::model_kind::AnyModel, Device),
     Authors(Box<crate::authors::run::AuthorsPredictor>),
 }
 
@@ -638,9 +639,15 @@ impl EvalModel {
             let p = crate::authors::run::AuthorsPredictor::new(net, &options.store, plain.clone());
             return Ok(Self::Authors(Box::new(p)));
         }
-        let (_cfg, model) = load_run(&options.store, &options.run, options.checkpoint, device)?;
+        // A run of any kind, labelled by the run's name.
+        let (_cfg, model) = crate::model_kind::load_any_run(
+            &options.store,
+            &options.run,
+            options.checkpoint,
+            device,
+        )?;
         use burn::module::Module;
-        Ok(Self::Rhp(model.valid(), plain.clone()))
+        Ok(Self::Trained(model.valid(), plain.clone()))
     }
 
     /// Predictions of chunk rows `rows` (keys `keys`), one per window.
@@ -653,7 +660,7 @@ impl EvalModel {
         run: &str,
     ) -> Result<Vec<MethodPrediction>> {
         match self {
-            Self::Rhp(model, plain) => {
+            Self::Trained(model, plain) => {
                 let batch =
                     HostBatch::from_chunk(chunk, rows, n).into_batch(n, STEP_FEATURES.len(), plain);
                 model_predictions(model.forward(&batch), run)
@@ -802,16 +809,6 @@ fn evaluate(
     config_json: &str,
 ) -> Result<(Vec<Output>, Vec<PathBuf>)> {
     let device = crate::cli::device(&options.device)?;
-<<<<<<< HEAD
-    // A run of any kind (the RHP model or a learned baseline), labelled by the run's name.
-    let (_cfg, model) =
-        crate::model_kind::load_any_run(&options.store, &options.run, options.checkpoint, &device)?;
-    let model = {
-        use burn::module::Module;
-        model.valid()
-    };
-=======
->>>>>>> h17
     let plain = device.clone().without_autodiff();
     let mut model = EvalModel::load(options, &device, &plain)?;
     let n = files.neighbours;
