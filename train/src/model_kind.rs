@@ -104,6 +104,8 @@ impl Trainable for SLstm {
 }
 
 /// A loaded network of any kind.
+// One per evaluation or test: the size of its largest variant does not matter.
+#[allow(clippy::large_enum_variant)]
 #[derive(Module, Debug)]
 pub enum AnyModel {
     /// The RHP model.
