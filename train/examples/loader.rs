@@ -35,10 +35,44 @@ struct Args {
     /// Split streamed.
     #[arg(long, default_value = "train")]
     split: String,
+    /// First write ROWS generated windows (`rhp_train::synthetic`) with `--neighbours` slots
+    /// into `STORE/windows/highD/`, encoded as `rhp-features` writes windows (zstd level 1,
+    /// plain encoding, 2048 rows per row group), in files of 5000 windows.
+    #[arg(long, value_name = "ROWS")]
+    generate: Option<usize>,
+    /// Neighbour slots N of the generated windows.
+    #[arg(long, default_value_t = 8)]
+    neighbours: usize,
+}
+
+/// Writes `rows` generated windows into `store/windows/highD/`.
+fn generate(store: &std::path::Path, rows: usize, n: usize) -> Result<(), String> {
+    let dir = store.join("windows").join("highD");
+    std::fs::create_dir_all(&dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+    let per_file = 5000;
+    for (k, start) in (0..rows).step_by(per_file).enumerate() {
+        let batch = rhp_train::synthetic::windows_batch(per_file.min(rows - start), n, k as u64)
+            .map_err(|e| e.to_string())?;
+        let props =
+            rhp_features::windows::writer_properties(n, "{}", 1).map_err(|e| e.to_string())?;
+        let path = dir.join(format!("{k:03}.parquet"));
+        let file = std::fs::File::create(&path).map_err(|e| format!("{}: {e}", path.display()))?;
+        let mut w = parquet::arrow::ArrowWriter::try_new(file, batch.schema(), Some(props))
+            .map_err(|e| e.to_string())?;
+        w.write(&batch).map_err(|e| e.to_string())?;
+        w.close().map_err(|e| e.to_string())?;
+    }
+    Ok(())
 }
 
 fn main() {
     let args = Args::parse();
+    if let Some(rows) = args.generate
+        && let Err(e) = generate(&args.store, rows, args.neighbours)
+    {
+        eprintln!("loader: {e}");
+        std::process::exit(2);
+    }
     let files = match WindowFiles::discover(&args.store, &args.datasets) {
         Ok(f) => f.with_readers(args.readers),
         Err(e) => {

@@ -568,7 +568,7 @@ impl WindowFiles {
                 .iter()
                 .skip(w)
                 .step_by(k)
-                .map(|(k, g)| (self.files[*k].clone(), self.metadata[*k].clone(), *g))
+                .map(|(file, g)| (self.files[*file].clone(), self.metadata[*file].clone(), *g))
                 .collect();
             let split = opts.split.clone();
             handles.push(std::thread::spawn(move || {
@@ -598,7 +598,7 @@ impl WindowFiles {
 }
 
 impl EpochStream {
-    /// Fills the shuffle buffer from the reader; false when the reader is exhausted.
+    /// Fills the shuffle buffer from the readers (sets `done` when they are exhausted).
     fn refill(&mut self) -> Result<()> {
         let cap = self.opts.shuffle_buffer.max(1);
         while self.buffer.len() < cap && !self.done {

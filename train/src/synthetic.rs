@@ -193,6 +193,18 @@ pub fn write_windows(
     seed: u64,
     row_group_rows: usize,
 ) -> Result<()> {
+    let batch = windows_batch(rows, n, seed)?;
+    let opts = WriteOptions {
+        row_group_rows,
+        ..WriteOptions::default()
+    };
+    write_batches(path, &batch.schema(), &[batch], &opts)?;
+    Ok(())
+}
+
+/// The record batch [`write_windows`] writes: `rows` generated windows with `n` neighbour
+/// slots, every column of the `windows` schema.
+pub fn windows_batch(rows: usize, n: usize, seed: u64) -> Result<RecordBatch> {
     let f = STEP_FEATURES.len();
     let b = batch(rows, n, f, seed, &Device::flex());
     let a = n + 1;
@@ -263,14 +275,7 @@ pub fn write_windows(
         };
         cols.push(col);
     }
-    let batch =
-        RecordBatch::try_new(schema.clone(), cols).map_err(|e| Error::Internal(e.to_string()))?;
-    let opts = WriteOptions {
-        row_group_rows,
-        ..WriteOptions::default()
-    };
-    write_batches(path, &schema, &[batch], &opts)?;
-    Ok(())
+    RecordBatch::try_new(schema, cols).map_err(|e| Error::Internal(e.to_string()))
 }
 
 /// Writes an `intentions` file of `j` generated intentions ([`intentions`] with seed 5), as
