@@ -213,20 +213,30 @@ pub fn read_columns(
         source,
     })?;
     let b = ParquetRecordBatchReaderBuilder::try_new(file).map_err(|e| read_err(e.to_string()))?;
-    let roots: Vec<usize> = columns
-        .iter()
-        .map(|c| {
-            b.schema()
-                .index_of(c)
-                .map_err(|e| read_err(format!("column `{c}`: {e}")))
-        })
-        .collect::<Result<_>>()?;
-    let mask = ProjectionMask::roots(b.parquet_schema(), roots);
+    let mask = projection(&b, path, columns)?;
     let mut b = b.with_projection(mask).with_batch_size(batch_size);
     if let Some(groups) = row_groups {
         b = b.with_row_groups(groups);
     }
     b.build().map_err(|e| read_err(e.to_string()))
+}
+
+/// The projection of a reader of `path` onto the named top-level `columns`.
+fn projection(
+    b: &ParquetRecordBatchReaderBuilder<std::fs::File>,
+    path: &Path,
+    columns: &[&str],
+) -> Result<ProjectionMask> {
+    let roots: Vec<usize> = columns
+        .iter()
+        .map(|c| {
+            b.schema().index_of(c).map_err(|e| Error::Read {
+                path: path.to_path_buf(),
+                message: format!("column `{c}`: {e}"),
+            })
+        })
+        .collect::<Result<_>>()?;
+    Ok(ProjectionMask::roots(b.parquet_schema(), roots))
 }
 
 /// The rows of `split` in one row group of a file whose footer is `meta`.
@@ -246,20 +256,12 @@ fn read_chunk(
         source,
     })?;
     let b = ParquetRecordBatchReaderBuilder::new_with_metadata(file, meta.clone());
-    let roots: Vec<usize> = LOADER_COLUMNS
-        .iter()
-        .map(|c| {
-            b.schema()
-                .index_of(c)
-                .map_err(|e| read_err(format!("column `{c}`: {e}")))
-        })
-        .collect::<Result<_>>()?;
+    let mask = projection(&b, path, &LOADER_COLUMNS)?;
     let rows = meta
         .metadata()
         .row_groups()
         .get(row_group)
         .map_or(0, |g| g.num_rows() as usize);
-    let mask = ProjectionMask::roots(b.parquet_schema(), roots);
     // The whole row group as one record batch.
     let reader = b
         .with_projection(mask)
