@@ -213,20 +213,30 @@ pub fn read_columns(
         source,
     })?;
     let b = ParquetRecordBatchReaderBuilder::try_new(file).map_err(|e| read_err(e.to_string()))?;
-    let roots: Vec<usize> = columns
-        .iter()
-        .map(|c| {
-            b.schema()
-                .index_of(c)
-                .map_err(|e| read_err(format!("column `{c}`: {e}")))
-        })
-        .collect::<Result<_>>()?;
-    let mask = ProjectionMask::roots(b.parquet_schema(), roots);
+    let mask = projection(&b, path, columns)?;
     let mut b = b.with_projection(mask).with_batch_size(batch_size);
     if let Some(groups) = row_groups {
         b = b.with_row_groups(groups);
     }
     b.build().map_err(|e| read_err(e.to_string()))
+}
+
+/// The projection of a reader of `path` onto the named top-level `columns`.
+fn projection(
+    b: &ParquetRecordBatchReaderBuilder<std::fs::File>,
+    path: &Path,
+    columns: &[&str],
+) -> Result<ProjectionMask> {
+    let roots: Vec<usize> = columns
+        .iter()
+        .map(|c| {
+            b.schema().index_of(c).map_err(|e| Error::Read {
+                path: path.to_path_buf(),
+                message: format!("column `{c}`: {e}"),
+            })
+        })
+        .collect::<Result<_>>()?;
+    Ok(ProjectionMask::roots(b.parquet_schema(), roots))
 }
 
 /// The rows of `split` in one row group of a file whose footer is `meta`.
@@ -246,20 +256,12 @@ fn read_chunk(
         source,
     })?;
     let b = ParquetRecordBatchReaderBuilder::new_with_metadata(file, meta.clone());
-    let roots: Vec<usize> = LOADER_COLUMNS
-        .iter()
-        .map(|c| {
-            b.schema()
-                .index_of(c)
-                .map_err(|e| read_err(format!("column `{c}`: {e}")))
-        })
-        .collect::<Result<_>>()?;
+    let mask = projection(&b, path, &LOADER_COLUMNS)?;
     let rows = meta
         .metadata()
         .row_groups()
         .get(row_group)
         .map_or(0, |g| g.num_rows() as usize);
-    let mask = ProjectionMask::roots(b.parquet_schema(), roots);
     // The whole row group as one record batch.
     let reader = b
         .with_projection(mask)
@@ -568,7 +570,7 @@ impl WindowFiles {
                 .iter()
                 .skip(w)
                 .step_by(k)
-                .map(|(k, g)| (self.files[*k].clone(), self.metadata[*k].clone(), *g))
+                .map(|(file, g)| (self.files[*file].clone(), self.metadata[*file].clone(), *g))
                 .collect();
             let split = opts.split.clone();
             handles.push(std::thread::spawn(move || {
@@ -598,7 +600,7 @@ impl WindowFiles {
 }
 
 impl EpochStream {
-    /// Fills the shuffle buffer from the reader; false when the reader is exhausted.
+    /// Fills the shuffle buffer from the readers (sets `done` when they are exhausted).
     fn refill(&mut self) -> Result<()> {
         let cap = self.opts.shuffle_buffer.max(1);
         while self.buffer.len() < cap && !self.done {

@@ -208,6 +208,19 @@ pub fn write_windows_with_params(
     row_group_rows: usize,
     params: &rhp_features::risk::RiskParams,
 ) -> Result<()> {
+    let batch = windows_batch(rows, n, seed)?;
+    let opts = WriteOptions {
+        row_group_rows,
+        config_json: serde_json::json!({ "stage": "windows", "params": params }).to_string(),
+        ..WriteOptions::default()
+    };
+    write_batches(path, &batch.schema(), &[batch], &opts)?;
+    Ok(())
+}
+
+/// The record batch [`write_windows`] writes: `rows` generated windows with `n` neighbour
+/// slots, every column of the `windows` schema.
+pub fn windows_batch(rows: usize, n: usize, seed: u64) -> Result<RecordBatch> {
     let f = STEP_FEATURES.len();
     let b = batch(rows, n, f, seed, &Device::flex());
     let a = n + 1;
@@ -278,15 +291,7 @@ pub fn write_windows_with_params(
         };
         cols.push(col);
     }
-    let batch =
-        RecordBatch::try_new(schema.clone(), cols).map_err(|e| Error::Internal(e.to_string()))?;
-    let opts = WriteOptions {
-        row_group_rows,
-        config_json: serde_json::json!({ "stage": "windows", "params": params }).to_string(),
-        ..WriteOptions::default()
-    };
-    write_batches(path, &schema, &[batch], &opts)?;
-    Ok(())
+    RecordBatch::try_new(schema, cols).map_err(|e| Error::Internal(e.to_string()))
 }
 
 /// Writes an `intentions` file of `j` generated intentions ([`intentions`] with seed 5), as
