@@ -1,5 +1,6 @@
 //! The training stage end to end on generated `windows` files: a run's folder, save/load,
 //! a killed-and-resumed run against an uninterrupted one, and bad input.
+use arrow::array::{Float64Array, StringArray};
 use burn::module::Module;
 use burn::prelude::*;
 use rhp_schemas::features::STEP_FEATURES;
@@ -464,7 +465,8 @@ fn learned_baseline_runs_train_resume_and_evaluate() {
             max_steps: Some(11),
             progress: false,
         };
-        let s = train_run(&killed, &cfg, &files, None, intentions(), &device, &stop).unwrap();
+        let devices = std::slice::from_ref(&device);
+        let s = train_run(&killed, &cfg, &files, None, intentions(), devices, &stop).unwrap();
         assert_eq!(s.steps, 11);
         let ckpt = killed.latest_checkpoint().unwrap().unwrap();
         let s = train_run(
@@ -473,7 +475,7 @@ fn learned_baseline_runs_train_resume_and_evaluate() {
             &files,
             Some(&ckpt),
             intentions(),
-            &device,
+            devices,
             &TrainOptions::default(),
         )
         .unwrap();

@@ -436,11 +436,19 @@ mod tests {
         let (s, o) = history_risk(AuthorsDataset::HighD, &e, &j);
         assert!((s - 2f64.exp()).abs() < 1e-12, "{s}");
         assert_eq!(o, 0.0);
-        // Far ahead: nothing.
-        let far = RawState { x: 500.0, ..e };
+        // Far ahead and slower: nothing.
+        let far = RawState {
+            x: 500.0,
+            vx: 20.0,
+            ..e
+        };
         assert!(history_risk(AuthorsDataset::HighD, &e, &far).0 < 1e-9);
         assert!(!highd_candidate(&e, &far));
         assert!(highd_candidate(&e, &j));
+        // The authors' selection field has no motion mask: at exactly the ego's velocity its
+        // objective term is 1 at any distance, so such a vehicle is a candidate (kept as
+        // documented in docs/authors-checkpoints.md).
+        assert!(highd_candidate(&e, &RawState { x: 500.0, ..e }));
     }
 
     /// The raw-axis signs undo the ingest's road frame: direction 1 flips x, direction 2 y.

@@ -375,6 +375,8 @@ impl TorchDecoderLayer {
 
 /// (d, t, beta_p, beta_t) of the objective field: highD's constants, or SHRP2's clamped
 /// learned values.
+// One per forward pass, never stored in bulk: the variants' size difference does not matter.
+#[allow(clippy::large_enum_variant)]
 enum FieldParams {
     Fixed([f64; 4]),
     Learned([Tensor<4>; 4]),

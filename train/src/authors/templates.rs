@@ -196,7 +196,8 @@ mod tests {
         assert_eq!((tp.sets, tp.j, tp.channels), (2, 2, 4));
         // Intention 1, horizon 2 (step 14), channel 0 = source channel 1.
         let src = |i: usize, s: usize, ch: usize| ((i * t + s) * c + ch) as f32 + 1e-4;
-        let got = tp.values[((1 * 5) + 2) * 4];
+        let (intention, horizon) = (1, 2);
+        let got = tp.values[(intention * 5 + horizon) * 4];
         assert_eq!(got, src(1, 14, 1));
         assert_eq!(tp.values[tp.set_len() + 3], src(0, 4, 2));
         let short = MatArray {

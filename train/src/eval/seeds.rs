@@ -71,7 +71,10 @@ fn mean_std(v: &[f64]) -> (f64, f64) {
     (mean, var.sqrt())
 }
 
-const METRICS: [(&str, fn(&SummaryRow) -> f64); 4] = [
+/// A summary column read off a row.
+type MetricOf = fn(&SummaryRow) -> f64;
+
+const METRICS: [(&str, MetricOf); 4] = [
     ("min_ade_m", |r| r.min_ade_m),
     ("min_fde_m", |r| r.min_fde_m),
     ("rmse_m", |r| r.rmse_m),

@@ -626,6 +626,8 @@ fn window_plot(
 
 /// The model a run holds: one trained here (RHP or a learned baseline), or the authors'
 /// imported checkpoints.
+// One per evaluation, moved once: the size of the trained model's variant does not matter.
+#[allow(clippy::large_enum_variant)]
 enum EvalModel {
     Trained(crate::model_kind::AnyModel, Device),
     Authors(Box<crate::authors::run::AuthorsPredictor>),
