@@ -34,20 +34,9 @@ pipelines/setup.sh
 source pipelines/lib/build.sh
 build_bins debug
 
-if [ ! -f "$RAW/highD/.complete-$HIGHD_RECORDINGS-$MINUTES-$DATA_SEED" ]; then
-  rm -rf "$RAW/highD"
-  $BIN/rhp-ingest synth highd --out "$RAW/highD" --recordings "$HIGHD_RECORDINGS" --minutes "$MINUTES" --seed "$DATA_SEED"
-  touch "$RAW/highD/.complete-$HIGHD_RECORDINGS-$MINUTES-$DATA_SEED"
-fi
-if [ ! -f "$RAW/SHRP2/.complete-$SHRP2_EVENTS-$DATA_SEED" ]; then
-  rm -rf "$RAW/SHRP2"
-  $BIN/rhp-ingest synth shrp2 --out "$RAW/SHRP2" --events "$SHRP2_EVENTS" --seed "$DATA_SEED"
-  touch "$RAW/SHRP2/.complete-$SHRP2_EVENTS-$DATA_SEED"
-fi
-$BIN/rhp-ingest highd --raw "$RAW/highD" --store "$STORE"
-$BIN/rhp-ingest shrp2 --raw "$RAW/SHRP2" --store "$STORE"
-$BIN/rhp-features --store "$STORE" --stride "$STRIDE"
-$BIN/rhp-cluster --store "$STORE" --datasets highD --k "$K" --seed "$DATA_SEED"
+# Raw data is generated once per configuration (the generators are deterministic).
+source pipelines/lib/data.sh
+generated_store "$STORE" "$RAW" "$HIGHD_RECORDINGS" "$MINUTES" "$SHRP2_EVENTS" "$DATA_SEED" "$STRIDE" "$K"
 
 start=$(date +%s)
 sets=()

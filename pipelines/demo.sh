@@ -26,21 +26,8 @@ source pipelines/lib/build.sh
 build_bins debug
 
 # Raw data is generated once per configuration (the generators are deterministic).
-if [ ! -f "$RAW/highD/.complete-$HIGHD_RECORDINGS-$MINUTES-$SEED" ]; then
-  rm -rf "$RAW/highD"
-  $BIN/rhp-ingest synth highd --out "$RAW/highD" --recordings "$HIGHD_RECORDINGS" --minutes "$MINUTES" --seed "$SEED"
-  touch "$RAW/highD/.complete-$HIGHD_RECORDINGS-$MINUTES-$SEED"
-fi
-if [ ! -f "$RAW/SHRP2/.complete-$SHRP2_EVENTS-$SEED" ]; then
-  rm -rf "$RAW/SHRP2"
-  $BIN/rhp-ingest synth shrp2 --out "$RAW/SHRP2" --events "$SHRP2_EVENTS" --seed "$SEED"
-  touch "$RAW/SHRP2/.complete-$SHRP2_EVENTS-$SEED"
-fi
-
-$BIN/rhp-ingest highd --raw "$RAW/highD" --store "$STORE"
-$BIN/rhp-ingest shrp2 --raw "$RAW/SHRP2" --store "$STORE"
-$BIN/rhp-features --store "$STORE" --stride "$STRIDE"
-$BIN/rhp-cluster --store "$STORE" --datasets highD --k "$K" --seed "$SEED"
+source pipelines/lib/data.sh
+generated_store "$STORE" "$RAW" "$HIGHD_RECORDINGS" "$MINUTES" "$SHRP2_EVENTS" "$SEED" "$STRIDE" "$K"
 source pipelines/lib/runs.sh
 # The highD-trained models are evaluated on both datasets' test windows (SHRP2 per crash /
 # near-crash / safe as well).
