@@ -113,25 +113,12 @@ fn build_store(store: &Path, raw: &Path) {
     rhp_train::cli::run(&train).unwrap();
 }
 
-#[test]
-fn evaluation_files_agree_with_an_independent_computation() {
-    let dir = tempfile::tempdir().unwrap();
-    let (store, raw) = (dir.path().join("store"), dir.path().join("raw"));
-    build_store(&store, &raw);
-    let args = EvalArgs::parse_from([
-        "rhp-eval",
-        "--store",
-        store.to_str().unwrap(),
-        "--run",
-        "r",
-        "--plot-windows",
-        "2",
-    ]);
-    let Outcome::Evaluated(report) = run_command(&args).unwrap() else {
-        panic!("not an evaluation")
-    };
-    assert_eq!(report.stage.done, 1, "{:?}", report.stage);
-    let out = eval_dir(&store, "r", "test");
+/// Checks the evaluation of `run` on the test split against the documented schemas and an
+/// independent computation of every metric from its predictions and the windows' futures
+/// (`modes` per window for the model, one each for cv and ca). Returns the windows and the
+/// rows of its test windows.
+fn check_evaluation(store: &Path, run: &str, modes: usize) -> (RecordBatch, Vec<usize>) {
+    let out = eval_dir(store, run, "test");
 
     // Schemas as documented.
     let [pred_a, metrics_a, summary_a] = <[_; 3]>::try_from(rhp_train::eval::artifacts()).unwrap();
@@ -160,9 +147,9 @@ fn evaluation_files_agree_with_an_independent_computation() {
     let window_of: HashMap<(i64, i64), usize> =
         test_rows.iter().map(|r| (key(&w, *r), *r)).collect();
 
-    // Row counts: 3 modes for the model, one for each of cv and ca; one metrics row per method.
+    // Row counts: the model's modes, one for each of cv and ca; one metrics row per method.
     let n = test_rows.len();
-    assert_eq!(pred.num_rows(), n * (3 + 2));
+    assert_eq!(pred.num_rows(), n * (modes + 2));
     assert_eq!(metrics.num_rows(), n * 3);
 
     // Probabilities of each window's model modes sum to 1.
@@ -210,7 +197,7 @@ fn evaluation_files_agree_with_an_independent_computation() {
         let m = method.value(r);
         assert_eq!(
             sigma_x.is_null(r),
-            m != "r",
+            m == "cv" || m == "ca",
             "sigma is null exactly for the baselines"
         );
         if m == "cv" {
@@ -322,6 +309,28 @@ fn evaluation_files_agree_with_an_independent_computation() {
         }
     }
     assert_eq!(checked, 3, "one highD/all/5 s row per method");
+    (w, test_rows)
+}
+
+#[test]
+fn evaluation_files_agree_with_an_independent_computation() {
+    let dir = tempfile::tempdir().unwrap();
+    let (store, raw) = (dir.path().join("store"), dir.path().join("raw"));
+    build_store(&store, &raw);
+    let args = EvalArgs::parse_from([
+        "rhp-eval",
+        "--store",
+        store.to_str().unwrap(),
+        "--run",
+        "r",
+        "--plot-windows",
+        "2",
+    ]);
+    let Outcome::Evaluated(report) = run_command(&args).unwrap() else {
+        panic!("not an evaluation")
+    };
+    assert_eq!(report.stage.done, 1, "{:?}", report.stage);
+    let (w, test_rows) = check_evaluation(&store, "r", 3);
 
     // Plots: the two sampled windows, the weight box plots and the ego profile, SVG and PNG.
     let pngs: Vec<_> = report
@@ -343,7 +352,10 @@ fn evaluation_files_agree_with_an_independent_computation() {
         panic!()
     };
     assert_eq!((again.stage.done, again.stage.skipped), (0, 1));
-    let (ego, t0) = key(&w, test_rows[0]);
+    let (ego, t0) = (
+        col::<Int64Array>(&w, "ego_id").value(test_rows[0]),
+        col::<Int64Array>(&w, "t0_frame").value(test_rows[0]),
+    );
     let plot = EvalArgs::parse_from([
         "rhp-eval",
         "plot",
@@ -380,4 +392,67 @@ fn evaluation_files_agree_with_an_independent_computation() {
         "highD/01/x",
     ]);
     assert_eq!(run_command(&bad_key).unwrap_err().exit_code(), 2);
+}
+
+/// The authors' network, imported from checkpoints of their exact format (the test fixtures:
+/// random weights, saved by PyTorch), is evaluated beside a run trained here on the same test
+/// windows: six modes per window, its metrics agree with its predictions, and `compare` lists
+/// both.
+#[test]
+fn an_imported_authors_run_is_evaluated_beside_a_trained_one() {
+    let dir = tempfile::tempdir().unwrap();
+    let (store, raw) = (dir.path().join("store"), dir.path().join("raw"));
+    build_store(&store, &raw);
+    let fixtures =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../train/tests/fixtures/authors/highd");
+    let import = rhp_train::authors::run::ImportArgs::parse_from([
+        "import-authors",
+        "--store",
+        store.to_str().unwrap(),
+        "--dataset",
+        "highD",
+        "--checkpoints",
+        fixtures.to_str().unwrap(),
+        "--templates",
+        fixtures.to_str().unwrap(),
+    ]);
+    let info = rhp_train::authors::run::import_command(&import).unwrap();
+    assert_eq!(info.epoch, 12);
+    for run in ["r", "authors-highd"] {
+        let args = EvalArgs::parse_from([
+            "rhp-eval",
+            "--store",
+            store.to_str().unwrap(),
+            "--run",
+            run,
+            "--no-plots",
+        ]);
+        let Outcome::Evaluated(report) = run_command(&args).unwrap() else {
+            panic!("not an evaluation")
+        };
+        assert_eq!(report.stage.done, 1, "{run}: {:?}", report.stage);
+    }
+    let (_, r_rows) = check_evaluation(&store, "r", 3);
+    let (_, authors_rows) = check_evaluation(&store, "authors-highd", 6);
+    assert_eq!(
+        r_rows, authors_rows,
+        "both runs score the same test windows"
+    );
+    let compare = EvalArgs::parse_from([
+        "rhp-eval",
+        "compare",
+        "--store",
+        store.to_str().unwrap(),
+        "--runs",
+        "r,authors-highd",
+    ]);
+    let Outcome::Compared(rows) = run_command(&compare).unwrap() else {
+        panic!("not a comparison")
+    };
+    for method in ["r", "authors-highd", "cv", "ca"] {
+        assert!(
+            rows.iter().any(|row| row.method == method),
+            "{method} missing from the comparison"
+        );
+    }
 }
