@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Effects measured over seeds: generate a highD-format dataset larger than the demo's, train
-# each chosen method (a variant, optionally with a preset: `rhp`, `a`, `b`, `rhp:paper`, ...) once
-# per seed, evaluate every run on the same test windows (highD and SHRP2, with the kinematic
+# each chosen method (a variant, optionally with a preset: `rhp`, `a`, `b`, `rhp:paper`, ...; or
+# a learned baseline: `cs-lstm`, `s-lstm`) once per seed, evaluate every run on the same test windows (highD and SHRP2, with the kinematic
 # baselines), and print Table I and Tables III/IV as mean +- std over the seeds, in the paper's
 # convention. The rows are also written as Parquet (`seed_summary`) to
 # $STORE/ablation/<NAME>.parquet. Finished runs are kept: a re-run only trains what is missing.
@@ -9,6 +9,7 @@
 #   pipelines/ablation.sh                                     # rhp, a, b, rhp:paper; seeds 0 1 2
 #   METHODS="rhp a" SEEDS="0 1 2 3 4" pipelines/ablation.sh
 #   METHODS="rhp rhp:form=output=direct" pipelines/ablation.sh  # one switch over the default
+#   METHODS="rhp a cs-lstm s-lstm" pipelines/ablation.sh          # the learned baselines beside RHP
 #
 # Environment: STORE (ablation-store), RAW (ablation-raw), HIGHD_RECORDINGS (6), MINUTES (3),
 # SHRP2_EVENTS (60), STRIDE (5), EPOCHS (3), BATCH (16), K (100), SEEDS ("0 1 2"), METHODS
@@ -44,6 +45,11 @@ for method in $METHODS; do
   variant=${method%%:*}
   opts=()
   label=$variant
+  case $variant in
+    # The learned baselines are models of their own (no variant, no intentions).
+    cs-lstm | s-lstm) opts+=(--model "$variant") ;;
+    *) opts+=(--variant "$variant" --intentions "highD-k$K") ;;
+  esac
   if [ "$method" != "$variant" ]; then
     option=${method#*:}
     case $option in
@@ -58,8 +64,8 @@ for method in $METHODS; do
     if [ ! -f "$STORE/runs/$run/best/model.bpk" ]; then
       rm -rf "$STORE/runs/$run"
       # shellcheck disable=SC2086
-      $BIN/rhp-train --store "$STORE" --datasets highD --intentions "highD-k$K" --run "$run" \
-        --variant "$variant" "${opts[@]}" --epochs "$EPOCHS" --batch "$BATCH" --seed "$seed" $EXTRA >&2
+      $BIN/rhp-train --store "$STORE" --datasets highD --run "$run" \
+        "${opts[@]}" --epochs "$EPOCHS" --batch "$BATCH" --seed "$seed" $EXTRA >&2
     fi
     $BIN/rhp-eval --store "$STORE" --run "$run" --datasets highD,SHRP2 --no-plots >&2
     runs="${runs:+$runs,}$run"

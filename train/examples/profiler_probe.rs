@@ -12,7 +12,10 @@
 //!
 //! One JSON line per probe on stdout.
 //!
-//! `cargo run -p rhp-train --example profiler_probe -- --store S --run R [--every 20] [--epochs E] [--gate open|as-is]`
+//! `cargo run -p rhp-train --example profiler_probe -- --store S --run R [--every 20] [--epochs E] [--gate open|off|as-is] [--form k=v,...]`
+//!
+//! `--gate open` starts the run's gate at g = 1 (tanh 0.76); `--gate off` trains the ungated
+//! model (the paper's: `--form risk_gate=off`) from the same seed.
 use burn::module::Module;
 use burn::prelude::*;
 use rhp_train::data::{StreamOptions, WindowFiles};
@@ -203,8 +206,18 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let store = std::path::PathBuf::from(arg("--store").ok_or("--store STORE")?);
     let run = RunDir::new(&store, &arg("--run").ok_or("--run RUN")?);
     let every: u64 = arg("--every").map_or(Ok(20), |s| s.parse())?;
-    let open_gate = arg("--gate").is_some_and(|g| g == "open");
+    let gate = arg("--gate").unwrap_or_else(|| "as-is".into());
+    let open_gate = gate == "open";
     let mut cfg = run.read_config()?;
+    if gate == "off" {
+        cfg.model.gated_risk_memory = false;
+    }
+    // `--form k=v,...`: the run's model with some of its choices switched (same seed).
+    if let Some(assignments) = arg("--form") {
+        for a in assignments.split(',') {
+            cfg.model.form.set(a)?;
+        }
+    }
     if let Some(e) = arg("--epochs") {
         cfg.epochs = e.parse()?;
     }
@@ -221,7 +234,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             .decoder
             .risk_gate
             .into_iter()
-            .map(|g| g.map(|t| t.add_scalar(1.0)))
+            // A new leaf: the shifted tensor must not carry the old one's graph.
+            .map(|g| g.map(|t| t.add_scalar(1.0).detach().require_grad()))
             .collect();
     }
     let mut optim = cfg.optimizer();

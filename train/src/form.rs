@@ -12,6 +12,7 @@
 //! | `causal_decoder` | `off` | `on`: the decoder's self-attention is causal | authors (the paper is silent) |
 //! | `endpoint_risk` | `totals`: r_s and r_o per intention and horizon | `directional`: 4 + 4 front / rear / left / right components | paper, section 3.1 |
 //! | `detach_coarse` | `off` | `on`: no gradient from the risk path into the coarse head | authors (the paper is silent) |
+//! | `horizon_norm` | `on`: LayerNorm over the horizon attention's keys and query | `off` | paper and authors: the embeddings as they are |
 use burn::config::Config;
 use std::fmt;
 use std::str::FromStr;
@@ -88,6 +89,12 @@ pub struct ModelForm {
     /// Stop the gradient of the risk path at the coarse endpoints.
     #[config(default = false)]
     pub detach_coarse: bool,
+    /// LayerNorm over the risk embeddings before the horizon attention (its keys and query).
+    /// Without it the attention's scores start about 100 times smaller than in the model's
+    /// other attentions, whose inputs are LayerNorm outputs, and the horizon weights stay at
+    /// 1/5 (`docs/deviations.md`, the profiler). Runs trained before it existed read as `off`.
+    #[config(default = true)]
+    pub horizon_norm: bool,
 }
 
 /// A set of choices picked together.
@@ -134,7 +141,8 @@ impl Preset {
                 .with_risk_residual(RiskResidual::Plain)
                 .with_causal_decoder(true)
                 .with_endpoint_risk(EndpointRiskForm::Directional)
-                .with_detach_coarse(true),
+                .with_detach_coarse(true)
+                .with_horizon_norm(false),
         }
     }
 
@@ -146,7 +154,7 @@ impl Preset {
 }
 
 /// The keys of [`ModelForm::set`] with their values (`--help` and errors).
-pub const FORM_KEYS: &str = "output=residual|direct, loss_units=scales|metres, sigma=softplus|exp-clip, risk_residual=norm|plain, risk_gate=on|off, causal_decoder=on|off, endpoint_risk=totals|directional, detach_coarse=on|off";
+pub const FORM_KEYS: &str = "output=residual|direct, loss_units=scales|metres, sigma=softplus|exp-clip, risk_residual=norm|plain, risk_gate=on|off, causal_decoder=on|off, endpoint_risk=totals|directional, detach_coarse=on|off, horizon_norm=on|off";
 
 fn on_off(key: &str, value: &str) -> Result<bool, String> {
     match value {
@@ -201,6 +209,7 @@ impl ModelForm {
                 }
             }
             "detach_coarse" => self.detach_coarse = on_off(key, value)?,
+            "horizon_norm" => self.horizon_norm = on_off(key, value)?,
             _ => return Err(format!("unknown key `{key}` ({FORM_KEYS})")),
         }
         Ok(())
@@ -233,6 +242,7 @@ mod tests {
             ("causal_decoder=on", "causal_decoder"),
             ("endpoint_risk=directional", "endpoint_risk"),
             ("detach_coarse=on", "detach_coarse"),
+            ("horizon_norm=off", "horizon_norm"),
         ];
         let fields = |f: &ModelForm| {
             [
@@ -243,6 +253,7 @@ mod tests {
                 format!("{:?}", f.causal_decoder),
                 format!("{:?}", f.endpoint_risk),
                 format!("{:?}", f.detach_coarse),
+                format!("{:?}", f.horizon_norm),
             ]
         };
         for (k, (assignment, _)) in cases.iter().enumerate() {

@@ -205,6 +205,7 @@ impl RhpConfig {
             ProfilerConfig::new(d, self.n_heads, self.n_risk_values())
                 .with_query(self.variant.query())
                 .with_dropout(self.dropout)
+                .with_horizon_norm(self.form.horizon_norm)
                 .init(intentions.clone(), device)
         });
         let decoder =
@@ -880,6 +881,9 @@ pub struct ProfilerConfig {
     /// Attention dropout.
     #[config(default = 0.0)]
     pub dropout: f64,
+    /// LayerNorm over the embeddings before the horizon attention ([`ModelForm::horizon_norm`]).
+    #[config(default = false)]
+    pub horizon_norm: bool,
 }
 
 impl ProfilerConfig {
@@ -914,6 +918,11 @@ impl ProfilerConfig {
             norm: LayerNormConfig::new(d)
                 .with_epsilon(LAYER_NORM_EPS)
                 .init(device),
+            horizon_norm: self.horizon_norm.then(|| {
+                LayerNormConfig::new(d)
+                    .with_epsilon(LAYER_NORM_EPS)
+                    .init(device)
+            }),
             intentions_scaled: intentions.clone() / scale,
             intentions,
             query: self.query,
@@ -936,6 +945,8 @@ pub struct Profiler {
     pub attn: MultiHeadAttention,
     /// LayerNorm of the aggregated risk features.
     pub norm: LayerNorm,
+    /// LayerNorm of the embeddings before the horizon attention (where the form has it).
+    pub horizon_norm: Option<LayerNorm>,
     /// Intentions [J, 5, 4] (m, m/s; constant).
     pub intentions: Tensor<3>,
     /// Intentions scaled per component for the embedding [J, 5, 4] (constant).
@@ -1024,6 +1035,10 @@ impl Profiler {
         let emb = dense(&self.embed_out, dense_relu(&self.embed_in, x));
         let d = emb.dims()[3];
         let emb = emb + self.horizon.val().reshape([1, 1, e, d]);
+        let emb = match &self.horizon_norm {
+            Some(norm) => layer_norm(emb, norm, LAYER_NORM_EPS),
+            None => emb,
+        };
         let keys = emb.clone().reshape([b * j, e, d]);
         let query = match self.query {
             RiskQuery::Direct => {
@@ -1663,6 +1678,7 @@ mod tests {
         m.form.set(assignment).unwrap();
         match assignment {
             "causal_decoder=on" => m.decoder.causal = true,
+            "horizon_norm=off" => m.profiler.as_mut().unwrap().horizon_norm = None,
             "risk_residual=plain" => m.decoder.risk_norm.clear(),
             "endpoint_risk=directional" => {
                 let p = m.profiler.as_mut().unwrap();
@@ -1800,6 +1816,7 @@ mod tests {
             "causal_decoder=on",
             "endpoint_risk=directional",
             "detach_coarse=on",
+            "horizon_norm=off",
         ] {
             let model = switched(&base_model, assignment, &device);
             let p = model.forward(&batch);
@@ -1819,9 +1836,101 @@ mod tests {
                 "endpoint_risk=directional" => {
                     assert_eq!(p.endpoint_risk.as_ref().unwrap().dims()[3], 8);
                 }
+                "horizon_norm=off" => {
+                    // The risks it embeds are the same; the weights over them are not.
+                    let risk = max_diff(
+                        base.endpoint_risk.clone().unwrap(),
+                        p.endpoint_risk.clone().unwrap(),
+                    );
+                    assert_eq!(risk, 0.0);
+                    let w = max_diff(
+                        base.horizon_weights.clone().unwrap(),
+                        p.horizon_weights.clone().unwrap(),
+                    );
+                    assert!(w > 1e-4, "the horizon weights did not move: {w}");
+                }
                 _ => {}
             }
         }
+    }
+
+    /// The horizon attention learns a weighting when its objective rewards one: reading the
+    /// risk at one horizon out of P, that horizon's weight grows far above 1/5 within a few
+    /// hundred Adam steps, with and without the horizon norm. (On the generated trajectories
+    /// the model's own loss leaves the weights near 1/5, `docs/deviations.md`: the gradient
+    /// path to them is not what keeps them flat.)
+    #[test]
+    fn the_horizon_weights_learn_when_the_objective_rewards_one_horizon() {
+        use burn::optim::{AdamConfig, GradientsParams};
+        #[derive(Module, Debug)]
+        struct ReadOne {
+            profiler: Profiler,
+            readout: Linear,
+        }
+        let device = Device::flex().autodiff();
+        let (b, j, horizon) = (16, 4, 3);
+        for norm in [true, false] {
+            device.seed(5);
+            let mut m = ReadOne {
+                profiler: ProfilerConfig::new(16, 2, 2)
+                    .with_horizon_norm(norm)
+                    .init(synthetic::intentions(j, 5, &device), &device),
+                readout: LinearConfig::new(16, 1).init(&device),
+            };
+            let risks = || {
+                Tensor::<4>::random(
+                    [b, j, HORIZONS, 2],
+                    burn::tensor::Distribution::Uniform(0.0, 1.0),
+                    &device,
+                )
+            };
+            let weight_at_horizon = |m: &ReadOne| {
+                let (_, w) = m.profiler.forward_per_intention(risks());
+                values(w.unwrap().narrow(2, horizon, 1).mean())[0]
+            };
+            let before = weight_at_horizon(&m);
+            let mut optim = AdamConfig::new().init();
+            for _ in 0..300 {
+                let risk = risks();
+                let (p, _) = m.profiler.forward_per_intention(risk.clone());
+                let read = dense(&m.readout, p).reshape([b, j]);
+                let target = risk.narrow(2, horizon, 1).narrow(3, 0, 1).reshape([b, j]);
+                let loss = (read - target).powi_scalar(2).mean();
+                let grads = GradientsParams::from_grads(loss.backward(), &m);
+                m = optim.step(1e-2, m, grads);
+            }
+            let after = weight_at_horizon(&m);
+            eprintln!("horizon_norm {norm}: weight of the read horizon {before:.4} -> {after:.4}");
+            assert!(
+                (before - 0.2).abs() < 0.02,
+                "{norm}: starts near 1/5: {before}"
+            );
+            assert!(
+                after > 0.5,
+                "{norm}: the read horizon's weight stayed at {after}"
+            );
+        }
+    }
+
+    /// The horizon attention's scores at initialisation: over the raw embeddings (RMS about
+    /// 0.1) the weights of every intention sit at 1/5; over LayerNorm outputs, as the model's
+    /// other attentions see them, they differ across intentions and horizons from the start.
+    #[test]
+    fn the_horizon_norm_puts_the_horizon_attention_out_of_its_uniform_start() {
+        let device = Device::flex();
+        let batch = synthetic::batch(4, 3, F, 29, &device);
+        let spread = |norm: bool| {
+            device.seed(3);
+            let form = ModelForm::new().with_horizon_norm(norm);
+            let model = with_form(Variant::Rhp, form, false, &device);
+            let risk = model.forward(&batch).endpoint_risk.unwrap();
+            let (_, w) = model.profiler.as_ref().unwrap().forward_per_intention(risk);
+            // Largest distance of any weight from 1/5.
+            values(w.unwrap().sub_scalar(0.2).abs().max())[0]
+        };
+        let (raw, normed) = (spread(false), spread(true));
+        assert!(raw < 0.01, "raw embeddings: {raw}");
+        assert!(normed > 10.0 * raw, "normalised {normed} vs raw {raw}");
     }
 
     /// `detach_coarse=on`: the risk path sends no gradient into the coarse head.

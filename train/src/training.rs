@@ -573,9 +573,15 @@ impl RunDir {
                 .or_insert(serde_json::Value::Bool(false));
             // Runs from before the model's form existed have the project's form.
             if !model.contains_key("form") {
-                let form = serde_json::to_value(crate::form::ModelForm::new())
-                    .map_err(|e| bad(e.to_string()))?;
+                let form =
+                    serde_json::to_value(crate::form::ModelForm::new().with_horizon_norm(false))
+                        .map_err(|e| bad(e.to_string()))?;
                 model.insert("form".into(), form);
+            }
+            // Runs from before the horizon attention's LayerNorm existed have none.
+            if let Some(form) = model.get_mut("form").and_then(|f| f.as_object_mut()) {
+                form.entry("horizon_norm")
+                    .or_insert(serde_json::Value::Bool(false));
             }
         }
         if let Some(run) = value.as_object_mut() {
@@ -1075,9 +1081,23 @@ mod tests {
         std::fs::write(run.config(), old.to_string()).unwrap();
         let read = run.read_config().unwrap();
         assert!(!read.model.gated_risk_memory);
-        assert_eq!(read.model.form, crate::form::ModelForm::new());
+        let old_form = crate::form::ModelForm::new().with_horizon_norm(false);
+        assert_eq!(read.model.form, old_form);
         assert_eq!(read.kind, ModelKind::Rhp);
         assert_eq!(read.epochs, cfg.epochs);
+        // A form from before the horizon attention's LayerNorm: the rest kept, the norm off.
+        let mut form =
+            serde_json::to_value(crate::form::ModelForm::new().with_causal_decoder(true)).unwrap();
+        form.as_object_mut().unwrap().remove("horizon_norm");
+        old["model"]["form"] = form;
+        std::fs::write(run.config(), old.to_string()).unwrap();
+        let read = run.read_config().unwrap();
+        assert_eq!(
+            read.model.form,
+            crate::form::ModelForm::new()
+                .with_causal_decoder(true)
+                .with_horizon_norm(false)
+        );
 
         std::fs::write(run.config(), "{ not json").unwrap();
         let err = run.read_config().unwrap_err().to_string();

@@ -135,8 +135,9 @@ pub fn aggregate(sets: &[(String, Vec<Vec<SummaryRow>>)]) -> Result<Vec<SeedRow>
 pub fn seeds(args: &SeedsArgs) -> Result<Vec<SeedRow>> {
     let mut sets = Vec::new();
     for (k, set) in args.sets.iter().enumerate() {
+        // Run names hold no `=`; a label may (`rhp:form=risk_gate=off`).
         let (label, runs) = set
-            .split_once('=')
+            .rsplit_once('=')
             .ok_or_else(|| Error::Input(format!("--set `{set}`: expected LABEL=RUN,RUN,...")))?;
         let runs: Vec<&str> = runs.split(',').filter(|r| !r.is_empty()).collect();
         if label.is_empty() || runs.is_empty() {
