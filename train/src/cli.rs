@@ -48,7 +48,7 @@ pub struct TrainArgs {
     /// Single choices over the preset, comma-separated KEY=VALUE: output=residual|direct,
     /// loss_units=scales|metres, sigma=softplus|exp-clip, risk_residual=norm|plain,
     /// risk_gate=on|off, causal_decoder=on|off, endpoint_risk=totals|directional,
-    /// detach_coarse=on|off.
+    /// detach_coarse=on|off, horizon_norm=on|off.
     #[arg(long, value_delimiter = ',')]
     pub form: Vec<String>,
     /// Initial parameters of the learnable risk field: `windows` (those the windows were made
@@ -110,6 +110,10 @@ pub struct TrainArgs {
     /// Worker threads of the CPU backend (default: one per core).
     #[arg(long)]
     pub threads: Option<usize>,
+    /// The model's operations on the CPU: `fused` (its own kernels) or `burn` (the composed
+    /// operations every other backend runs; the same maths, slower).
+    #[arg(long, value_enum, default_value = "fused")]
+    pub kernels: crate::fused::Kernels,
 }
 
 impl TrainArgs {
@@ -289,6 +293,7 @@ pub fn read_intentions(path: &Path) -> Result<Vec<f32>> {
 /// Runs `rhp-train`: a fresh run or, with `--resume`, the continuation of one.
 pub fn run(args: &TrainArgs) -> Result<TrainSummary> {
     crate::allocator::keep_freed_memory();
+    crate::fused::set_kernels(args.kernels);
     if let Some(t) = args.threads {
         // Only the first call in a process sets the pool; later ones keep it.
         let _ = rayon::ThreadPoolBuilder::new()

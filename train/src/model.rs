@@ -2181,7 +2181,10 @@ mod tests {
         let plain = Device::flex();
         let (embed, lstm) = (embed.valid(), lstm.valid());
         let x = x.inner();
-        assert!(crate::fused::flex_input(&x).is_some());
+        assert_eq!(
+            crate::fused::flex_input(&x).is_some(),
+            cfg!(feature = "fused")
+        );
         let ours = lstm_over_embedding(&embed, &lstm, x.clone());
         let burns = lstm.forward(relu(embed.forward(x)), None).0;
         assert_eq!(ours.device(), plain);

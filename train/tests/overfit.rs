@@ -26,6 +26,16 @@ fn overfit(variant: Variant) {
 }
 
 fn overfit_with(variant: Variant, form: rhp_train::form::ModelForm, gated: bool) {
+    overfit_steps(variant, form, gated, 700, 5e-3)
+}
+
+fn overfit_steps(
+    variant: Variant,
+    form: rhp_train::form::ModelForm,
+    gated: bool,
+    steps: usize,
+    lr: f64,
+) {
     let preset = format!("{form:?}");
     let _turn = SEEDED.lock().unwrap_or_else(|e| e.into_inner());
     let device = Device::flex().autodiff();
@@ -59,8 +69,8 @@ fn overfit_with(variant: Variant, form: rhp_train::form::ModelForm, gated: bool)
     // minADE just short of halving (3.14 -> 1.66 m) after the fused LSTM and attention, and 500
     // its coarse MSE just short of a tenth (10.4 -> 1.12) after the 8-lane sums; 700 passes
     // with room.
-    for _ in 0..700 {
-        let (m, v) = train_step(model, &mut optim, &batch, 5e-3, &loss);
+    for _ in 0..steps {
+        let (m, v) = train_step(model, &mut optim, &batch, lr, &loss);
         model = m;
         first.get_or_insert(v);
         last = v;
@@ -106,8 +116,8 @@ fn overfits_one_batch_variant_a() {
 }
 
 /// The paper preset with one exception: its direct outputs (metres from an Xavier-initialised
-/// layer) learn too slowly for this budget (measured: minADE 69.3 -> 58.8 m in 700 steps), so
-/// the outputs stay residual here; every other switch of the preset is on.
+/// layer) learn too slowly for this budget (see the next test), so the outputs stay residual
+/// here; every other switch of the preset is on.
 #[test]
 fn overfits_one_batch_rhp_paper_preset_with_residual_outputs() {
     use rhp_train::form::{OutputForm, Preset};
@@ -193,4 +203,21 @@ fn overfits_one_batch_cs_lstm() {
 #[test]
 fn overfits_one_batch_s_lstm() {
     overfit_baseline(rhp_train::model_kind::ModelKind::SLstm);
+}
+
+/// The whole paper preset, direct outputs included, at a longer budget: its positions are
+/// metres from t0 (up to about 70 m at 5 s on this batch) out of a layer that Adam moves by
+/// at most about `lr` per step, so the error falls at a rate the step size bounds (measured:
+/// minADE 69.3 -> 58.8 m in 700 steps at 5e-3, 69.3 -> 36.6 m in 1500 at 2e-2, 69.3 -> 29.9 m
+/// in 3000 at 1e-2).
+#[test]
+fn overfits_one_batch_rhp_paper_preset() {
+    use rhp_train::form::Preset;
+    overfit_steps(
+        Variant::Rhp,
+        Preset::Paper.form(),
+        Preset::Paper.gated_risk_memory(),
+        3000,
+        1e-2,
+    );
 }

@@ -71,6 +71,10 @@ pub struct RunArgs {
     /// Backend: `cpu`, or `wgpu` / `cuda` with the cargo feature of the same name.
     #[arg(long, default_value = "cpu")]
     pub device: String,
+    /// The model's operations on the CPU: `fused` (its own kernels) or `burn` (the composed
+    /// operations every other backend runs).
+    #[arg(long, value_enum, default_value = "fused")]
+    pub kernels: crate::fused::Kernels,
     /// Windows drawn as prediction plots (a seeded sample, half with a collision label).
     #[arg(long, default_value_t = 6)]
     pub plot_windows: usize,
@@ -179,7 +183,10 @@ impl RunArgs {
 /// Runs the command.
 pub fn run_command(args: &EvalArgs) -> Result<Outcome> {
     match &args.command {
-        None => Ok(Outcome::Evaluated(run(&args.eval.options()?)?)),
+        None => {
+            crate::fused::set_kernels(args.eval.kernels);
+            Ok(Outcome::Evaluated(run(&args.eval.options()?)?))
+        }
         Some(EvalCommand::Plot(p)) => Ok(Outcome::Plotted(plot_window(p)?)),
         Some(EvalCommand::Compare(c)) => Ok(Outcome::Compared(compare(c)?)),
         Some(EvalCommand::Seeds(s)) => Ok(Outcome::Seeds(crate::eval::seeds::seeds(s)?)),

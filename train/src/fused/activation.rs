@@ -82,7 +82,8 @@ impl Backward<Flex, 1> for GeluBackward {
     }
 }
 
-#[cfg(test)]
+// The kernels' own tests compare them with their composed twins: they need the kernels.
+#[cfg(all(test, feature = "fused"))]
 mod tests {
     use super::*;
 

@@ -693,7 +693,8 @@ fn backward_sequence_gemm(
     }
 }
 
-#[cfg(test)]
+// The kernels' own tests compare them with their composed twins: they need the kernels.
+#[cfg(all(test, feature = "fused"))]
 mod tests {
     use super::*;
     use burn::tensor::{Distribution, TensorData};

@@ -333,7 +333,8 @@ fn weight_and_bias_grads(
     })
 }
 
-#[cfg(test)]
+// The kernels' own tests compare them with their composed twins: they need the kernels.
+#[cfg(all(test, feature = "fused"))]
 mod tests {
     use super::*;
     use crate::fused::test_support::{max_diff, vals};

@@ -18,6 +18,14 @@
 //! Every fused operation has a composed twin built from Burn's operations, which every other
 //! backend (NdArray, LibTorch, the GPU backends) runs and the tests compare against, values and
 //! gradients.
+//!
+//! **One switch, one fallback contract.** Every fused operation asks [`flex_input`] for its
+//! operands' Flex primitives and, where it gets `None`, returns `None` (or takes its composed
+//! twin itself): the caller then runs the composed twin. `flex_input` answers `None` on any
+//! backend but Flex, under [`Kernels::Burn`] ([`set_kernels`]: `rhp-train --kernels burn`,
+//! `rhp-eval --kernels burn`), and always when the crate is built without its default
+//! `fused` feature. `train/tests/kernels_parity.rs` checks that the whole model's loss and
+//! gradients agree on both paths.
 use burn::prelude::*;
 use burn::tensor::TensorData;
 use burn_autodiff::Autodiff;
@@ -46,9 +54,44 @@ pub(crate) enum FlexInput {
     Plain(FlexTensor),
 }
 
-/// The Flex primitive of `t`, or `None` on any other backend (whose callers use the composed
-/// twin).
+/// Which implementation the model's hot operations take on Flex.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum Kernels {
+    /// This module's fused kernels (where the crate's `fused` feature is on).
+    #[default]
+    Fused,
+    /// The composed twins built from Burn's operations, as every other backend runs them.
+    Burn,
+}
+
+/// The process-wide choice (0: fused, 1: Burn's operations).
+static KERNELS: std::sync::atomic::AtomicU8 = std::sync::atomic::AtomicU8::new(0);
+
+/// Sets which implementation the model's operations take from now on, in every thread.
+pub fn set_kernels(kernels: Kernels) {
+    let v = match kernels {
+        Kernels::Fused => 0,
+        Kernels::Burn => 1,
+    };
+    KERNELS.store(v, std::sync::atomic::Ordering::Relaxed);
+}
+
+/// The implementation the model's operations take: [`Kernels::Burn`] where set so, or where
+/// the crate is built without its `fused` feature.
+pub fn kernels() -> Kernels {
+    if cfg!(feature = "fused") && KERNELS.load(std::sync::atomic::Ordering::Relaxed) == 0 {
+        Kernels::Fused
+    } else {
+        Kernels::Burn
+    }
+}
+
+/// The Flex primitive of `t`, or `None` on any other backend and under [`Kernels::Burn`]
+/// (whose callers use the composed twin).
 pub(crate) fn flex_input<const D: usize>(t: &Tensor<D>) -> Option<FlexInput> {
+    if kernels() == Kernels::Burn {
+        return None;
+    }
     if let Ok(p) = t.clone().try_into_primitive::<Autodiff<Flex>>() {
         return Some(FlexInput::Tracked(p));
     }
@@ -504,6 +547,7 @@ pub(crate) mod test_support {
     use burn::prelude::*;
 
     /// The f32 values of a tensor, row-major.
+    #[cfg_attr(not(feature = "fused"), allow(dead_code))]
     pub fn vals<const D: usize>(t: Tensor<D>) -> Vec<f32> {
         t.into_data().try_to_vec::<f32>().expect("f32 tensor data")
     }

@@ -444,7 +444,8 @@ fn scale_and_shift_grads(d: &Dims, dout: &[f32], n: &[f32]) -> (Vec<f32>, Vec<f3
     })
 }
 
-#[cfg(test)]
+// The kernels' own tests compare them with their composed twins: they need the kernels.
+#[cfg(all(test, feature = "fused"))]
 mod tests {
     use super::*;
     use burn::module::Param;

@@ -556,7 +556,8 @@ fn item_backward(
     total
 }
 
-#[cfg(test)]
+// The kernels' own tests compare them with their composed twins: they need the kernels.
+#[cfg(all(test, feature = "fused"))]
 mod tests {
     use super::*;
     use crate::risk::{RiskField, RiskFieldConfig};

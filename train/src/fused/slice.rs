@@ -77,7 +77,8 @@ impl Backward<Flex, 1> for NarrowBackward {
     }
 }
 
-#[cfg(test)]
+// The kernels' own tests compare them with their composed twins: they need the kernels.
+#[cfg(all(test, feature = "fused"))]
 mod tests {
     use super::*;
     use crate::fused::test_support::vals;
