@@ -61,7 +61,10 @@ for method in $METHODS; do
   runs=""
   for seed in $SEEDS; do
     run="abl-$(echo "$label" | tr ':=,' '---')-s$seed"
-    if [ ! -f "$STORE/runs/$run/best/model.bpk" ]; then
+    if [ -f "$STORE/runs/$run/checkpoints/latest.json" ]; then
+      # Continues a killed run where it stopped; a finished one has nothing left to do.
+      $BIN/rhp-train --store "$STORE" --run "$run" --resume >&2
+    elif [ ! -f "$STORE/runs/$run/best/model.bpk" ]; then
       rm -rf "$STORE/runs/$run"
       # shellcheck disable=SC2086
       $BIN/rhp-train --store "$STORE" --datasets highD --run "$run" \

@@ -12,17 +12,16 @@
 # rhp-highd -> cs-lstm-highd), which need no intentions.
 
 # train_one STORE NAME [rhp-train options...]: trains NAME unless it is finished (resumes a
-# killed run), then evaluates it.
+# killed run, also one killed after its first epoch's best model), then evaluates it.
 train_one() {
   local store=$1 name=$2
   shift 2
-  if [ ! -f "$store/runs/$name/best/model.bpk" ]; then
-    if [ -f "$store/runs/$name/checkpoints/latest.json" ]; then
-      # A killed run: continue it where it stopped.
-      $BIN/rhp-train --store "$store" --run "$name" --resume >&2 || return 1
-    else
-      $BIN/rhp-train --store "$store" --run "$name" "$@" >&2 || return 1
-    fi
+  if [ -f "$store/runs/$name/checkpoints/latest.json" ]; then
+    # Continues a run killed after a checkpoint (it has a best model from an earlier epoch,
+    # but not its last epochs); a finished run has nothing left to do.
+    $BIN/rhp-train --store "$store" --run "$name" --resume >&2 || return 1
+  elif [ ! -f "$store/runs/$name/best/model.bpk" ]; then
+    $BIN/rhp-train --store "$store" --run "$name" "$@" >&2 || return 1
   else
     echo "rhp-train: run $name exists; skipped" >&2
   fi
