@@ -19,9 +19,14 @@ use std::path::{Path, PathBuf};
 #[command(
     name = "rhp-train",
     about = "Train the RHP trajectory-prediction model on the store's windows",
-    after_help = "Example:\n  rhp-train --store store --datasets highD --intentions highD-k100 --run rhp-highd --epochs 12\n  rhp-train --store store --run rhp-highd --resume    # continue a killed run"
+    after_help = "Example:\n  rhp-train --store store --datasets highD --intentions highD-k100 --run rhp-highd --epochs 12\n  rhp-train --store store --run rhp-highd --resume    # continue a killed run",
+    subcommand_negates_reqs = true,
+    args_conflicts_with_subcommands = true
 )]
 pub struct TrainArgs {
+    /// A command other than training (training takes the options below).
+    #[command(subcommand)]
+    pub command: Option<TrainCommand>,
     /// The store folder.
     #[arg(long, default_value = "store")]
     pub store: PathBuf,
@@ -129,6 +134,13 @@ impl TrainArgs {
             ..defaults
         }
     }
+}
+
+/// The subcommands of `rhp-train`.
+#[derive(Debug, Clone, clap::Subcommand)]
+pub enum TrainCommand {
+    /// Import the authors' released RHP checkpoints as a run that rhp-eval evaluates.
+    ImportAuthors(crate::authors::run::ImportArgs),
 }
 
 /// Where the learnable risk field starts (`--risk-init`).

@@ -317,9 +317,14 @@ pub fn write_intentions(path: &Path, j: usize) -> Result<()> {
             source,
         })?;
     }
-    let meta = r#"{"config": {}, "result": {"k": 6, "seed": 0, "inertia_m2": 0.0, "sample_size": 6, "windows_seen": 6, "iterations": 1, "best_init": 0, "windows_hash": ""}}"#;
+    // The clustering result as rhp-cluster records it, for these `j` rows.
+    let meta = serde_json::json!({
+        "config": {},
+        "result": {"k": j, "seed": 0, "inertia_m2": 0.0, "sample_size": j, "windows_seen": j,
+                   "iterations": 1, "best_init": 0, "windows_hash": ""}
+    });
     let opts = WriteOptions {
-        config_json: meta.into(),
+        config_json: meta.to_string(),
         ..WriteOptions::default()
     };
     write_batches(path, &schema, &[batch], &opts)?;
