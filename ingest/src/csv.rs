@@ -1,9 +1,17 @@
 //! Strict CSV reading: the literal header is checked, polars parses under an explicit schema
 //! (no type inference), and on any failure a line-by-line scan names the line and column.
+//!
+//! Blank lines are skipped wherever they are, as pandas' `read_csv` skips them
+//! (`skip_blank_lines=True`, its default) and other highD readers accept them: before the
+//! header, between records and at the end, with LF or CRLF endings. A blank line is one with
+//! nothing on it (`\n`, or `\r\n`). A line holding only spaces or only commas is not blank: it
+//! is a record with the wrong number of fields or empty fields, and is refused with its line
+//! number, as is every other malformed line. Line numbers in errors are the file's own
+//! (1-based, blank lines counted).
 use crate::{Error, Result};
 use polars::prelude::*;
-use std::fs::File;
-use std::io::{BufRead, BufReader};
+use std::borrow::Cow;
+use std::io::Cursor;
 use std::path::Path;
 use std::sync::Arc;
 
@@ -70,22 +78,27 @@ impl CsvSpec {
     }
 }
 
-/// Reads `path` under `spec`: checks the header, parses with polars, and rejects nulls and
-/// non-finite numbers. Errors name the file, the line and the column.
+/// Reads `path` under `spec`: checks the header, skips blank lines (see the module docs),
+/// parses with polars, and rejects nulls and non-finite numbers. Errors name the file, the line
+/// and the column.
 pub fn read_csv(path: &Path, spec: &CsvSpec) -> Result<DataFrame> {
-    check_header(path, spec)?;
+    let bytes = std::fs::read(path).map_err(|e| match e.kind() {
+        std::io::ErrorKind::NotFound => Error::input(path, None, None, "file is missing"),
+        _ => Error::io(path, e),
+    })?;
+    check_header(path, &bytes, spec)?;
     let options = CsvReadOptions::default()
         .with_has_header(true)
         .with_schema(Some(Arc::new(spec.schema())))
         .with_raise_if_empty(true)
         .with_rechunk(true);
     let frame = options
-        .try_into_reader_with_file_path(Some(path.to_path_buf()))
-        .and_then(|r| r.finish());
+        .into_reader_with_file_handle(Cursor::new(without_blank_lines(&bytes)))
+        .finish();
     let frame = match frame {
         Ok(f) => f,
         Err(e) => {
-            return Err(diagnose(path, spec)
+            return Err(diagnose(path, &bytes, spec)
                 .unwrap_or_else(|| Error::input(path, None, None, format!("cannot parse: {e}"))));
         }
     };
@@ -98,7 +111,7 @@ pub fn read_csv(path: &Path, spec: &CsvSpec) -> Result<DataFrame> {
                 .f64()
                 .is_ok_and(|c| c.into_no_null_iter().any(|v| !v.is_finite()));
         if column.null_count() > 0 || bad_float {
-            return Err(diagnose(path, spec).unwrap_or_else(|| {
+            return Err(diagnose(path, &bytes, spec).unwrap_or_else(|| {
                 Error::input(
                     path,
                     None,
@@ -111,24 +124,53 @@ pub fn read_csv(path: &Path, spec: &CsvSpec) -> Result<DataFrame> {
     Ok(frame)
 }
 
-fn check_header(path: &Path, spec: &CsvSpec) -> Result<()> {
-    let file = File::open(path).map_err(|e| match e.kind() {
-        std::io::ErrorKind::NotFound => Error::input(path, None, None, "file is missing"),
-        _ => Error::io(path, e),
-    })?;
-    let mut first = Vec::new();
-    BufReader::new(file)
-        .take_line(&mut first)
-        .map_err(|e| Error::io(path, e))?;
-    if first.is_empty() {
+/// Whether a line (without its `\n`) is blank: empty, or only the `\r` of a CRLF ending.
+fn is_blank(line: &[u8]) -> bool {
+    line.is_empty() || line == b"\r"
+}
+
+/// The lines of `bytes` with their 1-based numbers, each without its `\n`.
+fn numbered_lines(bytes: &[u8]) -> impl Iterator<Item = (u64, &[u8])> {
+    let body = bytes.strip_suffix(b"\n").unwrap_or(bytes);
+    body.split(|&b| b == b'\n')
+        .enumerate()
+        .map(|(i, l)| (i as u64 + 1, l))
+        .filter(move |_| !bytes.is_empty())
+}
+
+/// `bytes` without its blank lines; borrowed (no copy) when it has none.
+fn without_blank_lines(bytes: &[u8]) -> Cow<'_, [u8]> {
+    let has_blank = bytes.starts_with(b"\n")
+        || bytes.starts_with(b"\r\n")
+        || bytes.windows(2).any(|w| w == b"\n\n")
+        || bytes.windows(3).any(|w| w == b"\n\r\n");
+    if !has_blank {
+        return Cow::Borrowed(bytes);
+    }
+    let mut out = Vec::with_capacity(bytes.len());
+    for line in bytes.split_inclusive(|&b| b == b'\n') {
+        if !is_blank(line.strip_suffix(b"\n").unwrap_or(line)) {
+            out.extend_from_slice(line);
+        }
+    }
+    Cow::Owned(out)
+}
+
+/// The header: the first line that is not blank, with its line number.
+fn header_line(bytes: &[u8]) -> Option<(u64, &[u8])> {
+    numbered_lines(bytes).find(|(_, l)| !is_blank(l))
+}
+
+fn check_header(path: &Path, bytes: &[u8], spec: &CsvSpec) -> Result<()> {
+    let Some((header_no, first)) = header_line(bytes) else {
         return Err(Error::input(
             path,
             None,
             None,
             "file is empty (expected a header line)",
         ));
-    }
-    let text = String::from_utf8_lossy(&first);
+    };
+    let text = String::from_utf8_lossy(first);
     let line = text
         .trim_start_matches('\u{feff}')
         .trim_end_matches(['\n', '\r']);
@@ -139,7 +181,7 @@ fn check_header(path: &Path, spec: &CsvSpec) -> Result<()> {
             Some(f) => {
                 return Err(Error::input(
                     path,
-                    Some(1),
+                    Some(header_no),
                     Some(name),
                     format!(
                         "header field {} is `{f}`, expected `{name}` (header must be `{}`)",
@@ -151,7 +193,7 @@ fn check_header(path: &Path, spec: &CsvSpec) -> Result<()> {
             None => {
                 return Err(Error::input(
                     path,
-                    Some(1),
+                    Some(header_no),
                     Some(name),
                     format!(
                         "header lacks column {} `{name}` (header must be `{}`)",
@@ -165,7 +207,7 @@ fn check_header(path: &Path, spec: &CsvSpec) -> Result<()> {
     if found.len() > spec.columns.len() {
         return Err(Error::input(
             path,
-            Some(1),
+            Some(header_no),
             Some(found[spec.columns.len()]),
             format!(
                 "unexpected extra header column (header must be `{}`)",
@@ -176,29 +218,15 @@ fn check_header(path: &Path, spec: &CsvSpec) -> Result<()> {
     Ok(())
 }
 
-trait TakeLine {
-    fn take_line(self, buf: &mut Vec<u8>) -> std::io::Result<usize>;
-}
-
-impl<R: BufRead> TakeLine for R {
-    fn take_line(mut self, buf: &mut Vec<u8>) -> std::io::Result<usize> {
-        self.read_until(b'\n', buf)
-    }
-}
-
-/// Scans the file line by line for the first field that does not fit `spec`.
-fn diagnose(path: &Path, spec: &CsvSpec) -> Option<Error> {
-    let file = File::open(path).ok()?;
-    let reader = BufReader::new(file);
-    for (index, line) in reader.split(b'\n').enumerate() {
-        let line_no = index as u64 + 1;
-        let Ok(raw) = line else {
-            return Some(Error::input(path, Some(line_no), None, "cannot read line"));
-        };
-        if index == 0 {
+/// Scans the lines after the header for the first one that does not fit `spec` (blank lines
+/// are skipped, as the parse skipped them).
+fn diagnose(path: &Path, bytes: &[u8], spec: &CsvSpec) -> Option<Error> {
+    let (header_no, _) = header_line(bytes)?;
+    for (line_no, raw) in numbered_lines(bytes).skip(header_no as usize) {
+        if is_blank(raw) {
             continue;
         }
-        let Ok(text) = std::str::from_utf8(&raw) else {
+        let Ok(text) = std::str::from_utf8(raw) else {
             return Some(Error::input(
                 path,
                 Some(line_no),
@@ -206,10 +234,7 @@ fn diagnose(path: &Path, spec: &CsvSpec) -> Option<Error> {
                 "line is not valid UTF-8",
             ));
         };
-        let text = text.trim_end_matches('\r');
-        if text.is_empty() {
-            continue;
-        }
+        let text = text.strip_suffix('\r').unwrap_or(text);
         let fields: Vec<&str> = text.split(',').collect();
         if fields.len() != spec.columns.len() {
             return Some(Error::input(

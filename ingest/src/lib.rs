@@ -7,7 +7,13 @@
 //! - [`shrp2`]: reads the SHRP2 bird's-eye-view release folder.
 //! - [`synth`]: traffic simulations that write raw files in the datasets' formats.
 //!
-//! Every reader runs through [`rhp_schemas::stage::run_units`], so re-runs are incremental.
+//! - [`csv`]: the strict CSV reader of the highD files; blank lines (LF or CRLF) are skipped
+//!   wherever they are, as pandas skips them, and every other malformed line is refused with
+//!   its line number (docs/raw-input.md).
+//!
+//! Every reader runs through [`rhp_schemas::stage::run_units`], so re-runs are incremental. The
+//! inputs are matched on file name, size and BLAKE3, not on their folder: a raw folder moved or
+//! copied elsewhere does no work.
 #![deny(missing_docs)]
 
 pub mod args;
