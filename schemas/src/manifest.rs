@@ -61,9 +61,22 @@ impl FileRecord {
         })
     }
 
-    /// Whether two records describe the same content at the same path.
+    /// Whether two records describe the same content under the same file name: the name, the
+    /// size and the BLAKE3 hash, not the folder. A raw folder that was moved or copied elsewhere
+    /// with the same files is the same input (its units are skipped, not redone), while a
+    /// renamed file is not (readers take the recording id and the format from the name).
     pub fn same_content(&self, other: &FileRecord) -> bool {
-        self.path == other.path && self.size == other.size && self.blake3 == other.blake3
+        self.file_name() == other.file_name()
+            && self.size == other.size
+            && self.blake3 == other.blake3
+    }
+
+    /// The last component of the recorded path (`01_tracks.csv`).
+    pub fn file_name(&self) -> &str {
+        self.path
+            .rsplit(['/', std::path::MAIN_SEPARATOR])
+            .next()
+            .unwrap_or(&self.path)
     }
 }
 
@@ -341,6 +354,28 @@ mod tests {
         std::fs::write(&p, b"abcd").unwrap();
         let changed = FileRecord::of(&p, "in.csv".into(), Some(&fake)).unwrap();
         assert_eq!(changed.blake3, hash_str("abcd"));
+    }
+
+    #[test]
+    fn inputs_match_on_file_name_size_and_hash_not_folder() {
+        let rec = |path: &str, size, hash: &str| FileRecord {
+            path: path.into(),
+            size,
+            mtime_ns: Some(1),
+            blake3: hash.into(),
+            rows: None,
+        };
+        let a = rec("/data/raw/01_tracks.csv", 10, "h");
+        assert!(a.same_content(&rec("/mnt/moved/raw/01_tracks.csv", 10, "h")));
+        assert!(a.same_content(&rec("01_tracks.csv", 10, "h")));
+        assert!(!a.same_content(&rec("/data/raw/02_tracks.csv", 10, "h")));
+        assert!(!a.same_content(&rec("/data/raw/01_tracks.csv", 11, "h")));
+        assert!(!a.same_content(&rec("/data/raw/01_tracks.csv", 10, "g")));
+        assert_eq!(a.file_name(), "01_tracks.csv");
+        assert_eq!(
+            rec("tracks/highD/01.parquet", 1, "").file_name(),
+            "01.parquet"
+        );
     }
 
     #[test]
