@@ -125,6 +125,39 @@ impl Frame {
         Error::input(&self.file, row.map(|r| self.line(r)), column, message)
     }
 
+    /// The table as one Arrow batch (float, integer, boolean and text columns, none nullable):
+    /// what a `DataFrame.to_parquet` export of it holds.
+    pub fn to_batch(&self) -> Result<arrow::array::RecordBatch> {
+        use arrow::array::{ArrayRef, BooleanArray, Float64Array, Int64Array, StringArray};
+        use arrow::datatypes::{DataType, Field, Schema};
+        use std::sync::Arc;
+        let mut fields = Vec::with_capacity(self.columns.len());
+        let mut arrays: Vec<ArrayRef> = Vec::with_capacity(self.columns.len());
+        for c in &self.columns {
+            let (dtype, array): (DataType, ArrayRef) = match &c.values {
+                Values::F64(v) => (DataType::Float64, Arc::new(Float64Array::from(v.clone()))),
+                Values::I64(v) => (DataType::Int64, Arc::new(Int64Array::from(v.clone()))),
+                Values::Bool(v) => (DataType::Boolean, Arc::new(BooleanArray::from(v.clone()))),
+                Values::Text(v) => (DataType::Utf8, Arc::new(StringArray::from(v.clone()))),
+                Values::Other(_) => {
+                    return Err(self.error(
+                        None,
+                        Some(&c.name),
+                        format!("dtype `{}` has no Arrow export here", c.dtype),
+                    ));
+                }
+            };
+            fields.push(Field::new(&c.name, dtype, false));
+            arrays.push(array);
+        }
+        arrow::array::RecordBatch::try_new(Arc::new(Schema::new(fields)), arrays).map_err(
+            |source| Error::Arrow {
+                context: self.file.display().to_string(),
+                source,
+            },
+        )
+    }
+
     /// Whether the table has a column `name`.
     pub fn has(&self, name: &str) -> bool {
         self.columns.iter().any(|c| c.name == name)

@@ -148,29 +148,10 @@ pub fn read_events(path: &Path) -> Vec<RecordBatch> {
     rhp_schemas::parquet_io::read_checked(path, &rhp_schemas::events::events()).unwrap()
 }
 
-/// Writes `frame` (integer and float columns) as a Parquet export at `path`, as an analyst's
-/// `DataFrame.to_parquet` of the table would.
+/// Writes `frame` as a Parquet export at `path`, as an analyst's `DataFrame.to_parquet` of the
+/// table would.
 pub fn write_parquet_export(frame: &rhp_ingest::shrp2::table::Frame, path: &Path) {
-    use arrow::array::{ArrayRef, Float64Array, Int64Array};
-    use arrow::datatypes::{DataType, Field, Schema};
-    use rhp_ingest::shrp2::table::Values;
-    use std::sync::Arc;
-    let mut fields = Vec::new();
-    let mut arrays: Vec<ArrayRef> = Vec::new();
-    for c in &frame.columns {
-        match &c.values {
-            Values::I64(v) => {
-                fields.push(Field::new(&c.name, DataType::Int64, false));
-                arrays.push(Arc::new(Int64Array::from(v.clone())));
-            }
-            Values::F64(v) => {
-                fields.push(Field::new(&c.name, DataType::Float64, false));
-                arrays.push(Arc::new(Float64Array::from(v.clone())));
-            }
-            other => panic!("{other:?}"),
-        }
-    }
-    let batch = RecordBatch::try_new(Arc::new(Schema::new(fields)), arrays).unwrap();
+    let batch = frame.to_batch().unwrap();
     let file = std::fs::File::create(path).unwrap();
     let mut w = parquet::arrow::ArrowWriter::try_new(file, batch.schema(), None).unwrap();
     w.write(&batch).unwrap();
