@@ -622,7 +622,21 @@ impl RunDir {
             path: p.clone(),
             message: "no `dir`".into(),
         })?;
-        Ok(Some(self.checkpoints().join(dir)))
+        // A folder of `checkpoints/` itself: a corrupted or hand-edited pointer is an error
+        // naming this file, not a missing model somewhere else.
+        let folder = self.checkpoints().join(dir);
+        let plain = Path::new(dir).components().count() == 1
+            && matches!(
+                Path::new(dir).components().next(),
+                Some(std::path::Component::Normal(_))
+            );
+        if !plain || !folder.is_dir() {
+            return Err(Error::Checkpoint {
+                path: p.clone(),
+                message: format!("`dir` is `{dir}`, which is not a checkpoint folder of the run"),
+            });
+        }
+        Ok(Some(folder))
     }
 }
 
@@ -1046,6 +1060,30 @@ mod tests {
     use super::*;
     use crate::model::{OutputScales, RhpConfig};
     use crate::risk::RiskFieldConfig;
+
+    #[test]
+    fn latest_checkpoint_pointing_elsewhere_is_an_error_naming_latest_json() {
+        // A regression of the checkpoint fuzz driver (docs/fuzz.md): `{"dir": "NaN"}` gave an
+        // error naming only `checkpoints/NaN/model.bpk`, a file the user never had.
+        let dir = tempfile::tempdir().unwrap();
+        let run = RunDir::new(dir.path(), "r");
+        std::fs::create_dir_all(run.checkpoints().join("step-000000002")).unwrap();
+        std::fs::write(dir.path().join("runs/outside"), b"").unwrap();
+        for bad in ["NaN", "../outside", "step-000000002/..", "/tmp", ""] {
+            std::fs::write(run.latest(), format!("{{\"dir\": \"{bad}\"}}")).unwrap();
+            let err = run.latest_checkpoint().unwrap_err().to_string();
+            assert!(
+                err.contains(&run.latest().display().to_string())
+                    && err.contains("not a checkpoint folder"),
+                "{bad}: {err}"
+            );
+        }
+        std::fs::write(run.latest(), r#"{"dir": "step-000000002"}"#).unwrap();
+        assert_eq!(
+            run.latest_checkpoint().unwrap(),
+            Some(run.checkpoints().join("step-000000002"))
+        );
+    }
 
     #[test]
     fn run_configs_from_before_the_risk_gate_read_as_ungated() {
