@@ -333,8 +333,9 @@ pub fn mutate_h5_bytes(rng: &mut ChaCha8Rng, bytes: &[u8]) -> Vec<u8> {
     b
 }
 
-/// A hostile value for a float column.
-fn hostile_f64(rng: &mut ChaCha8Rng) -> f64 {
+/// A hostile value for a float column: NaN, infinities, huge, negative zero, subnormal,
+/// negative or large.
+pub fn hostile_f64(rng: &mut ChaCha8Rng) -> f64 {
     [
         f64::NAN,
         f64::INFINITY,
@@ -349,8 +350,8 @@ fn hostile_f64(rng: &mut ChaCha8Rng) -> f64 {
     ][at(rng, 10)]
 }
 
-/// A hostile value for an integer column.
-fn hostile_i64(rng: &mut ChaCha8Rng) -> i64 {
+/// A hostile value for an integer column: the extremes, -1, 0, or just past i32.
+pub fn hostile_i64(rng: &mut ChaCha8Rng) -> i64 {
     [i64::MAX, i64::MIN, -1, 0, 1 << 62, i64::from(i32::MAX) + 1][at(rng, 6)]
 }
 

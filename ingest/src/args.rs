@@ -27,3 +27,19 @@ pub struct StageArgs {
     #[arg(long)]
     pub no_wait: bool,
 }
+
+impl StageArgs {
+    /// The options of a plain run over `store`: every other option at its command-line default
+    /// (5 Hz, no shard, stop at the first failure, one thread per core, no JSON, wait for locks).
+    pub fn new(store: impl Into<PathBuf>) -> Self {
+        StageArgs {
+            store: store.into(),
+            hz: 5,
+            shard: None,
+            keep_going: false,
+            threads: None,
+            json: false,
+            no_wait: false,
+        }
+    }
+}

@@ -16,15 +16,24 @@ fn args(raw: &Path, store: &Path) -> HighdArgs {
         raw: raw.to_path_buf(),
         recordings: None,
         stage: StageArgs {
-            store: store.to_path_buf(),
-            hz: 5,
-            shard: None,
             keep_going: true,
-            threads: None,
-            json: false,
-            no_wait: false,
+            ..StageArgs::new(store)
         },
     }
+}
+
+/// One generated 6 s recording (01) in `out`.
+fn synth(out: &Path) {
+    generate(&SynthHighdArgs {
+        out: out.to_path_buf(),
+        recordings: 1,
+        minutes: 0.1,
+        seed: 4,
+        first_recording: 1,
+        truth: false,
+        threads: Some(1),
+    })
+    .unwrap();
 }
 
 /// `text`'s lines with `edit` applied, joined by `eol` (with a final `eol`).
@@ -73,16 +82,7 @@ fn blank_line_variants(text: &str) -> Vec<(&'static str, String)> {
 fn blank_lines_are_skipped_in_every_file_and_change_nothing() {
     let dir = tempfile::tempdir().unwrap();
     let pristine = dir.path().join("pristine");
-    generate(&SynthHighdArgs {
-        out: pristine.clone(),
-        recordings: 1,
-        minutes: 0.1,
-        seed: 4,
-        first_recording: 1,
-        truth: false,
-        threads: Some(1),
-    })
-    .unwrap();
+    synth(&pristine);
     let reference = dir.path().join("reference");
     let s = highd::run(&args(&pristine, &reference)).unwrap();
     assert_eq!((s.done, s.failed.len()), (1, 0), "{s:?}");
@@ -121,16 +121,7 @@ fn blank_lines_are_skipped_in_every_file_and_change_nothing() {
 fn failure(file: &str, edit: impl FnOnce(&str) -> String) -> String {
     let dir = tempfile::tempdir().unwrap();
     let raw = dir.path().join("raw");
-    generate(&SynthHighdArgs {
-        out: raw.clone(),
-        recordings: 1,
-        minutes: 0.1,
-        seed: 4,
-        first_recording: 1,
-        truth: false,
-        threads: Some(1),
-    })
-    .unwrap();
+    synth(&raw);
     let text = fs::read_to_string(raw.join(file)).unwrap();
     fs::write(raw.join(file), edit(&text)).unwrap();
     let s = highd::run(&args(&raw, &dir.path().join("store"))).unwrap();

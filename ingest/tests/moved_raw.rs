@@ -11,23 +11,11 @@ use std::fs;
 use std::path::{Path, PathBuf};
 use std::time::SystemTime;
 
-fn stage(store: &Path) -> StageArgs {
-    StageArgs {
-        store: store.to_path_buf(),
-        hz: 5,
-        shard: None,
-        keep_going: false,
-        threads: None,
-        json: false,
-        no_wait: false,
-    }
-}
-
 fn highd_run(raw: &Path, store: &Path) -> Summary {
     highd::run(&HighdArgs {
         raw: raw.to_path_buf(),
         recordings: None,
-        stage: stage(store),
+        stage: StageArgs::new(store),
     })
     .unwrap()
 }

@@ -1,6 +1,6 @@
 //! The highD reader (`rhp_ingest::highd::read_recording`) on a CSV triplet of which one file is
 //! mutated ([`mutate_csv`]): fields, rows, headers, blank lines, CRLF, bytes.
-use super::{first_non_finite, put, read};
+use super::{put, read, tracks_non_finite};
 use crate::mutate::mutate_csv;
 use crate::{Outcome, Target, Verdict};
 use rand::RngExt;
@@ -55,24 +55,10 @@ impl Target for HighdTarget {
         }
         let verdict = match read_recording(dir, "01", 5) {
             Err(e) => Verdict::Rejected(e.to_string()),
-            Ok(r) => {
-                let t = &r.tracks;
-                match first_non_finite([
-                    ("t", &t.t[..]),
-                    ("x", &t.x[..]),
-                    ("y", &t.y[..]),
-                    ("vx", &t.vx[..]),
-                    ("vy", &t.vy[..]),
-                    ("ax", &t.ax[..]),
-                    ("ay", &t.ay[..]),
-                    ("heading", &t.heading[..]),
-                    ("length", &t.length[..]),
-                    ("width", &t.width[..]),
-                ]) {
-                    Some(m) => Verdict::Invalid(m),
-                    None => Verdict::Accepted,
-                }
-            }
+            Ok(r) => match tracks_non_finite(&r.tracks) {
+                Some(m) => Verdict::Invalid(m),
+                None => Verdict::Accepted,
+            },
         };
         Outcome {
             what: format!("{} mutated", FILES[target]),

@@ -1,5 +1,6 @@
 //! The fuzz targets, one per reader, each with its pristine inputs made once.
 use crate::Target;
+use rhp_ingest::shrp2::table::Format;
 use std::path::{Path, PathBuf};
 
 pub mod checkpoints;
@@ -32,17 +33,9 @@ pub fn build(name: &str, setup: &Path, fixtures: &Path) -> Result<Box<dyn Target
     std::fs::create_dir_all(setup).map_err(|e| format!("{}: {e}", setup.display()))?;
     Ok(match name {
         "highd" => Box::new(highd::HighdTarget::new(setup)?),
-        "shrp2-h5" => Box::new(shrp2::Shrp2Target::new(fixtures, setup, shrp2::Format::H5)?),
-        "shrp2-csv" => Box::new(shrp2::Shrp2Target::new(
-            fixtures,
-            setup,
-            shrp2::Format::Csv,
-        )?),
-        "shrp2-parquet" => Box::new(shrp2::Shrp2Target::new(
-            fixtures,
-            setup,
-            shrp2::Format::Parquet,
-        )?),
+        "shrp2-h5" => Box::new(shrp2::Shrp2Target::new(fixtures, setup, Format::H5)?),
+        "shrp2-csv" => Box::new(shrp2::Shrp2Target::new(fixtures, setup, Format::Csv)?),
+        "shrp2-parquet" => Box::new(shrp2::Shrp2Target::new(fixtures, setup, Format::Parquet)?),
         "tracks" => Box::new(tracks::TracksTarget::new(setup)?),
         "windows" => Box::new(windows::WindowsTarget::new(setup)?),
         "intentions" => Box::new(intentions::IntentionsTarget::new(setup)?),
@@ -71,14 +64,106 @@ pub(crate) fn put(path: &Path, bytes: &[u8]) {
     std::fs::write(path, bytes).unwrap_or_else(|e| panic!("fuzz scratch {}: {e}", path.display()));
 }
 
-/// The first non-finite value of `values`, as a message.
-pub(crate) fn first_non_finite<'a>(
-    columns: impl IntoIterator<Item = (&'a str, &'a [f64])>,
-) -> Option<String> {
-    for (name, v) in columns {
-        if let Some((row, x)) = v.iter().enumerate().find(|(_, x)| !x.is_finite()) {
-            return Some(format!("accepted, but `{name}` row {row} is {x}"));
-        }
+/// The first non-finite float of `tracks` rows, as a message.
+pub(crate) fn tracks_non_finite(t: &rhp_schemas::tracks::TrackRows) -> Option<String> {
+    let columns: [(&str, &[f64]); 10] = [
+        ("t", &t.t),
+        ("x", &t.x),
+        ("y", &t.y),
+        ("vx", &t.vx),
+        ("vy", &t.vy),
+        ("ax", &t.ax),
+        ("ay", &t.ay),
+        ("heading", &t.heading),
+        ("length", &t.length),
+        ("width", &t.width),
+    ];
+    columns.iter().find_map(|(name, v)| {
+        let (row, x) = v.iter().enumerate().find(|(_, x)| !x.is_finite())?;
+        Some(format!("accepted, but `{name}` row {row} is {x}"))
+    })
+}
+
+/// The seeded subset of the fuzz drivers (bench/fuzz/run.sh runs the full ones in release):
+/// a few dozen cases of every reader, each of which must end in an error naming one of the
+/// case's files or in a valid output; no panic, no unnamed error, no invalid output, no case
+/// over the time limit. Each reader must also reject a good share of its mutations (a driver
+/// whose mutations all pass tests nothing) and accept some (one whose mutations all fail
+/// exercises only the first check).
+#[cfg(test)]
+mod seeded {
+    use crate::{RunOptions, run};
+    use std::time::Duration;
+
+    fn fuzz(name: &str, cases: u64) {
+        let dir = tempfile::tempdir().unwrap();
+        let target = super::build(
+            name,
+            &dir.path().join("setup"),
+            &super::default_fixtures(),
+        )
+        .unwrap_or_else(|e| panic!("{name}: {e}"));
+        let report = run(
+            target.as_ref(),
+            &RunOptions {
+                cases,
+                first_case: 0,
+                seed: 2026,
+                time_limit: Duration::from_secs(60),
+                jobs: 1,
+                work: dir.path().join("work"),
+                max_listed: 5,
+            },
+        )
+        .unwrap();
+        eprintln!("{}", report.line());
+        assert!(report.clean(), "{name}: {:#?}", report.findings);
+        assert_eq!(report.cases, cases);
+        assert!(
+            report.rejected >= cases / 4 && report.accepted >= 1,
+            "{name}: {} rejected, {} accepted of {cases}",
+            report.rejected,
+            report.accepted
+        );
     }
-    None
+
+    #[test]
+    fn highd() {
+        fuzz("highd", 60);
+    }
+
+    #[test]
+    fn shrp2_h5() {
+        fuzz("shrp2-h5", 40);
+    }
+
+    #[test]
+    fn shrp2_csv() {
+        fuzz("shrp2-csv", 40);
+    }
+
+    #[test]
+    fn shrp2_parquet() {
+        fuzz("shrp2-parquet", 40);
+    }
+
+    #[test]
+    fn tracks() {
+        fuzz("tracks", 30);
+    }
+
+    #[test]
+    fn windows() {
+        fuzz("windows", 40);
+    }
+
+    #[test]
+    fn intentions() {
+        fuzz("intentions", 80);
+    }
+
+    #[test]
+    fn checkpoints() {
+        fuzz("checkpoints", 60);
+    }
 }

@@ -4,40 +4,30 @@
 //! structure (HDF5 superblocks and object headers, Parquet footers, CSV fields, rows, headers
 //! and blank lines), or (one table case in five for `.h5`, half the Parquet cases) a valid file
 //! holding hostile values. A case is accepted only with finite outputs.
-use super::{first_non_finite, put, read};
-use crate::mutate::{mutate_csv, mutate_h5_bytes, mutate_parquet, parquet_bytes, read_parquet};
+use super::{put, read, tracks_non_finite};
+use crate::mutate::{
+    hostile_f64, hostile_i64, mutate_csv, mutate_h5_bytes, mutate_parquet, parquet_bytes,
+    read_parquet,
+};
 use crate::{Outcome, Target, Verdict};
 use arrow::array::RecordBatch;
 use parquet::file::metadata::KeyValue;
 use rand::RngExt;
 use rand_chacha::ChaCha8Rng;
 use rhp_ingest::shrp2::h5::{Data, write_frame};
-use rhp_ingest::shrp2::table::{Frame, Values};
+use rhp_ingest::shrp2::table::{Format, Frame, Values};
 use rhp_ingest::shrp2::{convert, read_metadata};
 use std::path::{Path, PathBuf};
 
 /// The two Crash tables.
 pub const TABLES: [&str; 2] = ["Ego_birdseye", "Surrounding_birdseye"];
 
-/// A table format of the release folder.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Format {
-    /// pandas fixed-format HDF5 stores.
-    H5,
-    /// CSV exports.
-    Csv,
-    /// Parquet exports.
-    Parquet,
-}
-
-impl Format {
-    fn ext(self) -> &'static str {
-        match self {
-            Format::H5 => "h5",
-            Format::Csv => "csv",
-            Format::Parquet => "parquet",
-        }
-    }
+/// The extension of a table format.
+fn ext(format: Format) -> &'static str {
+    Format::ALL
+        .iter()
+        .find(|(f, _)| *f == format)
+        .map_or("", |(_, e)| e)
 }
 
 /// The SHRP2 target of one format.
@@ -83,8 +73,8 @@ impl Shrp2Target {
     }
 }
 
-/// `frame`'s columns with a hostile value at a random row of a random column: NaN, inf, -inf,
-/// 1e308, f64::MAX, -1e300 in a float column; i64::MAX, i64::MIN, -1, 2^62 in an integer one.
+/// Writes `frame` at `path` as a pandas fixed-format store with a hostile value at a random row
+/// of a random column ([`hostile_f64`], [`hostile_i64`]); returns which.
 fn hostile_h5(rng: &mut ChaCha8Rng, frame: &Frame, path: &Path) -> String {
     let mut cols: Vec<(String, Values)> = frame
         .columns
@@ -95,21 +85,12 @@ fn hostile_h5(rng: &mut ChaCha8Rng, frame: &Frame, path: &Path) -> String {
     let row = rng.random_range(0..frame.rows.max(1));
     let what = match &mut cols[k].1 {
         Values::F64(v) if row < v.len() => {
-            let x = [
-                f64::NAN,
-                f64::INFINITY,
-                f64::NEG_INFINITY,
-                1e308,
-                f64::MAX,
-                -1e300,
-            ][rng.random_range(0..6)];
-            v[row] = x;
-            format!("{x}")
+            v[row] = hostile_f64(rng);
+            format!("{}", v[row])
         }
         Values::I64(v) if row < v.len() => {
-            let x = [i64::MAX, i64::MIN, -1, 1 << 62][rng.random_range(0..4)];
-            v[row] = x;
-            format!("{x}")
+            v[row] = hostile_i64(rng);
+            format!("{}", v[row])
         }
         _ => "unchanged".into(),
     };
@@ -145,18 +126,7 @@ fn ingest(ego: &Path, sur: &Path, meta: &Path) -> Result<Result<(), String>, Str
     .map_err(err)?;
     c.events.to_batch().map_err(err)?;
     let t = &c.tracks;
-    if let Some(m) = first_non_finite([
-        ("t", &t.t[..]),
-        ("x", &t.x[..]),
-        ("y", &t.y[..]),
-        ("vx", &t.vx[..]),
-        ("vy", &t.vy[..]),
-        ("ax", &t.ax[..]),
-        ("ay", &t.ay[..]),
-        ("heading", &t.heading[..]),
-        ("length", &t.length[..]),
-        ("width", &t.width[..]),
-    ]) {
+    if let Some(m) = tracks_non_finite(t) {
         return Ok(Err(m));
     }
     t.to_batch().map_err(|e| e.to_string())?;
@@ -175,9 +145,8 @@ impl Target for Shrp2Target {
     fn case(&self, rng: &mut ChaCha8Rng, dir: &Path) -> Outcome {
         let raw = dir.join("raw");
         let meta_path = raw.join("metadata_birdseye.csv");
-        let table_path = |t: usize| -> PathBuf {
-            raw.join(format!("Crash/{}.{}", TABLES[t], self.format.ext()))
-        };
+        let table_path =
+            |t: usize| -> PathBuf { raw.join(format!("Crash/{}.{}", TABLES[t], ext(self.format))) };
         // Which file: the ego table, the surrounding table, or (one case in six) the metadata.
         let target = match rng.random_range(0..6) {
             0 => None,

@@ -30,27 +30,20 @@ pub fn highd_args(raw: &Path, store: &Path) -> HighdArgs {
     HighdArgs {
         raw: raw.to_path_buf(),
         recordings: None,
-        stage: StageArgs {
-            store: store.to_path_buf(),
-            hz: 5,
-            shard: None,
-            keep_going: false,
-            threads: None,
-            json: false,
-            no_wait: false,
-        },
+        stage: StageArgs::new(store),
     }
 }
 
 impl TracksTarget {
-    /// Generates and ingests one 12 s highD recording (long enough for windows) under `setup`.
+    /// Generates and ingests one 9 s highD recording (long enough for a few windows: 8.2 s of
+    /// history and future) under `setup`.
     pub fn new(setup: &Path) -> Result<Self, String> {
         let raw = setup.join("raw");
         let store = setup.join("store");
         generate(&SynthHighdArgs {
             out: raw.clone(),
             recordings: 1,
-            minutes: 0.2,
+            minutes: 0.15,
             seed: 3,
             first_recording: 1,
             truth: false,
