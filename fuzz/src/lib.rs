@@ -74,6 +74,9 @@ pub struct RunOptions {
     pub work: PathBuf,
     /// Findings listed in full (the rest are counted).
     pub max_listed: usize,
+    /// A progress line on stderr every this many cases (0: none), so a run stopped early still
+    /// says how far it got and what it found.
+    pub progress_every: u64,
 }
 
 /// A case that went wrong.
@@ -308,6 +311,21 @@ pub fn run(target: &dyn Target, options: &RunOptions) -> std::io::Result<Report>
                             }
                         },
                     };
+                    if options.progress_every > 0 && r.cases.is_multiple_of(options.progress_every)
+                    {
+                        eprintln!(
+                            "progress: {} {} cases ({} rejected, {} accepted, {} panics, {} \
+                             unnamed errors, {} invalid outputs) in {:.0} s",
+                            r.reader,
+                            r.cases,
+                            r.rejected,
+                            r.accepted,
+                            r.panics,
+                            r.unnamed_errors,
+                            r.invalid_outputs,
+                            start.elapsed().as_secs_f64()
+                        );
+                    }
                     if let Some((kind, what, message)) = finding
                         && r.findings.len() < options.max_listed
                     {
@@ -376,6 +394,7 @@ mod tests {
             jobs: 2,
             work: dir.clone(),
             max_listed: 1000,
+            progress_every: 0,
         };
         let r = run(&Panicky, &options).unwrap();
         assert_eq!(r.cases, 200);

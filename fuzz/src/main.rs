@@ -36,6 +36,9 @@ struct Cli {
     /// The SHRP2 fixtures folder (default: the ingest tests').
     #[arg(long)]
     fixtures: Option<PathBuf>,
+    /// A progress line on stderr every this many cases (0: none).
+    #[arg(long, default_value_t = 10_000)]
+    progress_every: u64,
     /// Append each reader's report as one JSON line to this file.
     #[arg(long)]
     json: Option<PathBuf>,
@@ -77,6 +80,7 @@ fn main() -> ExitCode {
             jobs: cli.jobs,
             work: cli.work.clone(),
             max_listed: 20,
+            progress_every: cli.progress_every,
         };
         let report = match run(target.as_ref(), &options) {
             Ok(r) => r,

@@ -10,16 +10,16 @@ pub mod shrp2;
 pub mod tracks;
 pub mod windows;
 
-/// Every target's name, in the order `all` runs them.
+/// Every target's name, in the order `all` runs them (the slowest last).
 pub const NAMES: [&str; 8] = [
     "highd",
     "shrp2-h5",
     "shrp2-csv",
     "shrp2-parquet",
-    "tracks",
-    "windows",
     "intentions",
     "checkpoints",
+    "windows",
+    "tracks",
 ];
 
 /// The SHRP2 fixtures (pandas-written `.h5` stores, their CSV exports and a metadata file)
@@ -97,12 +97,8 @@ mod seeded {
 
     fn fuzz(name: &str, cases: u64) {
         let dir = tempfile::tempdir().unwrap();
-        let target = super::build(
-            name,
-            &dir.path().join("setup"),
-            &super::default_fixtures(),
-        )
-        .unwrap_or_else(|e| panic!("{name}: {e}"));
+        let target = super::build(name, &dir.path().join("setup"), &super::default_fixtures())
+            .unwrap_or_else(|e| panic!("{name}: {e}"));
         let report = run(
             target.as_ref(),
             &RunOptions {
@@ -113,6 +109,7 @@ mod seeded {
                 jobs: 1,
                 work: dir.path().join("work"),
                 max_listed: 5,
+                progress_every: 0,
             },
         )
         .unwrap();
