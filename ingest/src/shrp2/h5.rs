@@ -369,6 +369,7 @@ pub fn read_frame(path: &Path) -> Result<Frame> {
         format: Format::H5,
         columns,
         rows,
+        csv_lines: Vec::new(),
     })
 }
 

@@ -88,6 +88,9 @@ pub struct Frame {
     pub columns: Vec<Column>,
     /// Number of rows.
     pub rows: usize,
+    /// CSV: the 1-based line of each row in the file (blank lines, which are skipped, make it
+    /// differ from row + 2); empty for the other formats.
+    pub csv_lines: Vec<u64>,
 }
 
 impl Frame {
@@ -110,7 +113,7 @@ impl Frame {
     /// header is line 1), the 1-based row otherwise.
     pub fn line(&self, row: usize) -> u64 {
         match self.format {
-            Format::Csv => row as u64 + 2,
+            Format::Csv => self.csv_lines.get(row).copied().unwrap_or(row as u64 + 2),
             _ => row as u64 + 1,
         }
     }
@@ -325,10 +328,12 @@ pub fn read_csv(path: &Path) -> Result<Frame> {
     };
     let names = split_csv_line(header.trim_start_matches('\u{feff}'));
     let mut cols: Vec<Vec<String>> = vec![Vec::new(); names.len()];
+    let mut csv_lines = Vec::new();
     for (i, line) in lines {
         if line.trim().is_empty() {
             continue;
         }
+        csv_lines.push(i as u64 + 1);
         let fields = split_csv_line(line);
         if fields.len() != names.len() {
             return Err(Error::input(
@@ -358,6 +363,7 @@ pub fn read_csv(path: &Path) -> Result<Frame> {
         format: Format::Csv,
         columns,
         rows,
+        csv_lines,
     })
 }
 
@@ -444,6 +450,7 @@ pub fn read_parquet(path: &Path) -> Result<Frame> {
         format: Format::Parquet,
         columns,
         rows,
+        csv_lines: Vec::new(),
     })
 }
 
@@ -457,6 +464,17 @@ mod tests {
             split_csv_line("1,\"a,b\",\"x\"\"y\","),
             vec!["1", "a,b", "x\"y", ""]
         );
+    }
+
+    #[test]
+    fn line_numbers_count_the_skipped_blank_lines() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("t.csv");
+        std::fs::write(&p, "\na,b\r\n1,2.5\r\n\r\n  \n3,x\n\n").unwrap();
+        let f = read_csv(&p).unwrap();
+        assert_eq!(f.rows, 2);
+        let e = f.f64s("b").unwrap_err().to_string();
+        assert!(e.contains("t.csv:6: column `b`"), "{e}");
     }
 
     #[test]
