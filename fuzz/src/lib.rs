@@ -166,7 +166,15 @@ pub fn case_rng(seed: u64, case: u64) -> ChaCha8Rng {
 thread_local! {
     /// The message of the last panic on this thread (set by the hook [`run`] installs).
     static LAST_PANIC: RefCell<Option<String>> = const { RefCell::new(None) };
+    /// Whether this thread is a fuzz worker (whose panics each case catches).
+    static IS_WORKER: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
 }
+
+/// Panics on threads other than the fuzz workers since the process started, and the first
+/// messages: a reader's own thread (a loader's prefetch thread, a rayon worker) may panic
+/// without the panic reaching the case's `catch_unwind`.
+static PANICS_ANYWHERE: AtomicU64 = AtomicU64::new(0);
+static PANIC_MESSAGES: Mutex<Vec<String>> = Mutex::new(Vec::new());
 
 /// Replaces the panic hook with one that records the message and its location for the case
 /// instead of printing it (panics are findings, reported with their case).
@@ -184,7 +192,19 @@ fn install_panic_hook() {
                 .location()
                 .map(|l| format!(" at {}:{}", l.file(), l.line()))
                 .unwrap_or_default();
-            LAST_PANIC.with(|p| *p.borrow_mut() = Some(format!("{payload}{at}")));
+            let message = format!("{payload}{at}");
+            if !IS_WORKER.with(|w| w.get()) {
+                PANICS_ANYWHERE.fetch_add(1, Ordering::SeqCst);
+                let mut all = PANIC_MESSAGES.lock().unwrap_or_else(|p| p.into_inner());
+                if all.len() < 20 {
+                    let thread = std::thread::current()
+                        .name()
+                        .unwrap_or("unnamed")
+                        .to_string();
+                    all.push(format!("{message} (thread {thread})"));
+                }
+            }
+            LAST_PANIC.with(|p| *p.borrow_mut() = Some(message));
         }));
     });
 }
@@ -214,6 +234,7 @@ fn names_a_file(message: &str, inputs: &[PathBuf]) -> bool {
 /// interrupted from inside the process).
 pub fn run(target: &dyn Target, options: &RunOptions) -> std::io::Result<Report> {
     install_panic_hook();
+    let panics_before = PANICS_ANYWHERE.load(Ordering::SeqCst);
     let start = Instant::now();
     let jobs = options.jobs.max(1);
     let next = AtomicU64::new(options.first_case);
@@ -263,6 +284,7 @@ pub fn run(target: &dyn Target, options: &RunOptions) -> std::io::Result<Report>
             let (next, report, in_flight) = (&next, &report, &in_flight);
             let dir = options.work.join(format!("{}-{worker}", target.name()));
             handles.push(scope.spawn(move || -> std::io::Result<()> {
+                IS_WORKER.with(|w| w.set(true));
                 loop {
                     let case = next.fetch_add(1, Ordering::Relaxed);
                     if case >= end {
@@ -350,6 +372,24 @@ pub fn run(target: &dyn Target, options: &RunOptions) -> std::io::Result<Report>
     result?;
     let mut report = report.into_inner().unwrap_or_else(|p| p.into_inner());
     report.seconds = start.elapsed().as_secs_f64();
+    // Panics no case caught (on a reader's own threads) are findings too.
+    let elsewhere = PANICS_ANYWHERE.load(Ordering::SeqCst) - panics_before;
+    if elsewhere > 0 {
+        let messages = PANIC_MESSAGES
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .join("; ");
+        report.findings.push(Finding {
+            case: options.first_case,
+            kind: "panic",
+            what: format!(
+                "{elsewhere} panics on other threads during cases {}..{end}",
+                options.first_case
+            ),
+            message: messages,
+        });
+        report.panics += elsewhere;
+    }
     for w in 0..jobs {
         let _ = std::fs::remove_dir_all(options.work.join(format!("{}-{w}", target.name())));
     }

@@ -270,7 +270,7 @@ pub fn mutate_parquet_bytes(rng: &mut ChaCha8Rng, bytes: &[u8]) -> Vec<u8> {
         return corrupt_binary(rng, &b);
     }
     let footer_len = u32::from_le_bytes([b[n - 8], b[n - 7], b[n - 6], b[n - 5]]) as usize;
-    let footer_start = n.saturating_sub(8 + footer_len).max(4);
+    let footer_start = n.saturating_sub(8 + footer_len).clamp(4, n - 9);
     match rng.random_range(0..6) {
         0 => {
             let len: u32 = match rng.random_range(0..4) {
