@@ -209,6 +209,17 @@ fn install_panic_hook() {
     });
 }
 
+/// The latest panic recorded on a thread other than the workers (and no longer counted as
+/// such), if one happened since `since`.
+fn take_panic_elsewhere(since: u64) -> Option<String> {
+    let mut all = PANIC_MESSAGES.lock().unwrap_or_else(|p| p.into_inner());
+    if PANICS_ANYWHERE.load(Ordering::SeqCst) <= since {
+        return None;
+    }
+    PANICS_ANYWHERE.fetch_sub(1, Ordering::SeqCst);
+    all.pop()
+}
+
 /// A worker's case in flight and when it started.
 type InFlight = Option<(u64, Instant)>;
 
@@ -309,8 +320,11 @@ pub fn run(target: &dyn Target, options: &RunOptions) -> std::io::Result<Report>
                     let finding = match outcome {
                         Err(_) => {
                             r.panics += 1;
+                            // A panic on a reader's own thread that reached this case (rayon
+                            // and polars pass them on) is this case's, not one elsewhere.
                             let message = LAST_PANIC
                                 .with(|p| p.borrow_mut().take())
+                                .or_else(|| take_panic_elsewhere(panics_before))
                                 .unwrap_or_else(|| "(no message)".into());
                             Some(("panic", "(the case panicked)".to_string(), message))
                         }

@@ -87,6 +87,14 @@ pub fn read_csv(path: &Path, spec: &CsvSpec) -> Result<DataFrame> {
         _ => Error::io(path, e),
     })?;
     check_header(path, &bytes, spec)?;
+    // A quote opening a numeric field can panic polars' CSV parser (a lone `"` in polars-io
+    // 0.55.2, found by the highD fuzz driver); highD files quote nothing, so a file with a quote
+    // is checked line by line first and a quoted number is refused with its line.
+    if bytes.contains(&b'"')
+        && let Some(e) = diagnose(path, &bytes, spec)
+    {
+        return Err(e);
+    }
     let options = CsvReadOptions::default()
         .with_has_header(true)
         .with_schema(Some(Arc::new(spec.schema())))
@@ -291,4 +299,47 @@ pub fn texts(frame: &DataFrame, name: &str, path: &Path) -> Result<Vec<String>> 
             })
         })
         .map_err(|e| Error::input(path, None, Some(name), e.to_string()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const SPEC: CsvSpec = CsvSpec {
+        columns: &[
+            ("frame", Kind::Int),
+            ("x", Kind::Float),
+            ("class", Kind::Text),
+        ],
+    };
+
+    fn read(text: &str) -> Result<DataFrame> {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("t.csv");
+        std::fs::write(&p, text).unwrap();
+        read_csv(&p, &SPEC)
+    }
+
+    #[test]
+    fn quotes_in_numeric_fields_are_errors_with_the_line_not_panics() {
+        // A regression of the highD fuzz driver: a lone `"` in a numeric field panicked polars
+        // (`slice index starts at 1 but ends at 0`).
+        for (text, at) in [
+            (
+                "frame,x,class\n1,2.5,Car\n\",3.5,Car\n",
+                "t.csv:3: column `frame`",
+            ),
+            ("frame,x,class\n1,\",Car\n", "t.csv:2: column `x`"),
+            ("frame,x,class\n1,\"2.5\",Car\n", "t.csv:2: column `x`"),
+        ] {
+            let e = read(text).unwrap_err().to_string();
+            assert!(e.contains(at), "{text:?}: {e}");
+        }
+        // A quoted text field is read as polars reads it.
+        let f = read("frame,x,class\n1,2.5,\"Car\"\n").unwrap();
+        assert_eq!(
+            f.column("class").unwrap().str().unwrap().get(0),
+            Some("Car")
+        );
+    }
 }
