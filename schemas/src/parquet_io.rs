@@ -156,8 +156,33 @@ pub fn open_unverified(
     Ok(builder)
 }
 
-/// Reads every batch of `path` after checking it against `artifact`.
+/// Runs `decode` (a Parquet read of `path`) and turns a panic of the decoder into an error
+/// naming the file: parquet 60.2 panics on some corrupt pages (an out-of-bounds index in its
+/// BYTE_STREAM_SPLIT decoder, found by the fuzz drivers) instead of returning an error.
+pub fn guard_decode<T>(path: &Path, decode: impl FnOnce() -> Result<T>) -> Result<T> {
+    match std::panic::catch_unwind(std::panic::AssertUnwindSafe(decode)) {
+        Ok(r) => r,
+        Err(payload) => {
+            let what = payload
+                .downcast_ref::<&str>()
+                .map(|s| s.to_string())
+                .or_else(|| payload.downcast_ref::<String>().cloned())
+                .unwrap_or_default();
+            Err(Error::Schema {
+                path: path.to_path_buf(),
+                message: format!("corrupt Parquet data: the decoder failed ({what})"),
+            })
+        }
+    }
+}
+
+/// Reads every batch of `path` after checking it against `artifact` (a panic of the Parquet
+/// decoder on corrupt data is an error naming the file, see [`guard_decode`]).
 pub fn read_checked(path: &Path, artifact: &Artifact) -> Result<Vec<RecordBatch>> {
+    guard_decode(path, || read_checked_unguarded(path, artifact))
+}
+
+fn read_checked_unguarded(path: &Path, artifact: &Artifact) -> Result<Vec<RecordBatch>> {
     let reader = open_checked(path, artifact)?
         .with_batch_size(64 * 1024)
         .build()

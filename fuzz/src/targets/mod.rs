@@ -124,6 +124,41 @@ mod seeded {
         );
     }
 
+    /// The cases of `bench/fuzz/run.sh` (seed 20) that panicked before their fixes: a lone `"`
+    /// in a highD number (polars), and corrupt BYTE_STREAM_SPLIT pages of an intentions file
+    /// (parquet 60.2). Each must now be an error naming the file.
+    #[test]
+    fn cases_that_panicked_are_errors_now() {
+        for (name, cases) in [
+            ("highd", &[47544u64][..]),
+            ("intentions", &[4960, 8700, 9228, 9834][..]),
+        ] {
+            let dir = tempfile::tempdir().unwrap();
+            let target =
+                super::build(name, &dir.path().join("setup"), &super::default_fixtures()).unwrap();
+            for &case in cases {
+                let report = run(
+                    target.as_ref(),
+                    &RunOptions {
+                        cases: 1,
+                        first_case: case,
+                        seed: 20,
+                        time_limit: Duration::from_secs(60),
+                        jobs: 1,
+                        work: dir.path().join("work"),
+                        max_listed: 5,
+                        progress_every: 0,
+                    },
+                )
+                .unwrap();
+                assert!(
+                    report.clean() && report.rejected == 1,
+                    "{name} case {case}: {report:?}"
+                );
+            }
+        }
+    }
+
     #[test]
     fn highd() {
         fuzz("highd", 60);
