@@ -239,8 +239,33 @@ fn projection(
     Ok(ProjectionMask::roots(b.parquet_schema(), roots))
 }
 
-/// The rows of `split` in one row group of a file whose footer is `meta`.
+/// The rows of `split` in one row group of a file whose footer is `meta`. A panic of the
+/// Parquet decoder on corrupt data (parquet 60.2 panics on negative column offsets in a footer;
+/// found by the windows fuzz driver) is an error naming the file, not a dead prefetch thread.
 fn read_chunk(
+    path: &Path,
+    meta: &ArrowReaderMetadata,
+    row_group: usize,
+    split: &str,
+    n: usize,
+) -> Result<Chunk> {
+    std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        read_chunk_unguarded(path, meta, row_group, split, n)
+    }))
+    .unwrap_or_else(|payload| {
+        let what = payload
+            .downcast_ref::<&str>()
+            .map(|s| s.to_string())
+            .or_else(|| payload.downcast_ref::<String>().cloned())
+            .unwrap_or_default();
+        Err(Error::Read {
+            path: path.to_path_buf(),
+            message: format!("corrupt Parquet data: the decoder failed ({what})"),
+        })
+    })
+}
+
+fn read_chunk_unguarded(
     path: &Path,
     meta: &ArrowReaderMetadata,
     row_group: usize,

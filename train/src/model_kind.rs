@@ -232,7 +232,9 @@ pub fn load_any_run(
             message: e.to_string(),
         })
     }
-    let model = match init_model(&cfg, intentions, device)? {
+    let built =
+        crate::training::build_from_config(&dir.config(), || init_model(&cfg, intentions, device))?;
+    let model = match built? {
         AnyModel::Rhp(m) => AnyModel::Rhp(load(m, &path)?),
         AnyModel::CsLstm(m) => AnyModel::CsLstm(load(m, &path)?),
         AnyModel::SLstm(m) => AnyModel::SLstm(load(m, &path)?),

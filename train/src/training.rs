@@ -700,14 +700,38 @@ pub fn save_checkpoint<M: Module>(
     Ok(())
 }
 
-/// Loads a checkpoint folder into a freshly built model and optimiser.
+/// Builds a model from a run's configuration, turning a panic of the module constructors
+/// (an odd `d_model`, sizes that do not fit the intentions, a capacity overflow: what a
+/// corrupted or hand-edited `config.json` holds, found by the checkpoint fuzz driver) into an
+/// error naming the configuration file.
+pub fn build_from_config<M>(config: &Path, build: impl FnOnce() -> M) -> Res<M> {
+    std::panic::catch_unwind(std::panic::AssertUnwindSafe(build)).map_err(|payload| {
+        let what = payload
+            .downcast_ref::<&str>()
+            .map(|s| s.to_string())
+            .or_else(|| payload.downcast_ref::<String>().cloned())
+            .unwrap_or_default();
+        Error::Checkpoint {
+            path: config.to_path_buf(),
+            message: format!("the configuration does not build a model: {what}"),
+        }
+    })
+}
+
+/// Loads a checkpoint folder into a freshly built model and optimiser (`config` is the run's
+/// configuration file, named by the error when `cfg` builds no model).
 pub fn load_checkpoint(
     dir: &Path,
     cfg: &TrainConfig,
     intentions: Tensor<3>,
     device: &Device,
 ) -> Res<(RhpModel, ModuleOptimizer, TrainState)> {
-    load_checkpoint_into(dir, cfg, cfg.model.init(intentions, device))
+    let config = dir
+        .parent()
+        .and_then(Path::parent)
+        .map_or_else(|| dir.join("config.json"), |run| run.join("config.json"));
+    let model = build_from_config(&config, || cfg.model.init(intentions, device))?;
+    load_checkpoint_into(dir, cfg, model)
 }
 
 /// Loads a checkpoint folder into `model` (freshly built, of the run's kind) and a fresh

@@ -125,13 +125,15 @@ mod seeded {
     }
 
     /// The cases of `bench/fuzz/run.sh` (seed 20) that panicked before their fixes: a lone `"`
-    /// in a highD number (polars), and corrupt BYTE_STREAM_SPLIT pages of an intentions file
-    /// (parquet 60.2). Each must now be an error naming the file.
+    /// in a highD number (polars), corrupt BYTE_STREAM_SPLIT pages of an intentions file
+    /// (parquet 60.2), and a run's `config.json` that builds no model (burn's constructors).
+    /// Each must now be an error naming the file.
     #[test]
     fn cases_that_panicked_are_errors_now() {
         for (name, cases) in [
             ("highd", &[47544u64][..]),
             ("intentions", &[4960, 8700, 9228, 9834][..]),
+            ("checkpoints", &[3902, 3931, 4770, 6026, 9557, 9941][..]),
         ] {
             let dir = tempfile::tempdir().unwrap();
             let target =
