@@ -628,7 +628,21 @@ impl RunDir {
             path: p.clone(),
             message: "no `dir`".into(),
         })?;
-        Ok(Some(self.checkpoints().join(dir)))
+        // A folder of `checkpoints/` itself: a corrupted or hand-edited pointer is an error
+        // naming this file, not a missing model somewhere else.
+        let folder = self.checkpoints().join(dir);
+        let plain = Path::new(dir).components().count() == 1
+            && matches!(
+                Path::new(dir).components().next(),
+                Some(std::path::Component::Normal(_))
+            );
+        if !plain || !folder.is_dir() {
+            return Err(Error::Checkpoint {
+                path: p.clone(),
+                message: format!("`dir` is `{dir}`, which is not a checkpoint folder of the run"),
+            });
+        }
+        Ok(Some(folder))
     }
 }
 
@@ -692,14 +706,38 @@ pub fn save_checkpoint<M: Module>(
     Ok(())
 }
 
-/// Loads a checkpoint folder into a freshly built model and optimiser.
+/// Builds a model from a run's configuration, turning a panic of the module constructors
+/// (an odd `d_model`, sizes that do not fit the intentions, a capacity overflow: what a
+/// corrupted or hand-edited `config.json` holds, found by the checkpoint fuzz driver) into an
+/// error naming the configuration file.
+pub fn build_from_config<M>(config: &Path, build: impl FnOnce() -> M) -> Res<M> {
+    std::panic::catch_unwind(std::panic::AssertUnwindSafe(build)).map_err(|payload| {
+        let what = payload
+            .downcast_ref::<&str>()
+            .map(|s| s.to_string())
+            .or_else(|| payload.downcast_ref::<String>().cloned())
+            .unwrap_or_default();
+        Error::Checkpoint {
+            path: config.to_path_buf(),
+            message: format!("the configuration does not build a model: {what}"),
+        }
+    })
+}
+
+/// Loads a checkpoint folder into a freshly built model and optimiser (`config` is the run's
+/// configuration file, named by the error when `cfg` builds no model).
 pub fn load_checkpoint(
     dir: &Path,
     cfg: &TrainConfig,
     intentions: Tensor<3>,
     device: &Device,
 ) -> Res<(RhpModel, ModuleOptimizer, TrainState)> {
-    load_checkpoint_into(dir, cfg, cfg.model.init(intentions, device))
+    let config = dir
+        .parent()
+        .and_then(Path::parent)
+        .map_or_else(|| dir.join("config.json"), |run| run.join("config.json"));
+    let model = build_from_config(&config, || cfg.model.init(intentions, device))?;
+    load_checkpoint_into(dir, cfg, model)
 }
 
 /// Loads a checkpoint folder into `model` (freshly built, of the run's kind) and a fresh
@@ -1052,6 +1090,30 @@ mod tests {
     use super::*;
     use crate::model::{OutputScales, RhpConfig};
     use crate::risk::RiskFieldConfig;
+
+    #[test]
+    fn latest_checkpoint_pointing_elsewhere_is_an_error_naming_latest_json() {
+        // A regression of the checkpoint fuzz driver (docs/fuzz.md): `{"dir": "NaN"}` gave an
+        // error naming only `checkpoints/NaN/model.bpk`, a file the user never had.
+        let dir = tempfile::tempdir().unwrap();
+        let run = RunDir::new(dir.path(), "r");
+        std::fs::create_dir_all(run.checkpoints().join("step-000000002")).unwrap();
+        std::fs::write(dir.path().join("runs/outside"), b"").unwrap();
+        for bad in ["NaN", "../outside", "step-000000002/..", "/tmp", ""] {
+            std::fs::write(run.latest(), format!("{{\"dir\": \"{bad}\"}}")).unwrap();
+            let err = run.latest_checkpoint().unwrap_err().to_string();
+            assert!(
+                err.contains(&run.latest().display().to_string())
+                    && err.contains("not a checkpoint folder"),
+                "{bad}: {err}"
+            );
+        }
+        std::fs::write(run.latest(), r#"{"dir": "step-000000002"}"#).unwrap();
+        assert_eq!(
+            run.latest_checkpoint().unwrap(),
+            Some(run.checkpoints().join("step-000000002"))
+        );
+    }
 
     #[test]
     fn run_configs_from_before_the_risk_gate_read_as_ungated() {
