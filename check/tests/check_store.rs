@@ -42,15 +42,7 @@ fn build(dir: &Path) -> std::path::PathBuf {
     let s = rhp_ingest::highd::run(&rhp_ingest::highd::HighdArgs {
         raw,
         recordings: None,
-        stage: rhp_ingest::args::StageArgs {
-            store: store.clone(),
-            hz: 5,
-            shard: None,
-            keep_going: false,
-            threads: None,
-            json: false,
-            no_wait: false,
-        },
+        stage: rhp_ingest::args::StageArgs::new(store.clone()),
     })
     .unwrap();
     assert_eq!(s.done, 2);

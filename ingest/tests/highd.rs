@@ -29,13 +29,9 @@ fn args(raw: &Path, store: &Path, hz: u32) -> HighdArgs {
         raw: raw.to_path_buf(),
         recordings: None,
         stage: StageArgs {
-            store: store.to_path_buf(),
             hz,
-            shard: None,
             keep_going: true,
-            threads: None,
-            json: false,
-            no_wait: false,
+            ..StageArgs::new(store.to_path_buf())
         },
     }
 }

@@ -59,15 +59,7 @@ fn highd_tracks_scan_lazily_with_the_documented_types() {
     let args = rhp_ingest::highd::HighdArgs {
         raw,
         recordings: None,
-        stage: StageArgs {
-            store: store.clone(),
-            hz: 5,
-            shard: None,
-            keep_going: false,
-            threads: None,
-            json: false,
-            no_wait: false,
-        },
+        stage: StageArgs::new(store.clone()),
     };
     let summary = rhp_ingest::highd::run(&args).unwrap();
     assert_eq!(summary.done, 2);
@@ -99,15 +91,7 @@ fn highd_tracks_scan_lazily_with_the_documented_types() {
 }
 
 fn stage_args(store: &Path) -> StageArgs {
-    StageArgs {
-        store: store.to_path_buf(),
-        hz: 5,
-        shard: None,
-        keep_going: false,
-        threads: None,
-        json: false,
-        no_wait: false,
-    }
+    StageArgs::new(store.to_path_buf())
 }
 
 #[test]

@@ -1858,10 +1858,14 @@ mod tests {
     /// risk at one horizon out of P, that horizon's weight grows far above 1/5 within a few
     /// hundred Adam steps, with and without the horizon norm. (On the generated trajectories
     /// the model's own loss leaves the weights near 1/5, `docs/deviations.md`: the gradient
-    /// path to them is not what keeps them flat.)
+    /// path to them is not what keeps them flat.) The risks come from a local seeded generator;
+    /// the initialisation from the device's, which tests running beside this one also draw
+    /// from, so the bounds leave room for other initialisations (measured alone: 0.222 -> 0.662 with
+    /// the norm, 0.200 -> 0.754 without).
     #[test]
     fn the_horizon_weights_learn_when_the_objective_rewards_one_horizon() {
         use burn::optim::{AdamConfig, GradientsParams};
+        use rand::{RngExt, SeedableRng};
         #[derive(Module, Debug)]
         struct ReadOne {
             profiler: Profiler,
@@ -1877,20 +1881,21 @@ mod tests {
                     .init(synthetic::intentions(j, 5, &device), &device),
                 readout: LinearConfig::new(16, 1).init(&device),
             };
-            let risks = || {
-                Tensor::<4>::random(
-                    [b, j, HORIZONS, 2],
-                    burn::tensor::Distribution::Uniform(0.0, 1.0),
-                    &device,
-                )
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+            let mut risks = || {
+                let v: Vec<f32> = (0..b * j * HORIZONS * 2)
+                    .map(|_| rng.random_range(0.0..1.0))
+                    .collect();
+                Tensor::<4>::from_data(TensorData::new(v, [b, j, HORIZONS, 2]), &device)
             };
+            let probe = risks();
             let weight_at_horizon = |m: &ReadOne| {
-                let (_, w) = m.profiler.forward_per_intention(risks());
+                let (_, w) = m.profiler.forward_per_intention(probe.clone());
                 values(w.unwrap().narrow(2, horizon, 1).mean())[0]
             };
             let before = weight_at_horizon(&m);
             let mut optim = AdamConfig::new().init();
-            for _ in 0..300 {
+            for _ in 0..400 {
                 let risk = risks();
                 let (p, _) = m.profiler.forward_per_intention(risk.clone());
                 let read = dense(&m.readout, p).reshape([b, j]);
@@ -1902,12 +1907,12 @@ mod tests {
             let after = weight_at_horizon(&m);
             eprintln!("horizon_norm {norm}: weight of the read horizon {before:.4} -> {after:.4}");
             assert!(
-                (before - 0.2).abs() < 0.02,
+                (before - 0.2).abs() < 0.1,
                 "{norm}: starts near 1/5: {before}"
             );
             assert!(
-                after > 0.5,
-                "{norm}: the read horizon's weight stayed at {after}"
+                after > 0.45 && after > before + 0.25,
+                "{norm}: the read horizon's weight went from {before} to {after}"
             );
         }
     }

@@ -33,13 +33,8 @@ pub fn args(raw: &Path, store: &Path, hz: u32) -> Shrp2Args {
         raw: raw.to_path_buf(),
         categories: None,
         stage: StageArgs {
-            store: store.to_path_buf(),
             hz,
-            shard: None,
-            keep_going: false,
-            threads: None,
-            json: false,
-            no_wait: false,
+            ..StageArgs::new(store.to_path_buf())
         },
     }
 }

@@ -190,15 +190,7 @@ pub fn highd_store(raw: &Path, store: &Path, recordings: u32, minutes: f64, seed
     let args = rhp_ingest::highd::HighdArgs {
         raw: raw.to_path_buf(),
         recordings: None,
-        stage: rhp_ingest::args::StageArgs {
-            store: store.to_path_buf(),
-            hz: 5,
-            shard: None,
-            keep_going: false,
-            threads: None,
-            json: false,
-            no_wait: false,
-        },
+        stage: rhp_ingest::args::StageArgs::new(store.to_path_buf()),
     };
     let summary = rhp_ingest::highd::run(&args).unwrap();
     assert_eq!(summary.done, recordings as usize);
