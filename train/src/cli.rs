@@ -20,11 +20,11 @@ use std::path::{Path, PathBuf};
     name = "rhp-train",
     about = "Train the RHP trajectory-prediction model on the store's windows",
     after_help = "Example:\n  rhp-train --store store --datasets highD --intentions highD-k100 --run rhp-highd --epochs 12\n  rhp-train --store store --run rhp-highd --resume    # continue a killed run",
-    subcommand_negates_reqs = true,
     args_conflicts_with_subcommands = true
 )]
 pub struct TrainArgs {
-    /// A command other than training (training takes the options below).
+    /// A command other than training (training takes the options below). `main` dispatches
+    /// it before this parser runs; it is declared here so that `rhp-train -h` lists it.
     #[command(subcommand)]
     pub command: Option<TrainCommand>,
     /// The store folder.

@@ -1,13 +1,15 @@
 //! `rhp-train`: parses the arguments and runs the training stage.
 use clap::Parser;
-use rhp_train::cli::{TrainArgs, TrainCommand, run};
+use rhp_train::cli::{TrainArgs, run};
 
 fn main() {
-    let args = TrainArgs::parse();
-    // `rhp-train import-authors ...`: the authors' released checkpoints as a run.
-    if let Some(TrainCommand::ImportAuthors(import)) = &args.command {
-        use rhp_train::authors::run::import_command;
-        match import_command(import) {
+    // `rhp-train import-authors ...`: the authors' released checkpoints as a run. Parsed on
+    // its own: training's `--run` is required, which a subcommand of the same parser cannot
+    // lift (`TrainArgs` declares the subcommand for `rhp-train -h`).
+    if std::env::args().nth(1).as_deref() == Some("import-authors") {
+        use rhp_train::authors::run::{ImportArgs, import_command};
+        let import = ImportArgs::parse_from(std::env::args().skip(1));
+        match import_command(&import) {
             Ok(info) => eprintln!(
                 "imported the authors' {} network ({} intentions per template set, {} files)",
                 info.dataset,
@@ -21,6 +23,7 @@ fn main() {
         }
         return;
     }
+    let args = TrainArgs::parse();
     match run(&args) {
         Ok(summary) => {
             eprintln!(

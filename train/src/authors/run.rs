@@ -381,6 +381,7 @@ mod tests {
 #[derive(Debug, Clone, clap::Parser)]
 #[command(
     name = "import-authors",
+    bin_name = "rhp-train import-authors",
     about = "Import the authors' released RHP checkpoints as a run that rhp-eval evaluates",
     after_help = "Example:\n  rhp-train import-authors --dataset highD --checkpoints RHP/checkpoint/highd --templates RHP/data/highd --run authors-highd\n  rhp-eval --store store --run authors-highd --split test"
 )]
