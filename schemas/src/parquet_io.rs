@@ -159,7 +159,13 @@ pub fn open_unverified(
 /// Runs `decode` (a Parquet read of `path`) and turns a panic of the decoder into an error
 /// naming the file: parquet 60.2 panics on some corrupt pages (an out-of-bounds index in its
 /// BYTE_STREAM_SPLIT decoder, found by the fuzz drivers) instead of returning an error.
-pub fn guard_decode<T>(path: &Path, decode: impl FnOnce() -> Result<T>) -> Result<T> {
+///
+/// Generic over the caller's error type, so that other crates' readers (the windows loader)
+/// take the same guard.
+pub fn guard_decode<T, E: From<Error>>(
+    path: &Path,
+    decode: impl FnOnce() -> std::result::Result<T, E>,
+) -> std::result::Result<T, E> {
     match std::panic::catch_unwind(std::panic::AssertUnwindSafe(decode)) {
         Ok(r) => r,
         Err(payload) => {
@@ -171,7 +177,8 @@ pub fn guard_decode<T>(path: &Path, decode: impl FnOnce() -> Result<T>) -> Resul
             Err(Error::Schema {
                 path: path.to_path_buf(),
                 message: format!("corrupt Parquet data: the decoder failed ({what})"),
-            })
+            }
+            .into())
         }
     }
 }

@@ -249,19 +249,8 @@ fn read_chunk(
     split: &str,
     n: usize,
 ) -> Result<Chunk> {
-    std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+    rhp_schemas::parquet_io::guard_decode(path, || {
         read_chunk_unguarded(path, meta, row_group, split, n)
-    }))
-    .unwrap_or_else(|payload| {
-        let what = payload
-            .downcast_ref::<&str>()
-            .map(|s| s.to_string())
-            .or_else(|| payload.downcast_ref::<String>().cloned())
-            .unwrap_or_default();
-        Err(Error::Read {
-            path: path.to_path_buf(),
-            message: format!("corrupt Parquet data: the decoder failed ({what})"),
-        })
     })
 }
 

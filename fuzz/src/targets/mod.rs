@@ -95,22 +95,27 @@ mod seeded {
     use crate::{RunOptions, run};
     use std::time::Duration;
 
+    /// One job, a 60 s limit per case, progress off: `cases` cases from `first_case` of `seed`.
+    fn options(cases: u64, first_case: u64, seed: u64, work: std::path::PathBuf) -> RunOptions {
+        RunOptions {
+            cases,
+            first_case,
+            seed,
+            time_limit: Duration::from_secs(60),
+            jobs: 1,
+            work,
+            max_listed: 5,
+            progress_every: 0,
+        }
+    }
+
     fn fuzz(name: &str, cases: u64) {
         let dir = tempfile::tempdir().unwrap();
         let target = super::build(name, &dir.path().join("setup"), &super::default_fixtures())
             .unwrap_or_else(|e| panic!("{name}: {e}"));
         let report = run(
             target.as_ref(),
-            &RunOptions {
-                cases,
-                first_case: 0,
-                seed: 2026,
-                time_limit: Duration::from_secs(60),
-                jobs: 1,
-                work: dir.path().join("work"),
-                max_listed: 5,
-                progress_every: 0,
-            },
+            &options(cases, 0, 2026, dir.path().join("work")),
         )
         .unwrap();
         eprintln!("{}", report.line());
@@ -141,16 +146,7 @@ mod seeded {
             for &case in cases {
                 let report = run(
                     target.as_ref(),
-                    &RunOptions {
-                        cases: 1,
-                        first_case: case,
-                        seed: 20,
-                        time_limit: Duration::from_secs(60),
-                        jobs: 1,
-                        work: dir.path().join("work"),
-                        max_listed: 5,
-                        progress_every: 0,
-                    },
+                    &options(1, case, 20, dir.path().join("work")),
                 )
                 .unwrap();
                 assert!(
