@@ -1920,23 +1920,38 @@ mod tests {
     /// The horizon attention's scores at initialisation: over the raw embeddings (RMS about
     /// 0.1) the weights of every intention sit at 1/5; over LayerNorm outputs, as the model's
     /// other attentions see them, they differ across intentions and horizons from the start.
+    /// Both forms are read from the same weights (the norm switched off on one copy), so the
+    /// comparison holds whatever the device's shared RNG drew.
     #[test]
     fn the_horizon_norm_puts_the_horizon_attention_out_of_its_uniform_start() {
         let device = Device::flex();
         let batch = synthetic::batch(4, 3, F, 29, &device);
-        let spread = |norm: bool| {
-            device.seed(3);
-            let form = ModelForm::new().with_horizon_norm(norm);
-            let model = with_form(Variant::Rhp, form, false, &device);
+        // Largest distance of any weight from 1/5.
+        let spread = |model: &RhpModel| {
             let risk = model.forward(&batch).endpoint_risk.unwrap();
             let (_, w) = model.profiler.as_ref().unwrap().forward_per_intention(risk);
-            // Largest distance of any weight from 1/5.
             values(w.unwrap().sub_scalar(0.2).abs().max())[0]
         };
-        let (raw, normed) = (spread(false), spread(true));
-        assert!(raw < 0.01, "raw embeddings: {raw}");
-        assert!(normed > 10.0 * raw, "normalised {normed} vs raw {raw}");
+        let mut ratios = Vec::new();
+        for trial in 0..RATIO_TRIALS {
+            device.seed(100 + trial as u64);
+            let normed_model = config(Variant::Rhp, 4)
+                .with_gated_risk_memory(false)
+                .init(synthetic::intentions(4, 5, &device), &device);
+            let raw_model = switched(&normed_model, "horizon_norm=off", &device);
+            let (raw, normed) = (spread(&raw_model), spread(&normed_model));
+            assert!(raw < 0.01, "raw embeddings: {raw}");
+            ratios.push(normed / raw);
+        }
+        // Over 30 initialisations the ratio ran from 3.9 to 29 (median 13).
+        ratios.sort_by(f32::total_cmp);
+        let median = ratios[RATIO_TRIALS / 2];
+        assert!(
+            ratios[0] > 2.0 && median > 6.0,
+            "normalised / raw spread ratios {ratios:?}"
+        );
     }
+    const RATIO_TRIALS: usize = 15;
 
     /// `detach_coarse=on`: the risk path sends no gradient into the coarse head.
     #[test]
