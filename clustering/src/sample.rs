@@ -102,92 +102,106 @@ pub fn sample_windows(files: &[PathBuf], split: Split, max: usize, seed: u64) ->
     let mut reservoir = Reservoir::new(max, ROW, seed);
     let mut row = vec![0.0f32; ROW];
     for path in files {
-        let builder = open_windows(path)?;
-        let schema = builder.schema().clone();
-        let idx = |name: &str| {
-            schema.index_of(name).map_err(|_| {
-                Error::Store(rhp_schemas::Error::Schema {
-                    path: path.clone(),
-                    message: format!("missing column `{name}`"),
-                })
-            })
-        };
-        let (split_idx, fut_idx) = (idx("split")?, idx("ego_future")?);
-        let mask = ProjectionMask::roots(builder.parquet_schema(), [split_idx, fut_idx]);
-        let reader = builder
-            .with_projection(mask)
-            .with_batch_size(8192)
-            .build()
-            .map_err(|source| parquet_err(path, source))?;
-        let mut file_row = 0u64;
-        for batch in reader {
-            let batch = batch.map_err(|source| {
-                Error::Store(rhp_schemas::Error::Arrow {
-                    context: path.display().to_string(),
-                    source,
-                })
-            })?;
-            let splits = arrow::compute::cast(
-                batch
-                    .column_by_name("split")
-                    .ok_or_else(|| bad(path, file_row, "no `split` column in the batch"))?,
-                &DataType::Utf8,
-            )
-            .map_err(|source| {
-                Error::Store(rhp_schemas::Error::Arrow {
-                    context: path.display().to_string(),
-                    source,
-                })
-            })?;
-            let splits = splits.as_string::<i32>();
-            let fut: &FixedSizeListArray = batch
-                .column_by_name("ego_future")
-                .and_then(|c| c.as_fixed_size_list_opt())
-                .ok_or_else(|| bad(path, file_row, "`ego_future` is not a fixed-size list"))?;
-            let width = fut.value_length() as usize;
-            if width != FUTURE_STEPS * 4 {
-                return Err(bad(
-                    path,
-                    file_row,
-                    &format!(
-                        "`ego_future` has {width} values, expected {}",
-                        FUTURE_STEPS * 4
-                    ),
-                ));
-            }
-            let values = fut
-                .values()
-                .as_primitive_opt::<Float32Type>()
-                .ok_or_else(|| bad(path, file_row, "`ego_future` is not f32"))?
-                .values();
-            let base = fut.offset() * width;
-            for r in 0..batch.num_rows() {
-                let this_row = file_row + r as u64;
-                if splits.is_null(r) || splits.value(r) != split.as_str() {
-                    continue;
-                }
-                let v = &values[base + r * width..base + (r + 1) * width];
-                for s in 0..FUTURE_STEPS {
-                    row[2 * s] = v[4 * s];
-                    row[2 * s + 1] = v[4 * s + 1];
-                }
-                for (h, &step) in HORIZON_STEPS.iter().enumerate() {
-                    row[POSITIONS + 2 * h] = v[4 * (step - 1) + 2];
-                    row[POSITIONS + 2 * h + 1] = v[4 * (step - 1) + 3];
-                }
-                if let Some(bad_v) = row.iter().find(|x| !x.is_finite()) {
-                    return Err(bad(path, this_row, &format!("`ego_future` holds {bad_v}")));
-                }
-                reservoir.offer(&row);
-            }
-            file_row += batch.num_rows() as u64;
-        }
+        // A panic of the Parquet decoder on corrupt pages is an error naming the file.
+        rhp_schemas::parquet_io::guard_decode(path, || {
+            sample_file(path, split, &mut reservoir, &mut row)
+        })?;
     }
     let seen = reservoir.seen();
     Ok(Sample {
         rows: reservoir.into_rows(),
         seen,
     })
+}
+
+/// Offers every window of `split` in `path` to `reservoir`; `row` is the scratch row.
+fn sample_file(
+    path: &Path,
+    split: Split,
+    reservoir: &mut Reservoir,
+    row: &mut [f32],
+) -> Result<()> {
+    let builder = open_windows(path)?;
+    let schema = builder.schema().clone();
+    let idx = |name: &str| {
+        schema.index_of(name).map_err(|_| {
+            Error::Store(rhp_schemas::Error::Schema {
+                path: path.to_path_buf(),
+                message: format!("missing column `{name}`"),
+            })
+        })
+    };
+    let (split_idx, fut_idx) = (idx("split")?, idx("ego_future")?);
+    let mask = ProjectionMask::roots(builder.parquet_schema(), [split_idx, fut_idx]);
+    let reader = builder
+        .with_projection(mask)
+        .with_batch_size(8192)
+        .build()
+        .map_err(|source| parquet_err(path, source))?;
+    let mut file_row = 0u64;
+    for batch in reader {
+        let batch = batch.map_err(|source| {
+            Error::Store(rhp_schemas::Error::Arrow {
+                context: path.display().to_string(),
+                source,
+            })
+        })?;
+        let splits = arrow::compute::cast(
+            batch
+                .column_by_name("split")
+                .ok_or_else(|| bad(path, file_row, "no `split` column in the batch"))?,
+            &DataType::Utf8,
+        )
+        .map_err(|source| {
+            Error::Store(rhp_schemas::Error::Arrow {
+                context: path.display().to_string(),
+                source,
+            })
+        })?;
+        let splits = splits.as_string::<i32>();
+        let fut: &FixedSizeListArray = batch
+            .column_by_name("ego_future")
+            .and_then(|c| c.as_fixed_size_list_opt())
+            .ok_or_else(|| bad(path, file_row, "`ego_future` is not a fixed-size list"))?;
+        let width = fut.value_length() as usize;
+        if width != FUTURE_STEPS * 4 {
+            return Err(bad(
+                path,
+                file_row,
+                &format!(
+                    "`ego_future` has {width} values, expected {}",
+                    FUTURE_STEPS * 4
+                ),
+            ));
+        }
+        let values = fut
+            .values()
+            .as_primitive_opt::<Float32Type>()
+            .ok_or_else(|| bad(path, file_row, "`ego_future` is not f32"))?
+            .values();
+        let base = fut.offset() * width;
+        for r in 0..batch.num_rows() {
+            let this_row = file_row + r as u64;
+            if splits.is_null(r) || splits.value(r) != split.as_str() {
+                continue;
+            }
+            let v = &values[base + r * width..base + (r + 1) * width];
+            for s in 0..FUTURE_STEPS {
+                row[2 * s] = v[4 * s];
+                row[2 * s + 1] = v[4 * s + 1];
+            }
+            for (h, &step) in HORIZON_STEPS.iter().enumerate() {
+                row[POSITIONS + 2 * h] = v[4 * (step - 1) + 2];
+                row[POSITIONS + 2 * h + 1] = v[4 * (step - 1) + 3];
+            }
+            if let Some(bad_v) = row.iter().find(|x| !x.is_finite()) {
+                return Err(bad(path, this_row, &format!("`ego_future` holds {bad_v}")));
+            }
+            reservoir.offer(row);
+        }
+        file_row += batch.num_rows() as u64;
+    }
+    Ok(())
 }
 
 /// Opens a windows file with its schema checked against `windows(N)` for the N it declares.
