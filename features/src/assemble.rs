@@ -20,13 +20,13 @@
 //!     assert_eq!(dense.num_rows(), batch.num_rows());
 //! }
 //! ```
-use crate::table::Table;
 use crate::windows::{RiskFeatures, WindowConfig, Windower};
 use crate::{Error, Result};
 use arrow::array::{Array, ArrayRef, AsArray, RecordBatch};
 use arrow::datatypes::Int64Type;
 use rhp_schemas::enums::{Dataset, Scenario};
 use rhp_schemas::features::{MISSING_ID, Sampling, risk, windows_keys};
+use rhp_schemas::table::Table;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 

@@ -5,7 +5,8 @@
 //! runs it all incrementally over a store.
 //!
 //! ```
-//! use rhp_features::risk::{RiskParams, closest_approach};
+//! use rhp_features::risk::closest_approach;
+//! use rhp_schemas::risk::RiskParams;
 //! // j 30 m behind i on the same line, closing at 6 m/s: d = p_i - p_j = (30, 0), w = (-6, 0).
 //! let (t_m, d_m) = closest_approach([30.0, 0.0], [-6.0, 0.0]).unwrap();
 //! assert_eq!((t_m, d_m), (5.0, 0.0));
@@ -20,7 +21,6 @@ pub mod perstep;
 pub mod risk;
 pub mod split;
 pub mod stage;
-pub mod table;
 pub mod windows;
 
 pub use error::{Error, Result};

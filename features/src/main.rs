@@ -1,8 +1,8 @@
 //! `rhp-features`: per-step risk and training windows from the `tracks` of a store.
 use clap::Parser;
-use rhp_features::risk::RiskParams;
 use rhp_features::stage::{FeaturesConfig, Preset, run};
 use rhp_schemas::enums::{Anchors, Dataset, NeighbourSelection, WindowsLayout};
+use rhp_schemas::risk::RiskParams;
 use rhp_schemas::stage::Shard;
 use std::path::PathBuf;
 use std::process::ExitCode;

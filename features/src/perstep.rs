@@ -1,10 +1,11 @@
 //! Per-step risk: for every agent at every step, the risk it perceives from every other vehicle
 //! on the same road at that step within the radius; and the `risk` table (tracks + risk columns).
-use crate::risk::{AgentState, Perceived, PerceivedAcc, RiskParams, pair_risk_with};
-use crate::table::Table;
+use crate::risk::{AgentState, Perceived, PerceivedAcc, pair_risk_with};
 use crate::{Error, Result};
 use arrow::array::{ArrayRef, Float64Array, Int32Array, Int64Array, RecordBatch};
 use rayon::prelude::*;
+use rhp_schemas::risk::RiskParams;
+use rhp_schemas::table::Table;
 use std::sync::Arc;
 
 /// The per-step risk of every row of a table, in row order.

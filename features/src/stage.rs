@@ -3,9 +3,7 @@
 //! file's hash, `store/windows/_manifest.json` the risk file's), so a changed tracks file redoes
 //! its risk and windows and changed parameters redo everything.
 use crate::perstep::{risk_batch, step_risk};
-use crate::risk::RiskParams;
 use crate::split::scenario_of;
-use crate::table::Table;
 use crate::windows::{RiskFeatures, WindowConfig, Windower, writer_properties};
 use crate::{Error, Result};
 use arrow::array::{Array, StringArray};
@@ -15,7 +13,9 @@ use rhp_schemas::events::events;
 use rhp_schemas::features::{PAPER_NEIGHBOURS, Sampling};
 use rhp_schemas::features::{risk, windows, windows_keys, windows_keys_schema};
 use rhp_schemas::parquet_io::{WriteOptions, write_batches};
+use rhp_schemas::risk::RiskParams;
 use rhp_schemas::stage::{Output, Shard, StageOptions, Summary, Unit, run_units};
+use rhp_schemas::table::Table;
 use rhp_schemas::tracks::tracks;
 use serde::Serialize;
 use std::collections::HashMap;
@@ -120,7 +120,7 @@ impl FeaturesConfig {
         if self.stride == 0 {
             return Err(Error::Usage("--stride must be at least 1".into()));
         }
-        self.params.validate()
+        Ok(self.params.validate()?)
     }
 
     fn risk_config_json(&self) -> String {

@@ -3,7 +3,6 @@
 //! agent-centric frame, split, scenario and collision labels; streamed out in row groups.
 use crate::paper_neighbours::{FrameState, Offered};
 use crate::split::split_of;
-use crate::table::Table;
 use crate::{Error, Result};
 use arrow::array::{
     Array, ArrayRef, BooleanArray, FixedSizeListArray, Float32Array, Float64Array, Int32Array,
@@ -26,6 +25,7 @@ use rhp_schemas::features::{
     DCA_CAP_M, FUTURE_STEPS, HISTORY_STEPS, HORIZON_STEPS, MISSING_ID, STEP_FEATURES, Sampling,
     TCA_CAP_S, WINDOW_HZ, window_tensors,
 };
+use rhp_schemas::table::Table;
 use std::ops::Range;
 use std::path::Path;
 use std::sync::Arc;

@@ -7,11 +7,12 @@ use arrow::array::{
     RecordBatch, StringArray,
 };
 use common::{Row, constant_velocity, random_traffic, write_tracks, write_tracks_tagged};
-use rhp_features::risk::{AgentState, RiskParams, perceived};
+use rhp_features::risk::{AgentState, perceived};
 use rhp_features::stage::{FeaturesConfig, run};
 use rhp_schemas::enums::Dataset;
 use rhp_schemas::features::{STEP_FEATURES, risk, step_feature_index, windows};
 use rhp_schemas::parquet_io::read_checked;
+use rhp_schemas::risk::RiskParams;
 use std::collections::HashMap;
 use std::path::Path;
 use std::process::Command;

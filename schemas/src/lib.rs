@@ -2,10 +2,12 @@
 //!
 //! - [`artifact`]: the Arrow schema of every artifact (columns with docs and units), its name and
 //!   version, and validation of files against it;
-//! - [`tracks`]: the `tracks` and `recordings` artifacts written by `rhp-ingest`;
+//! - [`tracks`]: the `tracks` and `recordings` artifacts written by `rhp-ingest`, and [`table`]:
+//!   a `tracks` file read as column vectors;
 //! - [`events`]: the per-event table of SHRP2 (scenario, event window, impact time);
 //! - [`features`]: the `risk` and `windows` artifacts written by `rhp-features`;
 //! - [`evaluation`]: the `predictions`, `metrics` and `summary` artifacts written by `rhp-eval`;
+//! - [`risk`]: the risk field's parameters (one type, one set of defaults);
 //! - [`enums`]: dataset, split, scenario and agent class;
 //! - [`manifest`] and [`stage`]: incremental runs (what each output was made from, which units to
 //!   redo, skip or remove) with a per-stage lock;
@@ -31,7 +33,9 @@ pub mod intentions;
 pub mod lock;
 pub mod manifest;
 pub mod parquet_io;
+pub mod risk;
 pub mod stage;
+pub mod table;
 pub mod tracks;
 
 pub use error::{Error, Result};

@@ -6,9 +6,9 @@
 use burn::grad_clipping::GradientClippingConfig;
 use burn::optim::AdamConfig;
 use burn::prelude::*;
+use rhp_schemas::risk::FieldParams;
 use rhp_train::loss::LossConfig;
 use rhp_train::model::{OutputScales, RhpConfig};
-use rhp_train::risk::RiskFieldConfig;
 use rhp_train::synthetic;
 use rhp_train::training::train_step;
 use std::time::Instant;
@@ -51,7 +51,7 @@ fn main() {
     let cfg = RhpConfig::new(
         f,
         100,
-        RiskFieldConfig::defaults_at(30.0, 1.9),
+        FieldParams::defaults_at(30.0, 1.9),
         OutputScales::ones(),
     );
     let ad = device.clone().autodiff();

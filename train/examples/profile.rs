@@ -5,9 +5,9 @@
 //! `cargo run --release -p rhp-train --example profile -- [--neighbours 8] [--steps 5] [--only PART]`
 use burn::optim::AdamConfig;
 use burn::prelude::*;
+use rhp_schemas::risk::FieldParams;
 use rhp_train::loss::LossConfig;
 use rhp_train::model::{HISTORY, HORIZONS, OutputScales, RhpConfig, RiskFields};
-use rhp_train::risk::RiskFieldConfig;
 use rhp_train::synthetic;
 use rhp_train::training::train_step;
 use std::time::Instant;
@@ -46,7 +46,7 @@ fn main() {
     let cfg = RhpConfig::new(
         f,
         100,
-        RiskFieldConfig::defaults_at(30.0, 1.9),
+        FieldParams::defaults_at(30.0, 1.9),
         OutputScales::ones(),
     );
     let device = Device::flex().autodiff();

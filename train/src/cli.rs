@@ -5,13 +5,13 @@ use crate::form::Preset;
 use crate::loss::LossConfig;
 use crate::model::{FUTURE, InputNorm, OutputScales, RhpConfig};
 use crate::model_kind::{ModelKind, train_run};
-use crate::risk::RiskFieldConfig;
 use crate::training::{
     RunDir, TrainConfig, TrainOptions, TrainState, TrainSummary, load_intentions, save_intentions,
 };
 use crate::variant::Variant;
 use burn::config::Config;
 use burn::prelude::*;
+use rhp_schemas::risk::FieldParams;
 use std::path::{Path, PathBuf};
 
 /// Arguments of `rhp-train`.
@@ -156,8 +156,8 @@ pub enum RiskInit {
 
 /// The risk-field parameters the windows were made with: `params` of every file's
 /// `rhp.config`, which must agree.
-pub fn windows_risk_params(files: &WindowFiles) -> Result<rhp_features::risk::RiskParams> {
-    let mut found: Option<(PathBuf, rhp_features::risk::RiskParams)> = None;
+pub fn windows_risk_params(files: &WindowFiles) -> Result<rhp_schemas::risk::RiskParams> {
+    let mut found: Option<(PathBuf, rhp_schemas::risk::RiskParams)> = None;
     for path in &files.files {
         let bad = |message: String| Error::Read {
             path: path.clone(),
@@ -181,7 +181,7 @@ pub fn windows_risk_params(files: &WindowFiles) -> Result<rhp_features::risk::Ri
         })?;
         let json: serde_json::Value =
             serde_json::from_str(&config).map_err(|e| bad(format!("rhp.config: {e}")))?;
-        let params: rhp_features::risk::RiskParams = serde_json::from_value(
+        let params: rhp_schemas::risk::RiskParams = serde_json::from_value(
             json.get("params")
                 .cloned()
                 .ok_or_else(|| bad("rhp.config has no `params`".into()))?,
@@ -437,13 +437,11 @@ fn new_config(args: &TrainArgs, files: &WindowFiles) -> Result<(TrainConfig, Vec
     let stats = files.statistics("train", stats_windows)?;
     let width = stats.mean_width_m.max(0.5);
     let risk = match args.risk_init {
-        RiskInit::Windows => RiskFieldConfig::from_features(
-            &windows_risk_params(files)?,
-            stats.mean_speed_mps,
-            width,
-        ),
-        RiskInit::Default => RiskFieldConfig::defaults_at(stats.mean_speed_mps, width),
-        RiskInit::Authors => RiskFieldConfig::authors_highd_at(stats.mean_speed_mps),
+        RiskInit::Windows => {
+            windows_risk_params(files)?.resolve(stats.mean_speed_mps, width, width)
+        }
+        RiskInit::Default => FieldParams::defaults_at(stats.mean_speed_mps, width),
+        RiskInit::Authors => crate::risk::authors_highd_field(stats.mean_speed_mps),
     };
     let mut form = args.preset.form();
     let mut gated = args.preset.gated_risk_memory();

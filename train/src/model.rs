@@ -11,7 +11,7 @@
 use crate::form::{EndpointRiskForm, ModelForm, OutputForm, RiskResidual, SigmaForm};
 use crate::fused::norm::{add_norm, layer_norm};
 use crate::fused::slice::narrow;
-use crate::risk::{RiskField, RiskFieldConfig};
+use crate::risk::RiskField;
 use crate::variant::{RiskQuery, RiskSource, Variant};
 use burn::config::Config;
 use burn::module::{Initializer, Module, Param};
@@ -25,6 +25,7 @@ use burn::nn::{
 };
 use burn::prelude::*;
 use burn::tensor::activation::{log_softmax, relu, softplus};
+use rhp_schemas::risk::FieldParams;
 
 /// History steps per window (t0 included).
 pub const HISTORY: usize = 16;
@@ -99,7 +100,7 @@ pub struct RhpConfig {
     /// Intention trajectories J.
     pub n_intentions: usize,
     /// Risk field initial parameters.
-    pub risk: RiskFieldConfig,
+    pub risk: FieldParams,
     /// Output scales from the training split.
     pub scales: OutputScales,
     /// Ablation variant.
@@ -187,7 +188,7 @@ impl RhpConfig {
                 self.n_features
             ));
         }
-        self.risk.validate()
+        self.risk.validate().map_err(|e| e.to_string())
     }
 
     /// Builds the model. `intentions` is [J, 5, 4] (x, y, vx, vy at the horizon ends 1..5 s,
@@ -229,7 +230,7 @@ impl RhpConfig {
         RhpModel {
             feature_mean: feat(mean),
             feature_std: feat(std),
-            risk: self.risk.init(device),
+            risk: RiskField::init(&self.risk, device),
             encoder,
             coarse,
             profiler,
@@ -1384,7 +1385,7 @@ mod tests {
         RhpConfig::new(
             F,
             j,
-            RiskFieldConfig::defaults_at(28.0, 1.9),
+            FieldParams::defaults_at(28.0, 1.9),
             OutputScales::ones(),
         )
         .with_variant(variant)
@@ -1980,13 +1981,13 @@ mod tests {
     /// crate's field per pair, split along the intention's axes by hand.
     #[test]
     fn directional_endpoint_risks_match_the_reference_components() {
-        use rhp_features::risk::{AgentState, FieldParams, pair_risk_with};
+        use rhp_features::risk::{AgentState, pair_risk_with};
         let device = Device::flex();
         let (b, n, j) = (2, 3, 4);
         let batch = synthetic::full_batch(b, n, F, 25, &device);
         let intentions = synthetic::intentions(j, 5, &device);
-        let cfg = RiskFieldConfig::defaults_at(28.0, 1.9);
-        let field = cfg.init(&device);
+        let cfg = FieldParams::defaults_at(28.0, 1.9);
+        let field = RiskField::init(&cfg, &device);
         let nbr = batch
             .endpoints
             .clone()

@@ -6,137 +6,35 @@
 //! bound (`bt = 2`) starts at `2 + 1e-6`, since the softplus reaches its bound only at `-inf`.
 //!
 //! The f64 reference of the same field is `rhp_features::risk`; this module is tested against it.
-use burn::config::Config;
 use burn::module::{Module, Param};
 use burn::prelude::*;
 use burn::tensor::activation::softplus;
+use rhp_schemas::risk::FieldParams;
+use rhp_schemas::risk::MIN_REL_SPEED_SQ;
 
-/// Names of the eight parameters, in storage order.
-pub const RISK_PARAM_NAMES: [&str; 8] = ["gx", "gy", "bx", "by", "bp", "bt", "d_star", "t_star"];
-/// Lower bound of each parameter under the reparametrisation (in storage order).
+/// Lower bound of each parameter under the reparametrisation (in [`FieldParams::NAMES`] order).
 const OFFSETS: [f64; 8] = [0.0, 0.0, 2.0, 2.0, 2.0, 2.0, 0.0, 0.0];
 /// Smallest initial distance to the bound (a default on the bound starts this far above it).
 const MIN_INIT_MARGIN: f64 = 1e-6;
-/// Squared relative speed (m^2/s^2) below which two vehicles have "no relative motion".
-pub const MIN_REL_SPEED_SQ: f64 = 1e-6;
 /// Floor of a base raised to a learnable power, so that `0^b` has a finite gradient in `b`.
 pub(crate) const POW_FLOOR: f64 = 1e-12;
 
-/// Initial values of the risk-field parameters (units: m for gx, gy, d*; s for t*; the shape
-/// parameters bx, by, bp, bt are dimensionless).
-#[derive(Config, Debug, PartialEq)]
-pub struct RiskFieldConfig {
-    /// Longitudinal scale gx (m), the default polynomial at a typical speed of the dataset.
-    pub gx: f64,
-    /// Lateral scale gy (m).
-    #[config(default = 1.4310)]
-    pub gy: f64,
-    /// Longitudinal shape bx (>= 2), the default polynomial at a typical speed.
-    pub bx: f64,
-    /// Lateral shape by (>= 2).
-    #[config(default = 4.9956)]
-    pub by: f64,
-    /// Closest-approach-distance shape bp (>= 2).
-    #[config(default = 10.0)]
-    pub bp: f64,
-    /// Closest-approach-time shape bt (>= 2).
-    #[config(default = 2.0)]
-    pub bt: f64,
-    /// Collision distance d* (m), the default `(w_i + w_j) / 2` at a typical width.
-    pub d_star: f64,
-    /// Time scale t* (s).
-    #[config(default = 7.5)]
-    pub t_star: f64,
-}
-
-impl RiskFieldConfig {
-    /// The features stage's parameters `params` resolved at a typical ego speed `speed_mps`
-    /// (m/s; for gx and bx) and a typical vehicle width `width_m` (m; d* of two such vehicles).
-    pub fn from_features(
-        params: &rhp_features::risk::RiskParams,
-        speed_mps: f64,
-        width_m: f64,
-    ) -> Self {
-        let p = params.resolve(speed_mps, width_m, width_m);
-        Self {
-            gx: p.gx,
-            gy: p.gy,
-            bx: p.bx,
-            by: p.by,
-            bp: p.bp,
-            bt: p.bt,
-            d_star: p.d_star,
-            t_star: p.t_star,
-        }
-    }
-
-    /// The METHOD.md defaults (the features stage's) at `speed_mps` and `width_m`.
-    pub fn defaults_at(speed_mps: f64, width_m: f64) -> Self {
-        Self::from_features(
-            &rhp_features::risk::RiskParams::default(),
-            speed_mps,
-            width_m,
-        )
-    }
-
-    /// The authors' fixed constants of the decoder's future risk on highD (AUTHORS-CODE.md,
-    /// section 2.4 A) at the ego speed `speed_mps`: `gx = |v|`, `gy = 0.03 |v|`,
-    /// `bx = 0.04 |v| + 2`, `by = 5.5`, `t* = 2 s`, `bt = 3`, and their
-    /// `(d_m^2 / 1 m^2)^5`, which is `(d_m / 1 m)^10`: `d* = 1 m`, `bp = 10`. Their field works
-    /// on bumper gaps with their own sign conventions; this is only the parameter set.
-    pub fn authors_highd_at(speed_mps: f64) -> Self {
-        let v = speed_mps.abs().max(1.0);
-        Self {
-            gx: v,
-            gy: 0.03 * v,
-            bx: 0.04 * v + 2.0,
-            by: 5.5,
-            bp: 10.0,
-            bt: 3.0,
-            d_star: 1.0,
-            t_star: 2.0,
-        }
-    }
-
-    /// The eight values in storage order ([`RISK_PARAM_NAMES`]).
-    pub fn values(&self) -> [f64; 8] {
-        [
-            self.gx,
-            self.gy,
-            self.bx,
-            self.by,
-            self.bp,
-            self.bt,
-            self.d_star,
-            self.t_star,
-        ]
-    }
-
-    /// Checks that every value is finite and in range (gx, gy, d*, t* > 0; shapes >= 2).
-    pub fn validate(&self) -> Result<(), String> {
-        for ((name, v), lo) in RISK_PARAM_NAMES.iter().zip(self.values()).zip(OFFSETS) {
-            let ok = v.is_finite() && if lo > 0.0 { v >= lo } else { v > 0.0 };
-            if !ok {
-                let bound = if lo > 0.0 { ">= 2" } else { "> 0" };
-                return Err(format!(
-                    "risk parameter {name} = {v} must be finite and {bound}"
-                ));
-            }
-        }
-        Ok(())
-    }
-
-    /// Builds the field on `device` (call [`validate`](Self::validate) first for user input).
-    pub fn init(&self, device: &Device) -> RiskField {
-        let raw: Vec<f32> = self
-            .values()
-            .iter()
-            .zip(OFFSETS)
-            .map(|(v, lo)| inv_softplus((v - lo).max(MIN_INIT_MARGIN)) as f32)
-            .collect();
-        RiskField {
-            raw: Param::from_tensor(Tensor::from_data(TensorData::new(raw, [8]), device)),
-        }
+/// The authors' fixed constants of the decoder's future risk on highD (AUTHORS-CODE.md,
+/// section 2.4 A) at the ego speed `speed_mps`: `gx = |v|`, `gy = 0.03 |v|`,
+/// `bx = 0.04 |v| + 2`, `by = 5.5`, `t* = 2 s`, `bt = 3`, and their
+/// `(d_m^2 / 1 m^2)^5`, which is `(d_m / 1 m)^10`: `d* = 1 m`, `bp = 10`. Their field works
+/// on bumper gaps with their own sign conventions; this is only the parameter set.
+pub fn authors_highd_field(speed_mps: f64) -> FieldParams {
+    let v = speed_mps.abs().max(1.0);
+    FieldParams {
+        gx: v,
+        gy: 0.03 * v,
+        bx: 0.04 * v + 2.0,
+        by: 5.5,
+        bp: 10.0,
+        bt: 3.0,
+        d_star: 1.0,
+        t_star: 2.0,
     }
 }
 
@@ -148,13 +46,13 @@ fn inv_softplus(y: f64) -> f64 {
 /// The learnable risk field: eight raw parameters, reparametrised on use.
 #[derive(Module, Debug)]
 pub struct RiskField {
-    /// Raw (unconstrained) parameters in [`RISK_PARAM_NAMES`] order, shape [8].
+    /// Raw (unconstrained) parameters in [`FieldParams::NAMES`] order, shape [8].
     pub raw: Param<Tensor<1>>,
 }
 
 /// The eight constrained parameters as tensors of shape [1] (broadcastable scalars).
 #[derive(Debug, Clone)]
-pub struct RiskParams {
+pub struct FieldTensors {
     /// gx (m).
     pub gx: Tensor<1>,
     /// gy (m).
@@ -173,11 +71,11 @@ pub struct RiskParams {
     pub t_star: Tensor<1>,
 }
 
-impl RiskParams {
-    /// The parameters of `values` [8], in [`RISK_PARAM_NAMES`] order.
+impl FieldTensors {
+    /// The parameters of `values` [8], in [`FieldParams::NAMES`] order.
     pub fn from_values(values: Tensor<1>) -> Self {
         let p = |i: usize| values.clone().narrow(0, i, 1);
-        RiskParams {
+        FieldTensors {
             gx: p(0),
             gy: p(1),
             bx: p(2),
@@ -191,7 +89,20 @@ impl RiskParams {
 }
 
 impl RiskField {
-    /// The constrained parameters, shape [8], in [`RISK_PARAM_NAMES`] order.
+    /// The field on `device`, starting at `initial` (validate user input first).
+    pub fn init(initial: &FieldParams, device: &Device) -> Self {
+        let raw: Vec<f32> = initial
+            .values()
+            .iter()
+            .zip(OFFSETS)
+            .map(|(v, lo)| inv_softplus((v - lo).max(MIN_INIT_MARGIN)) as f32)
+            .collect();
+        RiskField {
+            raw: Param::from_tensor(Tensor::from_data(TensorData::new(raw, [8]), device)),
+        }
+    }
+
+    /// The constrained parameters, shape [8], in [`FieldParams::NAMES`] order.
     pub fn values(&self) -> Tensor<1> {
         let raw = self.raw.val();
         let offsets = Tensor::<1>::from_data(
@@ -203,8 +114,8 @@ impl RiskField {
     }
 
     /// The constrained parameters as named scalars.
-    pub fn params(&self) -> RiskParams {
-        RiskParams::from_values(self.values())
+    pub fn params(&self) -> FieldTensors {
+        FieldTensors::from_values(self.values())
     }
 
     /// Subjective and objective risk that vehicle j causes ego i, element-wise over any shape.
@@ -231,7 +142,7 @@ fn pow<const D: usize>(base: Tensor<D>, exponent: &Tensor<1>) -> Tensor<D> {
 
 /// [`RiskField::forward`] with explicit parameters; the last axis of the result has size 1.
 pub fn pair_risk<const D: usize>(
-    p: &RiskParams,
+    p: &FieldTensors,
     ego: Tensor<D>,
     other: Tensor<D>,
 ) -> (Tensor<D>, Tensor<D>) {
@@ -243,7 +154,7 @@ pub fn pair_risk<const D: usize>(
 /// where the two coincide), whose positive and negative parts split a risk into its front /
 /// rear and left / right components (METHOD.md, "Direction").
 pub fn pair_risk_with_direction<const D: usize>(
-    p: &RiskParams,
+    p: &FieldTensors,
     ego: Tensor<D>,
     other: Tensor<D>,
 ) -> (Tensor<D>, Tensor<D>, [Tensor<D>; 2]) {
@@ -305,7 +216,7 @@ mod tests {
     }
     use rand::{RngExt, SeedableRng};
     use rand_chacha::ChaCha8Rng;
-    use rhp_features::risk::{AgentState, FieldParams, pair_risk_with};
+    use rhp_features::risk::{AgentState, pair_risk_with};
 
     /// Random (ego, other) pairs in a range where both fields are far from 0 and 1.
     fn random_pairs(n: usize, seed: u64) -> Vec<([f64; 4], [f64; 4])> {
@@ -329,17 +240,7 @@ mod tests {
             .collect()
     }
 
-    fn reference(cfg: &RiskFieldConfig, ego: [f64; 4], other: [f64; 4]) -> (f64, f64) {
-        let p = FieldParams {
-            gx: cfg.gx,
-            gy: cfg.gy,
-            bx: cfg.bx,
-            by: cfg.by,
-            d_star: cfg.d_star,
-            t_star: cfg.t_star,
-            bp: cfg.bp,
-            bt: cfg.bt,
-        };
+    fn reference(p: &FieldParams, ego: [f64; 4], other: [f64; 4]) -> (f64, f64) {
         let i = AgentState {
             x: ego[0],
             y: ego[1],
@@ -356,7 +257,7 @@ mod tests {
             heading: other[3].atan2(other[2]),
             width: 1.9,
         };
-        let r = pair_risk_with(&i, &j, &p);
+        let r = pair_risk_with(&i, &j, p);
         (r.subjective, r.objective)
     }
 
@@ -401,31 +302,29 @@ mod tests {
 
     #[test]
     fn initial_values_are_the_defaults() {
-        let cfg = RiskFieldConfig::defaults_at(30.0, 1.9);
-        let field = cfg.init(&Device::flex());
+        let cfg = FieldParams::defaults_at(30.0, 1.9);
+        let field = RiskField::init(&cfg, &Device::flex());
         let got = field
             .values()
             .cast(FloatDType::F64)
             .into_data()
             .try_to_vec::<f64>()
             .unwrap();
-        for ((g, w), name) in got.iter().zip(cfg.values()).zip(RISK_PARAM_NAMES) {
+        for ((g, w), name) in got.iter().zip(cfg.values()).zip(FieldParams::NAMES) {
             assert!((g - w).abs() <= 2e-6 * w.abs(), "{name}: {g} vs {w}");
         }
         // gx(30) from the cubic by hand.
         let gx = 5.1053e-4 * 27000.0 - 3.7051e-2 * 900.0 + 1.0621 * 30.0 + 1.2925;
         assert!((cfg.gx - gx).abs() < 1e-9);
         assert!((cfg.d_star - 1.9).abs() < 1e-12);
-        assert!(RiskFieldConfig::new(1.0, 1.5, 1.0).validate().is_err());
-        assert!(RiskFieldConfig::new(-1.0, 3.0, 1.0).validate().is_err());
         assert!(cfg.validate().is_ok());
     }
 
     #[test]
     fn burn_field_equals_reference_field() {
-        let cfg = RiskFieldConfig::defaults_at(27.0, 1.9);
+        let cfg = FieldParams::defaults_at(27.0, 1.9);
         let device = Device::flex();
-        let field = cfg.init(&device);
+        let field = RiskField::init(&cfg, &device);
         let pairs = random_pairs(2000, 7);
         // The reference at the parameters the module holds (within 2e-6 of the defaults, see
         // `initial_values_are_the_defaults`): the f32 rounding of the stored parameters is
@@ -435,7 +334,7 @@ mod tests {
             raw: Param::from_tensor(raw64),
         };
         let held = field64.values().into_data().try_to_vec::<f64>().unwrap();
-        let held = RiskFieldConfig {
+        let held = FieldParams {
             gx: held[0],
             gy: held[1],
             bx: held[2],
@@ -473,9 +372,9 @@ mod tests {
     #[test]
     fn special_cases_match_reference() {
         // Receding (t_m < 0), no relative motion, coincident positions, a standing ego.
-        let cfg = RiskFieldConfig::defaults_at(25.0, 1.8);
+        let cfg = FieldParams::defaults_at(25.0, 1.8);
         let device = Device::flex();
-        let field = cfg.init(&device);
+        let field = RiskField::init(&cfg, &device);
         let pairs = vec![
             ([0.0, 0.0, 20.0, 0.0], [10.0, 0.0, 25.0, 0.0]),
             ([0.0, 0.0, 20.0, 0.0], [10.0, 1.0, 20.0, 0.0]),
@@ -510,11 +409,10 @@ mod tests {
 
     #[test]
     fn gradients_match_finite_differences() {
-        let cfg = RiskFieldConfig::defaults_at(28.0, 1.9);
+        let cfg = FieldParams::defaults_at(28.0, 1.9);
         let device = Device::flex().autodiff();
         let pairs = random_pairs(64, 11);
-        let raw0: Vec<f64> = cfg
-            .init(&Device::flex())
+        let raw0: Vec<f64> = RiskField::init(&cfg, &Device::flex())
             .raw
             .val()
             .cast(FloatDType::F64)
@@ -562,7 +460,8 @@ mod tests {
             if (fd - g_raw[k]).abs() > 1e-5 * fd.abs().max(1e-3) {
                 bad.push(format!(
                     "{}: autodiff {} vs finite difference {fd}",
-                    RISK_PARAM_NAMES[k], g_raw[k]
+                    FieldParams::NAMES[k],
+                    g_raw[k]
                 ));
             }
         }

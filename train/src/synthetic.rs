@@ -194,7 +194,7 @@ pub fn write_windows(
     seed: u64,
     row_group_rows: usize,
 ) -> Result<()> {
-    let params = rhp_features::risk::RiskParams::default();
+    let params = rhp_schemas::risk::RiskParams::default();
     write_windows_with_params(path, rows, n, seed, row_group_rows, &params)
 }
 
@@ -206,7 +206,7 @@ pub fn write_windows_with_params(
     n: usize,
     seed: u64,
     row_group_rows: usize,
-    params: &rhp_features::risk::RiskParams,
+    params: &rhp_schemas::risk::RiskParams,
 ) -> Result<()> {
     let batch = windows_batch(rows, n, seed)?;
     let opts = WriteOptions {

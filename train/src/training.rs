@@ -1089,7 +1089,7 @@ fn finish<M>(
 mod tests {
     use super::*;
     use crate::model::{OutputScales, RhpConfig};
-    use crate::risk::RiskFieldConfig;
+    use rhp_schemas::risk::FieldParams;
 
     #[test]
     fn latest_checkpoint_pointing_elsewhere_is_an_error_naming_latest_json() {
@@ -1123,7 +1123,7 @@ mod tests {
         let model = RhpConfig::new(
             6,
             4,
-            RiskFieldConfig::defaults_at(30.0, 1.9),
+            FieldParams::defaults_at(30.0, 1.9),
             OutputScales::ones(),
         );
         assert!(model.gated_risk_memory, "new runs are gated");

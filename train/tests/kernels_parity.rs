@@ -8,11 +8,11 @@
 use burn::module::{ModuleVisitor, Param, ParamId};
 use burn::prelude::*;
 use burn::tensor::Gradients;
+use rhp_schemas::risk::FieldParams;
 use rhp_train::fused::{Kernels, set_kernels};
 use rhp_train::loss::LossConfig;
 use rhp_train::model::{Batch, InputNorm, OutputScales, RhpConfig};
 use rhp_train::model_kind::Trainable;
-use rhp_train::risk::RiskFieldConfig;
 use rhp_train::synthetic;
 use std::collections::BTreeMap;
 
@@ -124,7 +124,7 @@ fn the_fused_kernels_and_burns_operations_give_the_same_loss_and_gradients() {
         let model = RhpConfig::new(
             F,
             8,
-            RiskFieldConfig::defaults_at(28.0, 1.9),
+            FieldParams::defaults_at(28.0, 1.9),
             OutputScales::ones(),
         )
         .with_d_model(32)

@@ -2,10 +2,10 @@
 //! model and for variant A. Tiny sizes so the test stays fast in a debug build.
 use burn::optim::AdamConfig;
 use burn::prelude::*;
+use rhp_schemas::risk::FieldParams;
 use rhp_train::inference::min_ade_fde;
 use rhp_train::loss::LossConfig;
 use rhp_train::model::{InputNorm, OutputScales, RhpConfig};
-use rhp_train::risk::RiskFieldConfig;
 use rhp_train::synthetic;
 use rhp_train::training::train_step;
 use rhp_train::variant::Variant;
@@ -43,7 +43,7 @@ fn overfit_steps(
     let cfg = RhpConfig::new(
         F,
         8,
-        RiskFieldConfig::defaults_at(28.0, 1.9),
+        FieldParams::defaults_at(28.0, 1.9),
         OutputScales::ones(),
     )
     .with_variant(variant)

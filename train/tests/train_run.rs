@@ -28,12 +28,7 @@ fn write_windows(path: &Path, rows: usize, seed: u64) {
 }
 
 /// [`write_windows`] with the risk parameters `params` recorded in its `rhp.config`.
-fn write_windows_with(
-    path: &Path,
-    rows: usize,
-    seed: u64,
-    params: &rhp_features::risk::RiskParams,
-) {
+fn write_windows_with(path: &Path, rows: usize, seed: u64, params: &rhp_schemas::risk::RiskParams) {
     synthetic::write_windows_with_params(path, rows, N, seed, 16, params).unwrap();
 }
 
@@ -272,7 +267,7 @@ fn the_risk_field_starts_from_the_windows_parameters() {
     let dir = tempfile::tempdir().unwrap();
     let w = dir.path().join("windows").join("highD");
     std::fs::create_dir_all(&w).unwrap();
-    let params = rhp_features::risk::RiskParams {
+    let params = rhp_schemas::risk::RiskParams {
         gy_m: 2.5,
         t_star_s: 4.0,
         ..Default::default()

@@ -10,13 +10,13 @@ use arrow::array::RecordBatch;
 use parquet::file::metadata::KeyValue;
 use rand_chacha::ChaCha8Rng;
 use rhp_features::perstep::{risk_batch, step_risk};
-use rhp_features::risk::RiskParams;
-use rhp_features::table::Table;
 use rhp_features::windows::{RiskFeatures, WindowConfig, Windower};
 use rhp_ingest::args::StageArgs;
 use rhp_ingest::highd::HighdArgs;
 use rhp_ingest::synth::highd::{SynthHighdArgs, generate};
 use rhp_schemas::enums::{Dataset, Scenario};
+use rhp_schemas::risk::RiskParams;
+use rhp_schemas::table::Table;
 use std::path::Path;
 
 /// The `tracks` target.

@@ -13,7 +13,7 @@
 //! formulas (with its rotation quirk) are applied to them.
 use super::{AuthorsDataset, FEATURES, FT, HISTORY};
 use crate::error::{Error, Result};
-use rhp_features::table::Table;
+use rhp_schemas::table::Table;
 use std::collections::HashMap;
 use std::path::Path;
 

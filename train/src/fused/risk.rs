@@ -10,7 +10,7 @@
 //! differentiates them by hand, one pair at a time (there libm's scalar `powf` and a branch
 //! past the pairs without objective risk are faster).
 use super::{FlexInput, contiguous, flex_input, flex_tensor, give_grad, take_grad, values};
-use crate::risk::{MIN_REL_SPEED_SQ, RiskParams, pair_risk};
+use crate::risk::{FieldTensors, pair_risk};
 use burn::prelude::*;
 use burn::tensor::DType;
 use burn_autodiff::checkpoint::base::Checkpointer;
@@ -18,6 +18,7 @@ use burn_autodiff::grads::Gradients;
 use burn_autodiff::ops::{Backward, Ops};
 use burn_flex::{Flex, FlexTensor};
 use rayon::prelude::*;
+use rhp_schemas::risk::MIN_REL_SPEED_SQ;
 use std::sync::Arc;
 
 /// Floor of a base raised to a learnable power, as the composed field's.
@@ -25,7 +26,7 @@ const POW_FLOOR: f32 = crate::risk::POW_FLOOR as f32;
 /// [`MIN_REL_SPEED_SQ`] as the composed path compares it (`lower_elem` on f32 values).
 const MIN_SPEED_SQ: f32 = MIN_REL_SPEED_SQ as f32;
 
-/// Indices of the parameters in [`crate::risk::RISK_PARAM_NAMES`] order.
+/// Indices of the parameters in [`rhp_schemas::risk::FieldParams::NAMES`] order.
 const GX: usize = 0;
 const GY: usize = 1;
 const BX: usize = 2;
@@ -119,7 +120,7 @@ pub fn endpoint_risk_composed(
 ) -> Tensor<4> {
     let [b, n, e, _] = nbr.dims();
     let j = intentions.dims()[0];
-    let rp = RiskParams::from_values(params.clone());
+    let rp = FieldTensors::from_values(params.clone());
     let ego = intentions.clone().reshape([1, j, 1, e, 4]);
     let other = nbr.clone().reshape([b, 1, n, e, 4]);
     let (rs, ro) = pair_risk(&rp, ego, other);
@@ -148,7 +149,7 @@ pub fn endpoint_risk_directional(
 ) -> Tensor<4> {
     let [b, n, e, _] = nbr.dims();
     let j = intentions.dims()[0];
-    let rp = RiskParams::from_values(params.clone());
+    let rp = FieldTensors::from_values(params.clone());
     let ego = intentions.clone().reshape([1, j, 1, e, 4]);
     let other = nbr.clone().reshape([b, 1, n, e, 4]);
     let (rs, ro, [along, across]) = crate::risk::pair_risk_with_direction(&rp, ego, other);
@@ -560,11 +561,12 @@ fn item_backward(
 #[cfg(all(test, feature = "fused"))]
 mod tests {
     use super::*;
-    use crate::risk::{RiskField, RiskFieldConfig};
+    use crate::risk::RiskField;
     use burn::module::Param;
     use burn::tensor::{Distribution, TensorData};
     use rand::{RngExt, SeedableRng};
     use rand_chacha::ChaCha8Rng;
+    use rhp_schemas::risk::FieldParams;
 
     // One full chunk of 8 intentions and one with 5 padding lanes.
     const J: usize = 11;
@@ -649,8 +651,7 @@ mod tests {
     }
 
     fn field(device: &Device) -> (RiskField, Tensor<1>) {
-        let raw = RiskFieldConfig::defaults_at(30.0, 1.9)
-            .init(device)
+        let raw = RiskField::init(&FieldParams::defaults_at(30.0, 1.9), device)
             .raw
             .val()
             .detach()
@@ -718,7 +719,7 @@ mod tests {
             "gradient of raw: {g_raw:?} vs {w_raw:?} ({err})"
         );
         // Each parameter on its own scale (they differ by orders of magnitude).
-        for (k, name) in crate::risk::RISK_PARAM_NAMES.iter().enumerate() {
+        for (k, name) in rhp_schemas::risk::FieldParams::NAMES.iter().enumerate() {
             let (g, want) = (g_values[k], w_values[k]);
             let err = (g - want).abs() / want.abs().max(1e-6);
             assert!(err < 1e-4, "gradient of {name}: {g} vs {want} ({err})");
@@ -731,9 +732,7 @@ mod tests {
     fn plain_forward_matches_the_composed_path() {
         let device = Device::flex();
         let (inten, nbr, valid) = tensors(&device, 8);
-        let params = RiskFieldConfig::defaults_at(30.0, 1.9)
-            .init(&device)
-            .values();
+        let params = RiskField::init(&FieldParams::defaults_at(30.0, 1.9), &device).values();
         let fused = endpoint_risk(&params, &inten, &nbr, &valid).expect("the fused operation");
         let want = vals(endpoint_risk_composed(&params, &inten, &nbr, &valid));
         let err = rel_err(&vals(fused), &want);

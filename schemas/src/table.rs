@@ -1,10 +1,11 @@
-//! A `tracks` (or `risk`) file in memory as plain column vectors, with the two orders the stage
-//! needs: by agent (runs of one agent's steps) and by step (every agent on one road at one frame).
+//! A `tracks` (or `risk`) file in memory as plain column vectors, with the two orders its
+//! readers need: by agent (runs of one agent's steps) and by step (every agent on one road at
+//! one frame). Read by the features stage and by the authors' input builder of `rhp-train`.
+use crate::artifact::Artifact;
+use crate::tracks::TrackRows;
 use crate::{Error, Result};
 use arrow::array::{Array, ArrayRef, RecordBatch};
 use arrow::compute::{cast, concat_batches};
-use rhp_schemas::artifact::Artifact;
-use rhp_schemas::tracks::TrackRows;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
@@ -49,7 +50,7 @@ pub struct Table {
     pub length: Vec<f64>,
     /// Width (m).
     pub width: Vec<f64>,
-    /// Class code ([`AgentClass::code`]).
+    /// Class code ([`crate::enums::AgentClass::code`]).
     pub class: Vec<f32>,
     /// Lane id, where known.
     pub lane_id: Vec<Option<i32>>,
@@ -58,7 +59,7 @@ pub struct Table {
 fn no_nulls(a: &dyn Array, name: &str, path: &Path) -> Result<()> {
     if a.null_count() > 0 {
         let row = (0..a.len()).find(|&i| a.is_null(i)).unwrap_or(0);
-        return Err(Error::Input {
+        return Err(Error::Schema {
             path: path.to_path_buf(),
             message: format!("row {row}: column `{name}` is null"),
         });
@@ -69,7 +70,7 @@ fn no_nulls(a: &dyn Array, name: &str, path: &Path) -> Result<()> {
 impl Table {
     /// Reads `path`, checked against `artifact` (`tracks` or `risk`).
     pub fn read(path: &Path, artifact: &Artifact) -> Result<Self> {
-        let batches = rhp_schemas::parquet_io::read_checked(path, artifact)?;
+        let batches = crate::parquet_io::read_checked(path, artifact)?;
         let schema = std::sync::Arc::new(artifact.schema());
         let arrow_err = |source| Error::Arrow {
             context: path.display().to_string(),
@@ -80,7 +81,7 @@ impl Table {
         for b in &batches {
             let mut cols: Vec<ArrayRef> = Vec::with_capacity(artifact.columns.len());
             for c in &artifact.columns {
-                let a = b.column_by_name(c.name).ok_or_else(|| Error::Input {
+                let a = b.column_by_name(c.name).ok_or_else(|| Error::Schema {
                     path: path.to_path_buf(),
                     message: format!("missing column `{}`", c.name),
                 })?;
@@ -156,7 +157,7 @@ impl Table {
             ("width", &t.width),
         ] {
             if let Some(row) = v.iter().position(|x| !x.is_finite()) {
-                return Err(Error::Input {
+                return Err(Error::Schema {
                     path: path.to_path_buf(),
                     message: format!("row {row}: column `{name}` is {}", v[row]),
                 });
@@ -194,7 +195,7 @@ impl Table {
                 if (self.rec[a], self.agent_id[a], self.frame[a])
                     == (self.rec[b], self.agent_id[b], self.frame[b])
                 {
-                    return Err(Error::Input {
+                    return Err(Error::Schema {
                         path: self.path.clone(),
                         message: format!(
                             "rows {a} and {b}: recording `{}`, agent {} has frame {} twice",
