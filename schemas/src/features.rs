@@ -27,7 +27,23 @@ pub const HISTORY_STEPS: usize = 16;
 /// Future steps per window (t0 + 0.2 s ... t0 + 5 s).
 pub const FUTURE_STEPS: usize = 25;
 /// The future steps (1-based) that end the horizons 1..5 s.
-pub const HORIZON_STEPS: [usize; 5] = [5, 10, 15, 20, 25];
+pub const HORIZON_STEPS: [usize; HORIZONS] = [5, 10, 15, 20, 25];
+/// Number of horizons (1..5 s).
+pub const HORIZONS: usize = 5;
+/// The same steps as 0-based indices into a future of [`FUTURE_STEPS`] values.
+pub const HORIZON_INDEX: [usize; HORIZONS] = {
+    let mut index = [0; HORIZONS];
+    let mut h = 0;
+    while h < HORIZONS {
+        index[h] = HORIZON_STEPS[h] - 1;
+        h += 1;
+    }
+    index
+};
+/// Time between two window steps (s).
+pub const STEP_S: f64 = 1.0 / WINDOW_HZ;
+/// Window steps per second.
+pub const STEPS_PER_S: usize = WINDOW_HZ as usize;
 /// Cap (s) of the closest-approach time feature in windows; also its value where undefined.
 pub const TCA_CAP_S: f64 = 20.0;
 /// Cap (m) of the closest-approach distance feature in windows; also its value where undefined.

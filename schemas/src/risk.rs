@@ -273,8 +273,10 @@ mod tests {
 
     #[test]
     fn out_of_range_values_are_refused_by_name() {
-        let mut p = RiskParams::default();
-        p.by = 1.5;
+        let p = RiskParams {
+            by: 1.5,
+            ..RiskParams::default()
+        };
         assert!(p.validate().unwrap_err().to_string().contains("`by`"));
         let mut f = FieldParams::defaults_at(30.0, 1.9);
         f.d_star = 0.0;

@@ -5,9 +5,10 @@
 //! `cargo run --release -p rhp-train --example profile -- [--neighbours 8] [--steps 5] [--only PART]`
 use burn::optim::AdamConfig;
 use burn::prelude::*;
+use rhp_schemas::features::{HISTORY_STEPS, HORIZONS};
 use rhp_schemas::risk::FieldParams;
 use rhp_train::loss::LossConfig;
-use rhp_train::model::{HISTORY, HORIZONS, OutputScales, RhpConfig, RiskFields};
+use rhp_train::model::{OutputScales, RhpConfig, RiskFields};
 use rhp_train::synthetic;
 use rhp_train::training::train_step;
 use std::time::Instant;
@@ -79,7 +80,7 @@ fn main() {
 
     let d = cfg.d_model;
     let ctx = Tensor::<4>::random(
-        [b, a, HISTORY, d],
+        [b, a, HISTORY_STEPS, d],
         burn::tensor::Distribution::Normal(0.0, 1.0),
         &device,
     )
@@ -145,7 +146,7 @@ fn main() {
     // Slices of the tracked `ctx` are taken inside each closure: a backward pass consumes the
     // graph of every node it reaches, so a slice taken once could not be differentiated twice.
     let dec = |backward: bool| {
-        let ego_ctx = ctx.clone().narrow(1, 0, 1).reshape([b, HISTORY, d]);
+        let ego_ctx = ctx.clone().narrow(1, 0, 1).reshape([b, HISTORY_STEPS, d]);
         let (raw, logits) = model.decoder.forward(ego_ctx, Some(memory.clone()));
         let s = raw.sum() + logits.sum();
         if backward {
@@ -162,7 +163,10 @@ fn main() {
         );
     }
     let head = |backward: bool| {
-        let last = ctx.clone().narrow(2, HISTORY - 1, 1).reshape([b, a, d]);
+        let last = ctx
+            .clone()
+            .narrow(2, HISTORY_STEPS - 1, 1)
+            .reshape([b, a, d]);
         let c = coarse_head.forward(last);
         if backward {
             let _ = c.sum().backward();

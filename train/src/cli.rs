@@ -3,7 +3,7 @@ use crate::data::WindowFiles;
 use crate::error::{Error, Result};
 use crate::form::Preset;
 use crate::loss::LossConfig;
-use crate::model::{FUTURE, InputNorm, OutputScales, RhpConfig};
+use crate::model::{InputNorm, OutputScales, RhpConfig};
 use crate::model_kind::{ModelKind, train_run};
 use crate::training::{
     RunDir, TrainConfig, TrainOptions, TrainState, TrainSummary, load_intentions, save_intentions,
@@ -11,6 +11,7 @@ use crate::training::{
 use crate::variant::Variant;
 use burn::config::Config;
 use burn::prelude::*;
+use rhp_schemas::features::FUTURE_STEPS;
 use rhp_schemas::risk::FieldParams;
 use std::path::{Path, PathBuf};
 
@@ -455,7 +456,7 @@ fn new_config(args: &TrainArgs, files: &WindowFiles) -> Result<(TrainConfig, Vec
                 .map_err(|e| Error::Input(format!("--form {e}")))?,
         }
     }
-    debug_assert_eq!(stats.pos_scale.len(), FUTURE * 2);
+    debug_assert_eq!(stats.pos_scale.len(), FUTURE_STEPS * 2);
     let model = RhpConfig::new(
         files.features,
         intentions.len() / 20,

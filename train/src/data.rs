@@ -9,7 +9,7 @@
 //! the dataset's size. The stream is a pure function of (files, split, seed, epoch), so a
 //! resumed run skips the batches it already trained on and continues exactly.
 use crate::error::{Error, Result};
-use crate::model::{Batch, FUTURE, HISTORY, HORIZON_IDX, HORIZONS};
+use crate::model::Batch;
 use arrow::array::{Array, AsArray, RecordBatch};
 use arrow::datatypes::Float32Type;
 use parquet::arrow::ProjectionMask;
@@ -20,6 +20,7 @@ use parquet::arrow::arrow_reader::{
 use rand::seq::SliceRandom;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use rhp_schemas::features::{FUTURE_STEPS, HISTORY_STEPS, HORIZON_INDEX, HORIZONS};
 use rhp_schemas::features::{STATE_FEATURES, STEP_FEATURES, windows, windows_neighbours};
 use rhp_schemas::parquet_io::open_checked;
 use std::path::{Path, PathBuf};
@@ -308,24 +309,24 @@ impl Chunk {
 
     /// Ego history of row `r` [16, F] (agent-centric frame, raw features).
     pub fn ego_hist(&self, r: usize) -> &[f32] {
-        let size = HISTORY * STEP_FEATURES.len();
+        let size = HISTORY_STEPS * STEP_FEATURES.len();
         &self.ego_hist[r * size..(r + 1) * size]
     }
 
     /// Neighbour histories of row `r` [N, 16, F] (zeros where missing).
     pub fn nbr_hist(&self, r: usize, n: usize) -> &[f32] {
-        let size = n * HISTORY * STEP_FEATURES.len();
+        let size = n * HISTORY_STEPS * STEP_FEATURES.len();
         &self.nbr_hist[r * size..(r + 1) * size]
     }
 
     /// Presence of the neighbours of row `r` at each history step [N, 16] (1 or 0).
     pub fn nbr_hist_mask(&self, r: usize, n: usize) -> &[f32] {
-        &self.nbr_hist_mask[r * n * HISTORY..(r + 1) * n * HISTORY]
+        &self.nbr_hist_mask[r * n * HISTORY_STEPS..(r + 1) * n * HISTORY_STEPS]
     }
 
     /// Ego future of row `r` [25, 4] (x, y, vx, vy; agent-centric frame).
     pub fn ego_future(&self, r: usize) -> &[f32] {
-        &self.ego_future[r * FUTURE * 4..(r + 1) * FUTURE * 4]
+        &self.ego_future[r * FUTURE_STEPS * 4..(r + 1) * FUTURE_STEPS * 4]
     }
 }
 
@@ -345,10 +346,10 @@ fn append(
         .filter(|r| splits.value(*r) == split)
         .collect();
     let sizes = [
-        ("ego_hist", HISTORY * f),
-        ("nbr_hist", n * HISTORY * f),
-        ("nbr_hist_mask", n * HISTORY),
-        ("ego_future", FUTURE * 4),
+        ("ego_hist", HISTORY_STEPS * f),
+        ("nbr_hist", n * HISTORY_STEPS * f),
+        ("nbr_hist_mask", n * HISTORY_STEPS),
+        ("ego_future", FUTURE_STEPS * 4),
         ("nbr_endpoints", n * HORIZONS * 4),
         ("nbr_endpoints_mask", n * HORIZONS),
         ("widths", n + 1),
@@ -408,13 +409,15 @@ impl HostBatch {
     fn push(&mut self, c: &Chunk, r: usize, n: usize, f: usize) {
         // Ego first, then the neighbours: [A, 16, F] per window.
         self.hist
-            .extend_from_slice(&c.ego_hist[r * HISTORY * f..(r + 1) * HISTORY * f]);
-        self.hist
-            .extend_from_slice(&c.nbr_hist[r * n * HISTORY * f..(r + 1) * n * HISTORY * f]);
-        self.nbr_hist_mask
-            .extend_from_slice(&c.nbr_hist_mask[r * n * HISTORY..(r + 1) * n * HISTORY]);
+            .extend_from_slice(&c.ego_hist[r * HISTORY_STEPS * f..(r + 1) * HISTORY_STEPS * f]);
+        self.hist.extend_from_slice(
+            &c.nbr_hist[r * n * HISTORY_STEPS * f..(r + 1) * n * HISTORY_STEPS * f],
+        );
+        self.nbr_hist_mask.extend_from_slice(
+            &c.nbr_hist_mask[r * n * HISTORY_STEPS..(r + 1) * n * HISTORY_STEPS],
+        );
         self.ego_future
-            .extend_from_slice(&c.ego_future[r * FUTURE * 4..(r + 1) * FUTURE * 4]);
+            .extend_from_slice(&c.ego_future[r * FUTURE_STEPS * 4..(r + 1) * FUTURE_STEPS * 4]);
         self.nbr_endpoints
             .extend_from_slice(&c.nbr_endpoints[r * n * HORIZONS * 4..(r + 1) * n * HORIZONS * 4]);
         self.nbr_endpoints_mask
@@ -478,25 +481,25 @@ impl HostBatch {
     pub fn into_batch(self, n: usize, f: usize, device: &Device) -> Batch {
         let b = self.rows;
         let a = n + 1;
-        let mut hist_valid = Vec::with_capacity(b * a * HISTORY);
+        let mut hist_valid = Vec::with_capacity(b * a * HISTORY_STEPS);
         let mut last_state = Vec::with_capacity(b * a * 4);
         let mut endpoints = Vec::with_capacity(b * a * HORIZONS * 4);
         let mut endpoints_valid = Vec::with_capacity(b * a * HORIZONS);
         let present = |m: &f32| *m > 0.5;
         for r in 0..b {
             // The ego is present at every step and has every endpoint; the neighbours' masks.
-            hist_valid.extend(std::iter::repeat_n(true, HISTORY));
+            hist_valid.extend(std::iter::repeat_n(true, HISTORY_STEPS));
             hist_valid.extend(
-                self.nbr_hist_mask[r * n * HISTORY..(r + 1) * n * HISTORY]
+                self.nbr_hist_mask[r * n * HISTORY_STEPS..(r + 1) * n * HISTORY_STEPS]
                     .iter()
                     .map(present),
             );
             for k in 0..a {
-                let t0 = ((r * a + k) * HISTORY + HISTORY - 1) * f;
+                let t0 = ((r * a + k) * HISTORY_STEPS + HISTORY_STEPS - 1) * f;
                 last_state.extend_from_slice(&self.hist[t0..t0 + 4]);
             }
-            for h in HORIZON_IDX {
-                let at = (r * FUTURE + h) * 4;
+            for h in HORIZON_INDEX {
+                let at = (r * FUTURE_STEPS + h) * 4;
                 endpoints.extend_from_slice(&self.ego_future[at..at + 4]);
             }
             endpoints.extend_from_slice(
@@ -510,10 +513,16 @@ impl HostBatch {
             );
         }
         Batch {
-            hist: Tensor::from_data(TensorData::new(self.hist, [b, a, HISTORY, f]), device),
-            hist_valid: Tensor::from_data(TensorData::new(hist_valid, [b, a, HISTORY]), device),
+            hist: Tensor::from_data(TensorData::new(self.hist, [b, a, HISTORY_STEPS, f]), device),
+            hist_valid: Tensor::from_data(
+                TensorData::new(hist_valid, [b, a, HISTORY_STEPS]),
+                device,
+            ),
             last_state: Tensor::from_data(TensorData::new(last_state, [b, a, 4]), device),
-            ego_future: Tensor::from_data(TensorData::new(self.ego_future, [b, FUTURE, 4]), device),
+            ego_future: Tensor::from_data(
+                TensorData::new(self.ego_future, [b, FUTURE_STEPS, 4]),
+                device,
+            ),
             endpoints: Tensor::from_data(TensorData::new(endpoints, [b, a, HORIZONS, 4]), device),
             endpoints_valid: Tensor::from_data(
                 TensorData::new(endpoints_valid, [b, a, HORIZONS]),
@@ -746,7 +755,7 @@ impl WindowFiles {
         let mut sum = vec![0f64; f];
         let mut sq = vec![0f64; f];
         let mut count = 0f64;
-        let mut res = vec![0f64; FUTURE * 4];
+        let mut res = vec![0f64; FUTURE_STEPS * 4];
         let (mut speed, mut width, mut windows) = (0f64, 0f64, 0usize);
         'outer: for (k, g, _) in &self.row_groups {
             let c = read_chunk(&self.files[*k], &self.metadata[*k], *g, split, n)?;
@@ -762,18 +771,18 @@ impl WindowFiles {
                     }
                     count += 1.0;
                 };
-                let ego = &c.ego_hist[r * HISTORY * f..(r + 1) * HISTORY * f];
-                for h in 0..HISTORY {
+                let ego = &c.ego_hist[r * HISTORY_STEPS * f..(r + 1) * HISTORY_STEPS * f];
+                for h in 0..HISTORY_STEPS {
                     add(&ego[h * f..(h + 1) * f]);
                 }
-                let nb = &c.nbr_hist[r * n * HISTORY * f..(r + 1) * n * HISTORY * f];
-                let mask = &c.nbr_hist_mask[r * n * HISTORY..(r + 1) * n * HISTORY];
+                let nb = &c.nbr_hist[r * n * HISTORY_STEPS * f..(r + 1) * n * HISTORY_STEPS * f];
+                let mask = &c.nbr_hist_mask[r * n * HISTORY_STEPS..(r + 1) * n * HISTORY_STEPS];
                 for (s, m) in mask.iter().enumerate() {
                     if *m > 0.5 {
                         add(&nb[s * f..(s + 1) * f]);
                     }
                 }
-                let last = &ego[(HISTORY - 1) * f..(HISTORY - 1) * f + 4];
+                let last = &ego[(HISTORY_STEPS - 1) * f..(HISTORY_STEPS - 1) * f + 4];
                 let (x, y, vx, vy) = (
                     last[0] as f64,
                     last[1] as f64,
@@ -782,9 +791,9 @@ impl WindowFiles {
                 );
                 speed += vx.hypot(vy);
                 width += c.widths[r * (n + 1)] as f64;
-                let fut = &c.ego_future[r * FUTURE * 4..(r + 1) * FUTURE * 4];
-                for t in 0..FUTURE {
-                    let dt = (t + 1) as f64 * crate::model::DT_S;
+                let fut = &c.ego_future[r * FUTURE_STEPS * 4..(r + 1) * FUTURE_STEPS * 4];
+                for t in 0..FUTURE_STEPS {
+                    let dt = (t + 1) as f64 * rhp_schemas::features::STEP_S;
                     let cv = [x + vx * dt, y + vy * dt, vx, vy];
                     for comp in 0..4 {
                         let d = fut[t * 4 + comp] as f64 - cv[comp];
@@ -806,7 +815,7 @@ impl WindowFiles {
             .map(|(q, m)| ((q / count - m * m).max(0.0).sqrt() as f32).max(1e-3))
             .collect();
         let rms = |comp: std::ops::Range<usize>| -> Vec<f32> {
-            (0..FUTURE)
+            (0..FUTURE_STEPS)
                 .flat_map(|t| comp.clone().map(move |c| (t, c)))
                 .map(|(t, c)| ((res[t * 4 + c] / w).sqrt() as f32).max(MIN_SCALE))
                 .collect()
@@ -846,8 +855,8 @@ mod tests {
     fn random_host(b: usize, n: usize, f: usize, seed: u64) -> HostBatch {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let mut v = |len: usize| (0..len).map(|_| rng.random_range(-50.0..50.0)).collect();
-        let hist = v(b * (n + 1) * HISTORY * f);
-        let ego_future = v(b * FUTURE * 4);
+        let hist = v(b * (n + 1) * HISTORY_STEPS * f);
+        let ego_future = v(b * FUTURE_STEPS * 4);
         let nbr_endpoints = v(b * n * HORIZONS * 4);
         let mut rng = ChaCha8Rng::seed_from_u64(seed + 1);
         let mut m = |len: usize| {
@@ -858,7 +867,7 @@ mod tests {
         HostBatch {
             rows: b,
             hist,
-            nbr_hist_mask: m(b * n * HISTORY),
+            nbr_hist_mask: m(b * n * HISTORY_STEPS),
             ego_future,
             nbr_endpoints,
             nbr_endpoints_mask: m(b * n * HORIZONS),
@@ -873,20 +882,25 @@ mod tests {
         let (b, n, f) = (5, 3, STEP_FEATURES.len());
         let h = random_host(b, n, f, 7);
         let d = Device::flex();
-        let hist =
-            Tensor::<4>::from_data(TensorData::new(h.hist.clone(), [b, n + 1, HISTORY, f]), &d);
-        let nbr_mask = Tensor::<3>::from_data(
-            TensorData::new(h.nbr_hist_mask.clone(), [b, n, HISTORY]),
+        let hist = Tensor::<4>::from_data(
+            TensorData::new(h.hist.clone(), [b, n + 1, HISTORY_STEPS, f]),
             &d,
         );
-        let valid =
-            Tensor::cat(vec![Tensor::ones([b, 1, HISTORY], &d), nbr_mask], 1).greater_elem(0.5);
+        let nbr_mask = Tensor::<3>::from_data(
+            TensorData::new(h.nbr_hist_mask.clone(), [b, n, HISTORY_STEPS]),
+            &d,
+        );
+        let valid = Tensor::cat(vec![Tensor::ones([b, 1, HISTORY_STEPS], &d), nbr_mask], 1)
+            .greater_elem(0.5);
         let last = hist
             .clone()
-            .slice([0..b, 0..n + 1, HISTORY - 1..HISTORY, 0..4])
+            .slice([0..b, 0..n + 1, HISTORY_STEPS - 1..HISTORY_STEPS, 0..4])
             .reshape([b, n + 1, 4]);
-        let fut = Tensor::<3>::from_data(TensorData::new(h.ego_future.clone(), [b, FUTURE, 4]), &d);
-        let idx: Vec<i64> = HORIZON_IDX.iter().map(|i| *i as i64).collect();
+        let fut = Tensor::<3>::from_data(
+            TensorData::new(h.ego_future.clone(), [b, FUTURE_STEPS, 4]),
+            &d,
+        );
+        let idx: Vec<i64> = HORIZON_INDEX.iter().map(|i| *i as i64).collect();
         let idx = Tensor::<1, Int>::from_data(TensorData::new(idx, [HORIZONS]), &d);
         let ego_end = fut.clone().select(1, idx).reshape([b, 1, HORIZONS, 4]);
         let nbr_end = Tensor::<4>::from_data(
@@ -958,7 +972,7 @@ mod tests {
         };
         let one = epoch(1);
         let windows: usize =
-            one.iter().map(|b| b.len()).sum::<usize>() / (4 * HISTORY * STEP_FEATURES.len());
+            one.iter().map(|b| b.len()).sum::<usize>() / (4 * HISTORY_STEPS * STEP_FEATURES.len());
         // 7 train windows in every 10 rows.
         assert_eq!(windows, 49 + 33);
         for k in [2, 3, 64] {

@@ -8,9 +8,10 @@
 //! the dataset; with [`LossUnits::Metres`] (the paper) they are plain MSE in m and m/s. The
 //! NLL is that of the bivariate Gaussian in metres.
 use crate::form::LossUnits;
-use crate::model::{Batch, FUTURE, HORIZON_IDX, HORIZONS, Prediction, RhpModel};
+use crate::model::{Batch, Prediction, RhpModel};
 use burn::config::Config;
 use burn::prelude::*;
+use rhp_schemas::features::{FUTURE_STEPS, HORIZON_INDEX, HORIZONS};
 
 /// Weights of the loss terms.
 #[derive(Config, Debug)]
@@ -105,12 +106,12 @@ impl LossConfig {
         let vel = pick4(pred.vel.clone());
         let rho = (pred.rho.clone() * onehot.clone().reshape([b, c, 1]))
             .sum_dim(1)
-            .reshape([b, FUTURE]);
+            .reshape([b, FUTURE_STEPS]);
         let u = batch.ego_future.clone().narrow(2, 0, 2);
         let v = batch.ego_future.clone().narrow(2, 2, 2);
         let nll = bivariate_nll(mu, sigma, rho, u).mean().reshape([1]);
         let vel_err = match model.form.loss_units {
-            LossUnits::Scales => (vel - v) / model.vel_scale.clone().reshape([1, FUTURE, 2]),
+            LossUnits::Scales => (vel - v) / model.vel_scale.clone().reshape([1, FUTURE_STEPS, 2]),
             LossUnits::Metres => vel - v,
         };
         let vel_mse = vel_err.square().sum_dim(2).mean().reshape([1]);
@@ -139,7 +140,7 @@ impl LossConfig {
 /// and over the 4 components.
 pub fn coarse_loss(model: &RhpModel, coarse: Tensor<4>, batch: &Batch) -> Tensor<1> {
     let device = coarse.device();
-    let idx: Vec<i64> = HORIZON_IDX.iter().map(|i| *i as i64).collect();
+    let idx: Vec<i64> = HORIZON_INDEX.iter().map(|i| *i as i64).collect();
     let idx = Tensor::<1, Int>::from_data(TensorData::new(idx, [HORIZONS]), &device);
     let scale = Tensor::cat(
         vec![

@@ -25,18 +25,9 @@ use burn::nn::{
 };
 use burn::prelude::*;
 use burn::tensor::activation::{log_softmax, relu, softplus};
+use rhp_schemas::features::{FUTURE_STEPS, HISTORY_STEPS, HORIZON_INDEX, HORIZONS, STEP_S};
 use rhp_schemas::risk::FieldParams;
 
-/// History steps per window (t0 included).
-pub const HISTORY: usize = 16;
-/// Future steps per window.
-pub const FUTURE: usize = 25;
-/// Horizon ends (1..5 s) as 0-based future step indices.
-pub const HORIZON_IDX: [usize; 5] = [4, 9, 14, 19, 24];
-/// Number of horizons.
-pub const HORIZONS: usize = 5;
-/// Time step (s).
-pub const DT_S: f64 = 0.2;
 /// Smallest sigma relative to its scale (keeps the Gaussian NLL finite).
 pub const SIGMA_FLOOR: f64 = 1e-3;
 /// Largest |rho| (keeps `1 - rho^2` away from 0 in f32).
@@ -62,16 +53,16 @@ pub enum RiskFields {
 /// constant-velocity extrapolation, per future step and component.
 #[derive(Config, Debug, PartialEq)]
 pub struct OutputScales {
-    /// Position scale (m), [FUTURE * 2] row-major (step, x/y).
+    /// Position scale (m), [FUTURE_STEPS * 2] row-major (step, x/y).
     pub pos: Vec<f32>,
-    /// Velocity scale (m/s), [FUTURE * 2] row-major (step, vx/vy).
+    /// Velocity scale (m/s), [FUTURE_STEPS * 2] row-major (step, vx/vy).
     pub vel: Vec<f32>,
 }
 
 impl OutputScales {
     /// Unit scales (1 m, 1 m/s) everywhere.
     pub fn ones() -> Self {
-        Self::new(vec![1.0; FUTURE * 2], vec![1.0; FUTURE * 2])
+        Self::new(vec![1.0; FUTURE_STEPS * 2], vec![1.0; FUTURE_STEPS * 2])
     }
 }
 
@@ -162,7 +153,7 @@ impl RhpConfig {
                 self.variant
             ));
         }
-        if self.scales.pos.len() != FUTURE * 2 || self.scales.vel.len() != FUTURE * 2 {
+        if self.scales.pos.len() != FUTURE_STEPS * 2 || self.scales.vel.len() != FUTURE_STEPS * 2 {
             return Err("output scales must hold 25 x 2 values each".into());
         }
         if self
@@ -217,9 +208,12 @@ impl RhpConfig {
                 .with_risk_residual(self.form.risk_residual)
                 .with_causal(self.form.causal_decoder)
                 .init(device);
-        let scale =
-            |v: &Vec<f32>| Tensor::<2>::from_data(TensorData::new(v.clone(), [FUTURE, 2]), device);
-        let steps: Vec<f32> = (1..=FUTURE).map(|k| (k as f64 * DT_S) as f32).collect();
+        let scale = |v: &Vec<f32>| {
+            Tensor::<2>::from_data(TensorData::new(v.clone(), [FUTURE_STEPS, 2]), device)
+        };
+        let steps: Vec<f32> = (1..=FUTURE_STEPS)
+            .map(|k| (k as f64 * STEP_S) as f32)
+            .collect();
         let (mean, std) = if self.input_norm.mean.is_empty() {
             (vec![0.0; self.n_features], vec![1.0; self.n_features])
         } else {
@@ -237,7 +231,7 @@ impl RhpConfig {
             decoder,
             pos_scale: scale(&self.scales.pos),
             vel_scale: scale(&self.scales.vel),
-            future_t: Tensor::from_data(TensorData::new(steps, [FUTURE]), device),
+            future_t: Tensor::from_data(TensorData::new(steps, [FUTURE_STEPS]), device),
             variant: self.variant,
             risk_fields: self.risk_fields,
             form: self.form.clone(),
@@ -381,9 +375,9 @@ impl RhpModel {
             / self.feature_std.clone().reshape([1, 1, 1, f]);
         let ctx = self.encoder.forward(hist, batch.hist_valid.clone());
         let d = ctx.dims()[3];
-        let last = narrow(ctx.clone(), 2, HISTORY - 1, 1).reshape([b, a, d]);
+        let last = narrow(ctx.clone(), 2, HISTORY_STEPS - 1, 1).reshape([b, a, d]);
 
-        let horizon_t = self.future_t.clone().select(0, self.index(&HORIZON_IDX));
+        let horizon_t = self.future_t.clone().select(0, self.index(&HORIZON_INDEX));
         let cv = |state: Tensor<3>, t: Tensor<1>, n: usize| -> Tensor<4> {
             // [B, A, 4] -> constant-velocity states at times t [n]: [B, A, n, 4].
             let k = state.dims()[1];
@@ -397,8 +391,8 @@ impl RhpModel {
         let cv_end = cv(batch.last_state.clone(), horizon_t, HORIZONS);
         let end_scale = Tensor::cat(
             vec![
-                self.pos_scale.clone().select(0, self.index(&HORIZON_IDX)),
-                self.vel_scale.clone().select(0, self.index(&HORIZON_IDX)),
+                self.pos_scale.clone().select(0, self.index(&HORIZON_INDEX)),
+                self.vel_scale.clone().select(0, self.index(&HORIZON_INDEX)),
             ],
             1,
         )
@@ -477,14 +471,15 @@ impl RhpModel {
             }
         };
 
-        let ego_ctx = narrow(ctx, 1, 0, 1).reshape([b, HISTORY, d]);
+        let ego_ctx = narrow(ctx, 1, 0, 1).reshape([b, HISTORY_STEPS, d]);
         let (raw, logits) = self.decoder.forward(ego_ctx, memory);
         let c = logits.dims()[1];
         // raw: [B, c, 25, 7] = mu (2), sigma (2), rho, v (2).
         let ego_state = batch.last_state.clone().slice([0..b, 0..1, 0..4]);
-        let cv_ego = cv(ego_state, self.future_t.clone(), FUTURE).reshape([b, 1, FUTURE, 4]);
-        let pos_scale = self.pos_scale.clone().reshape([1, 1, FUTURE, 2]);
-        let vel_scale = self.vel_scale.clone().reshape([1, 1, FUTURE, 2]);
+        let cv_ego =
+            cv(ego_state, self.future_t.clone(), FUTURE_STEPS).reshape([b, 1, FUTURE_STEPS, 4]);
+        let pos_scale = self.pos_scale.clone().reshape([1, 1, FUTURE_STEPS, 2]);
+        let vel_scale = self.vel_scale.clone().reshape([1, 1, FUTURE_STEPS, 2]);
         let (raw_mu, raw_sigma) = (narrow(raw.clone(), 3, 0, 2), narrow(raw.clone(), 3, 2, 2));
         let (raw_rho, raw_vel) = (narrow(raw.clone(), 3, 4, 1), narrow(raw, 3, 5, 2));
         let (mu, vel) = match self.form.output {
@@ -505,7 +500,7 @@ impl RhpModel {
                 raw_rho.clamp(-RHO_CLIP, RHO_CLIP),
             ),
         };
-        let rho = rho.reshape([b, c, FUTURE]);
+        let rho = rho.reshape([b, c, FUTURE_STEPS]);
         Prediction {
             mu,
             sigma,
@@ -665,7 +660,7 @@ impl EncoderConfig {
             spatial: (0..self.n_layers).map(|_| block().init(device)).collect(),
             temporal: (0..self.n_layers).map(|_| block().init(device)).collect(),
             pos: PositionalEncodingConfig::new(self.d_model)
-                .with_max_sequence_size(HISTORY)
+                .with_max_sequence_size(HISTORY_STEPS)
                 .init(device),
         }
     }
@@ -1184,8 +1179,8 @@ impl DecoderConfig {
         let d = self.d_model;
         Decoder {
             queries: Initializer::XavierUniform { gain: 1.0 }.init_with(
-                [self.modes, FUTURE, d],
-                Some(FUTURE * d),
+                [self.modes, FUTURE_STEPS, d],
+                Some(FUTURE_STEPS * d),
                 Some(self.modes * d),
                 device,
             ),
@@ -1271,14 +1266,14 @@ impl Decoder {
         let [b, _, d] = ego_ctx.dims();
         let q0 = self.queries.val();
         let c = q0.dims()[0];
-        let mut q = q0
-            .unsqueeze_dim::<4>(0)
-            .expand([b as i64, c as i64, FUTURE as i64, d as i64]);
+        let mut q =
+            q0.unsqueeze_dim::<4>(0)
+                .expand([b as i64, c as i64, FUTURE_STEPS as i64, d as i64]);
         for (m, layer) in self.layers.iter().enumerate() {
             if let (Some(p), Some(attn)) = (&memory, self.risk_attn.get(m)) {
                 // Cross-attention is independent per query token, so the c * 25 queries of a
                 // sample attend over its P at once (the same as copying P per mode).
-                let flat = q.clone().reshape([b, c * FUTURE, d]);
+                let flat = q.clone().reshape([b, c * FUTURE_STEPS, d]);
                 let att = mha(attn, flat.clone(), p.clone(), p.clone(), None);
                 let att = match self.risk_gate.get(m) {
                     Some(g) => att * g.val().tanh().reshape([1, 1, 1]),
@@ -1288,7 +1283,7 @@ impl Decoder {
                     Some(norm) => add_norm(flat, att, norm, LAYER_NORM_EPS),
                     None => flat + att,
                 };
-                q = sum.reshape([b, c, FUTURE, d]);
+                q = sum.reshape([b, c, FUTURE_STEPS, d]);
             }
             for sub in &layer.layers {
                 q = decoder_layer(sub, q, &ego_ctx, self.causal);
@@ -1422,10 +1417,10 @@ mod tests {
         let model = cfg.init(synthetic::intentions(7, 1, &device), &device);
         let batch = synthetic::batch(3, 4, F, 2, &device);
         let p = model.forward(&batch);
-        assert_eq!(p.mu.dims(), [3, 3, FUTURE, 2]);
-        assert_eq!(p.sigma.dims(), [3, 3, FUTURE, 2]);
-        assert_eq!(p.rho.dims(), [3, 3, FUTURE]);
-        assert_eq!(p.vel.dims(), [3, 3, FUTURE, 2]);
+        assert_eq!(p.mu.dims(), [3, 3, FUTURE_STEPS, 2]);
+        assert_eq!(p.sigma.dims(), [3, 3, FUTURE_STEPS, 2]);
+        assert_eq!(p.rho.dims(), [3, 3, FUTURE_STEPS]);
+        assert_eq!(p.vel.dims(), [3, 3, FUTURE_STEPS, 2]);
         assert_eq!(p.coarse.as_ref().unwrap().dims(), [3, 5, HORIZONS, 4]);
         assert_eq!(
             p.endpoint_risk.as_ref().unwrap().dims(),
@@ -1445,7 +1440,7 @@ mod tests {
         let device = Device::flex();
         device.seed(5);
         let ego_ctx = Tensor::<3>::random(
-            [2, HISTORY, 16],
+            [2, HISTORY_STEPS, 16],
             burn::tensor::Distribution::Normal(0.0, 1.0),
             &device,
         );
@@ -1709,7 +1704,7 @@ mod tests {
                 .slice([0..b, 0..1, 2..4])
                 .reshape([b, 1, 1, 2]);
             let times = Tensor::<1>::from_data(
-                TensorData::new((1..=t).map(|k| (k as f64 * DT_S) as f32).collect(), [t]),
+                TensorData::new((1..=t).map(|k| (k as f64 * STEP_S) as f32).collect(), [t]),
                 &device,
             )
             .reshape([1, 1, t, 1]);
@@ -1743,9 +1738,9 @@ mod tests {
                 let vel = last.narrow(2, 2, 2).unsqueeze_dim::<4>(2);
                 let horizon_t = Tensor::<1>::from_data(
                     TensorData::new(
-                        HORIZON_IDX
+                        HORIZON_INDEX
                             .iter()
-                            .map(|k| ((k + 1) as f64 * DT_S) as f32)
+                            .map(|k| ((k + 1) as f64 * STEP_S) as f32)
                             .collect(),
                         [e],
                     ),
@@ -2075,7 +2070,7 @@ mod tests {
         let batch = synthetic::batch(3, 3, F, 26, &device);
         device.seed(17);
         let mut cfg = config(Variant::B, 0);
-        cfg.scales = OutputScales::new(vec![2.0; FUTURE * 2], vec![2.0; FUTURE * 2]);
+        cfg.scales = OutputScales::new(vec![2.0; FUTURE_STEPS * 2], vec![2.0; FUTURE_STEPS * 2]);
         let base = cfg.init(Tensor::zeros([0, HORIZONS, 4], &device), &device);
         let mut terms = Vec::new();
         for assignment in ["loss_units=scales", "loss_units=metres"] {
@@ -2161,8 +2156,8 @@ mod tests {
         let embed = LinearConfig::new(F, 16).init(&device);
         let lstm = LstmConfig::new(16, 16, true).init(&device);
         let normal = burn::tensor::Distribution::Normal(0.0, 1.0);
-        let x = Tensor::<3>::random([5, HISTORY, F], normal, &device);
-        let pick = Tensor::<3>::random([5, HISTORY, 16], normal, &device);
+        let x = Tensor::<3>::random([5, HISTORY_STEPS, F], normal, &device);
+        let pick = Tensor::<3>::random([5, HISTORY_STEPS, 16], normal, &device);
         // The fused recurrence (on Flex) and the composed one (every other backend's).
         let (w_x, w_h, bias) = lstm_weights(&lstm);
         for ours in [
@@ -2282,23 +2277,23 @@ mod tests {
         let layer = TransformerDecoderConfig::new(16, 32, 2, 1).init(&device);
         let normal = burn::tensor::Distribution::Normal(0.0, 1.0);
         let (b, c) = (3, 4);
-        let q = Tensor::<4>::random([b, c, FUTURE, 16], normal, &device);
-        let ctx = Tensor::<3>::random([b, HISTORY, 16], normal, &device);
+        let q = Tensor::<4>::random([b, c, FUTURE_STEPS, 16], normal, &device);
+        let ctx = Tensor::<3>::random([b, HISTORY_STEPS, 16], normal, &device);
         let memory = ctx
             .clone()
             .unsqueeze_dim::<4>(1)
-            .expand([b, c, HISTORY, 16])
-            .reshape([b * c, HISTORY, 16]);
+            .expand([b, c, HISTORY_STEPS, 16])
+            .reshape([b * c, HISTORY_STEPS, 16]);
         for causal in [false, true] {
             let ours = decoder_layer(&layer.layers[0], q.clone(), &ctx, causal);
             let input = burn::nn::transformer::TransformerDecoderInput::new(
-                q.clone().reshape([b * c, FUTURE, 16]),
+                q.clone().reshape([b * c, FUTURE_STEPS, 16]),
                 memory.clone(),
             );
             let input = if causal {
                 input.target_mask_attn(burn::nn::attention::generate_autoregressive_mask(
                     b * c,
-                    FUTURE,
+                    FUTURE_STEPS,
                     &device,
                 ))
             } else {
@@ -2306,14 +2301,14 @@ mod tests {
             };
             let theirs = layer.forward(input);
             assert!(
-                max_diff(ours.reshape([b * c, FUTURE, 16]), theirs) < 1e-5,
+                max_diff(ours.reshape([b * c, FUTURE_STEPS, 16]), theirs) < 1e-5,
                 "causal {causal}"
             );
         }
         // The causal layer's first step sees only itself: changing later steps leaves it.
         let later = q.clone().slice_assign(
-            [0..b, 0..c, 1..FUTURE, 0..16],
-            Tensor::zeros([b, c, FUTURE - 1, 16], &device),
+            [0..b, 0..c, 1..FUTURE_STEPS, 0..16],
+            Tensor::zeros([b, c, FUTURE_STEPS - 1, 16], &device),
         );
         let first = |x: Tensor<4>, causal: bool| {
             decoder_layer(&layer.layers[0], x, &ctx, causal).narrow(2, 0, 1)

@@ -3,7 +3,7 @@
 //! frame: the ego at the origin heading +x; neighbours in adjacent lanes; futures that
 //! accelerate and sometimes change lane.
 use crate::error::{Error, Result};
-use crate::model::{Batch, DT_S, FUTURE, HISTORY, HORIZON_IDX, HORIZONS};
+use crate::model::Batch;
 use arrow::array::{
     ArrayRef, BooleanArray, FixedSizeListArray, Float32Array, Float64Array, Int32Array, Int64Array,
     RecordBatch, StringArray,
@@ -12,6 +12,7 @@ use arrow::datatypes::{DataType, Field};
 use burn::prelude::*;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use rhp_schemas::features::{FUTURE_STEPS, HISTORY_STEPS, HORIZON_INDEX, HORIZONS, STEP_S};
 use rhp_schemas::features::{STEP_FEATURES, windows_schema};
 use rhp_schemas::intentions::intentions_schema;
 use rhp_schemas::parquet_io::{WriteOptions, write_batches};
@@ -45,10 +46,10 @@ fn batch_with(
     device: &Device,
 ) -> Batch {
     let a = n + 1;
-    let mut hist = vec![0f32; b * a * HISTORY * f];
-    let mut valid = vec![false; b * a * HISTORY];
+    let mut hist = vec![0f32; b * a * HISTORY_STEPS * f];
+    let mut valid = vec![false; b * a * HISTORY_STEPS];
     let mut last = vec![0f32; b * a * 4];
-    let mut fut = vec![0f32; b * FUTURE * 4];
+    let mut fut = vec![0f32; b * FUTURE_STEPS * 4];
     let mut ends = vec![0f32; b * a * HORIZONS * 4];
     let mut ends_valid = vec![false; b * a * HORIZONS];
     for s in 0..b {
@@ -99,44 +100,44 @@ fn batch_with(
             let first = if k == 0 {
                 0
             } else {
-                rng.random_range(0..HISTORY / 2)
+                rng.random_range(0..HISTORY_STEPS / 2)
             };
-            for h in first..HISTORY {
-                let t = (h as f64 - (HISTORY - 1) as f64) * DT_S;
+            for h in first..HISTORY_STEPS {
+                let t = (h as f64 - (HISTORY_STEPS - 1) as f64) * STEP_S;
                 let st = state_at(t);
-                let base = ((s * a + k) * HISTORY + h) * f;
+                let base = ((s * a + k) * HISTORY_STEPS + h) * f;
                 for (c, v) in st.iter().enumerate().take(f.saturating_sub(1)) {
                     hist[base + c] = *v as f32;
                 }
                 hist[base + f - 1] = 1.0;
-                valid[(s * a + k) * HISTORY + h] = true;
+                valid[(s * a + k) * HISTORY_STEPS + h] = true;
             }
             let st = state_at(0.0);
             for c in 0..4 {
                 last[(s * a + k) * 4 + c] = st[c] as f32;
             }
-            for (e, step) in HORIZON_IDX.iter().enumerate() {
-                let st = state_at((*step + 1) as f64 * DT_S);
+            for (e, step) in HORIZON_INDEX.iter().enumerate() {
+                let st = state_at((*step + 1) as f64 * STEP_S);
                 for c in 0..4 {
                     ends[((s * a + k) * HORIZONS + e) * 4 + c] = st[c] as f32;
                 }
                 ends_valid[(s * a + k) * HORIZONS + e] = true;
             }
             if k == 0 {
-                for step in 0..FUTURE {
-                    let st = state_at((step + 1) as f64 * DT_S);
+                for step in 0..FUTURE_STEPS {
+                    let st = state_at((step + 1) as f64 * STEP_S);
                     for c in 0..4 {
-                        fut[(s * FUTURE + step) * 4 + c] = st[c] as f32;
+                        fut[(s * FUTURE_STEPS + step) * 4 + c] = st[c] as f32;
                     }
                 }
             }
         }
     }
     Batch {
-        hist: Tensor::from_data(TensorData::new(hist, [b, a, HISTORY, f]), device),
-        hist_valid: Tensor::from_data(TensorData::new(valid, [b, a, HISTORY]), device),
+        hist: Tensor::from_data(TensorData::new(hist, [b, a, HISTORY_STEPS, f]), device),
+        hist_valid: Tensor::from_data(TensorData::new(valid, [b, a, HISTORY_STEPS]), device),
         last_state: Tensor::from_data(TensorData::new(last, [b, a, 4]), device),
-        ego_future: Tensor::from_data(TensorData::new(fut, [b, FUTURE, 4]), device),
+        ego_future: Tensor::from_data(TensorData::new(fut, [b, FUTURE_STEPS, 4]), device),
         endpoints: Tensor::from_data(TensorData::new(ends, [b, a, HORIZONS, 4]), device),
         endpoints_valid: Tensor::from_data(TensorData::new(ends_valid, [b, a, HORIZONS]), device),
     }
@@ -225,7 +226,7 @@ pub fn windows_batch(rows: usize, n: usize, seed: u64) -> Result<RecordBatch> {
     let b = batch(rows, n, f, seed, &Device::flex());
     let a = n + 1;
     let hist = host(b.hist)?;
-    let per = HISTORY * f;
+    let per = HISTORY_STEPS * f;
     let (mut ego_hist, mut nbr_hist) = (Vec::new(), Vec::new());
     for r in 0..rows {
         ego_hist.extend_from_slice(&hist[r * a * per..r * a * per + per]);
@@ -237,7 +238,7 @@ pub fn windows_batch(rows: usize, n: usize, seed: u64) -> Result<RecordBatch> {
             .flat_map(|r| v[(r * a + 1) * size..(r + 1) * a * size].iter().copied())
             .collect()
     };
-    let nbr_mask = neighbours_of(&host(b.hist_valid.float())?, HISTORY);
+    let nbr_mask = neighbours_of(&host(b.hist_valid.float())?, HISTORY_STEPS);
     let nbr_ends = neighbours_of(&host(b.endpoints)?, HORIZONS * 4);
     let nbr_ends_mask = neighbours_of(&host(b.endpoints_valid.float())?, HORIZONS);
     let ego_future = host(b.ego_future)?;
@@ -257,10 +258,10 @@ pub fn windows_batch(rows: usize, n: usize, seed: u64) -> Result<RecordBatch> {
             "scenario" => Arc::new(StringArray::from_iter_values(
                 (0..rows).map(|_| "unlabelled"),
             )),
-            "ego_hist" => f32_list(std::mem::take(&mut ego_hist), HISTORY * f),
-            "nbr_hist" => f32_list(std::mem::take(&mut nbr_hist), n * HISTORY * f),
-            "nbr_hist_mask" => f32_list(nbr_mask.clone(), n * HISTORY),
-            "ego_future" => f32_list(ego_future.clone(), FUTURE * 4),
+            "ego_hist" => f32_list(std::mem::take(&mut ego_hist), HISTORY_STEPS * f),
+            "nbr_hist" => f32_list(std::mem::take(&mut nbr_hist), n * HISTORY_STEPS * f),
+            "nbr_hist_mask" => f32_list(nbr_mask.clone(), n * HISTORY_STEPS),
+            "ego_future" => f32_list(ego_future.clone(), FUTURE_STEPS * 4),
             "nbr_endpoints" => f32_list(nbr_ends.clone(), n * HORIZONS * 4),
             "nbr_endpoints_mask" => f32_list(nbr_ends_mask.clone(), n * HORIZONS),
             "classes" | "lane_ids" => f32_list(vec![0.0; rows * a], a),

@@ -3,10 +3,10 @@
 use arrow::array::{Float64Array, StringArray};
 use burn::module::Module;
 use burn::prelude::*;
+use rhp_schemas::features::FUTURE_STEPS;
 use rhp_schemas::features::STEP_FEATURES;
 use rhp_train::cli::{self, TrainArgs, fresh};
 use rhp_train::data::{StreamOptions, WindowFiles};
-use rhp_train::model::FUTURE;
 use rhp_train::synthetic;
 use rhp_train::training::{
     RunDir, TrainConfig, TrainOptions, load_checkpoint, load_intentions, read_log, save_checkpoint,
@@ -82,7 +82,10 @@ fn loader_streams_each_split_window_once_per_epoch() {
         let mut futures = Vec::new();
         while let Some(b) = s.next_batch(&device).unwrap() {
             let v = host(b.ego_future.clone());
-            futures.extend(v.chunks(FUTURE * 4).map(|c| c[FUTURE * 4 - 4].to_bits()));
+            futures.extend(
+                v.chunks(FUTURE_STEPS * 4)
+                    .map(|c| c[FUTURE_STEPS * 4 - 4].to_bits()),
+            );
         }
         futures
     };
@@ -119,7 +122,7 @@ fn loader_streams_each_split_window_once_per_epoch() {
     assert!((st.mean_width_m - 1.9).abs() < 1e-6);
     assert!(st.pos_scale.iter().all(|s| *s >= 0.05));
     // The last position step's residual scale grows with the horizon (accelerations).
-    assert!(st.pos_scale[2 * (FUTURE - 1)] > st.pos_scale[0]);
+    assert!(st.pos_scale[2 * (FUTURE_STEPS - 1)] > st.pos_scale[0]);
 }
 
 #[test]
@@ -256,7 +259,7 @@ fn a_run_writes_its_folder_and_resumes_exactly() {
     .unwrap();
     assert_eq!(cfg2.epochs, 2);
     let p = best.forward(&synthetic::batch(2, N, F, 5, &plain));
-    assert_eq!(p.mu.dims(), [2, 3, FUTURE, 2]);
+    assert_eq!(p.mu.dims(), [2, 3, FUTURE_STEPS, 2]);
 }
 
 /// The model's field starts from the parameters the windows were made with (`--risk-init
@@ -482,7 +485,7 @@ fn learned_baseline_runs_train_resume_and_evaluate() {
             load_any_run(dir.path(), &killed_name, Checkpoint::Last, &plain).unwrap();
         assert_eq!(resumed.kind(), kind);
         let (p, q) = (full.forward(&batch), resumed.forward(&batch));
-        assert_eq!(p.mu.dims(), [5, modes, FUTURE, 2]);
+        assert_eq!(p.mu.dims(), [5, modes, FUTURE_STEPS, 2]);
         let diff = host((p.mu.clone() - q.mu).abs().max())[0];
         assert!(diff <= 1e-5, "{name}: resumed run differs by {diff} m");
 

@@ -11,8 +11,9 @@
 //! rounding of the ingest. SHRP2's preprocessing is not published: our event frame stands in
 //! for theirs, neighbours are the 18 nearest objects with a full history, and the loader's risk
 //! formulas (with its rotation quirk) are applied to them.
-use super::{AuthorsDataset, FEATURES, FT, HISTORY};
+use super::{AuthorsDataset, FEATURES, FT};
 use crate::error::{Error, Result};
+use rhp_schemas::features::HISTORY_STEPS;
 use rhp_schemas::table::Table;
 use std::collections::HashMap;
 use std::path::Path;
@@ -347,22 +348,22 @@ pub fn window_input(
     let step = frame_step(dataset);
     let n = dataset.agents();
     let history = |agent: i64| -> Option<Vec<usize>> {
-        (0..HISTORY as i64)
-            .map(|s| idx.at(agent, t0 - (HISTORY as i64 - 1 - s) * step))
+        (0..HISTORY_STEPS as i64)
+            .map(|s| idx.at(agent, t0 - (HISTORY_STEPS as i64 - 1 - s) * step))
             .collect()
     };
     let Some(ego_rows) = history(ego) else {
         return Ok(None);
     };
-    let r0 = ego_rows[HISTORY - 1];
+    let r0 = ego_rows[HISTORY_STEPS - 1];
     let road = idx.table.road[r0];
     let e = idx.raw(dataset, r0);
     let slots = neighbour_slots(dataset, idx, ego, &e, road, t0);
-    let mut grid = vec![0f32; n * HISTORY * FEATURES];
+    let mut grid = vec![0f32; n * HISTORY_STEPS * FEATURES];
     let mut adj = vec![0f32; n];
     let mut risk_sum = (0.0, 0.0);
     let mut fill = |row: usize, rows: &[usize], rel: (f64, f64), risk: (f64, f64)| {
-        let own = idx.raw(dataset, rows[HISTORY - 1]);
+        let own = idx.raw(dataset, rows[HISTORY_STEPS - 1]);
         for (s, r) in rows.iter().enumerate() {
             let st = idx.raw(dataset, *r);
             let f = [
@@ -380,7 +381,7 @@ pub fn window_input(
                 risk.0,
                 risk.1,
             ];
-            let at = (row * HISTORY + s) * FEATURES;
+            let at = (row * HISTORY_STEPS + s) * FEATURES;
             for (o, v) in grid[at..at + FEATURES].iter_mut().zip(f) {
                 *o = v as f32;
             }
@@ -391,7 +392,7 @@ pub fn window_input(
             continue;
         }
         let Some(rows) = history(*id) else { continue };
-        let j = idx.raw(dataset, rows[HISTORY - 1]);
+        let j = idx.raw(dataset, rows[HISTORY_STEPS - 1]);
         let risk = history_risk(dataset, &e, &j);
         risk_sum = (risk_sum.0 + risk.0, risk_sum.1 + risk.1);
         fill(i + 1, &rows, (j.y - e.y, j.x - e.x), risk);

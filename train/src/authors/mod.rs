@@ -24,18 +24,10 @@ use crate::error::{Error, Result};
 
 /// Metres per foot: the authors' loaders keep positions in feet.
 pub const FT: f64 = 0.3048;
-/// History steps of their loader (3 s at 5 Hz, t0 included).
-pub const HISTORY: usize = 16;
-/// Future steps of their decoder (5 s at 5 Hz).
-pub const FUTURE: usize = 25;
 /// Modes of their decoder.
 pub const MODES: usize = 6;
 /// Features per agent and step of their loader.
 pub const FEATURES: usize = 13;
-/// Horizons of the coarse endpoints and the templates (1..5 s).
-pub const HORIZONS: usize = 5;
-/// 0-based 5 Hz future steps of the 1..5 s horizons.
-pub const HORIZON_STEPS: [usize; HORIZONS] = [4, 9, 14, 19, 24];
 
 /// The two released configurations.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]

@@ -9,11 +9,12 @@
 //! is lateral), probabilities `[B, 6]`.
 use super::state_dict::StateDict;
 use super::templates::Templates;
-use super::{AuthorsDataset, FEATURES, FT, FUTURE, HISTORY, HORIZONS, MODES};
+use super::{AuthorsDataset, FEATURES, FT, MODES};
 use crate::error::{Error, Result};
 use burn::module::{Module, Param};
 use burn::prelude::*;
 use burn::tensor::activation::{elu, relu, sigmoid, softmax};
+use rhp_schemas::features::{FUTURE_STEPS, HISTORY_STEPS, HORIZONS};
 
 /// Hidden width of every part.
 pub const D: usize = 64;
@@ -189,13 +190,13 @@ impl EncoderBlock {
     fn load(sd: &mut StateDict, prefix: &str, dev: &Device) -> Result<Self> {
         let inner = HEADS * HEAD_W;
         let p = |s: &str| format!("{prefix}.{s}");
-        let pe = sd.take(&p("position_encoding.pe"), &[1, 1, HISTORY, D])?;
+        let pe = sd.take(&p("position_encoding.pe"), &[1, 1, HISTORY_STEPS, D])?;
         Ok(Self {
             spatial: Projections::load(sd, &p("spatial"), dev)?,
             first_glu: Glu::load(sd, &p("first_glu"), dev)?,
             second_glu: Glu::load(sd, &p("second_glu"), dev)?,
             pe: Param::from_tensor(Tensor::from_data(
-                TensorData::new(pe, [1, 1, HISTORY, D]),
+                TensorData::new(pe, [1, 1, HISTORY_STEPS, D]),
                 dev,
             )),
             qt: TorchLinear::load(sd, &p("qt"), D, inner, dev)?,
@@ -500,10 +501,15 @@ impl AuthorsNet {
         let blocks = (0..dataset.encoder_blocks())
             .map(|i| EncoderBlock::load(e, &format!("encoder_blocks.{i}"), dev))
             .collect::<Result<Vec<_>>>()?;
-        let goal_pred =
-            TorchLinear::load(&mut predictor, "goal_pred", HISTORY * D, HORIZONS * 4, dev)?;
+        let goal_pred = TorchLinear::load(
+            &mut predictor,
+            "goal_pred",
+            HISTORY_STEPS * D,
+            HORIZONS * 4,
+            dev,
+        )?;
         let g = &mut decoder;
-        let q = g.take("Q", &[FUTURE, 1, MODES, D])?;
+        let q = g.take("Q", &[FUTURE_STEPS, 1, MODES, D])?;
         let risk_para = g.take("risk_para", &[11])?;
         let risk_attn = TorchMha::load(g, "risk_attn_layers", dev)?;
         let decoder_layers = (0..dataset.decoder_layers())
@@ -519,7 +525,7 @@ impl AuthorsNet {
             )
         };
         let (obs1, obs2, obs3) = (obs(g, 0, D)?, obs(g, 2, D)?, obs(g, 4, 7)?);
-        let mlp_prob = TorchLinear::load(g, "mlp_prob", FUTURE, 1, dev)?;
+        let mlp_prob = TorchLinear::load(g, "mlp_prob", FUTURE_STEPS, 1, dev)?;
         let prob_predictor = TorchLinear::load(g, "prob_predictor", D, 1, dev)?;
         let risk_embed =
             TorchLinear::load(g, "riskembed1.0", dataset.risk_embedding_inputs(), D, dev)?;
@@ -535,7 +541,7 @@ impl AuthorsNet {
             blocks,
             goal_pred,
             queries: Param::from_tensor(Tensor::from_data(
-                TensorData::new(q, [FUTURE, 1, MODES, D]),
+                TensorData::new(q, [FUTURE_STEPS, 1, MODES, D]),
                 dev,
             )),
             risk_para: Param::from_tensor(Tensor::from_data(TensorData::new(risk_para, [11]), dev)),
@@ -739,22 +745,23 @@ impl AuthorsNet {
         let mut out = self
             .queries
             .val()
-            .reshape([FUTURE, MODES, D])
+            .reshape([FUTURE_STEPS, MODES, D])
             .swap_dims(0, 1)
             .unsqueeze_dim::<4>(0)
-            .expand([b, MODES, FUTURE, D])
-            .reshape([b * MODES, FUTURE, D]);
+            .expand([b, MODES, FUTURE_STEPS, D])
+            .reshape([b * MODES, FUTURE_STEPS, D]);
         // PyTorch's boolean causal mask as an additive one: -inf above the diagonal.
-        let causal: Vec<f32> = (0..FUTURE * FUTURE)
+        let causal: Vec<f32> = (0..FUTURE_STEPS * FUTURE_STEPS)
             .map(|i| {
-                if i % FUTURE > i / FUTURE {
+                if i % FUTURE_STEPS > i / FUTURE_STEPS {
                     f32::NEG_INFINITY
                 } else {
                     0.0
                 }
             })
             .collect();
-        let causal = Tensor::<2>::from_data(TensorData::new(causal, [FUTURE, FUTURE]), &dev);
+        let causal =
+            Tensor::<2>::from_data(TensorData::new(causal, [FUTURE_STEPS, FUTURE_STEPS]), &dev);
         for layer in &self.decoder_layers {
             out = out.clone() + self.risk_attn.forward(out, memory.clone(), None);
             out = layer.forward(out, context.clone(), causal.clone());
@@ -764,7 +771,7 @@ impl AuthorsNet {
             .forward(relu(
                 self.obs2.forward(relu(self.obs1.forward(out.clone()))),
             ))
-            .reshape([b, MODES, FUTURE, 7]);
+            .reshape([b, MODES, FUTURE_STEPS, 7]);
         let part = |i: usize, w: usize| raw.clone().narrow(3, i, w);
         let traj = Tensor::cat(
             vec![
@@ -775,7 +782,7 @@ impl AuthorsNet {
             ],
             3,
         );
-        let h = out.reshape([b, MODES, FUTURE, D]).swap_dims(2, 3); // [B, 6, 64, 25]
+        let h = out.reshape([b, MODES, FUTURE_STEPS, D]).swap_dims(2, 3); // [B, 6, 64, 25]
         let per_mode_logit = self
             .prob_predictor
             .forward(self.mlp_prob.forward(h).reshape([b, MODES, D]))

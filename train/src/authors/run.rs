@@ -8,9 +8,10 @@ use super::inputs::{AxisSigns, TrackIndex, WindowInput, window_input};
 use super::net::{AuthorsInput, AuthorsNet};
 use super::state_dict::{CheckpointFiles, StateDict};
 use super::templates::Templates;
-use super::{AuthorsDataset, FEATURES, FT, FUTURE, HISTORY, MODES};
+use super::{AuthorsDataset, FEATURES, FT, MODES};
 use crate::error::{Error, Result};
 use burn::prelude::*;
+use rhp_schemas::features::{FUTURE_STEPS, HISTORY_STEPS};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
@@ -211,10 +212,10 @@ pub fn to_agent_frame(
         probability: prob.iter().map(|p| *p as f64).collect(),
     };
     for k in 0..MODES {
-        let mut mu = Vec::with_capacity(FUTURE);
-        let mut spread = Vec::with_capacity(FUTURE);
-        for t in 0..FUTURE {
-            let v = &traj[(k * FUTURE + t) * 7..(k * FUTURE + t + 1) * 7];
+        let mut mu = Vec::with_capacity(FUTURE_STEPS);
+        let mut spread = Vec::with_capacity(FUTURE_STEPS);
+        for t in 0..FUTURE_STEPS {
+            let v = &traj[(k * FUTURE_STEPS + t) * 7..(k * FUTURE_STEPS + t + 1) * 7];
             let (dy, dx) = (v[0] as f64 * FT, v[1] as f64 * FT);
             mu.push([m[0][0] * dx + m[0][1] * dy, m[1][0] * dx + m[1][1] * dy]);
             let std = |sigma: f32| (sigma as f64).min(5.0).exp() * FT;
@@ -307,7 +308,7 @@ impl AuthorsPredictor {
         }
         let (traj, prob) = self.forward(&filled.iter().map(|(_, x)| *x).collect::<Vec<_>>())?;
         for (b, (i, x)) in filled.iter().enumerate() {
-            let per = MODES * FUTURE * 7;
+            let per = MODES * FUTURE_STEPS * 7;
             out[*i] = Some(to_agent_frame(
                 &traj[b * per..(b + 1) * per],
                 &prob[b * MODES..(b + 1) * MODES],
@@ -327,7 +328,7 @@ impl AuthorsPredictor {
         let dir: Vec<i64> = inputs.iter().map(|x| x.direction).collect();
         let dev = &self.device;
         let input = AuthorsInput {
-            grid: Tensor::from_data(TensorData::new(grid, [b, n, HISTORY, FEATURES]), dev),
+            grid: Tensor::from_data(TensorData::new(grid, [b, n, HISTORY_STEPS, FEATURES]), dev),
             adj: Tensor::from_data(TensorData::new(adj, [b, n]), dev),
             direction: Tensor::from_data(TensorData::new(dir, [b]), dev),
         };
@@ -351,7 +352,7 @@ mod tests {
     /// raw +y (down) is to the driver's left there. The spread rotates with it.
     #[test]
     fn agent_frame_of_a_direction_one_window() {
-        let mut traj = vec![0f32; MODES * FUTURE * 7];
+        let mut traj = vec![0f32; MODES * FUTURE_STEPS * 7];
         traj[0] = 2.0; // dy ft
         traj[1] = -10.0; // dx ft
         traj[2] = 0.0; // log-std y: 1 ft

@@ -2,8 +2,9 @@
 //! zlib-compressed elements), read with the `matfile` crate. `C2` is [J, >= 25, channels] in
 //! their loader's order (y, x, vy, vx[, psi]), feet and ft/s; the network keeps the 1..5 s steps
 //! and reorders the channels to (x, y, vx, vy[, psi]).
-use super::{AuthorsDataset, HORIZON_STEPS, HORIZONS};
+use super::AuthorsDataset;
 use crate::error::{Error, Result};
+use rhp_schemas::features::{HORIZON_INDEX, HORIZONS};
 use std::path::Path;
 
 /// One `C2` array: its dimensions and values in row-major order.
@@ -150,7 +151,7 @@ impl Templates {
             }
             j_all = Some(a.dims[0]);
             for i in 0..a.dims[0] {
-                for s in HORIZON_STEPS {
+                for s in HORIZON_INDEX {
                     for &ch in order {
                         // Cast to float32 first, then (highD) add 1e-4 in float32, as they do.
                         let v = a.at3(i, s, ch) as f32;

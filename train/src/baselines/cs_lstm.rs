@@ -19,13 +19,14 @@
 use super::manoeuvre::{LATERAL, LONGITUDINAL, MANOEUVRES};
 use super::{Constants, LearnedConfig, RunStatistics, decode, host, input_projection, last_step};
 use crate::loss::LossTerms;
-use crate::model::{Batch, HISTORY, Prediction, dense};
+use crate::model::{Batch, Prediction, dense};
 use burn::module::Module;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::pool::{MaxPool2d, MaxPool2dConfig};
 use burn::nn::{Linear, LinearConfig, Lstm, LstmConfig, PaddingConfig2d};
 use burn::prelude::*;
 use burn::tensor::activation::{leaky_relu, log_softmax};
+use rhp_schemas::features::HISTORY_STEPS;
 
 /// Slope of the leaky ReLUs (the paper's code).
 const LEAKY_SLOPE: f64 = 0.1;
@@ -124,7 +125,7 @@ impl CsLstm {
         let present: Vec<bool> = full
             .iter()
             .enumerate()
-            .map(|(k, n)| k % a == 0 || *n >= HISTORY as f32 - 0.5)
+            .map(|(k, n)| k % a == 0 || *n >= HISTORY_STEPS as f32 - 0.5)
             .collect();
         let rows = self.grid.occupancy(&xy, &present, b, a, 1);
         let cells = self.grid.cells();
@@ -201,7 +202,7 @@ impl CsLstm {
 mod tests {
     use super::super::test_support::{max_diff, small, stats, with_garbage};
     use super::*;
-    use crate::model::FUTURE;
+    use rhp_schemas::features::FUTURE_STEPS;
 
     #[test]
     fn six_modes_whose_probabilities_are_the_class_products() {
@@ -210,9 +211,9 @@ mod tests {
         let model = small().init_cs_lstm(&stats(), &device);
         let batch = crate::synthetic::batch(5, 4, 6, 2, &device);
         let p = model.forward(&batch);
-        assert_eq!(p.mu.dims(), [5, 6, FUTURE, 2]);
-        assert_eq!(p.sigma.dims(), [5, 6, FUTURE, 2]);
-        assert_eq!(p.rho.dims(), [5, 6, FUTURE]);
+        assert_eq!(p.mu.dims(), [5, 6, FUTURE_STEPS, 2]);
+        assert_eq!(p.sigma.dims(), [5, 6, FUTURE_STEPS, 2]);
+        assert_eq!(p.rho.dims(), [5, 6, FUTURE_STEPS]);
         let probs = host(p.probs());
         for s in 0..5 {
             let row = &probs[s * 6..(s + 1) * 6];

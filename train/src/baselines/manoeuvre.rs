@@ -14,9 +14,10 @@
 //!   [`ManoeuvreConfig::braking_ratio`] (0.8) times the mean speed over the 3 s history, both
 //!   along the same course (the paper's rule, with its 3 s history and 5 s future); an ego
 //!   slower than [`ManoeuvreConfig::min_speed_mps`] over its history is not braking.
-use crate::model::{Batch, DT_S, FUTURE, HISTORY};
+use crate::model::Batch;
 use burn::config::Config;
 use burn::prelude::*;
+use rhp_schemas::features::{FUTURE_STEPS, HISTORY_STEPS, STEP_S};
 
 /// Lateral manoeuvres, in mode order.
 pub const LATERAL: [&str; 3] = ["keep", "left", "right"];
@@ -45,11 +46,11 @@ pub struct ManoeuvreConfig {
 impl ManoeuvreConfig {
     /// Checks the thresholds.
     pub fn validate(&self) -> Result<(), String> {
-        let step = (self.lateral_after_s / DT_S).round();
+        let step = (self.lateral_after_s / STEP_S).round();
         if !(self.lane_change_m > 0.0
             && self.braking_ratio > 0.0
             && self.min_speed_mps >= 0.0
-            && (1.0..=FUTURE as f64).contains(&step))
+            && (1.0..=FUTURE_STEPS as f64).contains(&step))
         {
             return Err(format!(
                 "manoeuvre thresholds must be positive, with the lateral time within the 5 s future (got {self:?})"
@@ -73,7 +74,7 @@ impl ManoeuvreConfig {
     pub fn label(&self, start: [f64; 2], t0: [f64; 2], future: &[[f64; 2]]) -> usize {
         let (cx, cy) = (t0[0] - start[0], t0[1] - start[1]);
         let chord = cx.hypot(cy);
-        let history_s = (HISTORY - 1) as f64 * DT_S;
+        let history_s = (HISTORY_STEPS - 1) as f64 * STEP_S;
         // Along the course (the agent's x axis when it stood still).
         let (ux, uy) = if chord > 1e-3 {
             (cx / chord, cy / chord)
@@ -84,7 +85,7 @@ impl ManoeuvreConfig {
             let (dx, dy) = (p[0] - t0[0], p[1] - t0[1]);
             (dx * ux + dy * uy, -dx * uy + dy * ux)
         };
-        let k = ((self.lateral_after_s / DT_S).round() as usize).clamp(1, future.len()) - 1;
+        let k = ((self.lateral_after_s / STEP_S).round() as usize).clamp(1, future.len()) - 1;
         let (_, lateral) = offset(future[k]);
         let lat = if lateral > self.lane_change_m {
             1
@@ -95,7 +96,7 @@ impl ManoeuvreConfig {
         };
         let v_hist = chord / history_s;
         let (along, _) = offset(future[future.len() - 1]);
-        let v_fut = along / (future.len() as f64 * DT_S);
+        let v_fut = along / (future.len() as f64 * STEP_S);
         let braking = v_hist >= self.min_speed_mps && v_fut < self.braking_ratio * v_hist;
         lat * 2 + usize::from(braking)
     }
@@ -113,12 +114,19 @@ impl ManoeuvreConfig {
                     .slice([0..b, 0..1, step..step + 1, 0..2.min(f)]),
             )
         };
-        let (start, t0) = (ends(0), ends(HISTORY - 1));
-        let future = super::host(batch.ego_future.clone().slice([0..b, 0..FUTURE, 0..2]));
+        let (start, t0) = (ends(0), ends(HISTORY_STEPS - 1));
+        let future = super::host(
+            batch
+                .ego_future
+                .clone()
+                .slice([0..b, 0..FUTURE_STEPS, 0..2]),
+        );
         let xy = |v: &[f32], i: usize| [v[i * 2] as f64, v[i * 2 + 1] as f64];
         let labels: Vec<i64> = (0..b)
             .map(|s| {
-                let fut: Vec<[f64; 2]> = (0..FUTURE).map(|k| xy(&future, s * FUTURE + k)).collect();
+                let fut: Vec<[f64; 2]> = (0..FUTURE_STEPS)
+                    .map(|k| xy(&future, s * FUTURE_STEPS + k))
+                    .collect();
                 self.label(xy(&start, s), xy(&t0, s), &fut) as i64
             })
             .collect();
@@ -131,9 +139,9 @@ mod tests {
     use super::*;
 
     fn straight(speed: f64, lateral_at: impl Fn(f64) -> f64) -> Vec<[f64; 2]> {
-        (1..=FUTURE)
+        (1..=FUTURE_STEPS)
             .map(|k| {
-                let t = k as f64 * DT_S;
+                let t = k as f64 * STEP_S;
                 [speed * t, lateral_at(t)]
             })
             .collect()
@@ -174,9 +182,9 @@ mod tests {
         let h = (1.5f64 / 30.0).atan();
         let (s, c) = h.sin_cos();
         let to_agent = |x: f64, y: f64| [c * x + s * y, -s * x + c * y];
-        let road: Vec<[f64; 2]> = (1..=FUTURE)
+        let road: Vec<[f64; 2]> = (1..=FUTURE_STEPS)
             .map(|k| {
-                let t = k as f64 * DT_S;
+                let t = k as f64 * STEP_S;
                 [30.0 * t, (1.5 * t).min(2.3)]
             })
             .collect();
@@ -199,18 +207,21 @@ mod tests {
         let a = 3;
         for (s, label) in got.iter().enumerate() {
             let at = |h: usize| {
-                let i = ((s * a) * HISTORY + h) * 6;
+                let i = ((s * a) * HISTORY_STEPS + h) * 6;
                 [hist[i] as f64, hist[i + 1] as f64]
             };
-            let future: Vec<[f64; 2]> = (0..FUTURE)
+            let future: Vec<[f64; 2]> = (0..FUTURE_STEPS)
                 .map(|k| {
                     [
-                        fut[(s * FUTURE + k) * 4] as f64,
-                        fut[(s * FUTURE + k) * 4 + 1] as f64,
+                        fut[(s * FUTURE_STEPS + k) * 4] as f64,
+                        fut[(s * FUTURE_STEPS + k) * 4 + 1] as f64,
                     ]
                 })
                 .collect();
-            assert_eq!(*label, m.label(at(0), at(HISTORY - 1), &future) as i64);
+            assert_eq!(
+                *label,
+                m.label(at(0), at(HISTORY_STEPS - 1), &future) as i64
+            );
         }
         // The generator changes lanes in about 30% of windows: some labels are lateral.
         assert!(got.iter().any(|l| *l >= 2), "{got:?}");

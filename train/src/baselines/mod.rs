@@ -17,8 +17,10 @@ pub mod grid;
 pub mod manoeuvre;
 pub mod s_lstm;
 
+use rhp_schemas::features::{FUTURE_STEPS, HISTORY_STEPS, STEP_S};
+
 use crate::loss::{LossTerms, bivariate_nll};
-use crate::model::{Batch, DT_S, FUTURE, HISTORY, OutputScales, Prediction, RHO_MAX, SIGMA_FLOOR};
+use crate::model::{Batch, OutputScales, Prediction, RHO_MAX, SIGMA_FLOOR};
 use burn::config::Config;
 use burn::module::Module;
 use burn::nn::Lstm;
@@ -122,7 +124,9 @@ pub struct Constants {
 impl Constants {
     /// The constants of `stats` on `device`.
     pub fn new(stats: &RunStatistics, device: &Device) -> Self {
-        let steps: Vec<f32> = (1..=FUTURE).map(|k| (k as f64 * DT_S) as f32).collect();
+        let steps: Vec<f32> = (1..=FUTURE_STEPS)
+            .map(|k| (k as f64 * STEP_S) as f32)
+            .collect();
         let t1 = |v: Vec<f32>| {
             let n = v.len();
             Tensor::<1>::from_data(TensorData::new(v, [n]), device)
@@ -131,7 +135,7 @@ impl Constants {
             xy_mean: t1(stats.xy_mean.to_vec()),
             xy_std: t1(stats.xy_std.to_vec()),
             pos_scale: Tensor::from_data(
-                TensorData::new(stats.scales.pos.clone(), [FUTURE, 2]),
+                TensorData::new(stats.scales.pos.clone(), [FUTURE_STEPS, 2]),
                 device,
             ),
             future_t: t1(steps),
@@ -181,7 +185,7 @@ impl Constants {
             ],
             2,
         );
-        let vel = (mu.clone() - before).div_scalar(DT_S);
+        let vel = (mu.clone() - before).div_scalar(STEP_S);
         Prediction {
             mu,
             sigma,
@@ -288,7 +292,7 @@ pub fn decode(lstm: &Lstm, out: &burn::nn::Linear, enc: Tensor<2>) -> Tensor<3> 
     let [r, g] = zx.dims();
     let zx = zx
         .unsqueeze_dim::<3>(0)
-        .expand([FUTURE as i64, r as i64, g as i64]);
+        .expand([FUTURE_STEPS as i64, r as i64, g as i64]);
     crate::model::dense(out, recurrence(lstm, zx))
 }
 
@@ -301,7 +305,7 @@ pub(crate) fn host<const D: usize>(t: Tensor<D>) -> Vec<f32> {
 /// The last history step's hidden states of `hidden` [R, 16, H] -> [R, H].
 pub(crate) fn last_step(hidden: Tensor<3>) -> Tensor<2> {
     let [r, _, h] = hidden.dims();
-    hidden.narrow(1, HISTORY - 1, 1).reshape([r, h])
+    hidden.narrow(1, HISTORY_STEPS - 1, 1).reshape([r, h])
 }
 
 #[cfg(test)]
@@ -392,7 +396,7 @@ mod tests {
         let device = Device::flex();
         let c = Constants::new(&test_support::stats(), &device);
         let batch = crate::synthetic::batch(2, 1, 6, 1, &device);
-        let raw = Tensor::<4>::zeros([2, 3, FUTURE, 5], &device);
+        let raw = Tensor::<4>::zeros([2, 3, FUTURE_STEPS, 5], &device);
         let p = c.prediction(&batch, raw, Tensor::zeros([2, 3], &device));
         let ego = host(batch.last_state.clone());
         let mu = host(p.mu.clone());
@@ -401,7 +405,7 @@ mod tests {
             let (x, y, vx, vy) = (ego[s * 8], ego[s * 8 + 1], ego[s * 8 + 2], ego[s * 8 + 3]);
             for k in [0, 24] {
                 let t = (k + 1) as f32 * 0.2;
-                let i = ((s * 3 + 2) * FUTURE + k) * 2;
+                let i = ((s * 3 + 2) * FUTURE_STEPS + k) * 2;
                 assert!(
                     (mu[i] - (x + vx * t)).abs() < 1e-3 && (mu[i + 1] - (y + vy * t)).abs() < 1e-3
                 );

@@ -144,7 +144,7 @@ impl SLstm {
 mod tests {
     use super::super::test_support::{max_diff, small, stats, with_garbage};
     use super::*;
-    use crate::model::FUTURE;
+    use rhp_schemas::features::FUTURE_STEPS;
 
     #[test]
     fn one_mode_and_padding_is_ignored() {
@@ -153,7 +153,7 @@ mod tests {
         let model = small().init_s_lstm(&stats(), &device);
         let batch = crate::synthetic::batch(4, 5, 6, 3, &device);
         let p = model.forward(&batch);
-        assert_eq!(p.mu.dims(), [4, 1, FUTURE, 2]);
+        assert_eq!(p.mu.dims(), [4, 1, FUTURE_STEPS, 2]);
         assert_eq!(host(p.probs()), vec![1.0; 4]);
         assert!(host(p.sigma.clone()).iter().all(|s| *s > 0.0));
         let q = model.forward(&with_garbage(&batch, &device));

@@ -1,5 +1,7 @@
 //! The kinematic baselines, evaluated by the same code on the same windows as the model.
-use crate::model::{DT_S, FUTURE, HISTORY};
+
+use rhp_schemas::features::{FUTURE_STEPS, HISTORY_STEPS, STEP_S};
+
 use rhp_schemas::features::{STEP_FEATURES, step_feature_index};
 
 /// A baseline predictor.
@@ -43,16 +45,16 @@ impl Baseline {
     /// ```
     pub fn predict(self, ego_hist: &[f32]) -> Vec<[f64; 2]> {
         let f = STEP_FEATURES.len();
-        let last = &ego_hist[(HISTORY - 1) * f..HISTORY * f];
+        let last = &ego_hist[(HISTORY_STEPS - 1) * f..HISTORY_STEPS * f];
         let at = |name: &str| step_feature_index(name).map_or(0.0, |i| last[i] as f64);
         let (x, y, vx, vy) = (at("x"), at("y"), at("vx"), at("vy"));
         let (ax, ay) = match self {
             Baseline::ConstantVelocity => (0.0, 0.0),
             Baseline::ConstantAcceleration => (at("ax"), at("ay")),
         };
-        (1..=FUTURE)
+        (1..=FUTURE_STEPS)
             .map(|s| {
-                let t = s as f64 * DT_S;
+                let t = s as f64 * STEP_S;
                 [x + vx * t + 0.5 * ax * t * t, y + vy * t + 0.5 * ay * t * t]
             })
             .collect()
@@ -65,9 +67,9 @@ mod tests {
 
     fn hist(state: [f32; 6]) -> Vec<f32> {
         let f = STEP_FEATURES.len();
-        let mut h = vec![0f32; HISTORY * f];
+        let mut h = vec![0f32; HISTORY_STEPS * f];
         for (k, name) in ["x", "y", "vx", "vy", "ax", "ay"].iter().enumerate() {
-            h[(HISTORY - 1) * f + step_feature_index(name).unwrap()] = state[k];
+            h[(HISTORY_STEPS - 1) * f + step_feature_index(name).unwrap()] = state[k];
         }
         h
     }
@@ -76,7 +78,7 @@ mod tests {
     fn constant_velocity_is_exact_on_constant_velocity_motion() {
         // A vehicle at 25 m/s drifting 0.5 m/s to the left: its true future is the line.
         let h = hist([0.0, 0.0, 25.0, 0.5, 0.0, 0.0]);
-        let truth: Vec<[f64; 2]> = (1..=FUTURE)
+        let truth: Vec<[f64; 2]> = (1..=FUTURE_STEPS)
             .map(|s| [25.0 * 0.2 * s as f64, 0.5 * 0.2 * s as f64])
             .collect();
         let p = Baseline::ConstantVelocity.predict(&h);

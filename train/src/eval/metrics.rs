@@ -8,12 +8,9 @@
 //! - **Per-horizon minimum** (common elsewhere): minADE@t and minFDE@t each a separate minimum
 //!   over the modes. Lower or equal to the paper's for the same predictions; equal at minADE@5.
 use crate::eval::schema::HORIZONS_S;
-use crate::model::FUTURE;
+use rhp_schemas::features::{FUTURE_STEPS, STEPS_PER_S};
 use serde::Serialize;
 use std::collections::BTreeMap;
-
-/// Future steps per second (5 Hz): horizon t ends at step `5 t`.
-pub const STEPS_PER_S: usize = 5;
 
 /// The metrics of one window.
 #[derive(Debug, Clone, PartialEq)]
@@ -49,7 +46,7 @@ pub struct WindowMetrics {
 /// ```
 pub fn window_metrics(modes: &[Vec<[f64; 2]>], probs: &[f64], truth: &[[f64; 2]]) -> WindowMetrics {
     debug_assert_eq!(modes.len(), probs.len());
-    debug_assert!(truth.len() >= FUTURE);
+    debug_assert!(truth.len() >= FUTURE_STEPS);
     // errors[c][s]: the L2 error of mode c at step s.
     let errors: Vec<Vec<f64>> = modes
         .iter()
@@ -72,7 +69,7 @@ pub fn window_metrics(modes: &[Vec<[f64; 2]>], probs: &[f64], truth: &[[f64; 2]]
         .map(|e| {
             let mut out = [0.0; 5];
             let mut sum = 0.0;
-            for (s, v) in e.iter().take(FUTURE).enumerate() {
+            for (s, v) in e.iter().take(FUTURE_STEPS).enumerate() {
                 sum += v;
                 if let Some(h) = HORIZONS_S.iter().position(|t| t * STEPS_PER_S == s + 1) {
                     out[h] = sum / (s + 1) as f64;
@@ -253,7 +250,7 @@ mod tests {
     use super::*;
 
     fn line(speed: f64, lateral: f64) -> Vec<[f64; 2]> {
-        (1..=FUTURE)
+        (1..=FUTURE_STEPS)
             .map(|s| [speed * 0.2 * s as f64, lateral])
             .collect()
     }

@@ -11,7 +11,7 @@ use crate::eval::metrics::{Convention, Summary, WindowMetrics, groups, window_me
 use crate::eval::plots::{self, Figure, ProfilePoint, WeightGroup, WindowPlot};
 use crate::eval::schema::{self, HORIZONS_S};
 use crate::inference::Checkpoint;
-use crate::model::{FUTURE, HISTORY, Prediction};
+use crate::model::Prediction;
 use crate::training::RunDir;
 use arrow::array::{
     ArrayRef, BooleanArray, FixedSizeListArray, Float32Array, Float64Array, Int32Array, Int64Array,
@@ -20,6 +20,7 @@ use arrow::array::{
 use arrow::buffer::NullBuffer;
 use arrow::datatypes::{DataType, Field, SchemaRef};
 use burn::prelude::*;
+use rhp_schemas::features::{FUTURE_STEPS, HISTORY_STEPS};
 use rhp_schemas::features::{STEP_FEATURES, step_feature_index};
 use rhp_schemas::parquet_io::{WriteOptions, write_batches, write_stream};
 use rhp_schemas::stage::{Output, StageOptions, Unit, run_units};
@@ -381,7 +382,7 @@ impl Rows {
                 }
                 None => {
                     for out in self.p_spread.iter_mut() {
-                        out.extend(std::iter::repeat_n(0.0, FUTURE));
+                        out.extend(std::iter::repeat_n(0.0, FUTURE_STEPS));
                     }
                     self.p_spread_valid.push(false);
                 }
@@ -419,7 +420,7 @@ impl Rows {
             Ok(Arc::new(
                 FixedSizeListArray::try_new(
                     Arc::new(Field::new("item", DataType::Float32, false)),
-                    FUTURE as i32,
+                    FUTURE_STEPS as i32,
                     Arc::new(Float32Array::from(values)),
                     nulls,
                 )
@@ -578,15 +579,15 @@ pub(crate) fn window_parts(chunk: &Chunk, r: usize, n: usize) -> WindowParts {
     let mask = chunk.nbr_hist_mask(r, n);
     let neighbours = (0..n)
         .map(|j| {
-            (0..HISTORY)
-                .filter(|h| mask[j * HISTORY + h] > 0.5)
-                .map(|h| xy(nbr, j * HISTORY + h))
+            (0..HISTORY_STEPS)
+                .filter(|h| mask[j * HISTORY_STEPS + h] > 0.5)
+                .map(|h| xy(nbr, j * HISTORY_STEPS + h))
                 .collect::<Vec<_>>()
         })
         .filter(|v| !v.is_empty())
         .collect();
     (
-        (0..HISTORY).map(|h| xy(ego, h)).collect(),
+        (0..HISTORY_STEPS).map(|h| xy(ego, h)).collect(),
         neighbours,
         truth_of(chunk, r),
     )
@@ -595,7 +596,7 @@ pub(crate) fn window_parts(chunk: &Chunk, r: usize, n: usize) -> WindowParts {
 /// The true ego future positions of chunk row `r` (agent frame, m).
 fn truth_of(chunk: &Chunk, r: usize) -> Vec<[f64; 2]> {
     let fut = chunk.ego_future(r);
-    (0..FUTURE)
+    (0..FUTURE_STEPS)
         .map(|s| [fut[s * 4] as f64, fut[s * 4 + 1] as f64])
         .collect()
 }
@@ -788,7 +789,7 @@ impl Accumulator {
                     let plot = window_plot(key, chunk, r, n, p, &wm);
                     self.sample.insert(h, collision, plot);
                 }
-                let last = &chunk.ego_hist(r)[(HISTORY - 1) * f..HISTORY * f];
+                let last = &chunk.ego_hist(r)[(HISTORY_STEPS - 1) * f..HISTORY_STEPS * f];
                 self.records.push(ProfileRecord {
                     ego: (key.dataset.clone(), key.recording.clone(), key.ego_id),
                     t0_s: key.t0_s,
