@@ -8,7 +8,7 @@ use burn::optim::AdamConfig;
 use burn::prelude::*;
 use rhp_schemas::risk::FieldParams;
 use rhp_train::loss::LossConfig;
-use rhp_train::model::{OutputScales, RhpConfig};
+use rhp_train::model::config::{OutputScales, RhpConfig};
 use rhp_train::synthetic;
 use rhp_train::training::train_step;
 use std::time::Instant;

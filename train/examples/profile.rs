@@ -8,7 +8,7 @@ use burn::prelude::*;
 use rhp_schemas::features::{HISTORY_STEPS, HORIZONS};
 use rhp_schemas::risk::FieldParams;
 use rhp_train::loss::LossConfig;
-use rhp_train::model::{OutputScales, RhpConfig, RiskFields};
+use rhp_train::model::config::{OutputScales, RhpConfig, RiskFields};
 use rhp_train::synthetic;
 use rhp_train::training::train_step;
 use std::time::Instant;
@@ -100,7 +100,7 @@ fn main() {
             ends.clone(),
             ends_valid.clone(),
             RiskFields::Both,
-            rhp_train::form::EndpointRiskForm::Totals,
+            rhp_train::model::form::EndpointRiskForm::Totals,
         );
         if backward {
             let _ = r.sum().backward();

@@ -19,9 +19,9 @@
 use burn::module::Module;
 use burn::prelude::*;
 use rhp_train::data::{StreamOptions, WindowFiles};
+use rhp_train::model::variant::RiskSource;
 use rhp_train::model::{Batch, RhpModel};
 use rhp_train::training::{RunDir, load_intentions, risk_gate};
-use rhp_train::variant::RiskSource;
 
 fn arg(name: &str) -> Option<String> {
     let args: Vec<String> = std::env::args().collect();

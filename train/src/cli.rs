@@ -1,14 +1,14 @@
 //! The `rhp-train` command: arguments and the run it starts or resumes.
 use crate::data::WindowFiles;
 use crate::error::{Error, Result};
-use crate::form::Preset;
 use crate::loss::LossConfig;
-use crate::model::{InputNorm, OutputScales, RhpConfig};
+use crate::model::config::{InputNorm, OutputScales, RhpConfig};
+use crate::model::form::Preset;
+use crate::model::variant::Variant;
 use crate::model_kind::{ModelKind, train_run};
 use crate::training::{
     RunDir, TrainConfig, TrainOptions, TrainState, TrainSummary, load_intentions, save_intentions,
 };
-use crate::variant::Variant;
 use burn::config::Config;
 use burn::prelude::*;
 use rhp_schemas::features::FUTURE_STEPS;
@@ -420,7 +420,7 @@ fn new_config(args: &TrainArgs, files: &WindowFiles) -> Result<(TrainConfig, Vec
         ModelKind::Rhp => args.variant,
         _ => Variant::A,
     };
-    let needs = variant.risk_source() != crate::variant::RiskSource::None;
+    let needs = variant.risk_source() != crate::model::variant::RiskSource::None;
     let (name, intentions) = match (&args.intentions, needs) {
         (Some(n), _) => (
             n.clone(),
@@ -442,7 +442,7 @@ fn new_config(args: &TrainArgs, files: &WindowFiles) -> Result<(TrainConfig, Vec
             windows_risk_params(files)?.resolve(stats.mean_speed_mps, width, width)
         }
         RiskInit::Default => FieldParams::defaults_at(stats.mean_speed_mps, width),
-        RiskInit::Authors => crate::risk::authors_highd_field(stats.mean_speed_mps),
+        RiskInit::Authors => crate::model::risk_field::authors_highd_field(stats.mean_speed_mps),
     };
     let mut form = args.preset.form();
     let mut gated = args.preset.gated_risk_memory();

@@ -2,8 +2,8 @@
 //! `rhp-train`: the Risk Horizon Profiling (RHP) trajectory-prediction model in Burn, its
 //! losses, the streaming `windows` loader, and the training stage with checkpoints and resume.
 //!
-//! Layout (Burn-examples style): [`model`] (the network, one module per part), [`risk`] (the
-//! learnable risk field), [`variant`] (the ablations), [`loss`], [`data`] (the streaming
+//! Layout (Burn-examples style): [`model`] (the network, one module per part, with its
+//! learnable risk field, its variants and its forms), [`loss`], [`data`] (the streaming
 //! loader), [`training`] (the training loop and checkpoints), [`inference`] (loading a run and
 //! predicting), [`eval`] (the evaluation stage: metrics, baselines, tables, plots),
 //! [`baselines`] (the learned baselines CS-LSTM and S-LSTM), [`model_kind`] (which network
@@ -16,15 +16,12 @@ pub mod cli;
 pub mod data;
 pub mod error;
 pub mod eval;
-pub mod form;
 pub mod fused;
 pub mod inference;
 pub mod loss;
 pub mod model;
 pub mod model_kind;
-pub mod risk;
 pub mod synthetic;
 pub mod training;
-pub mod variant;
 
 pub use error::{Error, Result};

@@ -4,10 +4,10 @@
 //! `L = g1 * L_coarse + g2 * L_traj`.
 //!
 //! By default the velocity MSE and the coarse MSE are taken in units of the training split's
-//! output scales ([`crate::model::OutputScales`]), so the terms are of comparable size whatever
+//! output scales ([`crate::model::config::OutputScales`]), so the terms are of comparable size whatever
 //! the dataset; with [`LossUnits::Metres`] (the paper) they are plain MSE in m and m/s. The
 //! NLL is that of the bivariate Gaussian in metres.
-use crate::form::LossUnits;
+use crate::model::form::LossUnits;
 use crate::model::{Batch, Prediction, RhpModel};
 use burn::config::Config;
 use burn::prelude::*;

@@ -16,7 +16,8 @@ use crate::error::Error;
 type Res<T> = crate::error::Result<T>;
 use crate::inference::min_ade_fde;
 use crate::loss::LossConfig;
-use crate::model::{Batch, RhpConfig, RhpModel};
+use crate::model::config::RhpConfig;
+use crate::model::{Batch, RhpModel};
 use crate::model_kind::{ModelKind, Trainable};
 use arrow::array::{ArrayRef, Float64Array, Int64Array, RecordBatch, StringArray};
 use arrow::datatypes::DataType;
@@ -573,9 +574,10 @@ impl RunDir {
                 .or_insert(serde_json::Value::Bool(false));
             // Runs from before the model's form existed have the project's form.
             if !model.contains_key("form") {
-                let form =
-                    serde_json::to_value(crate::form::ModelForm::new().with_horizon_norm(false))
-                        .map_err(|e| bad(e.to_string()))?;
+                let form = serde_json::to_value(
+                    crate::model::form::ModelForm::new().with_horizon_norm(false),
+                )
+                .map_err(|e| bad(e.to_string()))?;
                 model.insert("form".into(), form);
             }
             // Runs from before the horizon attention's LayerNorm existed have none.
@@ -1088,7 +1090,7 @@ fn finish<M>(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::model::{OutputScales, RhpConfig};
+    use crate::model::config::{OutputScales, RhpConfig};
     use rhp_schemas::risk::FieldParams;
 
     #[test]
@@ -1143,20 +1145,21 @@ mod tests {
         std::fs::write(run.config(), old.to_string()).unwrap();
         let read = run.read_config().unwrap();
         assert!(!read.model.gated_risk_memory);
-        let old_form = crate::form::ModelForm::new().with_horizon_norm(false);
+        let old_form = crate::model::form::ModelForm::new().with_horizon_norm(false);
         assert_eq!(read.model.form, old_form);
         assert_eq!(read.kind, ModelKind::Rhp);
         assert_eq!(read.epochs, cfg.epochs);
         // A form from before the horizon attention's LayerNorm: the rest kept, the norm off.
         let mut form =
-            serde_json::to_value(crate::form::ModelForm::new().with_causal_decoder(true)).unwrap();
+            serde_json::to_value(crate::model::form::ModelForm::new().with_causal_decoder(true))
+                .unwrap();
         form.as_object_mut().unwrap().remove("horizon_norm");
         old["model"]["form"] = form;
         std::fs::write(run.config(), old.to_string()).unwrap();
         let read = run.read_config().unwrap();
         assert_eq!(
             read.model.form,
-            crate::form::ModelForm::new()
+            crate::model::form::ModelForm::new()
                 .with_causal_decoder(true)
                 .with_horizon_norm(false)
         );

@@ -11,7 +11,8 @@ use burn::tensor::Gradients;
 use rhp_schemas::risk::FieldParams;
 use rhp_train::fused::{Kernels, set_kernels};
 use rhp_train::loss::LossConfig;
-use rhp_train::model::{Batch, InputNorm, OutputScales, RhpConfig};
+use rhp_train::model::Batch;
+use rhp_train::model::config::{InputNorm, OutputScales, RhpConfig};
 use rhp_train::model_kind::Trainable;
 use rhp_train::synthetic;
 use std::collections::BTreeMap;
@@ -116,7 +117,7 @@ fn assert_same_on_both_paths<M: Trainable>(name: &str, model: &M, batch: &Batch)
 
 #[test]
 fn the_fused_kernels_and_burns_operations_give_the_same_loss_and_gradients() {
-    use rhp_train::form::Preset;
+    use rhp_train::model::form::Preset;
     let device = Device::flex().autodiff();
     let batch = synthetic::batch(6, 4, F, 31, &device);
     for preset in [Preset::Project, Preset::Paper] {

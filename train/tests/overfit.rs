@@ -5,10 +5,10 @@ use burn::prelude::*;
 use rhp_schemas::risk::FieldParams;
 use rhp_train::inference::min_ade_fde;
 use rhp_train::loss::LossConfig;
-use rhp_train::model::{InputNorm, OutputScales, RhpConfig};
+use rhp_train::model::config::{InputNorm, OutputScales, RhpConfig};
+use rhp_train::model::variant::Variant;
 use rhp_train::synthetic;
 use rhp_train::training::train_step;
-use rhp_train::variant::Variant;
 
 const F: usize = 6;
 
@@ -17,7 +17,7 @@ const F: usize = 6;
 static SEEDED: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
 fn overfit(variant: Variant) {
-    use rhp_train::form::Preset;
+    use rhp_train::model::form::Preset;
     overfit_with(
         variant,
         Preset::Project.form(),
@@ -25,13 +25,13 @@ fn overfit(variant: Variant) {
     );
 }
 
-fn overfit_with(variant: Variant, form: rhp_train::form::ModelForm, gated: bool) {
+fn overfit_with(variant: Variant, form: rhp_train::model::form::ModelForm, gated: bool) {
     overfit_steps(variant, form, gated, 700, 5e-3)
 }
 
 fn overfit_steps(
     variant: Variant,
-    form: rhp_train::form::ModelForm,
+    form: rhp_train::model::form::ModelForm,
     gated: bool,
     steps: usize,
     lr: f64,
@@ -120,7 +120,7 @@ fn overfits_one_batch_variant_a() {
 /// here; every other switch of the preset is on.
 #[test]
 fn overfits_one_batch_rhp_paper_preset_with_residual_outputs() {
-    use rhp_train::form::{OutputForm, Preset};
+    use rhp_train::model::form::{OutputForm, Preset};
     let form = Preset::Paper.form().with_output(OutputForm::Residual);
     overfit_with(Variant::Rhp, form, Preset::Paper.gated_risk_memory());
 }
@@ -212,7 +212,7 @@ fn overfits_one_batch_s_lstm() {
 /// in 3000 at 1e-2).
 #[test]
 fn overfits_one_batch_rhp_paper_preset() {
-    use rhp_train::form::Preset;
+    use rhp_train::model::form::Preset;
     overfit_steps(
         Variant::Rhp,
         Preset::Paper.form(),

@@ -320,14 +320,14 @@ fn the_risk_field_starts_from_the_windows_parameters() {
 fn the_paper_preset_trains_and_resumes_exactly() {
     let dir = store();
     let paper = |run: &str| TrainArgs {
-        preset: rhp_train::form::Preset::Paper,
+        preset: rhp_train::model::form::Preset::Paper,
         ..args(dir.path(), run)
     };
     let full = paper("paper-full");
     cli::run(&full).unwrap();
     let run = RunDir::new(dir.path(), "paper-full");
     let cfg = TrainConfig::load(run.config()).unwrap();
-    assert_eq!(cfg.model.form, rhp_train::form::Preset::Paper.form());
+    assert_eq!(cfg.model.form, rhp_train::model::form::Preset::Paper.form());
     assert!(!cfg.model.gated_risk_memory);
     let device = Device::flex().autodiff();
     let files = WindowFiles::discover(dir.path(), &["highD".into()]).unwrap();

@@ -19,7 +19,8 @@
 use super::manoeuvre::{LATERAL, LONGITUDINAL, MANOEUVRES};
 use super::{Constants, LearnedConfig, RunStatistics, decode, host, input_projection, last_step};
 use crate::loss::LossTerms;
-use crate::model::{Batch, Prediction, dense};
+use crate::model::layers::dense;
+use crate::model::{Batch, Prediction};
 use burn::module::Module;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::pool::{MaxPool2d, MaxPool2dConfig};

@@ -20,7 +20,8 @@ pub mod s_lstm;
 use rhp_schemas::features::{FUTURE_STEPS, HISTORY_STEPS, STEP_S};
 
 use crate::loss::{LossTerms, bivariate_nll};
-use crate::model::{Batch, OutputScales, Prediction, RHO_MAX, SIGMA_FLOOR};
+use crate::model::config::OutputScales;
+use crate::model::{Batch, Prediction, RHO_MAX, SIGMA_FLOOR};
 use burn::config::Config;
 use burn::module::Module;
 use burn::nn::Lstm;
@@ -96,7 +97,7 @@ pub struct RunStatistics {
 
 impl RunStatistics {
     /// The statistics of an RHP configuration (identity normalisation where it has none).
-    pub fn of(model: &crate::model::RhpConfig) -> Self {
+    pub fn of(model: &crate::model::config::RhpConfig) -> Self {
         let norm = &model.input_norm;
         let pick =
             |v: &Vec<f32>, default: f32| [0, 1].map(|i| v.get(i).copied().unwrap_or(default));
@@ -238,10 +239,10 @@ pub fn mode_loss(pred: &Prediction, target: Tensor<1, Int>, batch: &Batch, g0: f
 
 /// The hidden states [R, T, H] of `lstm` (zero initial state) for the per-step input
 /// projections `zx` [T, R, 4H] (`x_t W_x + b`, step-major, gates as
-/// [`crate::model::lstm_weights`] orders them): the fused recurrence on Flex, the same maths
+/// [`crate::model::layers::lstm_weights`] orders them): the fused recurrence on Flex, the same maths
 /// composed step by step elsewhere.
 pub fn recurrence(lstm: &Lstm, zx: Tensor<3>) -> Tensor<3> {
-    let (_, w_h, _) = crate::model::lstm_weights(lstm);
+    let (_, w_h, _) = crate::model::layers::lstm_weights(lstm);
     crate::fused::lstm::recurrence(&zx, &w_h).unwrap_or_else(|| composed_recurrence(zx, w_h))
 }
 
@@ -280,7 +281,7 @@ pub fn lstm_cell(z: Tensor<2>, cell: Option<Tensor<2>>) -> (Tensor<2>, Tensor<2>
 
 /// `x W_x + b` of `lstm`'s concatenated gate weights for inputs `x` [R, D] -> [R, 4H].
 pub fn input_projection(lstm: &Lstm, x: Tensor<2>) -> Tensor<2> {
-    let (w_x, _, bias) = crate::model::lstm_weights(lstm);
+    let (w_x, _, bias) = crate::model::layers::lstm_weights(lstm);
     crate::fused::dense::linear(x, w_x, bias)
 }
 
@@ -293,7 +294,7 @@ pub fn decode(lstm: &Lstm, out: &burn::nn::Linear, enc: Tensor<2>) -> Tensor<3> 
     let zx = zx
         .unsqueeze_dim::<3>(0)
         .expand([FUTURE_STEPS as i64, r as i64, g as i64]);
-    crate::model::dense(out, recurrence(lstm, zx))
+    crate::model::layers::dense(out, recurrence(lstm, zx))
 }
 
 /// The values of a tensor on the host.
@@ -386,7 +387,7 @@ mod tests {
         let fused = recurrence(&lstm, zx.clone());
         assert!(host((fused - burns.clone()).abs().max())[0] < 1e-5);
         // The composed path, which every backend but Flex runs.
-        let (_, w_h, _) = crate::model::lstm_weights(&lstm);
+        let (_, w_h, _) = crate::model::layers::lstm_weights(&lstm);
         let composed = composed_recurrence(zx, w_h);
         assert!(host((composed - burns).abs().max())[0] < 1e-5);
     }

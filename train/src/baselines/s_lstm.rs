@@ -14,7 +14,8 @@
 //! (128) into one bivariate Gaussian per future step: one mode, trained by its NLL.
 use super::{Constants, LearnedConfig, RunStatistics, decode, host, input_projection, lstm_cell};
 use crate::loss::LossTerms;
-use crate::model::{Batch, Prediction, dense_relu};
+use crate::model::layers::dense_relu;
+use crate::model::{Batch, Prediction};
 use burn::module::Module;
 use burn::nn::{Linear, LinearConfig, Lstm, LstmConfig};
 use burn::prelude::*;
@@ -81,7 +82,7 @@ impl SLstm {
             .map(|v| *v > 0.5)
             .collect(); // [B, T, A]
         let mask = batch.hist_valid.clone().float().reshape([b * a, t]);
-        let (_, w_h, _) = crate::model::lstm_weights(&self.encoder);
+        let (_, w_h, _) = crate::model::layers::lstm_weights(&self.encoder);
         let zero_row = Tensor::<2>::zeros([1, hsize], &device);
         let mut state: Option<(Tensor<2>, Tensor<2>)> = None;
         for s in 0..t {

@@ -1,6 +1,6 @@
 //! The profiler's endpoint risk ([`crate::model::Profiler::endpoint_risk`] with both fields) as
 //! one operation: per batch item `b`, intention `j` and horizon step `e`, the subjective and
-//! objective risk fields of [`crate::risk::pair_risk`] summed over the valid neighbour slots.
+//! objective risk fields of [`crate::model::risk_field::pair_risk`] summed over the valid neighbour slots.
 //!
 //! Composed from Burn's operations this is some sixty elementwise operations over a
 //! [B, J, N, E] grid, each allocating its output and recording a graph node, most of them with
@@ -10,7 +10,7 @@
 //! differentiates them by hand, one pair at a time (there libm's scalar `powf` and a branch
 //! past the pairs without objective risk are faster).
 use super::{FlexInput, contiguous, flex_input, flex_tensor, give_grad, take_grad, values};
-use crate::risk::{FieldTensors, pair_risk};
+use crate::model::risk_field::{FieldTensors, pair_risk};
 use burn::prelude::*;
 use burn::tensor::DType;
 use burn_autodiff::checkpoint::base::Checkpointer;
@@ -22,7 +22,7 @@ use rhp_schemas::risk::MIN_REL_SPEED_SQ;
 use std::sync::Arc;
 
 /// Floor of a base raised to a learnable power, as the composed field's.
-const POW_FLOOR: f32 = crate::risk::POW_FLOOR as f32;
+const POW_FLOOR: f32 = crate::model::risk_field::POW_FLOOR as f32;
 /// [`MIN_REL_SPEED_SQ`] as the composed path compares it (`lower_elem` on f32 values).
 const MIN_SPEED_SQ: f32 = MIN_REL_SPEED_SQ as f32;
 
@@ -38,7 +38,7 @@ const T_STAR: usize = 7;
 
 /// `R[b, j, e] = sum over neighbour slots i with valid[b, i, e] of (r_s, r_o)(intentions[j, e],
 /// nbr[b, i, e])`, as `Profiler::endpoint_risk` with both fields: `params` [8] (the
-/// constrained parameters, [`crate::risk::RiskField::values`] order), `intentions` [J, E, 4]
+/// constrained parameters, [`crate::model::risk_field::RiskField::values`] order), `intentions` [J, E, 4]
 /// (ego states; constant: they get no gradient), `nbr` [B, N, E, 4] (neighbour states), `valid`
 /// [B, N, E] (false: a padded slot, which contributes 0) -> [B, J, E, 2] (subjective, then
 /// objective). Gradients flow to `params` and `nbr`.
@@ -110,7 +110,7 @@ pub fn endpoint_risk(
     }
 }
 
-/// [`endpoint_risk`] composed from Burn's operations through [`crate::risk::pair_risk`]: the
+/// [`endpoint_risk`] composed from Burn's operations through [`crate::model::risk_field::pair_risk`]: the
 /// path of every other backend, and the tests' reference.
 pub fn endpoint_risk_composed(
     params: &Tensor<1>,
@@ -152,7 +152,8 @@ pub fn endpoint_risk_directional(
     let rp = FieldTensors::from_values(params.clone());
     let ego = intentions.clone().reshape([1, j, 1, e, 4]);
     let other = nbr.clone().reshape([b, 1, n, e, 4]);
-    let (rs, ro, [along, across]) = crate::risk::pair_risk_with_direction(&rp, ego, other);
+    let (rs, ro, [along, across]) =
+        crate::model::risk_field::pair_risk_with_direction(&rp, ego, other);
     let pad = valid
         .clone()
         .bool_not()
@@ -561,7 +562,7 @@ fn item_backward(
 #[cfg(all(test, feature = "fused"))]
 mod tests {
     use super::*;
-    use crate::risk::RiskField;
+    use crate::model::risk_field::RiskField;
     use burn::module::Param;
     use burn::tensor::{Distribution, TensorData};
     use rand::{RngExt, SeedableRng};

@@ -1,6 +1,6 @@
 //! Attention of one query per sequence over a few tokens that serve as both keys and values,
 //! with per-head queries already folded into the token space (the profiler's horizon
-//! attention, [`crate::model::attend_one`]): per sequence `s` and head `h`,
+//! attention, [`crate::model::layers::attend_one`]): per sequence `s` and head `h`,
 //! `w[s, h, :] = softmax_l(scale * kv[s, l, :] . u[s, h, :])` and
 //! `pooled[s, h, :] = sum_l w[s, h, l] kv[s, l, :]`.
 //!
