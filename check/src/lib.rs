@@ -143,7 +143,7 @@ pub fn artifact_for(relative: &Path, schema: &arrow::datatypes::Schema) -> Optio
         .map(|c| c.as_os_str().to_string_lossy().into_owned())
         .collect();
     let parts: Vec<&str> = parts.iter().map(String::as_str).collect();
-    use rhp_schemas::{evaluation, events, features, intentions, tracks};
+    use rhp_schemas::{evaluation, events, features, intentions, runs, tracks};
     match parts.as_slice() {
         ["tracks", _, _] => Some(tracks::tracks()),
         ["tracks", "highD", "recordings", _] => Some(tracks::recordings()),
@@ -151,6 +151,7 @@ pub fn artifact_for(relative: &Path, schema: &arrow::datatypes::Schema) -> Optio
         ["risk", _, _] => Some(features::risk()),
         ["windows", _, _] => features::windows_neighbours(schema).map(features::windows),
         ["intentions", _] => Some(intentions::intentions()),
+        ["runs", _, "train_log.parquet"] => Some(runs::train_log()),
         ["eval", _, _, "predictions.parquet"] => Some(evaluation::predictions()),
         ["eval", _, _, "metrics.parquet"] => Some(evaluation::metrics()),
         ["eval", _, _, "summary.parquet"] => Some(evaluation::summary()),
@@ -464,6 +465,12 @@ mod tests {
             tag("intentions/highD-k5.parquet").as_deref(),
             Some("intentions/1")
         );
+        assert_eq!(
+            tag("runs/demo/train_log.parquet").as_deref(),
+            Some("train_log/2")
+        );
+        // A run's other files are Burn records and JSON, not artifacts.
+        assert_eq!(tag("runs/demo/best/train_log.parquet"), None);
         // A windows file without an `nbr_ids` column has no neighbour count: no artifact.
         assert_eq!(tag("windows/highD/01.parquet"), None);
         let w = rhp_schemas::features::windows_schema(3);

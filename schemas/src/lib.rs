@@ -6,6 +6,7 @@
 //!   a `tracks` file read as column vectors;
 //! - [`events`]: the per-event table of SHRP2 (scenario, event window, impact time);
 //! - [`features`]: the `risk` and `windows` artifacts written by `rhp-features`;
+//! - [`runs`]: the `train_log` of a training run;
 //! - [`evaluation`]: the `predictions`, `metrics` and `summary` artifacts written by `rhp-eval`;
 //! - [`risk`]: the risk field's parameters (one type, one set of defaults);
 //! - [`enums`]: dataset, split, scenario and agent class;
@@ -34,6 +35,7 @@ pub mod lock;
 pub mod manifest;
 pub mod parquet_io;
 pub mod risk;
+pub mod runs;
 pub mod stage;
 pub mod table;
 pub mod tracks;
@@ -50,6 +52,7 @@ pub fn artifacts() -> Vec<artifact::Artifact> {
         features::risk(),
         features::windows(8),
         intentions::intentions(),
+        runs::train_log(),
         evaluation::predictions(),
         evaluation::metrics(),
         evaluation::summary(),

@@ -7,9 +7,7 @@ use rhp_schemas::artifact::Artifact;
 use std::path::Path;
 
 fn documented_artifacts() -> Vec<Artifact> {
-    let mut all = rhp_schemas::artifacts();
-    all.push(rhp_train::training::train_log());
-    all
+    rhp_schemas::artifacts()
 }
 
 #[test]

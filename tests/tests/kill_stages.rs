@@ -63,9 +63,7 @@ fn child(stage: &str) -> i32 {
         ),
         "train" => {
             // As a user would: resume once a checkpoint exists, otherwise start (again).
-            let resume = rhp_train::training::RunDir::new(&store, RUN)
-                .latest()
-                .exists();
+            let resume = rhp_train::run::RunDir::new(&store, RUN).latest().exists();
             code(
                 rhp_train::cli::run(&train_args(&store, resume))
                     .map(|_| 0)

@@ -21,7 +21,8 @@ use burn::prelude::*;
 use rhp_train::data::{StreamOptions, WindowFiles};
 use rhp_train::model::variant::RiskSource;
 use rhp_train::model::{Batch, RhpModel};
-use rhp_train::training::{RunDir, load_intentions, risk_gate};
+use rhp_train::run::{RunDir, load_intentions};
+use rhp_train::training::risk_gate;
 
 fn arg(name: &str) -> Option<String> {
     let args: Vec<String> = std::env::args().collect();

@@ -6,9 +6,8 @@ use crate::model::config::{InputNorm, OutputScales, RhpConfig};
 use crate::model::form::Preset;
 use crate::model::variant::Variant;
 use crate::model_kind::{ModelKind, train_run};
-use crate::training::{
-    RunDir, TrainConfig, TrainOptions, TrainState, TrainSummary, load_intentions, save_intentions,
-};
+use crate::run::{RunDir, TrainConfig, TrainState, load_intentions, save_intentions};
+use crate::training::{TrainOptions, TrainSummary};
 use burn::config::Config;
 use burn::prelude::*;
 use rhp_schemas::features::FUTURE_STEPS;

@@ -38,9 +38,9 @@ pub fn load_run(
     run: &str,
     which: Checkpoint,
     device: &Device,
-) -> crate::Result<(crate::training::TrainConfig, RhpModel)> {
+) -> crate::Result<(crate::run::TrainConfig, RhpModel)> {
     use crate::Error;
-    use crate::training::{RunDir, load_intentions};
+    use crate::run::{RunDir, load_intentions};
     let dir = RunDir::new(store, run);
     let cfg = dir.read_config()?;
     let intentions = load_intentions(&dir.intentions(), device)?;
@@ -58,7 +58,7 @@ pub fn load_run(
 
 /// The model file of a run's saved model `which` (an input error where there is none).
 pub fn model_file(
-    dir: &crate::training::RunDir,
+    dir: &crate::run::RunDir,
     which: Checkpoint,
 ) -> crate::Result<std::path::PathBuf> {
     use crate::Error;

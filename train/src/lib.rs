@@ -4,7 +4,8 @@
 //!
 //! Layout (Burn-examples style): [`model`] (the network, one module per part, with its
 //! learnable risk field, its variants and its forms), [`loss`], [`data`] (the streaming
-//! loader), [`training`] (the training loop and checkpoints), [`inference`] (loading a run and
+//! loader), [`training`] (the training loop), [`run`] (the run folder: config, checkpoints, intentions,
+//! log), [`inference`] (loading a run and
 //! predicting), [`eval`] (the evaluation stage: metrics, baselines, tables, plots),
 //! [`baselines`] (the learned baselines CS-LSTM and S-LSTM), [`model_kind`] (which network
 //! a run trains) and [`authors`] (the authors' released network, its checkpoint import and
@@ -21,6 +22,7 @@ pub mod inference;
 pub mod loss;
 pub mod model;
 pub mod model_kind;
+pub mod run;
 pub mod synthetic;
 pub mod training;
 

@@ -14,9 +14,8 @@ use crate::error::{Error, Result};
 use crate::inference::Checkpoint;
 use crate::loss::{LossConfig, LossTerms};
 use crate::model::{Batch, Prediction, RhpModel};
-use crate::training::{
-    RunDir, TrainConfig, TrainOptions, TrainState, TrainSummary, load_checkpoint_into, train_on,
-};
+use crate::run::{RunDir, TrainConfig, TrainState, load_checkpoint_into};
+use crate::training::{TrainOptions, TrainSummary, train_on};
 use burn::module::Module;
 use burn::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -223,7 +222,7 @@ pub fn load_any_run(
 ) -> Result<(TrainConfig, AnyModel)> {
     let dir = RunDir::new(store, run);
     let cfg = dir.read_config()?;
-    let intentions = crate::training::load_intentions(&dir.intentions(), device)?;
+    let intentions = crate::run::load_intentions(&dir.intentions(), device)?;
     let path = crate::inference::model_file(&dir, which)?;
     // The trainer saves the network itself (not this enum, whose records name the variant).
     fn load<M: Module>(model: M, path: &Path) -> Result<M> {
@@ -233,7 +232,7 @@ pub fn load_any_run(
         })
     }
     let built =
-        crate::training::build_from_config(&dir.config(), || init_model(&cfg, intentions, device))?;
+        crate::run::build_from_config(&dir.config(), || init_model(&cfg, intentions, device))?;
     let model = match built? {
         AnyModel::Rhp(m) => AnyModel::Rhp(load(m, &path)?),
         AnyModel::CsLstm(m) => AnyModel::CsLstm(load(m, &path)?),

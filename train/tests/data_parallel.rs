@@ -8,10 +8,9 @@ use burn::prelude::*;
 use rhp_schemas::features::STEP_FEATURES;
 use rhp_train::cli::{self, TrainArgs, fresh};
 use rhp_train::data::WindowFiles;
+use rhp_train::run::{RunDir, TrainConfig, load_checkpoint, load_intentions, read_log};
 use rhp_train::synthetic;
-use rhp_train::training::{
-    RunDir, TrainConfig, TrainOptions, load_checkpoint, load_intentions, read_log, train_on,
-};
+use rhp_train::training::{TrainOptions, train_on};
 
 const N: usize = 4;
 

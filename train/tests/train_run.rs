@@ -7,11 +7,11 @@ use rhp_schemas::features::FUTURE_STEPS;
 use rhp_schemas::features::STEP_FEATURES;
 use rhp_train::cli::{self, TrainArgs, fresh};
 use rhp_train::data::{StreamOptions, WindowFiles};
-use rhp_train::synthetic;
-use rhp_train::training::{
-    RunDir, TrainConfig, TrainOptions, load_checkpoint, load_intentions, read_log, save_checkpoint,
-    train,
+use rhp_train::run::{
+    RunDir, TrainConfig, load_checkpoint, load_intentions, read_log, save_checkpoint,
 };
+use rhp_train::synthetic;
+use rhp_train::training::{TrainOptions, train};
 use std::path::Path;
 
 const N: usize = 4;

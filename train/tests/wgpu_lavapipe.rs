@@ -12,8 +12,8 @@
 use clap::Parser;
 use rhp_train::cli::{self, TrainArgs};
 use rhp_train::eval::cli::{EvalArgs, Outcome, run_command};
+use rhp_train::run::{RunDir, read_log};
 use rhp_train::synthetic;
-use rhp_train::training::{RunDir, read_log};
 
 /// Relative difference of the losses allowed at each step: the composed f32 operations on
 /// lavapipe against Flex's fused kernels (other summation orders, other exp/tanh), growing

@@ -11,7 +11,7 @@ use rand_chacha::ChaCha8Rng;
 use rhp_train::cli::{TrainArgs, device};
 use rhp_train::inference::Checkpoint;
 use rhp_train::model_kind::load_any_run;
-use rhp_train::training::{RunDir, load_checkpoint, load_intentions};
+use rhp_train::run::{RunDir, load_checkpoint, load_intentions};
 use std::path::{Path, PathBuf};
 
 /// The checkpoints target.

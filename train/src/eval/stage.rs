@@ -12,7 +12,7 @@ use crate::eval::plots::{self, Figure, ProfilePoint, WeightGroup, WindowPlot};
 use crate::eval::schema::{self, HORIZONS_S};
 use crate::inference::Checkpoint;
 use crate::model::Prediction;
-use crate::training::RunDir;
+use crate::run::RunDir;
 use arrow::array::{
     ArrayRef, BooleanArray, FixedSizeListArray, Float32Array, Float64Array, Int32Array, Int64Array,
     RecordBatch, StringArray,
