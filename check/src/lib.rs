@@ -27,7 +27,7 @@ pub mod windows;
 pub use error::{Error, Result};
 
 use arrow::array::RecordBatch;
-use rhp_schemas::artifact::{Artifact, SCHEMA_KEY};
+use rhp_schemas::artifact::SCHEMA_KEY;
 use rhp_schemas::atomic::TEMP_MARKER;
 use rhp_schemas::manifest::{FileRecord, MANIFEST_FILE, Manifest, hash_file};
 use rhp_schemas::parquet_io::{key_value, open_unverified};
@@ -131,32 +131,6 @@ impl Report {
         }
         out.push('\n');
         out
-    }
-}
-
-/// The artifact a Parquet file at `relative` (a path inside the store) must be, from its place
-/// in the store; windows take their neighbour count from the file's own schema. `None` for a
-/// place no artifact lives at.
-pub fn artifact_for(relative: &Path, schema: &arrow::datatypes::Schema) -> Option<Artifact> {
-    let parts: Vec<String> = relative
-        .components()
-        .map(|c| c.as_os_str().to_string_lossy().into_owned())
-        .collect();
-    let parts: Vec<&str> = parts.iter().map(String::as_str).collect();
-    use rhp_schemas::{evaluation, events, features, intentions, runs, tracks};
-    match parts.as_slice() {
-        ["tracks", _, _] => Some(tracks::tracks()),
-        ["tracks", "highD", "recordings", _] => Some(tracks::recordings()),
-        ["tracks", "SHRP2", "events", _] => Some(events::events()),
-        ["risk", _, _] => Some(features::risk()),
-        ["windows", _, _] => features::windows_neighbours(schema).map(features::windows),
-        ["intentions", _] => Some(intentions::intentions()),
-        ["runs", _, "train_log.parquet"] => Some(runs::train_log()),
-        ["eval", _, _, "predictions.parquet"] => Some(evaluation::predictions()),
-        ["eval", _, _, "metrics.parquet"] => Some(evaluation::metrics()),
-        ["eval", _, _, "summary.parquet"] => Some(evaluation::summary()),
-        ["ablation", _] => Some(evaluation::seed_summary()),
-        _ => None,
     }
 }
 
@@ -370,7 +344,7 @@ fn check_parquet(store: &Path, rel: &Path, recorded_rows: Option<u64>, report: &
         probe.metadata().file_metadata().key_value_metadata(),
         SCHEMA_KEY,
     );
-    let Some(artifact) = artifact_for(rel, probe.schema()) else {
+    let Some(artifact) = rhp_schemas::store::Store::artifact_at(rel, probe.schema()) else {
         report.problem(format!(
             "no artifact lives here (schema tag {})",
             tag.as_deref().unwrap_or("none")
@@ -450,7 +424,8 @@ mod tests {
     #[test]
     fn artifacts_follow_from_the_place_in_the_store() {
         let empty = Schema::empty();
-        let tag = |p: &str| artifact_for(Path::new(p), &empty).map(|a| a.tag());
+        let tag =
+            |p: &str| rhp_schemas::store::Store::artifact_at(Path::new(p), &empty).map(|a| a.tag());
         assert_eq!(tag("tracks/highD/01.parquet").as_deref(), Some("tracks/1"));
         assert_eq!(
             tag("tracks/highD/recordings/01.parquet").as_deref(),
@@ -475,7 +450,8 @@ mod tests {
         assert_eq!(tag("windows/highD/01.parquet"), None);
         let w = rhp_schemas::features::windows_schema(3);
         assert_eq!(
-            artifact_for(Path::new("windows/highD/01.parquet"), &w).map(|a| a.columns.len()),
+            rhp_schemas::store::Store::artifact_at(Path::new("windows/highD/01.parquet"), &w)
+                .map(|a| a.columns.len()),
             Some(rhp_schemas::features::windows(3).columns.len())
         );
         assert_eq!(tag("tracks/x.parquet"), None);

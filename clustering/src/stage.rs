@@ -67,12 +67,12 @@ pub fn default_name(datasets: &[Dataset], k: usize) -> String {
 
 /// The output path of intentions `name` in `store`.
 pub fn intentions_path(store: &Path, name: &str) -> PathBuf {
-    store.join(INTENTIONS_STAGE).join(format!("{name}.parquet"))
+    rhp_schemas::store::Store::new(store).intentions(name)
 }
 
 /// The windows files of `dataset` in `store`, sorted by name.
 pub fn windows_files(store: &Path, dataset: Dataset) -> Result<Vec<PathBuf>> {
-    let dir = store.join("windows").join(dataset.as_str());
+    let dir = rhp_schemas::store::Store::new(store).windows_dir(dataset.as_str());
     let entries = match std::fs::read_dir(&dir) {
         Ok(e) => e,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
@@ -163,7 +163,7 @@ pub fn run(options: &ClusterOptions) -> Result<Summary> {
         let names: Vec<&str> = options.datasets.iter().map(|d| d.as_str()).collect();
         return Err(Error::Input(format!(
             "no windows files under {} for {} (run rhp-features first)",
-            options.store.join("windows").display(),
+            options.store.join(rhp_schemas::store::WINDOWS).display(),
             names.join(", ")
         )));
     }

@@ -15,6 +15,7 @@ use rhp_schemas::features::{risk, windows, windows_keys, windows_keys_schema};
 use rhp_schemas::parquet_io::{WriteOptions, write_batches};
 use rhp_schemas::risk::RiskParams;
 use rhp_schemas::stage::{Output, Shard, StageOptions, Summary, Unit, run_units};
+use rhp_schemas::store::Store;
 use rhp_schemas::table::Table;
 use rhp_schemas::tracks::tracks;
 use serde::Serialize;
@@ -294,7 +295,8 @@ pub fn run(config: &FeaturesConfig) -> Result<FeaturesSummary> {
         wait_for_lock: true,
     };
     for &dataset in &config.datasets {
-        let tracks_dir = config.store.join("tracks").join(dataset.as_str());
+        let store = Store::new(&config.store);
+        let tracks_dir = store.tracks_dir(dataset.as_str());
         let tracks_files = if tracks_dir.is_dir() {
             parquet_files(&tracks_dir)?
         } else if config.datasets_explicit {
@@ -314,7 +316,7 @@ pub fn run(config: &FeaturesConfig) -> Result<FeaturesSummary> {
                 inputs: vec![(p.clone(), format!("tracks/{dataset}/{}.parquet", stem(p)))],
             })
             .collect();
-        let risk_dir = config.store.join("risk").join(dataset.as_str());
+        let risk_dir = store.risk_dir(dataset.as_str());
         let options = stage("risk", dataset, risk_json.clone(), risk().tag());
         let s = run_units(
             &options,
@@ -341,15 +343,15 @@ pub fn run(config: &FeaturesConfig) -> Result<FeaturesSummary> {
         summary.risk.push(s);
         // windows, from the risk files of the current tracks files
         let win_json = config.windows_config_json();
-        let events_dir = tracks_dir.join("events");
         let win_units: Vec<Unit> = tracks_files
             .iter()
-            .map(|p| risk_dir.join(format!("{}.parquet", stem(p))))
+            .map(|p| store.risk(dataset.as_str(), &stem(p)))
             .filter(|p| p.is_file())
             .map(|p| {
                 let mut inputs = vec![(p.clone(), format!("risk/{dataset}/{}.parquet", stem(&p)))];
-                let events = events_dir.join(format!("{}.parquet", stem(&p)));
-                if events.is_file() {
+                // Only SHRP2 has per-event tables.
+                let events = store.events(&stem(&p));
+                if dataset == Dataset::Shrp2 && events.is_file() {
                     inputs.push((
                         events,
                         format!("tracks/{dataset}/events/{}.parquet", stem(&p)),
@@ -361,7 +363,7 @@ pub fn run(config: &FeaturesConfig) -> Result<FeaturesSummary> {
                 }
             })
             .collect();
-        let win_dir = config.store.join("windows").join(dataset.as_str());
+        let win_dir = store.windows_dir(dataset.as_str());
         let options = stage(
             "windows",
             dataset,

@@ -8,6 +8,7 @@
 //! - [`features`]: the `risk` and `windows` artifacts written by `rhp-features`;
 //! - [`runs`]: the `train_log` of a training run;
 //! - [`evaluation`]: the `predictions`, `metrics` and `summary` artifacts written by `rhp-eval`;
+//! - [`store`]: the store's layout, the path of every artifact and the way back;
 //! - [`risk`]: the risk field's parameters (one type, one set of defaults);
 //! - [`enums`]: dataset, split, scenario and agent class;
 //! - [`manifest`] and [`stage`]: incremental runs (what each output was made from, which units to
@@ -37,6 +38,7 @@ pub mod parquet_io;
 pub mod risk;
 pub mod runs;
 pub mod stage;
+pub mod store;
 pub mod table;
 pub mod tracks;
 

@@ -272,7 +272,9 @@ impl Manifest {
 
     /// The manifest path of `stage` in `store`.
     pub fn path(store: &Path, stage: &str) -> PathBuf {
-        store.join(stage).join(MANIFEST_FILE)
+        crate::store::Store::new(store)
+            .stage_dir(stage)
+            .join(MANIFEST_FILE)
     }
 
     /// Loads `path`, or an empty manifest of `stage` when there is none yet.

@@ -423,7 +423,7 @@ fn new_config(args: &TrainArgs, files: &WindowFiles) -> Result<(TrainConfig, Vec
     let (name, intentions) = match (&args.intentions, needs) {
         (Some(n), _) => (
             n.clone(),
-            read_intentions(&args.store.join("intentions").join(format!("{n}.parquet")))?,
+            read_intentions(&rhp_schemas::store::Store::new(&args.store).intentions(n))?,
         ),
         (None, false) => (String::new(), Vec::new()),
         (None, true) => {

@@ -80,7 +80,7 @@ impl WindowFiles {
     pub fn discover(store: &Path, datasets: &[String]) -> Result<Self> {
         let mut files = Vec::new();
         for ds in datasets {
-            let dir = store.join("windows").join(ds);
+            let dir = rhp_schemas::store::Store::new(store).windows_dir(ds);
             let entries = std::fs::read_dir(&dir).map_err(|e| {
                 Error::Input(format!(
                     "{}: {e} (run rhp-features for {ds} first)",

@@ -310,7 +310,7 @@ impl RunDir {
     /// `store/runs/<run>`.
     pub fn new(store: &Path, run: &str) -> Self {
         Self {
-            root: store.join("runs").join(run),
+            root: rhp_schemas::store::Store::new(store).run(run),
         }
     }
     /// `config.json`.

@@ -95,9 +95,9 @@ pub fn run(args: &HighdArgs) -> Result<Summary> {
     Ok(run_units(&options, unit_list, |unit| {
         let id = unit.name.trim_start_matches("highD/");
         let recording = read_recording(&raw, id, config.hz)?;
-        let dir = store.join("tracks").join(Dataset::HighD.as_str());
-        let tracks_path = dir.join(format!("{id}.parquet"));
-        let meta_path = dir.join("recordings").join(format!("{id}.parquet"));
+        let store = rhp_schemas::store::Store::new(&store);
+        let tracks_path = store.tracks(Dataset::HighD.as_str(), id);
+        let meta_path = store.recordings(id);
         let rows = recording.tracks.len() as u64;
         let meta_batch = recording.meta.to_batch(rows)?;
         let options = WriteOptions {

@@ -408,11 +408,7 @@ pub fn run(args: &Shrp2Args) -> Result<Summary> {
         .iter()
         .map(|f| (format!("SHRP2/{}", f.stem), f))
         .collect();
-    let dir = args
-        .stage
-        .store
-        .join("tracks")
-        .join(Dataset::Shrp2.as_str());
+    let store = rhp_schemas::store::Store::new(&args.stage.store);
     let raw = args.raw.clone();
     Ok(run_units(&options, units, |unit| {
         let file = by_name[&unit.name];
@@ -429,8 +425,8 @@ pub fn run(args: &Shrp2Args) -> Result<Summary> {
             .display()
             .to_string();
         let converted = convert(&ego, &sur, &metadata, &file.category, stride, &source)?;
-        let tracks_path = dir.join(format!("{}.parquet", file.stem));
-        let events_path = dir.join("events").join(format!("{}.parquet", file.stem));
+        let tracks_path = store.tracks(Dataset::Shrp2.as_str(), &file.stem);
+        let events_path = store.events(&file.stem);
         let events_rows = converted.events.len() as u64;
         let batch = converted.events.to_batch()?;
         let rows = converted.tracks.write(&tracks_path, &config_json)?;

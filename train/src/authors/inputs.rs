@@ -67,10 +67,7 @@ pub struct TrackIndex {
 impl TrackIndex {
     /// Reads `store/tracks/<dataset>/<recording>.parquet`.
     pub fn read(store: &Path, dataset: &str, recording: &str) -> Result<Self> {
-        let path = store
-            .join("tracks")
-            .join(dataset)
-            .join(format!("{recording}.parquet"));
+        let path = rhp_schemas::store::Store::new(store).tracks(dataset, recording);
         if !path.exists() {
             return Err(Error::Input(format!(
                 "{}: no such tracks file (the authors' inputs are built from tracks)",

@@ -63,7 +63,7 @@ pub struct ImportOptions {
 
 /// `store/runs/<run>`.
 pub fn run_root(store: &Path, run: &str) -> PathBuf {
-    store.join("runs").join(run)
+    rhp_schemas::store::Store::new(store).run(run)
 }
 
 /// Whether `root` is an imported authors' run.
@@ -104,7 +104,7 @@ pub fn import(options: &ImportOptions) -> Result<AuthorsRunInfo> {
     let files = CheckpointFiles::in_dir(&options.checkpoints, options.epoch);
     let device = Device::flex();
     let net = load_network(ds, &files, &options.templates, &device)?;
-    let runs = options.store.join("runs");
+    let runs = rhp_schemas::store::Store::new(&options.store).runs_dir();
     std::fs::create_dir_all(&runs).map_err(io(&runs))?;
     let tmp = runs.join(format!(".{}.import-{}", options.run, std::process::id()));
     let result = (|| -> Result<AuthorsRunInfo> {

@@ -108,7 +108,7 @@ pub struct SummaryRow {
 
 /// `store/eval/<run>/<split>/`.
 pub fn eval_dir(store: &Path, run: &str, split: &str) -> PathBuf {
-    store.join(EVAL_STAGE).join(run).join(split)
+    rhp_schemas::store::Store::new(store).eval(run, split)
 }
 
 /// The configuration that decides redo or skip (recorded in the manifest and the files).
