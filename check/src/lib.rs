@@ -181,6 +181,10 @@ pub fn check_store(store: &Path) -> Result<Report> {
             continue;
         }
         let name = entry.file_name().to_string_lossy().into_owned();
+        if name == rhp_schemas::store::RUNS {
+            // Checked on their own below: a run has no manifest.
+            continue;
+        }
         if path.join(MANIFEST_FILE).is_file() || STAGES.contains(&name.as_str()) {
             top.push((name, path));
         } else {
@@ -289,11 +293,86 @@ pub fn check_store(store: &Path) -> Result<Report> {
         }
     }
 
+    check_runs(store, &mut files)?;
+
     Ok(Report {
         store: store.to_path_buf(),
         files: files.into_values().collect(),
         not_checked,
     })
+}
+
+/// The training runs (`runs/<run>/`, no manifest): `config.json` and `checkpoints/latest.json`
+/// parse, the checkpoint `latest.json` names is a folder of the run, and `train_log.parquet`
+/// is the `train_log` artifact, read in full. A run's Burn records are not decoded here (the
+/// trainer's resume and rhp-eval check those).
+fn check_runs(store: &Path, files: &mut BTreeMap<String, FileReport>) -> Result<()> {
+    let runs = rhp_schemas::store::Store::new(store).runs_dir();
+    let Ok(entries) = std::fs::read_dir(&runs) else {
+        return Ok(());
+    };
+    let mut dirs: Vec<PathBuf> = Vec::new();
+    for entry in entries {
+        let entry = entry.map_err(|source| Error::Io {
+            path: runs.clone(),
+            source,
+        })?;
+        // Folders starting with `.` are imports in progress.
+        if entry.path().is_dir() && !entry.file_name().to_string_lossy().starts_with('.') {
+            dirs.push(entry.path());
+        }
+    }
+    dirs.sort();
+    let rel = |p: &Path| {
+        p.strip_prefix(store)
+            .unwrap_or(p)
+            .to_string_lossy()
+            .into_owned()
+    };
+    let json = |p: &Path, report: &mut FileReport| -> Option<serde_json::Value> {
+        match std::fs::read_to_string(p).map(|t| serde_json::from_str::<serde_json::Value>(&t)) {
+            Ok(Ok(v)) => Some(v),
+            Ok(Err(e)) => {
+                report.problem(format!("not valid JSON: {e}"));
+                None
+            }
+            Err(e) => {
+                report.problem(format!("cannot be read: {e}"));
+                None
+            }
+        }
+    };
+    for dir in dirs {
+        // A folder without `config.json` is a run killed before it began: nothing to check.
+        let config = dir.join("config.json");
+        if config.exists() {
+            let mut report = FileReport::new(rel(&config));
+            json(&config, &mut report);
+            files.insert(rel(&config), report);
+        }
+        let latest = dir.join("checkpoints").join("latest.json");
+        if latest.exists() {
+            let mut report = FileReport::new(rel(&latest));
+            if let Some(v) = json(&latest, &mut report) {
+                match v["dir"].as_str() {
+                    Some(d) if !d.contains(['/', '\\']) && latest.with_file_name(d).is_dir() => {}
+                    Some(d) => {
+                        report.problem(format!("names `{d}`, not a checkpoint folder of the run"))
+                    }
+                    None => report.problem("has no `dir`"),
+                }
+            }
+            files.insert(rel(&latest), report);
+        }
+        let log = dir.join("train_log.parquet");
+        if log.exists() {
+            let log_rel = rel(&log);
+            let mut report = FileReport::new(log_rel.clone());
+            check_parquet(store, Path::new(&log_rel), None, &mut report);
+            files.insert(log_rel, report);
+        }
+    }
+    Ok(())
 }
 
 /// Size and hash of a file against its manifest record.
@@ -467,7 +546,31 @@ mod tests {
         let report = check_store(dir.path()).unwrap();
         assert!(report.is_clean());
         assert_eq!(report.exit_code(), 0);
-        assert_eq!(report.not_checked, vec!["runs".to_string()]);
+        assert!(report.not_checked.is_empty(), "{:?}", report.not_checked);
+    }
+
+    /// A run's JSON files must parse and its latest checkpoint must exist.
+    #[test]
+    fn runs_with_broken_json_or_a_dangling_checkpoint_are_reported() {
+        let dir = tempfile::tempdir().unwrap();
+        let run = dir.path().join("runs/r1");
+        std::fs::create_dir_all(run.join("checkpoints/step-5")).unwrap();
+        std::fs::write(run.join("config.json"), "{\"epochs\": 3").unwrap();
+        std::fs::write(run.join("checkpoints/latest.json"), r#"{"dir": "step-9"}"#).unwrap();
+        let report = check_store(dir.path()).unwrap();
+        let problems = |p: &str| {
+            report
+                .files
+                .iter()
+                .find(|f| f.path == p)
+                .map(|f| f.problems.join("; "))
+                .unwrap_or_else(|| panic!("{p} not in the report: {report:?}"))
+        };
+        assert!(problems("runs/r1/config.json").contains("not valid JSON"));
+        assert!(problems("runs/r1/checkpoints/latest.json").contains("`step-9`"));
+        std::fs::write(run.join("config.json"), "{}").unwrap();
+        std::fs::write(run.join("checkpoints/latest.json"), r#"{"dir": "step-5"}"#).unwrap();
+        assert!(check_store(dir.path()).unwrap().is_clean());
     }
 
     #[test]
