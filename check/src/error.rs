@@ -17,13 +17,9 @@ pub enum Error {
     },
 }
 
-impl Error {
-    /// The process exit code: 2 for bad usage, 1 otherwise.
-    pub fn exit_code(&self) -> i32 {
-        match self {
-            Error::Usage(_) => 2,
-            Error::Io { .. } => 1,
-        }
+impl rhp_schemas::stage::UnitError for Error {
+    fn is_bad_input(&self) -> bool {
+        matches!(self, Error::Usage(_))
     }
 }
 

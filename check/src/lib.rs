@@ -540,7 +540,7 @@ mod tests {
     fn a_missing_store_is_bad_usage_and_an_empty_one_is_clean() {
         let dir = tempfile::tempdir().unwrap();
         let err = check_store(&dir.path().join("nope")).unwrap_err();
-        assert_eq!(err.exit_code(), 2);
+        assert_eq!(rhp_schemas::stage::UnitError::exit_code(&err), 2);
         assert!(err.to_string().contains("nope: not a folder"), "{err}");
         std::fs::create_dir_all(dir.path().join("runs/r1")).unwrap();
         let report = check_store(dir.path()).unwrap();

@@ -40,12 +40,5 @@ fn run(args: &Args) -> Result<i32, rhp_check::Error> {
 
 fn main() -> ExitCode {
     let args = Args::parse();
-    let code = match run(&args) {
-        Ok(code) => code,
-        Err(e) => {
-            eprintln!("error: {e}");
-            e.exit_code()
-        }
-    };
-    ExitCode::from(code as u8)
+    rhp_schemas::cli::exit("rhp-check", run(&args))
 }

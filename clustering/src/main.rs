@@ -61,12 +61,14 @@ struct Args {
     json: bool,
 }
 
-fn main() {
+fn main() -> std::process::ExitCode {
     let args = Args::parse();
-    if let Err(e) = rhp_schemas::stage::init_threads(args.threads) {
-        eprintln!("error: {e}");
-        std::process::exit(2);
-    }
+    rhp_schemas::cli::exit("rhp-cluster", cluster(args))
+}
+
+fn cluster(args: Args) -> rhp_cluster::Result<i32> {
+    rhp_schemas::cli::init_threads(args.threads)?;
+    let json = args.json;
     let options = ClusterOptions {
         store: args.store,
         datasets: args.datasets,
@@ -84,11 +86,5 @@ fn main() {
         export: args.export,
         wait_for_lock: !args.no_wait,
     };
-    match run(&options) {
-        Ok(summary) => std::process::exit(rhp_schemas::stage::finish(&summary, args.json)),
-        Err(e) => {
-            eprintln!("error: {e}");
-            std::process::exit(if e.is_bad_input() { 2 } else { 1 });
-        }
-    }
+    Ok(rhp_schemas::stage::finish(&run(&options)?, json))
 }

@@ -66,14 +66,7 @@ struct Args {
 
 fn main() -> ExitCode {
     let args = Args::parse();
-    let code = match real_main(&args) {
-        Ok(code) => code,
-        Err(e) => {
-            eprintln!("rhp-features: {e}");
-            if e.is_bad_input() { 2 } else { 1 }
-        }
-    };
-    ExitCode::from(code as u8)
+    rhp_schemas::cli::exit("rhp-features", real_main(&args))
 }
 
 fn real_main(args: &Args) -> rhp_features::Result<i32> {
@@ -103,14 +96,8 @@ fn real_main(args: &Args) -> rhp_features::Result<i32> {
         config.params = RiskParams::load(p)?;
     }
     config.validate()?;
-    let mut pool = rayon::ThreadPoolBuilder::new();
-    if let Some(t) = args.threads {
-        pool = pool.num_threads(t);
-    }
-    let pool = pool
-        .build()
-        .map_err(|e| rhp_features::Error::Usage(format!("--threads: {e}")))?;
-    let summary = pool.install(|| run(&config))?;
+    rhp_schemas::cli::init_threads(args.threads)?;
+    let summary = run(&config)?;
     for line in summary.lines() {
         eprintln!("{line}");
     }

@@ -82,22 +82,16 @@ impl Error {
             source,
         }
     }
-
-    /// Exit code of the process for this error: 2 for bad input or usage, 1 otherwise.
-    pub fn exit_code(&self) -> i32 {
-        match self {
-            Error::Input { .. } | Error::Usage(_) => 2,
-            Error::Store(e) if e.is_bad_input() => 2,
-            _ => 1,
-        }
-    }
 }
 
 impl rhp_schemas::stage::UnitError for Error {
     fn is_bad_input(&self) -> bool {
-        self.exit_code() == 2
+        match self {
+            Error::Input { .. } | Error::Usage(_) => true,
+            Error::Store(e) => e.is_bad_input(),
+            _ => false,
+        }
     }
 }
-
 /// Result alias of this crate.
 pub type Result<T, E = Error> = std::result::Result<T, E>;

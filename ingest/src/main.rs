@@ -52,11 +52,5 @@ fn run() -> Result<i32, rhp_ingest::Error> {
 }
 
 fn main() -> ExitCode {
-    match run() {
-        Ok(code) => ExitCode::from(code as u8),
-        Err(e) => {
-            eprintln!("error: {e}");
-            ExitCode::from(e.exit_code() as u8)
-        }
-    }
+    rhp_schemas::cli::exit("rhp-ingest", run())
 }

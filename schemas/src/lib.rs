@@ -13,6 +13,7 @@
 //! - [`enums`]: dataset, split, scenario and agent class;
 //! - [`manifest`] and [`stage`]: incremental runs (what each output was made from, which units to
 //!   redo, skip or remove) with a per-stage lock;
+//! - [`cli`]: one way for every binary to start and fail (exit codes, threads);
 //! - [`atomic`] and [`parquet_io`]: crash-safe writes (temporary file, fsync, rename) of Parquet
 //!   files carrying the schema name and the stage's configuration in their key-value metadata.
 //!
@@ -26,6 +27,7 @@
 
 pub mod artifact;
 pub mod atomic;
+pub mod cli;
 pub mod enums;
 mod error;
 pub mod evaluation;

@@ -66,10 +66,16 @@ pub struct Output {
     pub rows: u64,
 }
 
-/// The classification a unit's error needs for exit codes.
+/// The classification every stage's error gives, for exit codes (one mapping:
+/// [`crate::cli::exit_code_of`]).
 pub trait UnitError: std::fmt::Display + Send {
     /// Bad input (exit code 2) rather than an internal or machine failure (exit code 1).
     fn is_bad_input(&self) -> bool;
+
+    /// The process exit code: 2 for bad input or usage, 1 otherwise.
+    fn exit_code(&self) -> i32 {
+        if self.is_bad_input() { 2 } else { 1 }
+    }
 }
 
 impl UnitError for Error {
@@ -451,18 +457,6 @@ impl Progress {
             bar.finish_and_clear();
         }
     }
-}
-
-/// Sets the size of rayon's global pool (`--threads`); `None` or 0 keeps rayon's default
-/// (one thread per core).
-pub fn init_threads(threads: Option<usize>) -> Result<()> {
-    if let Some(n) = threads.filter(|n| *n > 0) {
-        rayon::ThreadPoolBuilder::new()
-            .num_threads(n)
-            .build_global()
-            .map_err(|e| Error::Usage(format!("--threads {n}: {e}")))?;
-    }
-    Ok(())
 }
 
 /// Prints a run's summary (the line and every failure on stderr; with `json`, the summary as

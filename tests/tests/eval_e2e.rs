@@ -11,6 +11,7 @@ use clap::Parser;
 use rhp_schemas::enums::{Dataset, Split};
 use rhp_schemas::features::{STEP_FEATURES, step_feature_index, windows};
 use rhp_schemas::parquet_io::read_checked;
+use rhp_schemas::stage::UnitError;
 use rhp_train::eval::cli::{EvalArgs, Outcome, run_command};
 use rhp_train::eval::stage::eval_dir;
 use std::collections::HashMap;

@@ -6,6 +6,7 @@
 //! `cargo run --release -p rhp-train --example loader -- --store S [--datasets highD] [--epochs 3]`
 use burn::prelude::*;
 use clap::Parser;
+use rhp_schemas::stage::UnitError;
 use rhp_train::data::{StreamOptions, WindowFiles};
 use std::time::Instant;
 

@@ -40,15 +40,14 @@ pub enum Error {
     Internal(String),
 }
 
-impl Error {
-    /// The process exit code: 2 for bad input or usage, 1 otherwise.
-    pub fn exit_code(&self) -> i32 {
+impl rhp_schemas::stage::UnitError for Error {
+    fn is_bad_input(&self) -> bool {
         match self {
-            Error::Input(_) | Error::Read { .. } => 2,
+            Error::Input(_) | Error::Read { .. } => true,
             // The store's error knows whether it is the input's fault (a schema, a manifest)
             // or the machine's (a full disk while writing a checkpoint is not bad input).
-            Error::Schemas(e) if e.is_bad_input() => 2,
-            _ => 1,
+            Error::Schemas(e) => e.is_bad_input(),
+            _ => false,
         }
     }
 }

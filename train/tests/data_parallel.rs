@@ -6,6 +6,7 @@
 use burn::module::Module;
 use burn::prelude::*;
 use rhp_schemas::features::STEP_FEATURES;
+use rhp_schemas::stage::UnitError;
 use rhp_train::cli::{self, TrainArgs, fresh};
 use rhp_train::data::WindowFiles;
 use rhp_train::run::{RunDir, TrainConfig, load_checkpoint, load_intentions, read_log};

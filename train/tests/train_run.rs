@@ -5,6 +5,7 @@ use burn::module::Module;
 use burn::prelude::*;
 use rhp_schemas::features::FUTURE_STEPS;
 use rhp_schemas::features::STEP_FEATURES;
+use rhp_schemas::stage::UnitError;
 use rhp_train::cli::{self, TrainArgs, fresh};
 use rhp_train::data::{StreamOptions, WindowFiles};
 use rhp_train::run::{

@@ -3,7 +3,7 @@ use clap::Parser;
 use rhp_train::eval::cli::{EvalArgs, Outcome, run_command};
 use rhp_train::eval::tables::format_tables;
 
-fn main() {
+fn main() -> std::process::ExitCode {
     rhp_train::allocator::keep_freed_memory();
     let args = EvalArgs::parse();
     let json = match &args.command {
@@ -12,8 +12,8 @@ fn main() {
         Some(rhp_train::eval::cli::EvalCommand::Seeds(s)) => s.json,
         Some(_) => false,
     };
-    let code = match run_command(&args) {
-        Ok(Outcome::Evaluated(report)) => {
+    let result = run_command(&args).map(|outcome| match outcome {
+        Outcome::Evaluated(report) => {
             eprintln!("{}", report.stage.line());
             print_rows(&report.summary, json);
             if !report.plots.is_empty() {
@@ -24,17 +24,17 @@ fn main() {
             }
             report.stage.exit_code()
         }
-        Ok(Outcome::Plotted(paths)) => {
+        Outcome::Plotted(paths) => {
             for p in paths {
                 println!("{}", p.display());
             }
             0
         }
-        Ok(Outcome::Compared(rows)) => {
+        Outcome::Compared(rows) => {
             print_rows(&rows, json);
             0
         }
-        Ok(Outcome::Seeds(rows)) => {
+        Outcome::Seeds(rows) => {
             if json {
                 println!("{}", serde_json::to_string(&rows).unwrap_or_default());
             } else {
@@ -42,12 +42,8 @@ fn main() {
             }
             0
         }
-        Err(e) => {
-            eprintln!("rhp-eval: {e}");
-            e.exit_code()
-        }
-    };
-    std::process::exit(code);
+    });
+    rhp_schemas::cli::exit("rhp-eval", result)
 }
 
 fn print_rows(rows: &[rhp_train::eval::stage::SummaryRow], json: bool) {

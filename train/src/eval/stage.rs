@@ -29,12 +29,6 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-impl rhp_schemas::stage::UnitError for Error {
-    fn is_bad_input(&self) -> bool {
-        self.exit_code() == 2
-    }
-}
-
 /// The stage folder under the store.
 pub const EVAL_STAGE: &str = "eval";
 

@@ -52,7 +52,7 @@ pub struct SynthHighdArgs {
 
 /// Runs the generator; returns a one-line summary.
 pub fn run(args: &SynthHighdArgs) -> Result<String> {
-    rhp_schemas::stage::init_threads(args.threads)?;
+    rhp_schemas::cli::init_threads(args.threads)?;
     let start = std::time::Instant::now();
     let written = generate(args)?;
     let rows: u64 = written.iter().map(|w| w.rows).sum();
