@@ -31,7 +31,7 @@ pub fn train_step<M: Trainable>(
 ) -> (M, [f64; 5]) {
     // The whole step (forward, backward, optimiser) on a pool thread on Flex: see
     // `fused::in_pool`.
-    crate::fused::in_pool_on_flex(&batch.hist, move || {
+    crate::model::layers::in_pool_on_flex(&batch.hist, move || {
         let pred = model.predict(batch);
         let terms = model.loss(&pred, batch, loss);
         let values = terms.values();
@@ -90,7 +90,7 @@ pub fn train_step_multi<M: Trainable>(
                 let w = shard.len() as f64 / windows as f64;
                 let c = if all_pairs > 0.0 { p / all_pairs } else { 0.0 };
                 scope.spawn(move || {
-                    crate::fused::in_pool_on_flex(&shard.hist, move || {
+                    crate::model::layers::in_pool_on_flex(&shard.hist, move || {
                         let pred = replica.predict(shard);
                         let terms = replica.loss(&pred, shard, loss);
                         let values = terms.values();

@@ -144,7 +144,7 @@ impl CsLstm {
 
     /// Forward pass: the six manoeuvre modes with their probabilities.
     pub fn forward(&self, batch: &Batch) -> Prediction {
-        crate::fused::in_pool_on_flex(&batch.hist, || self.forward_here(batch))
+        crate::model::layers::in_pool_on_flex(&batch.hist, || self.forward_here(batch))
     }
 
     fn forward_here(&self, batch: &Batch) -> Prediction {

@@ -243,7 +243,8 @@ pub fn mode_loss(pred: &Prediction, target: Tensor<1, Int>, batch: &Batch, g0: f
 /// composed step by step elsewhere.
 pub fn recurrence(lstm: &Lstm, zx: Tensor<3>) -> Tensor<3> {
     let (_, w_h, _) = crate::model::layers::lstm_weights(lstm);
-    crate::fused::lstm::recurrence(&zx, &w_h).unwrap_or_else(|| composed_recurrence(zx, w_h))
+    crate::model::layers::fused_lstm_recurrence(&zx, &w_h)
+        .unwrap_or_else(|| composed_recurrence(zx, w_h))
 }
 
 /// [`recurrence`] composed from Burn's operations, one [`lstm_cell`] a step.
@@ -282,7 +283,7 @@ pub fn lstm_cell(z: Tensor<2>, cell: Option<Tensor<2>>) -> (Tensor<2>, Tensor<2>
 /// `x W_x + b` of `lstm`'s concatenated gate weights for inputs `x` [R, D] -> [R, 4H].
 pub fn input_projection(lstm: &Lstm, x: Tensor<2>) -> Tensor<2> {
     let (w_x, _, bias) = crate::model::layers::lstm_weights(lstm);
-    crate::fused::dense::linear(x, w_x, bias)
+    crate::model::layers::linear(x, w_x, bias)
 }
 
 /// The decoder shared by both baselines: `lstm` run for the 25 future steps on the same input

@@ -64,7 +64,7 @@ pub struct SLstm {
 impl SLstm {
     /// Forward pass: one mode (probability 1).
     pub fn forward(&self, batch: &Batch) -> Prediction {
-        crate::fused::in_pool_on_flex(&batch.hist, || self.forward_here(batch))
+        crate::model::layers::in_pool_on_flex(&batch.hist, || self.forward_here(batch))
     }
 
     /// The ego's final hidden state [B, H] after the socially pooled recurrence.

@@ -1,6 +1,5 @@
 //! The AutoBots-style decoder and the mode head.
-use super::layers::{LAYER_NORM_EPS, dense, dense_relu, mha};
-use crate::fused::norm::add_norm;
+use super::layers::{LAYER_NORM_EPS, add_norm, dense, dense_relu, gelu, mha};
 use crate::model::form::RiskResidual;
 use burn::config::Config;
 use burn::module::{Initializer, Module, Param};
@@ -232,9 +231,7 @@ pub fn decoder_layer(
     let ff = &layer.pwff;
     let inner = dense(&ff.linear_inner, residual);
     let inner = match &ff.activation {
-        burn::nn::activation::Activation::Gelu(g) if !g.approximate => {
-            crate::fused::activation::gelu(inner)
-        }
+        burn::nn::activation::Activation::Gelu(g) if !g.approximate => gelu(inner),
         other => other.forward(inner),
     };
     let ff_out = dense(&ff.linear_outer, ff.dropout.forward(inner));

@@ -1,13 +1,52 @@
 //! Building blocks shared by the model's parts and the baselines: folded dense products,
 //! multi-head attention with a single-query fast path, the attention + GLU block and the LSTM
 //! over an embedding, each on the fused CPU kernels where they apply and composed otherwise.
-use crate::fused::slice::narrow;
+//!
+//! This file is the model's one seam to the fused kernels (`crate::fused`): the other rooms of
+//! the model and the baselines call the operations below, never a kernel by name. Whether a
+//! kernel runs is decided in one place, `crate::fused::flex_input` (the `Kernels` setting, the
+//! `fused` feature, the backend), and every kernel has a composed twin it is tested against.
 use burn::config::Config;
 use burn::module::Module;
 use burn::nn::attention::{MhaInput, MultiHeadAttention, MultiHeadAttentionConfig};
 use burn::nn::{LayerNorm, LayerNormConfig, Linear, LinearConfig, Lstm};
 use burn::prelude::*;
 use burn::tensor::activation::relu;
+
+pub use crate::fused::activation::gelu;
+/// `x W + b` for `x` [R, D]: one fused operation on Flex.
+pub use crate::fused::dense::linear;
+pub use crate::fused::in_pool_on_flex;
+/// The LSTM recurrence over per-step input projections (`None` where the kernel does not apply).
+pub use crate::fused::lstm::recurrence as fused_lstm_recurrence;
+pub use crate::fused::norm::{add_norm, layer_norm};
+pub use crate::fused::slice::narrow;
+
+/// The subjective and objective endpoint risks of every intention [J, 5, 4] against every
+/// neighbour's endpoints [B, N, 5, 4] (masked by `valid` [B, N, 5]), summed over the
+/// neighbours: [B, J, 5, 2]; `field` holds the eight parameters. Fused on Flex, composed
+/// otherwise.
+pub fn endpoint_risk_totals(
+    field: &Tensor<1>,
+    intentions: &Tensor<3>,
+    nbr: &Tensor<4>,
+    valid: &Tensor<3, Bool>,
+) -> Tensor<4> {
+    crate::fused::risk::endpoint_risk(field, intentions, nbr, valid).unwrap_or_else(|| {
+        crate::fused::risk::endpoint_risk_composed(field, intentions, nbr, valid)
+    })
+}
+
+/// [`endpoint_risk_totals`] split into front / rear / left / right along each intention's
+/// axes, per field: [B, J, 5, 8] (composed: the fused kernel sums totals only).
+pub fn endpoint_risk_directional(
+    field: &Tensor<1>,
+    intentions: &Tensor<3>,
+    nbr: &Tensor<4>,
+    valid: &Tensor<3, Bool>,
+) -> Tensor<4> {
+    crate::fused::risk::endpoint_risk_directional(field, intentions, nbr, valid)
+}
 
 /// `layer.forward(x)` as one `[rows, D_in] x [D_in, D_out]` product over all leading axes.
 ///

@@ -29,7 +29,6 @@ pub mod risk_field;
 mod tests;
 pub mod variant;
 
-use crate::fused::slice::narrow;
 use crate::model::form::{ModelForm, OutputForm, SigmaForm};
 use crate::model::risk_field::RiskField;
 use crate::model::variant::{RiskSource, Variant};
@@ -40,6 +39,7 @@ use config::RiskFields;
 use decoder::Decoder;
 use encoder::Encoder;
 use heads::CoarseHead;
+use layers::narrow;
 use profiler::Profiler;
 use rhp_schemas::features::{FUTURE_STEPS, HISTORY_STEPS, HORIZON_INDEX, HORIZONS};
 
@@ -168,9 +168,9 @@ pub struct RhpModel {
 }
 
 impl RhpModel {
-    /// Forward pass (on Flex on a thread of rayon's pool: [`crate::fused::in_pool_on_flex`]).
+    /// Forward pass (on Flex on a thread of rayon's pool: [`layers::in_pool_on_flex`]).
     pub fn forward(&self, batch: &Batch) -> Prediction {
-        crate::fused::in_pool_on_flex(&batch.hist, || self.forward_here(batch))
+        layers::in_pool_on_flex(&batch.hist, || self.forward_here(batch))
     }
 
     /// [`Self::forward`] on the calling thread.

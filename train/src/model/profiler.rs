@@ -1,9 +1,10 @@
 //! The risk-horizon profiler: endpoint risks of the J intentions, their embeddings and the
 //! horizon attention that weighs the five horizons.
 use super::config::RiskFields;
-use super::layers::{LAYER_NORM_EPS, attend_one, dense, dense_relu};
-use crate::fused::norm::layer_norm;
-use crate::fused::slice::narrow;
+use super::layers::{
+    LAYER_NORM_EPS, attend_one, dense, dense_relu, endpoint_risk_directional, endpoint_risk_totals,
+    layer_norm, narrow,
+};
 use crate::model::form::EndpointRiskForm;
 use crate::model::risk_field::RiskField;
 use crate::model::variant::RiskQuery;
@@ -132,23 +133,11 @@ impl Profiler {
         let values = field.values();
         let both = match form {
             EndpointRiskForm::Totals => {
-                crate::fused::risk::endpoint_risk(&values, &self.intentions, &nbr, &valid)
-                    .unwrap_or_else(|| {
-                        crate::fused::risk::endpoint_risk_composed(
-                            &values,
-                            &self.intentions,
-                            &nbr,
-                            &valid,
-                        )
-                    })
+                endpoint_risk_totals(&values, &self.intentions, &nbr, &valid)
             }
-            // The fused kernel sums totals only; the components take the composed path.
-            EndpointRiskForm::Directional => crate::fused::risk::endpoint_risk_directional(
-                &values,
-                &self.intentions,
-                &nbr,
-                &valid,
-            ),
+            EndpointRiskForm::Directional => {
+                endpoint_risk_directional(&values, &self.intentions, &nbr, &valid)
+            }
         };
         match fields {
             RiskFields::Both => both,
