@@ -500,6 +500,16 @@ mod tests {
     use super::*;
     use arrow::datatypes::Schema;
 
+    /// The problems reported for `path`, joined (a panic when the report does not list it).
+    fn problems_of(report: &Report, path: &str) -> String {
+        report
+            .files
+            .iter()
+            .find(|f| f.path == path)
+            .map(|f| f.problems.join("; "))
+            .unwrap_or_else(|| panic!("{path} not in the report: {report:?}"))
+    }
+
     #[test]
     fn artifacts_follow_from_the_place_in_the_store() {
         let empty = Schema::empty();
@@ -558,14 +568,7 @@ mod tests {
         std::fs::write(run.join("config.json"), "{\"epochs\": 3").unwrap();
         std::fs::write(run.join("checkpoints/latest.json"), r#"{"dir": "step-9"}"#).unwrap();
         let report = check_store(dir.path()).unwrap();
-        let problems = |p: &str| {
-            report
-                .files
-                .iter()
-                .find(|f| f.path == p)
-                .map(|f| f.problems.join("; "))
-                .unwrap_or_else(|| panic!("{p} not in the report: {report:?}"))
-        };
+        let problems = |p: &str| problems_of(&report, p);
         assert!(problems("runs/r1/config.json").contains("not valid JSON"));
         assert!(problems("runs/r1/checkpoints/latest.json").contains("`step-9`"));
         std::fs::write(run.join("config.json"), "{}").unwrap();
@@ -602,14 +605,7 @@ mod tests {
         );
         m.save(&Manifest::path(store, "tracks")).unwrap();
         let report = check_store(store).unwrap();
-        let problems = |p: &str| {
-            report
-                .files
-                .iter()
-                .find(|f| f.path == p)
-                .map(|f| f.problems.join("; "))
-                .unwrap_or_else(|| panic!("{p} not in the report: {report:?}"))
-        };
+        let problems = |p: &str| problems_of(&report, p);
         assert!(problems("tracks/highD/notes.txt").contains("not recorded"));
         assert!(
             problems(&format!("tracks/highD/.01.parquet{TEMP_MARKER}1-0"))
