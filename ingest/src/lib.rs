@@ -22,7 +22,6 @@ mod error;
 pub mod highd;
 pub mod shrp2;
 pub mod synth;
-pub mod tracks_out;
 
 pub use error::{Error, Result};
 

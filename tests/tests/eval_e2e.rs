@@ -122,7 +122,8 @@ fn check_evaluation(store: &Path, run: &str, modes: usize) -> (RecordBatch, Vec<
     let out = eval_dir(store, run, "test");
 
     // Schemas as documented.
-    let [pred_a, metrics_a, summary_a] = <[_; 3]>::try_from(rhp_train::eval::artifacts()).unwrap();
+    let [pred_a, metrics_a, summary_a] =
+        <[_; 3]>::try_from(rhp_schemas::evaluation::artifacts()).unwrap();
     let pred = concat(read_checked(&out.join("predictions.parquet"), &pred_a).unwrap());
     let metrics = concat(read_checked(&out.join("metrics.parquet"), &metrics_a).unwrap());
     let summary = concat(read_checked(&out.join("summary.parquet"), &summary_a).unwrap());

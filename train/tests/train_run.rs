@@ -523,7 +523,7 @@ fn learned_baseline_runs_train_resume_and_evaluate() {
         assert_eq!(methods, [name, "cv"].into_iter().collect(), "{name}");
         let preds = rhp_schemas::parquet_io::read_checked(
             &report.dir.join("predictions.parquet"),
-            &rhp_train::eval::schema::predictions(),
+            &rhp_schemas::evaluation::predictions(),
         )
         .unwrap();
         let (mut rows, mut prob) = (0usize, 0.0f64);

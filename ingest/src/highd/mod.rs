@@ -8,7 +8,6 @@ pub mod format;
 
 use crate::args::StageArgs;
 use crate::csv::{floats, ints, read_csv, texts};
-use crate::tracks_out::TrackRows;
 use crate::{Error, Result};
 use arrow::array::{
     ArrayRef, Float64Array, Float64Builder, Int32Array, Int64Array, ListBuilder, RecordBatch,
@@ -19,6 +18,7 @@ use rhp_schemas::cli::init_threads;
 use rhp_schemas::enums::{AgentClass, Dataset};
 use rhp_schemas::parquet_io::{WriteOptions, write_batches};
 use rhp_schemas::stage::{Output, StageOptions, Summary, Unit, run_units};
+use rhp_schemas::tracks::TrackRows;
 use rhp_schemas::tracks::recordings_schema;
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};

@@ -27,7 +27,6 @@ pub mod h5;
 pub mod synth;
 pub mod table;
 
-use crate::tracks_out::TrackRows;
 use crate::{Error, Result};
 use arrow::array::{ArrayRef, Float64Array, Int64Array, RecordBatch, StringArray};
 use rhp_schemas::cli::init_threads;
@@ -35,6 +34,7 @@ use rhp_schemas::enums::{AgentClass, Dataset, Scenario};
 use rhp_schemas::events::events_schema;
 use rhp_schemas::parquet_io::{WriteOptions, write_batches};
 use rhp_schemas::stage::{Output, StageOptions, Summary, Unit, run_units};
+use rhp_schemas::tracks::TrackRows;
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;

@@ -295,7 +295,7 @@ fn read_modes(path: &Path, method: &str, key: &Key) -> Result<Vec<(Path2, f64)>>
         message: m,
     };
     let mut modes: Vec<(i32, Path2, f64)> = Vec::new();
-    for b in rhp_schemas::parquet_io::read_checked(path, &crate::eval::schema::predictions())? {
+    for b in rhp_schemas::parquet_io::read_checked(path, &rhp_schemas::evaluation::predictions())? {
         let s = |n: &str| column::<StringArray>(&b, n).map_err(bad);
         let i = |n: &str| column::<Int64Array>(&b, n).map_err(bad);
         let list = |n: &str| column::<FixedSizeListArray>(&b, n).map_err(bad);

@@ -7,7 +7,7 @@
 //!   paper's text); the authors' code also prints it for mode `a`, kept as `rmse_best_mode`.
 //! - **Per-horizon minimum** (common elsewhere): minADE@t and minFDE@t each a separate minimum
 //!   over the modes. Lower or equal to the paper's for the same predictions; equal at minADE@5.
-use crate::eval::schema::HORIZONS_S;
+use rhp_schemas::evaluation::HORIZONS_S;
 use rhp_schemas::features::{FUTURE_STEPS, STEPS_PER_S};
 use serde::Serialize;
 use std::collections::BTreeMap;

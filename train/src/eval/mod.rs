@@ -5,17 +5,15 @@
 //! `store/eval/<run>/<split>/` holds `predictions.parquet` (one row per window, method and
 //! mode), `metrics.parquet` (one row per window and method), `summary.parquet` (one row per
 //! method, dataset, group, convention and horizon) and `plots/` (SVG and PNG); `rhp-eval seeds`
-//! writes `seed_summary` (the spread over seeds of several runs) where it is told.
+//! writes `seed_summary` (the spread over seeds of several runs) where it is told. The
+//! artifacts' schemas are `rhp_schemas::evaluation`.
 pub mod baselines;
 pub mod cli;
 pub mod metrics;
 pub mod plots;
-pub mod schema;
 pub mod seeds;
 pub mod stage;
 pub mod tables;
-
-pub use schema::artifacts;
 
 use arrow::array::{Array, RecordBatch};
 

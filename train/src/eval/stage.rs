@@ -9,7 +9,6 @@ use crate::eval::baselines::Baseline;
 use crate::eval::column;
 use crate::eval::metrics::{Convention, Summary, WindowMetrics, groups, window_metrics};
 use crate::eval::plots::{self, Figure, ProfilePoint, WeightGroup, WindowPlot};
-use crate::eval::schema::{self, HORIZONS_S};
 use crate::inference::Checkpoint;
 use crate::model::Prediction;
 use crate::run::RunDir;
@@ -20,6 +19,7 @@ use arrow::array::{
 use arrow::buffer::NullBuffer;
 use arrow::datatypes::{DataType, Field, SchemaRef};
 use burn::prelude::*;
+use rhp_schemas::evaluation::{self as schema, HORIZONS_S};
 use rhp_schemas::features::{FUTURE_STEPS, HISTORY_STEPS};
 use rhp_schemas::features::{STEP_FEATURES, step_feature_index};
 use rhp_schemas::parquet_io::{WriteOptions, write_batches, write_stream};
