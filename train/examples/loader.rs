@@ -67,6 +67,8 @@ fn generate(store: &std::path::Path, rows: usize, n: usize) -> Result<(), String
 }
 
 fn main() {
+    // As rhp-train reads: with its allocator settings.
+    rhp_train::allocator::keep_freed_memory();
     let args = Args::parse();
     if let Some(rows) = args.generate
         && let Err(e) = generate(&args.store, rows, args.neighbours)

@@ -23,6 +23,7 @@ use rand_chacha::ChaCha8Rng;
 use rhp_schemas::features::{FUTURE_STEPS, HISTORY_STEPS, HORIZON_INDEX, HORIZONS};
 use rhp_schemas::features::{STATE_FEATURES, STEP_FEATURES, windows, windows_neighbours};
 use rhp_schemas::parquet_io::open_checked;
+use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
@@ -240,7 +241,15 @@ fn projection(
     Ok(ProjectionMask::roots(b.parquet_schema(), roots))
 }
 
-/// The rows of `split` in one row group of a file whose footer is `meta`. A panic of the
+/// Rows decoded at a time from a row group: one [`Chunk`] each. Small enough that every buffer
+/// of a piece (about 10 MB at N = 30) is below glibc's largest mmap threshold, so that with
+/// [`crate::allocator::keep_freed_memory`] the decoder's and the chunk's buffers are reused
+/// from the heap rather than mapped, faulted in and unmapped for every row group (at N = 30 a
+/// 2048-row group decodes to about 90 MB).
+pub const READ_PIECE_ROWS: usize = 256;
+
+/// The rows of `split` in one row group of a file whose footer is `meta`, in pieces of at most
+/// [`READ_PIECE_ROWS`] decoded rows, in file order. A panic of the
 /// Parquet decoder on corrupt data (parquet 60.2 panics on negative column offsets in a footer;
 /// found by the windows fuzz driver) is an error naming the file, not a dead prefetch thread.
 fn read_chunk(
@@ -249,7 +258,7 @@ fn read_chunk(
     row_group: usize,
     split: &str,
     n: usize,
-) -> Result<Chunk> {
+) -> Result<Vec<Chunk>> {
     rhp_schemas::parquet_io::guard_decode(path, || {
         read_chunk_unguarded(path, meta, row_group, split, n)
     })
@@ -261,7 +270,7 @@ fn read_chunk_unguarded(
     row_group: usize,
     split: &str,
     n: usize,
-) -> Result<Chunk> {
+) -> Result<Vec<Chunk>> {
     let read_err = |e: String| Error::Read {
         path: path.to_path_buf(),
         message: e,
@@ -272,25 +281,23 @@ fn read_chunk_unguarded(
     })?;
     let b = ParquetRecordBatchReaderBuilder::new_with_metadata(file, meta.clone());
     let mask = projection(&b, path, &LOADER_COLUMNS)?;
-    let rows = meta
-        .metadata()
-        .row_groups()
-        .get(row_group)
-        .map_or(0, |g| g.num_rows() as usize);
-    // The whole row group as one record batch.
     let reader = b
         .with_projection(mask)
-        .with_batch_size(rows.max(1))
+        .with_batch_size(READ_PIECE_ROWS)
         .with_row_groups(vec![row_group])
         .build()
         .map_err(|e| read_err(e.to_string()))?;
     let f = STEP_FEATURES.len();
-    let mut chunk = Chunk::default();
+    let mut pieces = Vec::new();
     for batch in reader {
         let batch = batch.map_err(|e| read_err(e.to_string()))?;
+        let mut chunk = Chunk::default();
         append(&mut chunk, &batch, split, n, f).map_err(read_err)?;
+        if chunk.rows > 0 {
+            pieces.push(chunk);
+        }
     }
-    Ok(chunk)
+    Ok(pieces)
 }
 
 impl Chunk {
@@ -555,12 +562,14 @@ pub struct StreamOptions {
 
 /// One epoch's batches, read by a background thread.
 pub struct EpochStream {
-    /// One channel per reader thread, taken round-robin from `next_reader`.
-    rx: Vec<Receiver<Result<Arc<Chunk>>>>,
+    /// One channel per reader thread, taken round-robin from `next_reader`: one message per
+    /// row group (its pieces, in order).
+    rx: Vec<Receiver<Result<Vec<Arc<Chunk>>>>>,
     next_reader: usize,
     handles: Vec<JoinHandle<()>>,
     buffer: Vec<(Arc<Chunk>, usize)>,
-    pending: Option<(Arc<Chunk>, usize)>,
+    /// Pieces received and not yet all in the buffer, with the next row of the first.
+    pending: VecDeque<(Arc<Chunk>, usize)>,
     rng: ChaCha8Rng,
     opts: StreamOptions,
     n: usize,
@@ -588,7 +597,7 @@ impl WindowFiles {
         let mut rx = Vec::with_capacity(k);
         let mut handles = Vec::with_capacity(k);
         for w in 0..k {
-            let (tx, r): (SyncSender<Result<Arc<Chunk>>>, _) = sync_channel(depth);
+            let (tx, r): (SyncSender<Result<Vec<Arc<Chunk>>>>, _) = sync_channel(depth);
             let mine: Vec<(PathBuf, ArrowReaderMetadata, usize)> = order
                 .iter()
                 .skip(w)
@@ -598,7 +607,8 @@ impl WindowFiles {
             let split = opts.split.clone();
             handles.push(std::thread::spawn(move || {
                 for (path, meta, g) in mine {
-                    let chunk = read_chunk(&path, &meta, g, &split, n).map(Arc::new);
+                    let chunk = read_chunk(&path, &meta, g, &split, n)
+                        .map(|pieces| pieces.into_iter().map(Arc::new).collect());
                     let failed = chunk.is_err();
                     if tx.send(chunk).is_err() || failed {
                         return;
@@ -612,7 +622,7 @@ impl WindowFiles {
             next_reader: 0,
             handles,
             buffer: Vec::new(),
-            pending: None,
+            pending: VecDeque::new(),
             rng,
             opts,
             n,
@@ -627,12 +637,12 @@ impl EpochStream {
     fn refill(&mut self) -> Result<()> {
         let cap = self.opts.shuffle_buffer.max(1);
         while self.buffer.len() < cap && !self.done {
-            if let Some((chunk, next)) = self.pending.take() {
+            if let Some((chunk, next)) = self.pending.pop_front() {
                 let take = (cap - self.buffer.len()).min(chunk.rows - next);
                 self.buffer
                     .extend((next..next + take).map(|r| (chunk.clone(), r)));
                 if next + take < chunk.rows {
-                    self.pending = Some((chunk, next + take));
+                    self.pending.push_front((chunk, next + take));
                 }
                 continue;
             }
@@ -640,11 +650,9 @@ impl EpochStream {
             // every earlier one has been taken, so the epoch's row groups are all read.
             let k = self.next_reader % self.rx.len();
             match self.rx[k].recv() {
-                Ok(Ok(chunk)) => {
+                Ok(Ok(pieces)) => {
                     self.next_reader += 1;
-                    if chunk.rows > 0 {
-                        self.pending = Some((chunk, 0));
-                    }
+                    self.pending.extend(pieces.into_iter().map(|c| (c, 0)));
                 }
                 Ok(Err(e)) => return Err(e),
                 Err(_) => self.done = true,
@@ -758,46 +766,48 @@ impl WindowFiles {
         let mut res = vec![0f64; FUTURE_STEPS * 4];
         let (mut speed, mut width, mut windows) = (0f64, 0f64, 0usize);
         'outer: for (k, g, _) in &self.row_groups {
-            let c = read_chunk(&self.files[*k], &self.metadata[*k], *g, split, n)?;
-            for r in 0..c.rows {
-                if windows >= max_windows {
-                    break 'outer;
-                }
-                windows += 1;
-                let mut add = |step: &[f32]| {
-                    for (i, v) in step.iter().enumerate() {
-                        sum[i] += *v as f64;
-                        sq[i] += (*v as f64) * (*v as f64);
+            for c in read_chunk(&self.files[*k], &self.metadata[*k], *g, split, n)? {
+                for r in 0..c.rows {
+                    if windows >= max_windows {
+                        break 'outer;
                     }
-                    count += 1.0;
-                };
-                let ego = &c.ego_hist[r * HISTORY_STEPS * f..(r + 1) * HISTORY_STEPS * f];
-                for h in 0..HISTORY_STEPS {
-                    add(&ego[h * f..(h + 1) * f]);
-                }
-                let nb = &c.nbr_hist[r * n * HISTORY_STEPS * f..(r + 1) * n * HISTORY_STEPS * f];
-                let mask = &c.nbr_hist_mask[r * n * HISTORY_STEPS..(r + 1) * n * HISTORY_STEPS];
-                for (s, m) in mask.iter().enumerate() {
-                    if *m > 0.5 {
-                        add(&nb[s * f..(s + 1) * f]);
+                    windows += 1;
+                    let mut add = |step: &[f32]| {
+                        for (i, v) in step.iter().enumerate() {
+                            sum[i] += *v as f64;
+                            sq[i] += (*v as f64) * (*v as f64);
+                        }
+                        count += 1.0;
+                    };
+                    let ego = &c.ego_hist[r * HISTORY_STEPS * f..(r + 1) * HISTORY_STEPS * f];
+                    for h in 0..HISTORY_STEPS {
+                        add(&ego[h * f..(h + 1) * f]);
                     }
-                }
-                let last = &ego[(HISTORY_STEPS - 1) * f..(HISTORY_STEPS - 1) * f + 4];
-                let (x, y, vx, vy) = (
-                    last[0] as f64,
-                    last[1] as f64,
-                    last[2] as f64,
-                    last[3] as f64,
-                );
-                speed += vx.hypot(vy);
-                width += c.widths[r * (n + 1)] as f64;
-                let fut = &c.ego_future[r * FUTURE_STEPS * 4..(r + 1) * FUTURE_STEPS * 4];
-                for t in 0..FUTURE_STEPS {
-                    let dt = (t + 1) as f64 * rhp_schemas::features::STEP_S;
-                    let cv = [x + vx * dt, y + vy * dt, vx, vy];
-                    for comp in 0..4 {
-                        let d = fut[t * 4 + comp] as f64 - cv[comp];
-                        res[t * 4 + comp] += d * d;
+                    let nb =
+                        &c.nbr_hist[r * n * HISTORY_STEPS * f..(r + 1) * n * HISTORY_STEPS * f];
+                    let mask = &c.nbr_hist_mask[r * n * HISTORY_STEPS..(r + 1) * n * HISTORY_STEPS];
+                    for (s, m) in mask.iter().enumerate() {
+                        if *m > 0.5 {
+                            add(&nb[s * f..(s + 1) * f]);
+                        }
+                    }
+                    let last = &ego[(HISTORY_STEPS - 1) * f..(HISTORY_STEPS - 1) * f + 4];
+                    let (x, y, vx, vy) = (
+                        last[0] as f64,
+                        last[1] as f64,
+                        last[2] as f64,
+                        last[3] as f64,
+                    );
+                    speed += vx.hypot(vy);
+                    width += c.widths[r * (n + 1)] as f64;
+                    let fut = &c.ego_future[r * FUTURE_STEPS * 4..(r + 1) * FUTURE_STEPS * 4];
+                    for t in 0..FUTURE_STEPS {
+                        let dt = (t + 1) as f64 * rhp_schemas::features::STEP_S;
+                        let cv = [x + vx * dt, y + vy * dt, vx, vy];
+                        for comp in 0..4 {
+                            let d = fut[t * 4 + comp] as f64 - cv[comp];
+                            res[t * 4 + comp] += d * d;
+                        }
                     }
                 }
             }
