@@ -39,20 +39,14 @@ pub fn load_run(
     which: Checkpoint,
     device: &Device,
 ) -> crate::Result<(crate::run::TrainConfig, RhpModel)> {
-    use crate::Error;
     use crate::run::{RunDir, load_intentions};
     let dir = RunDir::new(store, run);
     let cfg = dir.read_config()?;
     let intentions = load_intentions(&dir.intentions(), device)?;
     let path = model_file(&dir, which)?;
-    let model = cfg
-        .model
-        .init(intentions, device)
-        .try_load_file(&path)
-        .map_err(|e| Error::Checkpoint {
-            path: path.clone(),
-            message: e.to_string(),
-        })?;
+    let model =
+        crate::run::build_from_config(&dir.config(), || cfg.model.init(intentions, device))?;
+    let model = crate::run::load_model_record(model, &path)?;
     Ok((cfg, model))
 }
 

@@ -225,18 +225,12 @@ pub fn load_any_run(
     let intentions = crate::run::load_intentions(&dir.intentions(), device)?;
     let path = crate::inference::model_file(&dir, which)?;
     // The trainer saves the network itself (not this enum, whose records name the variant).
-    fn load<M: Module>(model: M, path: &Path) -> Result<M> {
-        model.try_load_file(path).map_err(|e| Error::Checkpoint {
-            path: path.to_path_buf(),
-            message: e.to_string(),
-        })
-    }
     let built =
         crate::run::build_from_config(&dir.config(), || init_model(&cfg, intentions, device))?;
     let model = match built? {
-        AnyModel::Rhp(m) => AnyModel::Rhp(load(m, &path)?),
-        AnyModel::CsLstm(m) => AnyModel::CsLstm(load(m, &path)?),
-        AnyModel::SLstm(m) => AnyModel::SLstm(load(m, &path)?),
+        AnyModel::Rhp(m) => AnyModel::Rhp(crate::run::load_model_record(m, &path)?),
+        AnyModel::CsLstm(m) => AnyModel::CsLstm(crate::run::load_model_record(m, &path)?),
+        AnyModel::SLstm(m) => AnyModel::SLstm(crate::run::load_model_record(m, &path)?),
     };
     Ok((cfg, model))
 }

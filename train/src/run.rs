@@ -467,21 +467,38 @@ pub fn save_checkpoint<M: Module>(
     Ok(())
 }
 
-/// Builds a model from a run's configuration, turning a panic of the module constructors
-/// (an odd `d_model`, sizes that do not fit the intentions, a capacity overflow: what a
-/// corrupted or hand-edited `config.json` holds, found by the checkpoint fuzz driver) into an
-/// error naming the configuration file.
-pub fn build_from_config<M>(config: &Path, build: impl FnOnce() -> M) -> Res<M> {
-    std::panic::catch_unwind(std::panic::AssertUnwindSafe(build)).map_err(|payload| {
-        let what = payload
+/// Runs `f` (a read of the Burn record or configuration at `path`) and turns a panic into an
+/// error naming `path`: Burn's constructors and record loaders panic on some corrupt input (an
+/// odd `d_model` or sizes that do not fit the intentions in a hand-edited `config.json`; an
+/// optimiser record whose tensors lost their parameter ids), found by the checkpoint fuzz
+/// driver. `what` says what was being done.
+pub fn guard_record<T>(path: &Path, what: &str, f: impl FnOnce() -> Res<T>) -> Res<T> {
+    std::panic::catch_unwind(std::panic::AssertUnwindSafe(f)).unwrap_or_else(|payload| {
+        let cause = payload
             .downcast_ref::<&str>()
             .map(|s| s.to_string())
             .or_else(|| payload.downcast_ref::<String>().cloned())
             .unwrap_or_default();
-        Error::Checkpoint {
-            path: config.to_path_buf(),
-            message: format!("the configuration does not build a model: {what}"),
-        }
+        Err(Error::Checkpoint {
+            path: path.to_path_buf(),
+            message: format!("{what}: {cause}"),
+        })
+    })
+}
+
+/// Builds a model from a run's configuration; a panic of the module constructors is an error
+/// naming the configuration file ([`guard_record`]).
+pub fn build_from_config<M>(config: &Path, build: impl FnOnce() -> M) -> Res<M> {
+    guard_record(config, "the configuration does not build a model", || {
+        Ok(build())
+    })
+}
+
+/// `model` loaded from the Burn record at `path`; a corrupt record is an error naming it,
+/// whether Burn returns one or panics.
+pub fn load_model_record<M: Module>(model: M, path: &Path) -> Res<M> {
+    guard_record(path, "not a readable model record", || {
+        model.try_load_file(path).map_err(|e| record_err(path, e))
     })
 }
 
@@ -509,9 +526,11 @@ pub fn load_checkpoint_into<M: Module>(
     model: M,
 ) -> Res<(M, ModuleOptimizer, TrainState)> {
     let m = dir.join("model.bpk");
-    let model = model.try_load_file(&m).map_err(|e| record_err(&m, e))?;
+    let model = load_model_record(model, &m)?;
     let o = dir.join("optim.bpk");
-    let optim = cfg.optimizer().load(&o).map_err(|e| record_err(&o, e))?;
+    let optim = guard_record(&o, "not a readable optimiser record", || {
+        cfg.optimizer().load(&o).map_err(|e| record_err(&o, e))
+    })?;
     let s = dir.join("state.json");
     let text = io(&s, std::fs::read_to_string(&s))?;
     let state = serde_json::from_str(&text).map_err(|e| record_err(&s, e))?;
@@ -521,6 +540,24 @@ pub fn load_checkpoint_into<M: Module>(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A panic inside a record read (Burn's loaders panic on some corrupt records) is an
+    /// error naming the file and saying what was being read.
+    #[test]
+    fn a_panicking_record_read_is_an_error_naming_the_file() {
+        let path = Path::new("runs/r/checkpoints/step-1/optim.bpk");
+        let err = guard_record::<()>(path, "not a readable optimiser record", || {
+            panic!("Optimizer record tensors should carry a parameter id.")
+        })
+        .unwrap_err();
+        let text = err.to_string();
+        assert!(text.contains("optim.bpk"), "{text}");
+        assert!(
+            text.contains("not a readable optimiser record: Optimizer record"),
+            "{text}"
+        );
+        assert_eq!(guard_record(path, "x", || Ok(3)).unwrap(), 3);
+    }
     use crate::model::config::{OutputScales, RhpConfig};
     use rhp_schemas::risk::FieldParams;
 
