@@ -360,7 +360,7 @@ pub fn run(args: &TrainArgs) -> Result<TrainSummary> {
         source,
     })?;
     save_intentions(&run.intentions(), &intentions)?;
-    let j = intentions.len() / 20;
+    let j = intentions.len() / rhp_schemas::intentions::ENDPOINT_LEN;
     let intentions = Tensor::<3>::from_data(TensorData::new(intentions, [j, 5, 4]), &device);
     train_run(&run, &cfg, &files, None, intentions, &devices, &opts)
 }
@@ -378,7 +378,7 @@ pub fn fresh(
     TrainState,
 ) {
     use burn::module::Module;
-    let j = intentions.len() / 20;
+    let j = intentions.len() / rhp_schemas::intentions::ENDPOINT_LEN;
     let on =
         |d: &Device| Tensor::<3>::from_data(TensorData::new(intentions.to_vec(), [j, 5, 4]), d);
     let flex = Device::flex().autodiff();

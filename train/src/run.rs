@@ -431,10 +431,11 @@ pub fn save_intentions(path: &Path, values: &[f32]) -> Res<()> {
 pub fn load_intentions(path: &Path, device: &Device) -> Res<Tensor<3>> {
     let text = io(path, std::fs::read_to_string(path))?;
     let v: Vec<f32> = serde_json::from_str(&text).map_err(|e| record_err(path, e))?;
-    if !v.len().is_multiple_of(20) {
+    let per = rhp_schemas::intentions::ENDPOINT_LEN;
+    if !v.len().is_multiple_of(per) {
         return Err(record_err(path, "intentions must hold J x 5 x 4 values"));
     }
-    let j = v.len() / 20;
+    let j = v.len() / per;
     Ok(Tensor::from_data(TensorData::new(v, [j, 5, 4]), device))
 }
 
