@@ -8,7 +8,7 @@ use crate::mutate::{corrupt_binary, mutate_json};
 use crate::{Outcome, Target, Verdict};
 use rand::RngExt;
 use rand_chacha::ChaCha8Rng;
-use rhp_train::cli::{TrainArgs, device};
+use rhp_train::cli::TrainArgs;
 use rhp_train::inference::Checkpoint;
 use rhp_train::model_kind::load_any_run;
 use rhp_train::run::{RunDir, load_checkpoint, load_intentions};
@@ -72,18 +72,22 @@ impl CheckpointsTarget {
 
 /// Both loaders on the run `r` of `store`.
 fn load(store: &Path) -> Result<(), String> {
-    let device = device("cpu").map_err(|e| e.to_string())?;
+    // On the plain device: on the autodiff device every loaded model's parameters stay in its
+    // graph when no backward pass follows (measured: about 200 KB a case, which ran the 24 GB
+    // machine out of memory at about 80,000 cases; on the plain device the driver stays at
+    // 40 MB). The loaders' checks are the same on either device.
+    let plain = burn::prelude::Device::flex();
     for which in [Checkpoint::Best, Checkpoint::Last] {
-        load_any_run(store, "r", which, &device).map_err(|e| e.to_string())?;
+        load_any_run(store, "r", which, &plain).map_err(|e| e.to_string())?;
     }
     let run = RunDir::new(store, "r");
     let cfg = run.read_config().map_err(|e| e.to_string())?;
-    let intentions = load_intentions(&run.intentions(), &device).map_err(|e| e.to_string())?;
+    let intentions = load_intentions(&run.intentions(), &plain).map_err(|e| e.to_string())?;
     let latest = run
         .latest_checkpoint()
         .map_err(|e| e.to_string())?
         .ok_or_else(|| format!("{}: no checkpoint", run.root.display()))?;
-    load_checkpoint(&latest, &cfg, intentions, &device).map_err(|e| e.to_string())?;
+    load_checkpoint(&latest, &cfg, intentions, &plain).map_err(|e| e.to_string())?;
     Ok(())
 }
 
