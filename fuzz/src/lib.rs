@@ -182,11 +182,7 @@ fn install_panic_hook() {
     static ONCE: std::sync::Once = std::sync::Once::new();
     ONCE.call_once(|| {
         std::panic::set_hook(Box::new(|info| {
-            let payload = info
-                .payload()
-                .downcast_ref::<&str>()
-                .map(|s| s.to_string())
-                .or_else(|| info.payload().downcast_ref::<String>().cloned())
+            let payload = rhp_schemas::parquet_io::panic_message(info.payload())
                 .unwrap_or_else(|| "(non-text panic payload)".into());
             let at = info
                 .location()

@@ -475,14 +475,12 @@ pub fn save_checkpoint<M: Module>(
 /// driver. `what` says what was being done.
 pub fn guard_record<T>(path: &Path, what: &str, f: impl FnOnce() -> Res<T>) -> Res<T> {
     std::panic::catch_unwind(std::panic::AssertUnwindSafe(f)).unwrap_or_else(|payload| {
-        let cause = payload
-            .downcast_ref::<&str>()
-            .map(|s| s.to_string())
-            .or_else(|| payload.downcast_ref::<String>().cloned())
-            .unwrap_or_default();
         Err(Error::Checkpoint {
             path: path.to_path_buf(),
-            message: format!("{what}: {cause}"),
+            message: format!(
+                "{what}: {}",
+                rhp_schemas::parquet_io::panic_message(payload.as_ref()).unwrap_or_default()
+            ),
         })
     })
 }

@@ -92,11 +92,10 @@ pub fn run(args: &HighdArgs) -> Result<Summary> {
                 .collect(),
         })
         .collect();
-    let store = args.stage.store.clone();
+    let store = rhp_schemas::store::Store::new(&args.stage.store);
     Ok(run_units(&options, unit_list, |unit| {
         let id = unit.name.trim_start_matches("highD/");
         let recording = read_recording(&raw, id, config.hz)?;
-        let store = rhp_schemas::store::Store::new(&store);
         let tracks_path = store.tracks(Dataset::HighD.as_str(), id);
         let meta_path = store.recordings(id);
         let rows = recording.tracks.len() as u64;
