@@ -36,7 +36,12 @@ use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 
 /// Stage folders checked even without a manifest (their files are then reported unrecorded).
-pub const STAGES: [&str; 4] = ["tracks", "risk", "windows", "intentions"];
+pub const STAGES: [&str; 4] = [
+    rhp_schemas::store::TRACKS,
+    rhp_schemas::store::RISK,
+    rhp_schemas::store::WINDOWS,
+    rhp_schemas::store::INTENTIONS,
+];
 
 /// At most this many problems are listed per file (the rest are counted).
 pub const MAX_PROBLEMS_PER_FILE: usize = 20;

@@ -25,7 +25,7 @@ use std::sync::Arc;
 /// Version of the `intentions` schema.
 pub const INTENTIONS_VERSION: u32 = 1;
 /// Stage folder of the intentions under the store.
-pub const INTENTIONS_STAGE: &str = "intentions";
+pub const INTENTIONS_STAGE: &str = crate::store::INTENTIONS;
 /// The features of the `path` column (the last axis).
 pub const PATH_FEATURES: [&str; 2] = ["x", "y"];
 

@@ -215,6 +215,9 @@ impl FieldParams {
     /// Names of the eight parameters in storage order (the order of [`Self::values`], and of
     /// the model's raw parameter tensor).
     pub const NAMES: [&'static str; 8] = ["gx", "gy", "bx", "by", "bp", "bt", "d_star", "t_star"];
+    /// The bound of each parameter in storage order: the scales (`gx`, `gy`, `d*`, `t*`) must
+    /// be above 0, the exponents (`bx`, `by`, `bp`, `bt`) at least 2.
+    pub const LOWER_BOUNDS: [f64; 8] = [0.0, 0.0, 2.0, 2.0, 2.0, 2.0, 0.0, 0.0];
 
     /// The eight values in storage order ([`Self::NAMES`]).
     pub fn values(&self) -> [f64; 8] {
@@ -239,9 +242,14 @@ impl FieldParams {
     /// Checks that every value is finite and in range: `gx`, `gy`, `d*`, `t*` > 0, the four
     /// exponents >= 2.
     pub fn validate(&self) -> Result<()> {
-        for (name, v) in Self::NAMES.iter().zip(self.values()) {
-            let exponent = name.starts_with('b');
-            let ok = v.is_finite() && if exponent { v >= 2.0 } else { v > 0.0 };
+        for ((name, v), lo) in Self::NAMES
+            .iter()
+            .zip(self.values())
+            .zip(Self::LOWER_BOUNDS)
+        {
+            // A bound of 0 is exclusive (a scale), the exponents' bound of 2 inclusive.
+            let exponent = lo > 0.0;
+            let ok = v.is_finite() && if exponent { v >= lo } else { v > 0.0 };
             if !ok {
                 let bound = if exponent { ">= 2" } else { "> 0" };
                 return Err(Error::Usage(format!(

@@ -30,7 +30,7 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 /// The stage folder under the store.
-pub const EVAL_STAGE: &str = "eval";
+pub const EVAL_STAGE: &str = rhp_schemas::store::EVAL;
 
 /// Options of one evaluation.
 #[derive(Debug, Clone)]

@@ -12,8 +12,6 @@ use burn::tensor::activation::softplus;
 use rhp_schemas::risk::FieldParams;
 use rhp_schemas::risk::MIN_REL_SPEED_SQ;
 
-/// Lower bound of each parameter under the reparametrisation (in [`FieldParams::NAMES`] order).
-const OFFSETS: [f64; 8] = [0.0, 0.0, 2.0, 2.0, 2.0, 2.0, 0.0, 0.0];
 /// Smallest initial distance to the bound (a default on the bound starts this far above it).
 const MIN_INIT_MARGIN: f64 = 1e-6;
 /// Floor of a base raised to a learnable power, so that `0^b` has a finite gradient in `b`.
@@ -94,7 +92,7 @@ impl RiskField {
         let raw: Vec<f32> = initial
             .values()
             .iter()
-            .zip(OFFSETS)
+            .zip(FieldParams::LOWER_BOUNDS)
             .map(|(v, lo)| inv_softplus((v - lo).max(MIN_INIT_MARGIN)) as f32)
             .collect();
         RiskField {
@@ -106,7 +104,13 @@ impl RiskField {
     pub fn values(&self) -> Tensor<1> {
         let raw = self.raw.val();
         let offsets = Tensor::<1>::from_data(
-            TensorData::new(OFFSETS.iter().map(|v| *v as f32).collect(), [8]),
+            TensorData::new(
+                FieldParams::LOWER_BOUNDS
+                    .iter()
+                    .map(|v| *v as f32)
+                    .collect(),
+                [8],
+            ),
             &raw.device(),
         )
         .cast(raw.dtype());
