@@ -360,7 +360,9 @@ fn check_runs(store: &Path, files: &mut BTreeMap<String, FileReport>) -> Result<
             let mut report = FileReport::new(rel(&latest));
             if let Some(v) = json(&latest, &mut report) {
                 match v["dir"].as_str() {
-                    Some(d) if !d.contains(['/', '\\']) && latest.with_file_name(d).is_dir() => {}
+                    Some(d)
+                        if rhp_schemas::runs::is_checkpoint_name(d)
+                            && latest.with_file_name(d).is_dir() => {}
                     Some(d) => {
                         report.problem(format!("names `{d}`, not a checkpoint folder of the run"))
                     }
@@ -576,6 +578,10 @@ mod tests {
         let problems = |p: &str| problems_of(&report, p);
         assert!(problems("runs/r1/config.json").contains("not valid JSON"));
         assert!(problems("runs/r1/checkpoints/latest.json").contains("`step-9`"));
+        // `..` is a folder, but not one of the run's checkpoints (the trainer's rule).
+        std::fs::write(run.join("checkpoints/latest.json"), r#"{"dir": ".."}"#).unwrap();
+        let report = check_store(dir.path()).unwrap();
+        assert!(problems_of(&report, "runs/r1/checkpoints/latest.json").contains("`..`"));
         std::fs::write(run.join("config.json"), "{}").unwrap();
         std::fs::write(run.join("checkpoints/latest.json"), r#"{"dir": "step-5"}"#).unwrap();
         assert!(check_store(dir.path()).unwrap().is_clean());

@@ -85,3 +85,25 @@ pub fn train_log() -> Artifact {
         ],
     }
 }
+
+/// Whether `dir`, the value of a run's `checkpoints/latest.json`, can name one of the run's
+/// checkpoint folders: a single plain folder name (not `..`, not a path); the trainer and
+/// `rhp-check` read the pointer by this one rule.
+pub fn is_checkpoint_name(dir: &str) -> bool {
+    let mut parts = std::path::Path::new(dir).components();
+    matches!(
+        (parts.next(), parts.next()),
+        (Some(std::path::Component::Normal(_)), None)
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn only_a_plain_folder_name_is_a_checkpoint_name() {
+        assert!(super::is_checkpoint_name("step-000000012"));
+        for bad in ["", "..", ".", "../x", "a/b", "/abs"] {
+            assert!(!super::is_checkpoint_name(bad), "{bad}");
+        }
+    }
+}

@@ -392,12 +392,7 @@ impl RunDir {
         // A folder of `checkpoints/` itself: a corrupted or hand-edited pointer is an error
         // naming this file, not a missing model somewhere else.
         let folder = self.checkpoints().join(dir);
-        let plain = Path::new(dir).components().count() == 1
-            && matches!(
-                Path::new(dir).components().next(),
-                Some(std::path::Component::Normal(_))
-            );
-        if !plain || !folder.is_dir() {
+        if !rhp_schemas::runs::is_checkpoint_name(dir) || !folder.is_dir() {
             return Err(Error::Checkpoint {
                 path: p.clone(),
                 message: format!("`dir` is `{dir}`, which is not a checkpoint folder of the run"),
