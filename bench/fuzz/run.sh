@@ -4,8 +4,9 @@
 # CASES per reader (the goal: 100000), READERS `all` or a comma-separated list (highd,
 # shrp2-h5, shrp2-csv, shrp2-parquet, tracks, windows, intentions, checkpoints). Builds the
 # `rhp-fuzz` driver in release, runs each reader's cases on JOBS worker threads, and prints a
-# Markdown table (cases, rejected, accepted, panics, unnamed errors, invalid outputs, hangs,
-# slowest case, time, rate) with the machine it ran on. Exit 0 only when nothing was found.
+# Markdown table (cases, rejected, accepted, panics, panics a reader's guard turned into an
+# error, unnamed errors, invalid outputs, hangs, slowest case, time, rate) with the machine it
+# ran on. Exit 0 only when nothing was found.
 #
 # Environment: SEED (default 20), JOBS (worker threads per reader, default: the cores),
 # TIME_LIMIT_S (a case running longer is a hang, default 10), OUT (reports and the log,
@@ -34,15 +35,16 @@ echo
 echo "rhp-fuzz $READERS, $CASES cases per reader, seed $SEED, $JOBS threads, per-case limit ${TIME_LIMIT_S} s"
 echo "machine: $(nproc) cores${cpu:+ ($cpu)}, $(date -u +%Y-%m-%d); total ${seconds} s"
 echo
-echo "| reader | cases | rejected (error names the file) | accepted | panics | unnamed errors | invalid outputs | hangs | slowest case | time | cases/s |"
-echo "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"
+echo "| reader | cases | rejected (error names the file) | accepted | panics | caught by a guard | unnamed errors | invalid outputs | hangs | slowest case | time | cases/s |"
+echo "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"
 if [ -s "$json" ]; then
   # One JSON object per line; the fields are flat numbers and a name.
   while IFS= read -r line; do
     field() { echo "$line" | sed -n "s/.*\"$1\":\([^,}]*\).*/\1/p" | tr -d '"'; }
     c=$(field cases); s=$(field seconds)
-    printf '| %s | %s | %s | %s | %s | %s | %s | %s | %.0f ms | %.0f s | %.0f |\n' \
+    printf '| %s | %s | %s | %s | %s | %s | %s | %s | %s | %.0f ms | %.0f s | %.0f |\n' \
       "$(field reader)" "$c" "$(field rejected)" "$(field accepted)" "$(field panics)" \
+      "$(field guarded_panics)" \
       "$(field unnamed_errors)" "$(field invalid_outputs)" "$(field hangs)" "$(field max_case_ms)" \
       "$s" "$(echo "$c $s" | awk '{ if ($2 > 0) print $1 / $2; else print 0 }')"
   done < "$json"

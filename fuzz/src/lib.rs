@@ -105,8 +105,16 @@ pub struct Report {
     pub rejected: u64,
     /// Cases accepted with a valid output.
     pub accepted: u64,
-    /// Panics.
+    /// Panics that escaped the readers (findings).
     pub panics: u64,
+    /// Panics of a third-party decoder that the reader's own guard
+    /// ([`rhp_schemas::guard::catch_panic`]) turned into an error naming the file: not
+    /// findings (those cases count as rejected), counted to show where the guards are needed.
+    pub guarded_panics: u64,
+    /// The first cases during which a guarded panic happened, to replay and keep as regression
+    /// tests: exact with one job; with more, a panic on a reader's own thread may be credited
+    /// to a case that ran beside its own (replay each with `--cases 1` to confirm).
+    pub guarded_cases: Vec<u64>,
     /// Errors that name none of the case's files.
     pub unnamed_errors: u64,
     /// Accepted cases with invalid output.
@@ -134,14 +142,15 @@ impl Report {
     /// One line for humans.
     pub fn line(&self) -> String {
         format!(
-            "{:<15} {:>8} cases  {:>8} rejected  {:>7} accepted  {} panics  {} unnamed errors  \
-             {} invalid outputs  {} hangs  max case {:.0} ms (case {}, limit {:.0} s)  {:.1} s  \
-             {:.0} cases/s",
+            "{:<15} {:>8} cases  {:>8} rejected  {:>7} accepted  {} panics ({} more caught by \
+             a guard)  {} unnamed errors  {} invalid outputs  {} hangs  max case {:.0} ms (case \
+             {}, limit {:.0} s)  {:.1} s  {:.0} cases/s",
             self.reader,
             self.cases,
             self.rejected,
             self.accepted,
             self.panics,
+            self.guarded_panics,
             self.unnamed_errors,
             self.invalid_outputs,
             self.hangs,
@@ -172,17 +181,26 @@ thread_local! {
 
 /// Panics on threads other than the fuzz workers since the process started, and the first
 /// messages: a reader's own thread (a loader's prefetch thread, a rayon worker) may panic
-/// without the panic reaching the case's `catch_unwind`.
+/// without the panic reaching the case's `catch_unwind`. Panics inside a reader's guard are
+/// counted apart ([`GUARDED_PANICS`]).
 static PANICS_ANYWHERE: AtomicU64 = AtomicU64::new(0);
+/// Panics inside [`rhp_schemas::guard::catch_panic`] since the process started, on any thread:
+/// the guard turns each into an error, so the case sees a rejection, not a panic.
+static GUARDED_PANICS: AtomicU64 = AtomicU64::new(0);
 static PANIC_MESSAGES: Mutex<Vec<String>> = Mutex::new(Vec::new());
 
 /// Replaces the panic hook with one that records the message and its location for the case
-/// instead of printing it (panics are findings, reported with their case).
+/// instead of printing it (panics are findings, reported with their case); a panic that a
+/// reader's guard will catch is only counted.
 fn install_panic_hook() {
     static ONCE: std::sync::Once = std::sync::Once::new();
     ONCE.call_once(|| {
         std::panic::set_hook(Box::new(|info| {
-            let payload = rhp_schemas::parquet_io::panic_message(info.payload())
+            if rhp_schemas::guard::inside_guard() {
+                GUARDED_PANICS.fetch_add(1, Ordering::SeqCst);
+                return;
+            }
+            let payload = rhp_schemas::guard::panic_message(info.payload())
                 .unwrap_or_else(|| "(non-text panic payload)".into());
             let at = info
                 .location()
@@ -242,6 +260,7 @@ fn names_a_file(message: &str, inputs: &[PathBuf]) -> bool {
 pub fn run(target: &dyn Target, options: &RunOptions) -> std::io::Result<Report> {
     install_panic_hook();
     let panics_before = PANICS_ANYWHERE.load(Ordering::SeqCst);
+    let guarded_before = GUARDED_PANICS.load(Ordering::SeqCst);
     let start = Instant::now();
     let jobs = options.jobs.max(1);
     let next = AtomicU64::new(options.first_case);
@@ -253,6 +272,8 @@ pub fn run(target: &dyn Target, options: &RunOptions) -> std::io::Result<Report>
         rejected: 0,
         accepted: 0,
         panics: 0,
+        guarded_panics: 0,
+        guarded_cases: Vec::new(),
         unnamed_errors: 0,
         invalid_outputs: 0,
         hangs: 0,
@@ -301,11 +322,16 @@ pub fn run(target: &dyn Target, options: &RunOptions) -> std::io::Result<Report>
                     let mut rng = case_rng(options.seed, case);
                     let t0 = Instant::now();
                     in_flight.lock().unwrap_or_else(|p| p.into_inner())[worker] = Some((case, t0));
+                    let guarded_at_start = GUARDED_PANICS.load(Ordering::SeqCst);
                     let outcome = catch_unwind(AssertUnwindSafe(|| target.case(&mut rng, &dir)));
                     let ms = t0.elapsed().as_secs_f64() * 1e3;
+                    let guarded_during = GUARDED_PANICS.load(Ordering::SeqCst) > guarded_at_start;
                     in_flight.lock().unwrap_or_else(|p| p.into_inner())[worker] = None;
                     let mut r = report.lock().unwrap_or_else(|p| p.into_inner());
                     r.cases += 1;
+                    if guarded_during && r.guarded_cases.len() < options.max_listed {
+                        r.guarded_cases.push(case);
+                    }
                     if ms > r.max_case_ms {
                         r.max_case_ms = ms;
                         let what = outcome
@@ -347,12 +373,13 @@ pub fn run(target: &dyn Target, options: &RunOptions) -> std::io::Result<Report>
                     {
                         eprintln!(
                             "progress: {} {} cases ({} rejected, {} accepted, {} panics, {} \
-                             unnamed errors, {} invalid outputs) in {:.0} s",
+                             caught by a guard, {} unnamed errors, {} invalid outputs) in {:.0} s",
                             r.reader,
                             r.cases,
                             r.rejected,
                             r.accepted,
                             r.panics,
+                            GUARDED_PANICS.load(Ordering::SeqCst) - guarded_before,
                             r.unnamed_errors,
                             r.invalid_outputs,
                             start.elapsed().as_secs_f64()
@@ -382,6 +409,7 @@ pub fn run(target: &dyn Target, options: &RunOptions) -> std::io::Result<Report>
     result?;
     let mut report = report.into_inner().unwrap_or_else(|p| p.into_inner());
     report.seconds = start.elapsed().as_secs_f64();
+    report.guarded_panics = GUARDED_PANICS.load(Ordering::SeqCst) - guarded_before;
     // Panics no case caught (on a reader's own threads) are findings too.
     let elsewhere = PANICS_ANYWHERE.load(Ordering::SeqCst) - panics_before;
     if elsewhere > 0 {
@@ -405,6 +433,12 @@ pub fn run(target: &dyn Target, options: &RunOptions) -> std::io::Result<Report>
     }
     Ok(report)
 }
+
+/// The process-wide panic counters are shared by every run: a test whose reader panics on its
+/// own threads takes this for writing, so that no other test's run counts its panics; every
+/// other test that runs a target takes it for reading.
+#[cfg(test)]
+pub(crate) static PANIC_COUNTERS: std::sync::RwLock<()> = std::sync::RwLock::new(());
 
 #[cfg(test)]
 mod tests {
@@ -432,8 +466,76 @@ mod tests {
         }
     }
 
+    /// A reader whose decoding runs on its own thread, as the windows loader's does: one case in
+    /// three its decoder panics inside the reader's guard (an error naming the file), one in three
+    /// outside any guard (the thread's panic escapes; the reader still names the file).
+    struct ThreadedReader;
+    impl ThreadedReader {
+        fn kind(rng: &mut ChaCha8Rng) -> u32 {
+            use rand::RngExt;
+            rng.random_range(0..3)
+        }
+    }
+    impl Target for ThreadedReader {
+        fn name(&self) -> &'static str {
+            "threaded"
+        }
+        fn case(&self, rng: &mut ChaCha8Rng, dir: &Path) -> Outcome {
+            let file = dir.join("in.parquet");
+            let kind = Self::kind(rng);
+            let shown = file.display().to_string();
+            let verdict = std::thread::spawn(move || match kind {
+                0 => rhp_schemas::guard::catch_panic(|| -> u8 { panic!("bad page") }).map_or_else(
+                    |m| Verdict::Rejected(format!("{shown}: {m}")),
+                    |_| Verdict::Accepted,
+                ),
+                1 => panic!("loose"),
+                _ => Verdict::Accepted,
+            })
+            .join()
+            .unwrap_or_else(|_| {
+                Verdict::Rejected(format!("{}: reader thread died", file.display()))
+            });
+            Outcome {
+                what: "test".into(),
+                inputs: vec![file],
+                verdict,
+            }
+        }
+    }
+
+    #[test]
+    fn a_guarded_panic_on_a_reader_thread_is_counted_apart_from_a_loose_one() {
+        let _alone = PANIC_COUNTERS.write().unwrap_or_else(|p| p.into_inner());
+        let tmp = tempfile::tempdir().unwrap();
+        let options = RunOptions {
+            cases: 60,
+            first_case: 0,
+            seed: 9,
+            time_limit: Duration::from_secs(10),
+            jobs: 2,
+            work: tmp.path().to_path_buf(),
+            max_listed: 1000,
+            progress_every: 0,
+        };
+        let kinds: Vec<u32> = (0..options.cases)
+            .map(|case| ThreadedReader::kind(&mut case_rng(options.seed, case)))
+            .collect();
+        let count = |k| kinds.iter().filter(|&&x| x == k).count() as u64;
+        assert!(count(0) > 5 && count(1) > 5, "{kinds:?}");
+        let r = run(&ThreadedReader, &options).unwrap();
+        assert_eq!(r.guarded_panics, count(0), "{r:?}");
+        assert_eq!(r.panics, count(1), "{r:?}");
+        assert_eq!(r.rejected, count(0) + count(1), "{r:?}");
+        let loose = r.findings.iter().find(|f| f.kind == "panic").unwrap();
+        assert!(loose.message.contains("loose at "), "{}", loose.message);
+        assert!(!loose.message.contains("bad page"), "{}", loose.message);
+        assert!(!r.clean());
+    }
+
     #[test]
     fn panics_and_unnamed_errors_are_findings_counted_per_case() {
+        let _shared = PANIC_COUNTERS.read().unwrap_or_else(|p| p.into_inner());
         let tmp = tempfile::tempdir().unwrap();
         let dir = tmp.path().to_path_buf();
         let options = RunOptions {

@@ -97,6 +97,15 @@ fn main() -> ExitCode {
                 f.kind, f.case, f.what, f.message, cli.seed, f.case
             );
         }
+        if !report.guarded_cases.is_empty() {
+            let cases: Vec<String> = report.guarded_cases.iter().map(u64::to_string).collect();
+            println!(
+                "  caught by a guard, during cases {} (not findings; replay one: rhp-fuzz {name} \
+                 --seed {} --first-case K --cases 1 --jobs 1)",
+                cases.join(", "),
+                cli.seed
+            );
+        }
         if let Some(path) = &cli.json {
             let line = serde_json::to_string(&report).unwrap_or_default() + "\n";
             let appended = std::fs::OpenOptions::new()

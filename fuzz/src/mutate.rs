@@ -12,8 +12,9 @@
 //!   inf, extremes, nulls, empty or huge strings), lack a column, rename, retype or duplicate
 //!   one, or hold no rows.
 use arrow::array::{
-    Array, ArrayRef, BooleanArray, FixedSizeListArray, Float32Array, Float64Array, Int32Array,
-    Int64Array, LargeListArray, ListArray, RecordBatch, StringArray, UInt32Array,
+    Array, ArrayRef, BooleanArray, FixedSizeListArray, Float32Array, Float64Array,
+    GenericListArray, Int32Array, Int64Array, OffsetSizeTrait, RecordBatch, StringArray,
+    UInt32Array,
 };
 use arrow::compute::{cast, concat_batches, take};
 use arrow::datatypes::{DataType, Field, Schema};
@@ -411,35 +412,31 @@ fn with_hostile_value(rng: &mut ChaCha8Rng, array: &ArrayRef) -> Option<ArrayRef
                     .ok()?,
             )
         }
-        DataType::List(field) => {
-            let l = a.downcast_ref::<ListArray>()?;
-            let values = with_hostile_value(rng, l.values())?;
-            Arc::new(
-                ListArray::try_new(
-                    field.clone(),
-                    l.offsets().clone(),
-                    values,
-                    l.nulls().cloned(),
-                )
-                .ok()?,
-            )
-        }
-        DataType::LargeList(field) => {
-            let l = a.downcast_ref::<LargeListArray>()?;
-            let values = with_hostile_value(rng, l.values())?;
-            Arc::new(
-                LargeListArray::try_new(
-                    field.clone(),
-                    l.offsets().clone(),
-                    values,
-                    l.nulls().cloned(),
-                )
-                .ok()?,
-            )
-        }
+        DataType::List(_) => list_with_hostile_value::<i32>(rng, array)?,
+        DataType::LargeList(_) => list_with_hostile_value::<i64>(rng, array)?,
         _ => return None,
     };
     Some(out)
+}
+
+/// A list array (offsets of type `O`) with one hostile value among its elements, its offsets
+/// and nulls as they were.
+fn list_with_hostile_value<O: OffsetSizeTrait>(
+    rng: &mut ChaCha8Rng,
+    array: &ArrayRef,
+) -> Option<ArrayRef> {
+    let l = array.as_any().downcast_ref::<GenericListArray<O>>()?;
+    let (DataType::List(field) | DataType::LargeList(field)) = array.data_type() else {
+        return None;
+    };
+    let values = with_hostile_value(rng, l.values())?;
+    let list = GenericListArray::<O>::try_new(
+        field.clone(),
+        l.offsets().clone(),
+        values,
+        l.nulls().cloned(),
+    );
+    Some(Arc::new(list.ok()?))
 }
 
 /// `array` with one random position set to null (its field is made nullable).
@@ -741,6 +738,50 @@ mod tests {
             differ += usize::from(h != b);
         }
         assert!(differ > 150, "{differ} of 200 differ");
+    }
+
+    /// The list arms of `with_hostile_value`, both offset widths: the offsets and nulls stay,
+    /// and one element at most changes (bit for bit: the hostile value may be NaN).
+    #[test]
+    fn a_list_gets_one_hostile_element_and_keeps_its_offsets() {
+        use arrow::array::{GenericListArray, OffsetSizeTrait};
+        fn check<O: OffsetSizeTrait>() {
+            let list =
+                GenericListArray::<O>::from_iter_primitive::<arrow::datatypes::Float64Type, _, _>(
+                    vec![
+                        Some(vec![Some(1.0), Some(2.0)]),
+                        Some(vec![Some(3.0)]),
+                        Some(vec![Some(4.0), Some(5.0), Some(6.0)]),
+                    ],
+                );
+            let before: ArrayRef = Arc::new(list.clone());
+            let bits = |a: &ArrayRef| -> Vec<u64> {
+                let l = a.as_any().downcast_ref::<GenericListArray<O>>().unwrap();
+                let v = l.values().as_any().downcast_ref::<Float64Array>().unwrap();
+                v.values().iter().map(|x| x.to_bits()).collect()
+            };
+            let mut rng = ChaCha8Rng::seed_from_u64(4);
+            let mut changed = 0;
+            for _ in 0..50 {
+                let after = with_hostile_value(&mut rng, &before).unwrap();
+                assert_eq!(after.data_type(), before.data_type());
+                let l = after
+                    .as_any()
+                    .downcast_ref::<GenericListArray<O>>()
+                    .unwrap();
+                assert_eq!(l.offsets(), list.offsets());
+                let differ = bits(&after)
+                    .iter()
+                    .zip(bits(&before))
+                    .filter(|(a, b)| **a != *b)
+                    .count();
+                assert!(differ <= 1, "{differ} elements changed");
+                changed += differ;
+            }
+            assert!(changed > 30, "{changed} of 50 changed an element");
+        }
+        check::<i32>();
+        check::<i64>();
     }
 
     #[test]

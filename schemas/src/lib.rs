@@ -13,7 +13,8 @@
 //! - [`enums`]: dataset, split, scenario and agent class;
 //! - [`manifest`] and [`stage`]: incremental runs (what each output was made from, which units to
 //!   redo, skip or remove) with a per-stage lock;
-//! - [`cli`]: one way for every binary to start and fail (exit codes, threads);
+//! - [`cli`]: one way for every binary to start and fail (exit codes, threads), and [`guard`]:
+//!   one way to turn a third-party reader's panic into an error;
 //! - [`atomic`] and [`parquet_io`]: crash-safe writes (temporary file, fsync, rename) of Parquet
 //!   files carrying the schema name and the stage's configuration in their key-value metadata.
 //!
@@ -33,6 +34,7 @@ mod error;
 pub mod evaluation;
 pub mod events;
 pub mod features;
+pub mod guard;
 pub mod intentions;
 pub mod lock;
 pub mod manifest;

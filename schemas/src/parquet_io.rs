@@ -166,26 +166,13 @@ pub fn guard_decode<T, E: From<Error>>(
     path: &Path,
     decode: impl FnOnce() -> std::result::Result<T, E>,
 ) -> std::result::Result<T, E> {
-    match std::panic::catch_unwind(std::panic::AssertUnwindSafe(decode)) {
-        Ok(r) => r,
-        Err(payload) => Err(Error::Schema {
+    crate::guard::catch_panic(decode).unwrap_or_else(|message| {
+        Err(Error::Schema {
             path: path.to_path_buf(),
-            message: format!(
-                "corrupt Parquet data: the decoder failed ({})",
-                panic_message(payload.as_ref()).unwrap_or_default()
-            ),
+            message: format!("corrupt Parquet data: the decoder failed ({message})"),
         }
-        .into()),
-    }
-}
-
-/// The text of a panic's payload (`panic!` with a literal or a formatted message; `None` for
-/// any other payload), for errors and reports made from caught panics.
-pub fn panic_message(payload: &(dyn std::any::Any + Send)) -> Option<String> {
-    payload
-        .downcast_ref::<&str>()
-        .map(|s| s.to_string())
-        .or_else(|| payload.downcast_ref::<String>().cloned())
+        .into())
+    })
 }
 
 /// Reads every batch of `path` after checking it against `artifact` (a panic of the Parquet

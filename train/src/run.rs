@@ -469,13 +469,10 @@ pub fn save_checkpoint<M: Module>(
 /// optimiser record whose tensors lost their parameter ids), found by the checkpoint fuzz
 /// driver. `what` says what was being done.
 pub fn guard_record<T>(path: &Path, what: &str, f: impl FnOnce() -> Res<T>) -> Res<T> {
-    std::panic::catch_unwind(std::panic::AssertUnwindSafe(f)).unwrap_or_else(|payload| {
+    rhp_schemas::guard::catch_panic(f).unwrap_or_else(|message| {
         Err(Error::Checkpoint {
             path: path.to_path_buf(),
-            message: format!(
-                "{what}: {}",
-                rhp_schemas::parquet_io::panic_message(payload.as_ref()).unwrap_or_default()
-            ),
+            message: format!("{what}: {message}"),
         })
     })
 }

@@ -110,6 +110,7 @@ mod seeded {
     }
 
     fn fuzz(name: &str, cases: u64) {
+        let _shared = crate::PANIC_COUNTERS.read().unwrap_or_else(|p| p.into_inner());
         let dir = tempfile::tempdir().unwrap();
         let target = super::build(name, &dir.path().join("setup"), &super::default_fixtures())
             .unwrap_or_else(|e| panic!("{name}: {e}"));
@@ -135,6 +136,7 @@ mod seeded {
     /// Each must now be an error naming the file.
     #[test]
     fn cases_that_panicked_are_errors_now() {
+        let _shared = crate::PANIC_COUNTERS.read().unwrap_or_else(|p| p.into_inner());
         for (name, cases) in [
             ("highd", &[47544u64][..]),
             ("intentions", &[4960, 8700, 9228, 9834][..]),

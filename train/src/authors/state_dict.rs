@@ -24,8 +24,12 @@ impl StateDict {
         }
         // The reader is hardened against malformed files; a panic in it is still an input
         // error here, never a crash of the import.
-        let opened = std::panic::catch_unwind(|| pytorch_reader::PytorchReader::new(path))
-            .map_err(|_| bad("not a readable PyTorch file (the reader failed)".into()))?;
+        let opened = rhp_schemas::guard::catch_panic(|| pytorch_reader::PytorchReader::new(path))
+            .map_err(|m| {
+            bad(format!(
+                "not a readable PyTorch file (the reader failed: {m})"
+            ))
+        })?;
         let reader = opened.map_err(|e| bad(format!("not a readable PyTorch state dict: {e}")))?;
         let mut tensors = BTreeMap::new();
         for (name, t) in reader.tensors() {

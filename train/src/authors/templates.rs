@@ -29,8 +29,8 @@ pub fn read_mat_variable(path: &Path, name: &str) -> Result<MatArray> {
     let bad = |m: String| Error::Input(format!("{}: {m}", path.display()));
     let bytes = std::fs::read(path).map_err(|e| bad(format!("cannot read: {e}")))?;
     // matfile can panic on some malformed inputs: an input error here, never a crash.
-    let parsed = std::panic::catch_unwind(|| matfile::MatFile::parse(bytes.as_slice()))
-        .map_err(|_| bad("not a readable MAT file (the reader failed)".into()))?
+    let parsed = rhp_schemas::guard::catch_panic(|| matfile::MatFile::parse(bytes.as_slice()))
+        .map_err(|m| bad(format!("not a readable MAT file (the reader failed: {m})")))?
         .map_err(|e| bad(format!("not a readable MAT v5/v7 file: {e:?}")))?;
     let array = parsed
         .find_by_name(name)
