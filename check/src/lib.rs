@@ -11,8 +11,9 @@
 //! - `windows` files keep the invariants of [`windows`]; no temporary file of a killed run is
 //!   left.
 //!
-//! `eval/` is a stage folder of `rhp-eval`; folders without a manifest that are not stage
-//! folders (`runs/`) are listed as not checked.
+//! `eval/` is a stage folder of `rhp-eval`. The training runs (`runs/<run>/`, no manifest) are
+//! checked apart: `config.json`, the checkpoint `latest.json` names and `train_log.parquet`.
+//! Any other top-level folder without a manifest is listed as not checked.
 //!
 //! ```no_run
 //! let report = rhp_check::check_store(std::path::Path::new("store")).unwrap();
@@ -81,7 +82,7 @@ pub struct Report {
     pub store: PathBuf,
     /// Every file checked (manifests included), sorted by path.
     pub files: Vec<FileReport>,
-    /// Top-level folders that are not stage folders and were not checked (`runs`, `eval`).
+    /// Top-level folders that are neither stage folders nor `runs/` and were not checked.
     pub not_checked: Vec<String>,
 }
 
