@@ -110,7 +110,9 @@ mod seeded {
     }
 
     fn fuzz(name: &str, cases: u64) {
-        let _shared = crate::PANIC_COUNTERS.read().unwrap_or_else(|p| p.into_inner());
+        let _shared = crate::PANIC_COUNTERS
+            .read()
+            .unwrap_or_else(|p| p.into_inner());
         let dir = tempfile::tempdir().unwrap();
         let target = super::build(name, &dir.path().join("setup"), &super::default_fixtures())
             .unwrap_or_else(|e| panic!("{name}: {e}"));
@@ -132,15 +134,23 @@ mod seeded {
 
     /// The cases of `bench/fuzz/run.sh` (seed 20) that panicked before their fixes: a lone `"`
     /// in a highD number (polars), corrupt BYTE_STREAM_SPLIT pages of an intentions file
-    /// (parquet 60.2), and a run's `config.json` that builds no model (burn's constructors).
-    /// Each must now be an error naming the file.
+    /// (parquet 60.2), a run's `config.json` that builds no model (burn's constructors), and
+    /// windows files on which parquet 60.2 panics on the loader's reader threads (a negative
+    /// column start, a dictionary page missing). Each must now be an error naming the file;
+    /// the windows cases must still reach the decoder's panic, inside the loader's guard.
     #[test]
     fn cases_that_panicked_are_errors_now() {
-        let _shared = crate::PANIC_COUNTERS.read().unwrap_or_else(|p| p.into_inner());
+        let _shared = crate::PANIC_COUNTERS
+            .read()
+            .unwrap_or_else(|p| p.into_inner());
         for (name, cases) in [
             ("highd", &[47544u64][..]),
             ("intentions", &[4960, 8700, 9228, 9834][..]),
             ("checkpoints", &[3902, 3931, 4770, 6026, 9557, 9941][..]),
+            (
+                "windows",
+                &[6478, 22990, 30295, 36285, 72031, 76389, 81610][..],
+            ),
         ] {
             let dir = tempfile::tempdir().unwrap();
             let target =
@@ -155,6 +165,10 @@ mod seeded {
                     report.clean() && report.rejected == 1,
                     "{name} case {case}: {report:?}"
                 );
+                // Another test's reader beside this one may add to the count, never take away.
+                if name == "windows" {
+                    assert!(report.guarded_panics >= 1, "{name} case {case}: {report:?}");
+                }
             }
         }
     }
