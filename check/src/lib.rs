@@ -22,10 +22,11 @@
 //! ```
 #![deny(missing_docs)]
 
-mod error;
 pub mod windows;
 
-pub use error::{Error, Result};
+/// rhp-check fails only as the store fails (a store path that is not a folder, an unreadable
+/// folder): its error is the store's.
+pub use rhp_schemas::{Error, Result};
 
 use arrow::array::RecordBatch;
 use rhp_schemas::artifact::SCHEMA_KEY;
@@ -142,15 +143,9 @@ impl Report {
 
 /// Every file below `dir`, as paths relative to `root`, sorted.
 fn walk(root: &Path, dir: &Path, out: &mut Vec<PathBuf>) -> Result<()> {
-    let entries = std::fs::read_dir(dir).map_err(|source| Error::Io {
-        path: dir.to_path_buf(),
-        source,
-    })?;
+    let entries = std::fs::read_dir(dir).map_err(|source| Error::io(dir.to_path_buf(), source))?;
     for entry in entries {
-        let entry = entry.map_err(|source| Error::Io {
-            path: dir.to_path_buf(),
-            source,
-        })?;
+        let entry = entry.map_err(|source| Error::io(dir.to_path_buf(), source))?;
         let path = entry.path();
         if path.is_dir() {
             walk(root, &path, out)?;
@@ -166,22 +161,17 @@ fn walk(root: &Path, dir: &Path, out: &mut Vec<PathBuf>) -> Result<()> {
 /// could not be checked at all (not a folder, unreadable).
 pub fn check_store(store: &Path) -> Result<Report> {
     if !store.is_dir() {
-        return Err(Error::Usage(format!(
+        return Err(Error::usage(format!(
             "{}: not a folder (give the store root, the folder holding tracks/, windows/, ...)",
             store.display()
         )));
     }
     let mut top: Vec<(String, PathBuf)> = Vec::new();
     let mut not_checked = Vec::new();
-    let entries = std::fs::read_dir(store).map_err(|source| Error::Io {
-        path: store.to_path_buf(),
-        source,
-    })?;
+    let entries =
+        std::fs::read_dir(store).map_err(|source| Error::io(store.to_path_buf(), source))?;
     for entry in entries {
-        let entry = entry.map_err(|source| Error::Io {
-            path: store.to_path_buf(),
-            source,
-        })?;
+        let entry = entry.map_err(|source| Error::io(store.to_path_buf(), source))?;
         let path = entry.path();
         if !path.is_dir() {
             continue;
@@ -319,10 +309,7 @@ fn check_runs(store: &Path, files: &mut BTreeMap<String, FileReport>) -> Result<
     };
     let mut dirs: Vec<PathBuf> = Vec::new();
     for entry in entries {
-        let entry = entry.map_err(|source| Error::Io {
-            path: runs.clone(),
-            source,
-        })?;
+        let entry = entry.map_err(|source| Error::io(runs.clone(), source))?;
         // Folders starting with `.` are imports in progress.
         if entry.path().is_dir() && !entry.file_name().to_string_lossy().starts_with('.') {
             dirs.push(entry.path());

@@ -7,9 +7,6 @@ pub enum Error {
     /// An error of the shared store layer (I/O, Parquet, schema mismatch, manifest).
     #[error(transparent)]
     Store(#[from] rhp_schemas::Error),
-    /// An invalid command-line value (`--k 0`, a bad name).
-    #[error("{0}")]
-    Usage(String),
     /// The input cannot be clustered as asked (an empty split, k larger than the windows).
     #[error("{0}")]
     Input(String),
@@ -26,23 +23,30 @@ pub enum Error {
     /// linfa's k-means failed.
     #[error("linfa k-means: {0}")]
     Linfa(String),
-    /// An I/O error writing a side output (`--export`).
-    #[error("{path}: {source}")]
-    Io {
-        /// The file concerned.
-        path: PathBuf,
-        /// The underlying error.
-        source: std::io::Error,
-    },
 }
 
 impl Error {
+    /// A bad command line or setting (exit code 2), as the store's error.
+    pub fn usage(message: String) -> Self {
+        Error::Store(rhp_schemas::Error::usage(message))
+    }
+
+    /// An I/O error on `path`, as the store's error.
+    pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
+        Error::Store(rhp_schemas::Error::io(path, source))
+    }
+
+    /// An Arrow error while building or reading `context`, as the store's error.
+    pub fn arrow(context: String, source: arrow::error::ArrowError) -> Self {
+        Error::Store(rhp_schemas::Error::arrow(context, source))
+    }
+
     /// Whether the error comes from the input or the command line (exit code 2).
     pub fn is_bad_input(&self) -> bool {
         match self {
             Error::Store(e) => e.is_bad_input(),
-            Error::Usage(_) | Error::Input(_) | Error::BadRow { .. } => true,
-            Error::Linfa(_) | Error::Io { .. } => false,
+            Error::Input(_) | Error::BadRow { .. } => true,
+            Error::Linfa(_) => false,
         }
     }
 }

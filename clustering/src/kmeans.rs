@@ -172,19 +172,19 @@ pub fn inertia_of(data: &[f32], d: usize, centroids: &[f64], labels: &[u32]) -> 
 
 fn check_config(config: &KMeansConfig, n: usize) -> Result<()> {
     if config.k == 0 {
-        return Err(Error::Usage("--k must be at least 1".into()));
+        return Err(Error::usage("--k must be at least 1".into()));
     }
     if config.inits == 0 {
-        return Err(Error::Usage("--inits must be at least 1".into()));
+        return Err(Error::usage("--inits must be at least 1".into()));
     }
     if !(config.tolerance > 0.0 && config.tolerance.is_finite()) {
-        return Err(Error::Usage(format!(
+        return Err(Error::usage(format!(
             "--tolerance {} must be > 0",
             config.tolerance
         )));
     }
     if config.max_iterations == 0 {
-        return Err(Error::Usage("--max-iterations must be at least 1".into()));
+        return Err(Error::usage("--max-iterations must be at least 1".into()));
     }
     if n == 0 {
         return Err(Error::Input("no points to cluster".into()));

@@ -140,24 +140,14 @@ fn sample_file(
         .map_err(|source| parquet_err(path, source))?;
     let mut file_row = 0u64;
     for batch in reader {
-        let batch = batch.map_err(|source| {
-            Error::Store(rhp_schemas::Error::Arrow {
-                context: path.display().to_string(),
-                source,
-            })
-        })?;
+        let batch = batch.map_err(|source| Error::arrow(path.display().to_string(), source))?;
         let splits = arrow::compute::cast(
             batch
                 .column_by_name("split")
                 .ok_or_else(|| bad(path, file_row, "no `split` column in the batch"))?,
             &DataType::Utf8,
         )
-        .map_err(|source| {
-            Error::Store(rhp_schemas::Error::Arrow {
-                context: path.display().to_string(),
-                source,
-            })
-        })?;
+        .map_err(|source| Error::arrow(path.display().to_string(), source))?;
         let splits = splits.as_string::<i32>();
         let fut: &FixedSizeListArray = batch
             .column_by_name("ego_future")

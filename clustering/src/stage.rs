@@ -120,7 +120,7 @@ fn check_name(name: &str) -> Result<()> {
     if ok {
         Ok(())
     } else {
-        Err(Error::Usage(format!(
+        Err(Error::usage(format!(
             "--name `{name}`: use letters, digits and + - _ . only, not starting with . or _"
         )))
     }
@@ -131,21 +131,21 @@ fn check_name(name: &str) -> Result<()> {
 pub fn run(options: &ClusterOptions) -> Result<Summary> {
     let k = &options.kmeans;
     if options.datasets.is_empty() {
-        return Err(Error::Usage(
+        return Err(Error::usage(
             "--datasets must name at least one dataset".into(),
         ));
     }
     if k.k == 0 {
-        return Err(Error::Usage("--k must be at least 1".into()));
+        return Err(Error::usage("--k must be at least 1".into()));
     }
     if k.inits == 0 {
-        return Err(Error::Usage("--inits must be at least 1".into()));
+        return Err(Error::usage("--inits must be at least 1".into()));
     }
     if options.max_windows == 0 {
-        return Err(Error::Usage("--max-windows must be at least 1".into()));
+        return Err(Error::usage("--max-windows must be at least 1".into()));
     }
     if k.k > options.max_windows {
-        return Err(Error::Usage(format!(
+        return Err(Error::usage(format!(
             "--k {} is larger than --max-windows {}",
             k.k, options.max_windows
         )));
@@ -181,7 +181,7 @@ pub fn run(options: &ClusterOptions) -> Result<Summary> {
         windows_hash: &hash,
     };
     let config_value =
-        serde_json::to_value(&config).map_err(|e| Error::Usage(format!("configuration: {e}")))?;
+        serde_json::to_value(&config).map_err(|e| Error::usage(format!("configuration: {e}")))?;
     let stage = StageOptions {
         store: options.store.clone(),
         stage: INTENTIONS_STAGE.to_string(),
@@ -255,7 +255,7 @@ pub fn run(options: &ClusterOptions) -> Result<Summary> {
             result,
         };
         let meta_json =
-            serde_json::to_string(&meta).map_err(|e| Error::Usage(format!("metadata: {e}")))?;
+            serde_json::to_string(&meta).map_err(|e| Error::usage(format!("metadata: {e}")))?;
         let path = intentions_path(store, &name);
         let rows = write_batches(
             &path,
@@ -374,8 +374,5 @@ pub fn intentions_batch(sample: &Sample, clustering: &Clustering) -> Result<Reco
 }
 
 fn arrow_err(context: &str, source: arrow::error::ArrowError) -> Error {
-    Error::Store(rhp_schemas::Error::Arrow {
-        context: context.to_string(),
-        source,
-    })
+    Error::arrow(context.to_string(), source)
 }

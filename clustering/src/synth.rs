@@ -97,12 +97,8 @@ pub fn write_windows_file(
             };
             columns.push(col);
         }
-        let batch = RecordBatch::try_new(schema.clone(), columns).map_err(|source| {
-            Error::Store(rhp_schemas::Error::Arrow {
-                context: path.display().to_string(),
-                source,
-            })
-        })?;
+        let batch = RecordBatch::try_new(schema.clone(), columns)
+            .map_err(|source| Error::arrow(path.display().to_string(), source))?;
         batches.push(batch);
     }
     let options = WriteOptions {
@@ -115,12 +111,7 @@ pub fn write_windows_file(
 fn fsl(item: &Arc<Field>, len: i32, values: ArrayRef) -> Result<ArrayRef> {
     FixedSizeListArray::try_new(item.clone(), len, values, None)
         .map(|a| Arc::new(a) as ArrayRef)
-        .map_err(|source| {
-            Error::Store(rhp_schemas::Error::Arrow {
-                context: "synthetic windows".into(),
-                source,
-            })
-        })
+        .map_err(|source| Error::arrow("synthetic windows".into(), source))
 }
 
 /// A constant-acceleration ego future with a smooth lateral move: speed `v0` (m/s) along x,

@@ -66,7 +66,7 @@ impl RiskSource {
 /// The `risk` file that holds the tracks of a windows file of a store.
 pub fn risk_path_of(windows_file: &Path) -> Result<PathBuf> {
     let bad = || {
-        Error::Usage(format!(
+        Error::usage(format!(
             "{}: not a file of a store's windows/<dataset>/ folder",
             windows_file.display()
         ))
@@ -132,9 +132,8 @@ impl<'a> Assembler<'a> {
             cols.push(if a.data_type() == &c.data_type {
                 a.clone()
             } else {
-                arrow::compute::cast(a, &c.data_type).map_err(|source| Error::Arrow {
-                    context: format!("keys batch column `{}`", c.name),
-                    source,
+                arrow::compute::cast(a, &c.data_type).map_err(|source| {
+                    Error::arrow(format!("keys batch column `{}`", c.name), source)
                 })?
             });
         }

@@ -113,7 +113,7 @@ fn real_main(args: &Args) -> rhp_features::Result<i32> {
         println!(
             "{}",
             serde_json::to_string(&summary)
-                .map_err(|e| rhp_features::Error::Usage(e.to_string()))?
+                .map_err(|e| rhp_features::Error::usage(e.to_string()))?
         );
     }
     Ok(summary.exit_code())

@@ -89,14 +89,14 @@ pub fn risk_batch(table: &Table, risk: &StepRisk) -> Result<RecordBatch> {
     let base = table
         .batch
         .as_ref()
-        .ok_or_else(|| Error::Usage("table without batch".into()))?;
+        .ok_or_else(|| Error::usage("table without batch".into()))?;
     let n_tracks = rhp_schemas::tracks::tracks().columns.len();
     let mut cols: Vec<ArrayRef> = Vec::with_capacity(schema.fields().len());
     for f in schema.fields().iter().take(n_tracks) {
         cols.push(
             base.column_by_name(f.name())
                 .cloned()
-                .ok_or_else(|| Error::Usage(format!("missing column `{}`", f.name())))?,
+                .ok_or_else(|| Error::usage(format!("missing column `{}`", f.name())))?,
         );
     }
     let p = &risk.perceived;
@@ -126,8 +126,6 @@ pub fn risk_batch(table: &Table, risk: &StepRisk) -> Result<RecordBatch> {
     cols.push(Arc::new(Int32Array::from(
         p.iter().map(|p| p.count as i32).collect::<Vec<_>>(),
     )));
-    RecordBatch::try_new(schema, cols).map_err(|source| Error::Arrow {
-        context: format!("{}: risk batch", table.path.display()),
-        source,
-    })
+    RecordBatch::try_new(schema, cols)
+        .map_err(|source| Error::arrow(format!("{}: risk batch", table.path.display()), source))
 }

@@ -201,7 +201,7 @@ pub fn pair_risk_batch(
     params: &RiskParams,
 ) -> Result<Vec<PairRisk>> {
     if egos.len() != others.len() {
-        return Err(Error::Usage(format!(
+        return Err(Error::usage(format!(
             "pair_risk_batch: {} egos but {} others",
             egos.len(),
             others.len()

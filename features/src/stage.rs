@@ -110,16 +110,16 @@ impl FeaturesConfig {
     /// Checks the values: N > 0, a finite radius > 0, stride > 0, parameters in range.
     pub fn validate(&self) -> Result<()> {
         if self.neighbours == 0 {
-            return Err(Error::Usage("--neighbours must be at least 1".into()));
+            return Err(Error::usage("--neighbours must be at least 1".into()));
         }
         if !(self.radius_m.is_finite() && self.radius_m > 0.0) {
-            return Err(Error::Usage(format!(
+            return Err(Error::usage(format!(
                 "--radius must be a positive number of metres, got {}",
                 self.radius_m
             )));
         }
         if self.stride == 0 {
-            return Err(Error::Usage("--stride must be at least 1".into()));
+            return Err(Error::usage("--stride must be at least 1".into()));
         }
         Ok(self.params.validate()?)
     }
@@ -237,13 +237,8 @@ fn scenarios_from_events(path: &Path, table: &Table) -> Result<Vec<Scenario>> {
                 path: path.to_path_buf(),
                 message: format!("missing column `{name}`"),
             })?;
-            let c =
-                arrow::compute::cast(c, &arrow::datatypes::DataType::Utf8).map_err(|source| {
-                    Error::Arrow {
-                        context: path.display().to_string(),
-                        source,
-                    }
-                })?;
+            let c = arrow::compute::cast(c, &arrow::datatypes::DataType::Utf8)
+                .map_err(|source| Error::arrow(path.display().to_string(), source))?;
             c.as_any()
                 .downcast_ref::<StringArray>()
                 .cloned()
@@ -300,7 +295,7 @@ pub fn run(config: &FeaturesConfig) -> Result<FeaturesSummary> {
         let tracks_files = if tracks_dir.is_dir() {
             parquet_files(&tracks_dir)?
         } else if config.datasets_explicit {
-            return Err(Error::Usage(format!(
+            return Err(Error::usage(format!(
                 "{}: no tracks of {dataset} (run rhp-ingest first)",
                 tracks_dir.display()
             )));

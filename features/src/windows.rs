@@ -68,7 +68,7 @@ impl RiskFeatures {
         let b = table
             .batch
             .as_ref()
-            .ok_or_else(|| Error::Usage("table without batch".into()))?;
+            .ok_or_else(|| Error::usage("table without batch".into()))?;
         let col = |name: &str| -> Result<&Float64Array> {
             b.column_by_name(name)
                 .and_then(|c| c.as_any().downcast_ref::<Float64Array>())
@@ -150,7 +150,7 @@ impl<'a> Windower<'a> {
         scenario: Vec<Scenario>,
     ) -> Result<Self> {
         if scenario.len() != table.recordings.len() {
-            return Err(Error::Usage(format!(
+            return Err(Error::usage(format!(
                 "{} scenario labels for {} recordings",
                 scenario.len(),
                 table.recordings.len()
@@ -430,14 +430,14 @@ impl<'a> Windower<'a> {
                 match direct {
                     Some(descr) => {
                         let (values, size) = tensor_cols.next().ok_or_else(|| {
-                            Error::Usage(format!("windows: no tensor for `{}`", field.name()))
+                            Error::usage(format!("windows: no tensor for `{}`", field.name()))
                         })?;
                         let (bytes, close) = plan.encode_f32(descr, values, size).map_err(pq)?;
                         out.push(Chunk::Direct(bytes, close));
                     }
                     None => {
                         let column = key_cols.next().ok_or_else(|| {
-                            Error::Usage(format!("windows: no column for `{}`", field.name()))
+                            Error::usage(format!("windows: no column for `{}`", field.name()))
                         })?;
                         for leaf in compute_leaves(field, &column).map_err(pq)? {
                             writer.write(&leaf).map_err(pq)?;
@@ -715,9 +715,11 @@ impl<'a> Windower<'a> {
                     keys.push(self.key(r0, nbrs.len()));
                 }
                 let cols = self.key_columns(&keys, &ids)?;
-                RecordBatch::try_new(schema.clone(), cols).map_err(|source| Error::Arrow {
-                    context: format!("{}: windows keys batch", self.table.path.display()),
-                    source,
+                RecordBatch::try_new(schema.clone(), cols).map_err(|source| {
+                    Error::arrow(
+                        format!("{}: windows keys batch", self.table.path.display()),
+                        source,
+                    )
                 })
             })
             .collect()
@@ -736,10 +738,7 @@ impl<'a> Windower<'a> {
                 Arc::new(Int64Array::from(nbr_ids.to_vec())),
                 None,
             )
-            .map_err(|source| Error::Arrow {
-                context: "windows nbr_ids".into(),
-                source,
-            })?,
+            .map_err(|source| Error::arrow("windows nbr_ids".into(), source))?,
         );
         let mut cols: Vec<ArrayRef> = Vec::with_capacity(15);
         let ds = self.dataset.as_str();
@@ -858,15 +857,14 @@ impl<'a> Windower<'a> {
                     None,
                 )
                 .map(|a| Arc::new(a) as ArrayRef)
-                .map_err(|source| Error::Arrow {
-                    context: "windows tensor column".into(),
-                    source,
-                })?,
+                .map_err(|source| Error::arrow("windows tensor column".into(), source))?,
             );
         }
-        RecordBatch::try_new(self.schema.clone(), cols).map_err(|source| Error::Arrow {
-            context: format!("{}: windows batch", self.table.path.display()),
-            source,
+        RecordBatch::try_new(self.schema.clone(), cols).map_err(|source| {
+            Error::arrow(
+                format!("{}: windows batch", self.table.path.display()),
+                source,
+            )
         })
     }
 }
@@ -975,7 +973,7 @@ impl EncodePlan {
         props: WriterPropertiesPtr,
     ) -> Result<Self> {
         if leaves.len() != schema.fields().len() {
-            return Err(Error::Usage(format!(
+            return Err(Error::usage(format!(
                 "windows schema: {} leaf columns for {} fields",
                 leaves.len(),
                 schema.fields().len()
@@ -1076,7 +1074,7 @@ pub fn writer_properties(
     zstd_level: i32,
 ) -> Result<WriterProperties> {
     let level = ZstdLevel::try_new(zstd_level)
-        .map_err(|e| Error::Usage(format!("zstd level {zstd_level}: {e}")))?;
+        .map_err(|e| Error::usage(format!("zstd level {zstd_level}: {e}")))?;
     let schema = rhp_schemas::features::windows_schema(neighbours);
     let mut kv = vec![KeyValue::new(
         CONFIG_KEY.to_string(),

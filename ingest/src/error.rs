@@ -17,28 +17,9 @@ pub enum Error {
         /// What is wrong and what was expected.
         message: String,
     },
-    /// Bad usage of the command line.
-    #[error("{0}")]
-    Usage(String),
     /// The store layer (manifest, Parquet writes, locks).
     #[error(transparent)]
     Store(#[from] rhp_schemas::Error),
-    /// An I/O error on a named file.
-    #[error("{path}: {source}")]
-    Io {
-        /// The file.
-        path: PathBuf,
-        /// The underlying error.
-        source: std::io::Error,
-    },
-    /// Building Arrow arrays failed.
-    #[error("{context}: arrow: {source}")]
-    Arrow {
-        /// What was being built.
-        context: String,
-        /// The underlying error.
-        source: arrow::error::ArrowError,
-    },
 }
 
 fn input_message(
@@ -60,6 +41,21 @@ fn input_message(
 }
 
 impl Error {
+    /// A bad command line or setting (exit code 2), as the store's error.
+    pub fn usage(message: String) -> Self {
+        Error::Store(rhp_schemas::Error::usage(message))
+    }
+
+    /// An I/O error on `path`, as the store's error.
+    pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
+        Error::Store(rhp_schemas::Error::io(path, source))
+    }
+
+    /// An Arrow error while building `context`, as the store's error.
+    pub fn arrow(context: String, source: arrow::error::ArrowError) -> Self {
+        Error::Store(rhp_schemas::Error::arrow(context, source))
+    }
+
     /// A bad-input error.
     pub fn input(
         file: impl Into<PathBuf>,
@@ -74,22 +70,13 @@ impl Error {
             message: message.into(),
         }
     }
-
-    /// An I/O error on `path`.
-    pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
-        Error::Io {
-            path: path.into(),
-            source,
-        }
-    }
 }
 
 impl rhp_schemas::stage::UnitError for Error {
     fn is_bad_input(&self) -> bool {
         match self {
-            Error::Input { .. } | Error::Usage(_) => true,
+            Error::Input { .. } => true,
             Error::Store(e) => e.is_bad_input(),
-            _ => false,
         }
     }
 }

@@ -58,6 +58,16 @@ impl Error {
         }
     }
 
+    /// A bad command line or setting (exit code 2).
+    pub fn usage(message: String) -> Self {
+        Error::Usage(message)
+    }
+
+    /// An Arrow error while building or reading `context` (a file, a batch).
+    pub fn arrow(context: String, source: arrow::error::ArrowError) -> Self {
+        Error::Arrow { context, source }
+    }
+
     /// Whether the error comes from the input or the command line (exit code 2) rather than from
     /// the machine or the program (exit code 1).
     pub fn is_bad_input(&self) -> bool {

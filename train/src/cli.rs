@@ -163,10 +163,7 @@ pub fn windows_risk_params(files: &WindowFiles) -> Result<rhp_schemas::risk::Ris
             path: path.clone(),
             message,
         };
-        let file = std::fs::File::open(path).map_err(|source| Error::Io {
-            path: path.clone(),
-            source,
-        })?;
+        let file = std::fs::File::open(path).map_err(|source| Error::io(path.clone(), source))?;
         let reader = parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder::try_new(file)
             .map_err(|e| bad(e.to_string()))?;
         let config = rhp_schemas::parquet_io::key_value(
@@ -350,15 +347,10 @@ pub fn run(args: &TrainArgs) -> Result<TrainSummary> {
     }
     let files = WindowFiles::discover(&args.store, &args.datasets)?;
     let (cfg, intentions) = new_config(args, &files)?;
-    std::fs::create_dir_all(&run.root).map_err(|source| Error::Io {
-        path: run.root.clone(),
-        source,
-    })?;
+    std::fs::create_dir_all(&run.root).map_err(|source| Error::io(run.root.clone(), source))?;
     let _lock = lock_run(&run)?;
-    cfg.save(run.config()).map_err(|source| Error::Io {
-        path: run.config(),
-        source,
-    })?;
+    cfg.save(run.config())
+        .map_err(|source| Error::io(run.config(), source))?;
     save_intentions(&run.intentions(), &intentions)?;
     let j = intentions.len() / rhp_schemas::intentions::ENDPOINT_LEN;
     let intentions = Tensor::<3>::from_data(TensorData::new(intentions, [j, 5, 4]), &device);

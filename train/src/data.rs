@@ -107,10 +107,8 @@ impl WindowFiles {
         let mut neighbours = None;
         let mut metadata = Vec::with_capacity(files.len());
         for (k, path) in files.iter().enumerate() {
-            let file = std::fs::File::open(path).map_err(|source| Error::Io {
-                path: path.clone(),
-                source,
-            })?;
+            let file =
+                std::fs::File::open(path).map_err(|source| Error::io(path.clone(), source))?;
             let meta =
                 ArrowReaderMetadata::load(&file, ArrowReaderOptions::new()).map_err(|e| {
                     Error::Read {
@@ -210,10 +208,7 @@ pub fn read_columns(
         path: path.to_path_buf(),
         message: e,
     };
-    let file = std::fs::File::open(path).map_err(|source| Error::Io {
-        path: path.to_path_buf(),
-        source,
-    })?;
+    let file = std::fs::File::open(path).map_err(|source| Error::io(path.to_path_buf(), source))?;
     let b = ParquetRecordBatchReaderBuilder::try_new(file).map_err(|e| read_err(e.to_string()))?;
     let mask = projection(&b, path, columns)?;
     let mut b = b.with_projection(mask).with_batch_size(batch_size);
@@ -275,10 +270,7 @@ fn read_chunk_unguarded(
         path: path.to_path_buf(),
         message: e,
     };
-    let file = std::fs::File::open(path).map_err(|source| Error::Io {
-        path: path.to_path_buf(),
-        source,
-    })?;
+    let file = std::fs::File::open(path).map_err(|source| Error::io(path.to_path_buf(), source))?;
     let b = ParquetRecordBatchReaderBuilder::new_with_metadata(file, meta.clone());
     let mask = projection(&b, path, &LOADER_COLUMNS)?;
     let reader = b

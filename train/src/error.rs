@@ -8,14 +8,6 @@ pub enum Error {
     /// Bad input or usage (exit code 2): a wrong argument, a missing or malformed input file.
     #[error("{0}")]
     Input(String),
-    /// An I/O error on a file.
-    #[error("{path}: {source}")]
-    Io {
-        /// The file.
-        path: PathBuf,
-        /// The cause.
-        source: std::io::Error,
-    },
     /// A Parquet or Arrow error reading a file.
     #[error("{path}: {message}")]
     Read {
@@ -24,9 +16,9 @@ pub enum Error {
         /// What went wrong.
         message: String,
     },
-    /// An error from the shared schemas crate.
+    /// The store layer (schemas, manifests, Parquet and other file I/O, locks, usage).
     #[error(transparent)]
-    Schemas(#[from] rhp_schemas::Error),
+    Store(#[from] rhp_schemas::Error),
     /// Saving or loading a checkpoint failed.
     #[error("checkpoint {path}: {message}")]
     Checkpoint {
@@ -40,13 +32,20 @@ pub enum Error {
     Internal(String),
 }
 
+impl Error {
+    /// An I/O error on `path`, as the store's error.
+    pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
+        Error::Store(rhp_schemas::Error::io(path, source))
+    }
+}
+
 impl rhp_schemas::stage::UnitError for Error {
     fn is_bad_input(&self) -> bool {
         match self {
             Error::Input(_) | Error::Read { .. } => true,
             // The store's error knows whether it is the input's fault (a schema, a manifest)
             // or the machine's (a full disk while writing a checkpoint is not bad input).
-            Error::Schemas(e) => e.is_bad_input(),
+            Error::Store(e) => e.is_bad_input(),
             _ => false,
         }
     }

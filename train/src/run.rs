@@ -377,10 +377,7 @@ impl RunDir {
         if !p.exists() {
             return Ok(None);
         }
-        let text = std::fs::read_to_string(&p).map_err(|source| Error::Io {
-            path: p.clone(),
-            source,
-        })?;
+        let text = std::fs::read_to_string(&p).map_err(|source| Error::io(p.clone(), source))?;
         let v: serde_json::Value = serde_json::from_str(&text).map_err(|e| Error::Checkpoint {
             path: p.clone(),
             message: e.to_string(),
@@ -403,10 +400,7 @@ impl RunDir {
 }
 
 pub(crate) fn io<T>(path: &Path, r: std::io::Result<T>) -> Res<T> {
-    r.map_err(|source| Error::Io {
-        path: path.to_path_buf(),
-        source,
-    })
+    r.map_err(|source| Error::io(path.to_path_buf(), source))
 }
 
 pub(crate) fn record_err(path: &Path, e: impl std::fmt::Display) -> Error {

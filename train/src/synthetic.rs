@@ -313,10 +313,7 @@ pub fn write_intentions(path: &Path, j: usize) -> Result<()> {
     )
     .map_err(|e| Error::Internal(e.to_string()))?;
     if let Some(dir) = path.parent() {
-        std::fs::create_dir_all(dir).map_err(|source| Error::Io {
-            path: dir.to_path_buf(),
-            source,
-        })?;
+        std::fs::create_dir_all(dir).map_err(|source| Error::io(dir.to_path_buf(), source))?;
     }
     // The clustering result as rhp-cluster records it, for these `j` rows.
     let meta = serde_json::json!({

@@ -53,14 +53,14 @@ pub fn run(args: &HighdArgs) -> Result<Summary> {
     init_threads(args.stage.threads)?;
     let config = HighdConfig { hz: args.stage.hz };
     if config.hz == 0 {
-        return Err(Error::Usage("--hz must be positive".into()));
+        return Err(Error::usage("--hz must be positive".into()));
     }
     let mut units = discover(&args.raw)?;
     if let Some(wanted) = &args.recordings {
         let wanted: Vec<String> = wanted.iter().map(|w| normalise_id(w)).collect();
         for w in &wanted {
             if !units.contains_key(w) {
-                return Err(Error::Usage(format!(
+                return Err(Error::usage(format!(
                     "--recordings: no files of recording `{w}` in {}",
                     args.raw.display()
                 )));
@@ -131,7 +131,7 @@ fn normalise_id(id: &str) -> String {
 pub fn discover(raw: &Path) -> Result<BTreeMap<String, ()>> {
     let entries = std::fs::read_dir(raw).map_err(|e| match e.kind() {
         std::io::ErrorKind::NotFound => {
-            Error::Usage(format!("--raw {}: no such folder", raw.display()))
+            Error::usage(format!("--raw {}: no such folder", raw.display()))
         }
         _ => Error::io(raw, e),
     })?;
@@ -221,10 +221,8 @@ impl RecordingMeta {
             list(&self.markings_road2_y),
             Arc::new(Int64Array::from(vec![num_rows as i64])),
         ];
-        RecordBatch::try_new(recordings_schema(), columns).map_err(|source| Error::Arrow {
-            context: format!("recording {} metadata", self.id),
-            source,
-        })
+        RecordBatch::try_new(recordings_schema(), columns)
+            .map_err(|source| Error::arrow(format!("recording {} metadata", self.id), source))
     }
 }
 
@@ -289,7 +287,7 @@ pub fn read_recording_meta(path: &Path, id: &str, hz: u32) -> Result<(RecordingM
     }
     let source = rounded as i64;
     if i64::from(hz) > source || source % i64::from(hz) != 0 {
-        return Err(Error::Usage(format!(
+        return Err(Error::usage(format!(
             "--hz {hz} does not divide the source rate {source} Hz of {}",
             path.display()
         )));

@@ -397,10 +397,10 @@ impl Data<'_> {
 }
 
 fn h5err(path: &Path, what: &str, e: impl std::fmt::Display) -> Error {
-    Error::Io {
-        path: path.to_path_buf(),
-        source: std::io::Error::other(format!("{what}: {e}")),
-    }
+    Error::io(
+        path.to_path_buf(),
+        std::io::Error::other(format!("{what}: {e}")),
+    )
 }
 
 /// Writes a fixed-length UTF-8 string attribute (as PyTables writes Python strings).

@@ -126,7 +126,7 @@ pub struct Shrp2Config {
 /// The decimation stride for `hz` (10 Hz source), or a usage error.
 pub fn stride(hz: u32) -> Result<i64> {
     if hz == 0 || !SOURCE_HZ.is_multiple_of(hz) {
-        return Err(Error::Usage(format!(
+        return Err(Error::usage(format!(
             "--hz {hz} does not divide the SHRP2 source rate of {SOURCE_HZ} Hz (use 10, 5, 2 or 1)"
         )));
     }
@@ -363,13 +363,13 @@ pub fn run(args: &Shrp2Args) -> Result<Summary> {
     if let Some(wanted) = &args.categories {
         for w in wanted {
             if scenario_of(w).is_none() {
-                return Err(Error::Usage(format!(
+                return Err(Error::usage(format!(
                     "--categories: {}",
                     unknown_category(w)
                 )));
             }
             if !files.iter().any(|f| &f.category == w) {
-                return Err(Error::Usage(format!(
+                return Err(Error::usage(format!(
                     "--categories: no `{w}` folder with an Ego_birdseye file in {}",
                     args.raw.display()
                 )));
@@ -545,10 +545,8 @@ impl EventRows {
                     .collect::<Vec<_>>(),
             )),
         ];
-        RecordBatch::try_new(events_schema(), columns).map_err(|source| Error::Arrow {
-            context: "building events rows".into(),
-            source,
-        })
+        RecordBatch::try_new(events_schema(), columns)
+            .map_err(|source| Error::arrow("building events rows".into(), source))
     }
 }
 

@@ -923,7 +923,7 @@ fn write_truth(dir: &Path, events: &[Event]) -> Result<()> {
 /// Runs `rhp-ingest synth shrp2`; returns a one-line summary.
 pub fn run(args: &SynthShrp2Args) -> Result<String> {
     if args.events == 0 {
-        return Err(Error::Usage("--events must be positive".into()));
+        return Err(Error::usage("--events must be positive".into()));
     }
     let events = generate(args.events, args.seed);
     let (ego, sur) = write_release(&args.out, &events, args.truth)?;

@@ -153,12 +153,8 @@ impl Frame {
             fields.push(Field::new(&c.name, dtype, false));
             arrays.push(array);
         }
-        arrow::array::RecordBatch::try_new(Arc::new(Schema::new(fields)), arrays).map_err(
-            |source| Error::Arrow {
-                context: self.file.display().to_string(),
-                source,
-            },
-        )
+        arrow::array::RecordBatch::try_new(Arc::new(Schema::new(fields)), arrays)
+            .map_err(|source| Error::arrow(self.file.display().to_string(), source))
     }
 
     /// Whether the table has a column `name`.

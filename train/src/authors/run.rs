@@ -84,10 +84,7 @@ pub fn load_network(
 }
 
 fn io(path: &Path) -> impl Fn(std::io::Error) -> Error + '_ {
-    move |source| Error::Io {
-        path: path.to_path_buf(),
-        source,
-    }
+    move |source| Error::io(path.to_path_buf(), source)
 }
 
 /// Imports the authors' files as run `options.run`: everything is checked before anything

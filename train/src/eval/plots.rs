@@ -101,10 +101,7 @@ impl Figure<'_> {
 pub fn save(stem: &Path, figure: Figure<'_>) -> Result<Vec<PathBuf>> {
     ensure_font()?;
     if let Some(dir) = stem.parent() {
-        std::fs::create_dir_all(dir).map_err(|source| Error::Io {
-            path: dir.to_path_buf(),
-            source,
-        })?;
+        std::fs::create_dir_all(dir).map_err(|source| Error::io(dir.to_path_buf(), source))?;
     }
     let name = |ext: &str| {
         let mut s = stem.as_os_str().to_owned();
@@ -127,10 +124,7 @@ pub fn save(stem: &Path, figure: Figure<'_>) -> Result<Vec<PathBuf>> {
         root.present().map_err(|e| plot_err(&png, e.to_string()))?;
     }
     for (tmp, dst) in [(&tmp_svg, &svg), (&tmp_png, &png)] {
-        std::fs::rename(tmp, dst).map_err(|source| Error::Io {
-            path: dst.clone(),
-            source,
-        })?;
+        std::fs::rename(tmp, dst).map_err(|source| Error::io(dst.clone(), source))?;
     }
     Ok(vec![svg, png])
 }

@@ -212,10 +212,7 @@ fn write_seed_rows(path: &std::path::Path, rows: &[SeedRow]) -> Result<()> {
     let batch = RecordBatch::try_new(schema.clone(), columns)
         .map_err(|e| Error::Internal(e.to_string()))?;
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).map_err(|source| Error::Io {
-            path: dir.to_path_buf(),
-            source,
-        })?;
+        std::fs::create_dir_all(dir).map_err(|source| Error::io(dir.to_path_buf(), source))?;
     }
     rhp_schemas::parquet_io::write_batches(
         path,

@@ -809,10 +809,7 @@ fn evaluate(
     let plain = device.clone().without_autodiff();
     let mut model = EvalModel::load(options, &device, &plain)?;
     let n = files.neighbours;
-    std::fs::create_dir_all(dir).map_err(|source| Error::Io {
-        path: dir.to_path_buf(),
-        source,
-    })?;
+    std::fs::create_dir_all(dir).map_err(|source| Error::io(dir.to_path_buf(), source))?;
     let write_options = WriteOptions {
         row_group_rows: 16 * 1024,
         config_json: config_json.to_string(),
@@ -913,7 +910,7 @@ fn evaluate(
             Ok(m_rows)
         },
     )
-    .map_err(|e| failure.take().unwrap_or(Error::Schemas(e)))?;
+    .map_err(|e| failure.take().unwrap_or(Error::Store(e)))?;
     let Accumulator {
         summary,
         records,
@@ -1068,10 +1065,7 @@ fn draw_plots(
     let plots = dir.join("plots");
     // A new evaluation replaces the previous one's plots (its window sample may differ).
     if plots.exists() {
-        std::fs::remove_dir_all(&plots).map_err(|source| Error::Io {
-            path: plots.clone(),
-            source,
-        })?;
+        std::fs::remove_dir_all(&plots).map_err(|source| Error::io(plots.clone(), source))?;
     }
     let mut written = Vec::new();
     for w in &windows {

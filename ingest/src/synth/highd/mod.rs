@@ -79,7 +79,7 @@ pub struct Generated {
 /// Writes the recordings of `args` (deterministic for `args.seed`), in parallel.
 pub fn generate(args: &SynthHighdArgs) -> Result<Vec<Generated>> {
     if !(args.minutes > 0.0 && args.minutes.is_finite()) {
-        return Err(Error::Usage(format!(
+        return Err(Error::usage(format!(
             "--minutes {} must be positive",
             args.minutes
         )));
@@ -88,7 +88,7 @@ pub fn generate(args: &SynthHighdArgs) -> Result<Vec<Generated>> {
         || args.first_recording == 0
         || args.first_recording + args.recordings > 100
     {
-        return Err(Error::Usage(
+        return Err(Error::usage(
             "recordings must be numbered 01..99 (--first-recording, --recordings)".into(),
         ));
     }
