@@ -25,22 +25,9 @@ pub enum Error {
     Linfa(String),
 }
 
+rhp_schemas::store_error_constructors!(Error);
+
 impl Error {
-    /// A bad command line or setting (exit code 2), as the store's error.
-    pub fn usage(message: String) -> Self {
-        Error::Store(rhp_schemas::Error::usage(message))
-    }
-
-    /// An I/O error on `path`, as the store's error.
-    pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
-        Error::Store(rhp_schemas::Error::io(path, source))
-    }
-
-    /// An Arrow error while building or reading `context`, as the store's error.
-    pub fn arrow(context: String, source: arrow::error::ArrowError) -> Self {
-        Error::Store(rhp_schemas::Error::arrow(context, source))
-    }
-
     /// Whether the error comes from the input or the command line (exit code 2).
     pub fn is_bad_input(&self) -> bool {
         match self {

@@ -22,6 +22,8 @@ pub enum Error {
     Store(#[from] rhp_schemas::Error),
 }
 
+rhp_schemas::store_error_constructors!(Error);
+
 fn input_message(
     file: &std::path::Path,
     line: Option<u64>,
@@ -41,21 +43,6 @@ fn input_message(
 }
 
 impl Error {
-    /// A bad command line or setting (exit code 2), as the store's error.
-    pub fn usage(message: String) -> Self {
-        Error::Store(rhp_schemas::Error::usage(message))
-    }
-
-    /// An I/O error on `path`, as the store's error.
-    pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
-        Error::Store(rhp_schemas::Error::io(path, source))
-    }
-
-    /// An Arrow error while building `context`, as the store's error.
-    pub fn arrow(context: String, source: arrow::error::ArrowError) -> Self {
-        Error::Store(rhp_schemas::Error::arrow(context, source))
-    }
-
     /// A bad-input error.
     pub fn input(
         file: impl Into<PathBuf>,

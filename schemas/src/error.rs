@@ -80,3 +80,28 @@ impl Error {
 
 /// Result alias of this crate.
 pub type Result<T, E = Error> = std::result::Result<T, E>;
+
+/// Gives a stage crate's error, which wraps this error in a `Store` variant, the constructors
+/// `io`, `arrow` and `usage` of the store's error (one home for what every stage's error
+/// builds the same way): `rhp_schemas::store_error_constructors!(Error);` beside its enum.
+#[macro_export]
+macro_rules! store_error_constructors {
+    ($error:ident) => {
+        impl $error {
+            /// An I/O error on `path`, as the store's error.
+            pub fn io(path: impl Into<std::path::PathBuf>, source: std::io::Error) -> Self {
+                $error::Store($crate::Error::io(path, source))
+            }
+
+            /// An Arrow error while building or reading `context`, as the store's error.
+            pub fn arrow(context: String, source: arrow::error::ArrowError) -> Self {
+                $error::Store($crate::Error::arrow(context, source))
+            }
+
+            /// A bad command line or setting (exit code 2), as the store's error.
+            pub fn usage(message: String) -> Self {
+                $error::Store($crate::Error::usage(message))
+            }
+        }
+    };
+}

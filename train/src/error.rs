@@ -32,12 +32,7 @@ pub enum Error {
     Internal(String),
 }
 
-impl Error {
-    /// An I/O error on `path`, as the store's error.
-    pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
-        Error::Store(rhp_schemas::Error::io(path, source))
-    }
-}
+rhp_schemas::store_error_constructors!(Error);
 
 impl rhp_schemas::stage::UnitError for Error {
     fn is_bad_input(&self) -> bool {
