@@ -29,24 +29,11 @@ fn main() {
     let runs: usize = arg("--latency-runs", "50")
         .parse()
         .expect("--latency-runs R");
-    let device = match arg("--device", "cpu").as_str() {
-        // Deprecated in Burn 0.22; kept for the CPU-backend comparison of the benchmark.
-        #[cfg(feature = "ndarray")]
-        #[allow(deprecated)]
-        "ndarray" => Device::ndarray(),
-        #[cfg(feature = "wgpu")]
-        "wgpu" => Device::wgpu(Default::default()),
-        #[cfg(feature = "cuda")]
-        "cuda" => Device::cuda(0),
-        // Deprecated in Burn 0.22 (as NdArray): LibTorch, for the CPU-backend comparison.
-        #[cfg(feature = "tch")]
-        #[allow(deprecated)]
-        "tch" => Device::libtorch(),
-        #[cfg(feature = "tch")]
-        #[allow(deprecated)]
-        "tch-cuda" => Device::libtorch_cuda(0),
-        _ => Device::flex(),
-    };
+    let name = arg("--device", "cpu");
+    let device = rhp_train::cli::plain_device(&name).unwrap_or_else(|e| {
+        eprintln!("bench: {e}");
+        std::process::exit(2)
+    });
     let f = rhp_schemas::features::STEP_FEATURES.len();
     let cfg = RhpConfig::new(
         f,
@@ -84,7 +71,7 @@ fn main() {
         loss_last = values[0];
     }
     let secs = t.elapsed().as_secs_f64();
-    let backend = arg("--device", "cpu");
+    let backend = &name;
     println!(
         "{{\"impl\": \"burn-{backend}\", \"what\": \"train\", \"neighbours\": {n}, \"batch\": {batch}, \"steps\": {steps}, \"samples_per_s\": {:.2}, \"loss0\": {loss0:.6}, \"loss_last\": {loss_last:.6}}}",
         (steps * batch) as f64 / secs

@@ -209,20 +209,25 @@ fn lock_run(run: &RunDir) -> Result<rhp_schemas::lock::StageLock> {
     Ok(lock)
 }
 
-/// The Burn device for a `--device` name (with autodiff): `cpu`/`flex`, and with their cargo
-/// features `ndarray`, `wgpu`, `cuda`, `tch` (LibTorch CPU) and `tch-cuda` (LibTorch CUDA 0).
-/// `cuda:K`, `wgpu:K` and `tch-cuda:K` name the backend's device K (`wgpu:K`: the K-th
-/// discrete GPU).
+/// The Burn device for a `--device` name, with autodiff (for training): [`plain_device`].
 pub fn device(name: &str) -> Result<Device> {
+    Ok(plain_device(name)?.autodiff())
+}
+
+/// The Burn device for a `--device` name, without autodiff (for inference and benchmarks):
+/// `cpu`/`flex`, and with their cargo features `ndarray`, `wgpu`, `cuda`, `tch` (LibTorch CPU)
+/// and `tch-cuda` (LibTorch CUDA 0). `cuda:K`, `wgpu:K` and `tch-cuda:K` name the backend's
+/// device K (`wgpu:K`: the K-th discrete GPU). An unknown or not compiled-in name is an error.
+pub fn plain_device(name: &str) -> Result<Device> {
     if let Some((kind, index)) = name.split_once(':') {
         let k: usize = index.parse().map_err(|_| {
             Error::Input(format!("device `{name}`: `{index}` is not a device index"))
         })?;
         return match kind {
             #[cfg(feature = "wgpu")]
-            "wgpu" => Ok(Device::wgpu(burn::tensor::DeviceKind::DiscreteGpu(k)).autodiff()),
+            "wgpu" => Ok(Device::wgpu(burn::tensor::DeviceKind::DiscreteGpu(k))),
             #[cfg(feature = "cuda")]
-            "cuda" => Ok(Device::cuda(k).autodiff()),
+            "cuda" => Ok(Device::cuda(k)),
             #[cfg(feature = "tch")]
             #[allow(deprecated)]
             "tch-cuda" => {
@@ -231,9 +236,9 @@ pub fn device(name: &str) -> Result<Device> {
                         "--device {name}: LibTorch sees no CUDA device {k}"
                     )));
                 }
-                Ok(Device::libtorch_cuda(k).autodiff())
+                Ok(Device::libtorch_cuda(k))
             }
-            _ if k == 0 => device(kind),
+            _ if k == 0 => plain_device(kind),
             _ => Err(Error::Input(format!(
                 "device `{name}`: `{kind}` has no device {k} (indices: cuda, wgpu, tch-cuda)"
             ))),
@@ -277,7 +282,7 @@ pub fn device(name: &str) -> Result<Device> {
             )));
         }
     };
-    Ok(d.autodiff())
+    Ok(d)
 }
 
 /// Reads the J x 5 x 4 intention endpoints of `store/intentions/<name>.parquet` (the
