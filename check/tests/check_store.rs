@@ -29,7 +29,7 @@ fn copy(from: &Path, to: &Path) {
 fn build(dir: &Path) -> std::path::PathBuf {
     let raw = dir.join("raw");
     let store = dir.join("store");
-    rhp_ingest::synth::highd::generate(&rhp_ingest::synth::highd::SynthHighdArgs {
+    rhp_ingest::synth::highd::generate(&rhp_ingest::synth::highd::SynthHighdOptions {
         out: raw.clone(),
         recordings: 2,
         minutes: 0.3,
@@ -39,10 +39,10 @@ fn build(dir: &Path) -> std::path::PathBuf {
         threads: Some(1),
     })
     .unwrap();
-    let s = rhp_ingest::highd::run(&rhp_ingest::highd::HighdArgs {
+    let s = rhp_ingest::highd::run(&rhp_ingest::highd::HighdOptions {
         raw,
         recordings: None,
-        stage: rhp_ingest::args::StageArgs::new(store.clone()),
+        stage: rhp_ingest::args::IngestOptions::new(store.clone()),
     })
     .unwrap();
     assert_eq!(s.done, 2);

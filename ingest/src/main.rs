@@ -1,6 +1,16 @@
-//! `rhp-ingest`: parses the command line and calls the library.
-use clap::{Parser, Subcommand};
+//! `rhp-ingest`: parses the command line into the library's options and calls the library.
+//!
+//! The flags' defaults are the library constructors' (`HighdOptions::new` and the others), so
+//! that a default has one home.
+use clap::{Args, Parser, Subcommand};
+use rhp_ingest::args::IngestOptions;
+use rhp_ingest::highd::HighdOptions;
+use rhp_ingest::shrp2::Shrp2Options;
+use rhp_ingest::synth::highd::SynthHighdOptions;
+use rhp_ingest::synth::shrp2::SynthShrp2Options;
 use rhp_ingest::{highd, shrp2, synth};
+use rhp_schemas::stage::Shard;
+use std::path::PathBuf;
 use std::process::ExitCode;
 
 /// Raw highD / SHRP2 recordings -> `tracks` Parquet; generators of raw recordings.
@@ -18,9 +28,9 @@ struct Cli {
 #[derive(Debug, Subcommand)]
 enum Command {
     /// Ingest highD recordings (`NN_recordingMeta.csv`, `NN_tracksMeta.csv`, `NN_tracks.csv`).
-    Highd(highd::HighdArgs),
+    Highd(HighdCli),
     /// Ingest an SHRP2 bird's-eye-view release folder.
-    Shrp2(shrp2::Shrp2Args),
+    Shrp2(Shrp2Cli),
     /// Write raw recordings in a dataset's exact format from a traffic simulation.
     #[command(subcommand)]
     Synth(SynthCommand),
@@ -29,22 +39,187 @@ enum Command {
 #[derive(Debug, Subcommand)]
 enum SynthCommand {
     /// highD-format recordings (two directions, IDM + MOBIL traffic, 25 Hz).
-    Highd(synth::highd::SynthHighdArgs),
+    Highd(SynthHighdCli),
     /// An SHRP2-format release folder (urban events at 10 Hz).
-    Shrp2(synth::shrp2::SynthShrp2Args),
+    Shrp2(SynthShrp2Cli),
+}
+
+/// The defaults of [`IngestOptions`].
+fn ingest_defaults() -> IngestOptions {
+    IngestOptions::new("store")
+}
+
+/// Store and run options of `highd` and `shrp2` ([`IngestOptions`]).
+#[derive(Debug, Args)]
+struct StageCli {
+    /// The store root (`tracks/` is written below it).
+    #[arg(long, default_value_os_t = ingest_defaults().store)]
+    store: PathBuf,
+    /// Output rate in Hz; must divide the source rate (25 Hz highD, 10 Hz SHRP2).
+    #[arg(long, default_value_t = ingest_defaults().hz)]
+    hz: u32,
+    /// Only the units of shard I of N (1-based), by a stable hash of the unit name.
+    #[arg(long, value_name = "I/N")]
+    shard: Option<Shard>,
+    /// Go on after a failed unit; exit 2 at the end with the list of failures.
+    #[arg(long)]
+    keep_going: bool,
+    /// Worker threads (default: one per core).
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Print the summary as JSON on stdout.
+    #[arg(long)]
+    json: bool,
+    /// Refuse at once, instead of waiting, when another run of this stage holds the lock.
+    #[arg(long)]
+    no_wait: bool,
+}
+
+impl StageCli {
+    fn options(self) -> IngestOptions {
+        IngestOptions {
+            store: self.store,
+            hz: self.hz,
+            shard: self.shard,
+            keep_going: self.keep_going,
+            threads: self.threads,
+            no_wait: self.no_wait,
+        }
+    }
+}
+
+/// Options of `rhp-ingest highd` ([`HighdOptions`]).
+#[derive(Debug, Args)]
+#[command(
+    after_help = "Example:\n  rhp-ingest highd --raw data/highD --store store --recordings 01,07 --json"
+)]
+struct HighdCli {
+    /// Folder with `NN_recordingMeta.csv`, `NN_tracksMeta.csv`, `NN_tracks.csv`.
+    #[arg(long)]
+    raw: PathBuf,
+    /// Only these recordings (comma-separated ids, e.g. `01,07`); outputs of others are kept.
+    #[arg(long, value_delimiter = ',')]
+    recordings: Option<Vec<String>>,
+    #[command(flatten)]
+    stage: StageCli,
+}
+
+/// Options of `rhp-ingest shrp2` ([`Shrp2Options`]).
+#[derive(Debug, Args)]
+#[command(
+    after_help = "Example:\n  rhp-ingest shrp2 --raw raw/SHRP2 --store store --categories Crash,NearCrash"
+)]
+struct Shrp2Cli {
+    /// The release folder (`metadata_birdseye.csv` and one folder per category).
+    #[arg(long)]
+    raw: PathBuf,
+    /// Only these category folders (comma-separated, e.g. `Crash,NearCrash`); outputs of the
+    /// others are kept.
+    #[arg(long, value_delimiter = ',')]
+    categories: Option<Vec<String>>,
+    #[command(flatten)]
+    stage: StageCli,
+}
+
+/// The defaults of [`SynthHighdOptions`].
+fn synth_highd_defaults() -> SynthHighdOptions {
+    SynthHighdOptions::new("")
+}
+
+/// Options of `rhp-ingest synth highd` ([`SynthHighdOptions`]).
+#[derive(Debug, Args)]
+#[command(
+    after_help = "Example:\n  rhp-ingest synth highd --out raw/highD --recordings 3 --minutes 2 --seed 7 --truth"
+)]
+struct SynthHighdCli {
+    /// Output folder (created).
+    #[arg(long)]
+    out: PathBuf,
+    /// Number of recordings.
+    #[arg(long, default_value_t = synth_highd_defaults().recordings)]
+    recordings: u32,
+    /// Minutes per recording (highD's are about 15).
+    #[arg(long, default_value_t = synth_highd_defaults().minutes)]
+    minutes: f64,
+    /// Random seed: the same seed gives the same files.
+    #[arg(long, default_value_t = synth_highd_defaults().seed)]
+    seed: u64,
+    /// Id of the first recording (later ones follow on).
+    #[arg(long, default_value_t = synth_highd_defaults().first_recording)]
+    first_recording: u32,
+    /// Also write `NN_truth.csv`: the simulator's own road-frame state at full precision.
+    #[arg(long)]
+    truth: bool,
+    /// Worker threads (default: one per core).
+    #[arg(long)]
+    threads: Option<usize>,
+}
+
+/// The defaults of [`SynthShrp2Options`].
+fn synth_shrp2_defaults() -> SynthShrp2Options {
+    SynthShrp2Options::new("")
+}
+
+/// Options of `rhp-ingest synth shrp2` ([`SynthShrp2Options`]).
+#[derive(Debug, Args)]
+#[command(after_help = "Example:\n  rhp-ingest synth shrp2 --out raw/SHRP2 --events 40 --seed 7")]
+struct SynthShrp2Cli {
+    /// Output release folder.
+    #[arg(long)]
+    out: PathBuf,
+    /// Number of events.
+    #[arg(long, default_value_t = synth_shrp2_defaults().events)]
+    events: usize,
+    /// Random seed (the output is a function of the seed and the number of events).
+    #[arg(long, default_value_t = synth_shrp2_defaults().seed)]
+    seed: u64,
+    /// Also write the simulator's ground truth under `OUT/ground_truth/`.
+    #[arg(long)]
+    truth: bool,
 }
 
 fn run() -> Result<i32, rhp_ingest::Error> {
     let cli = Cli::parse();
     let (summary, json) = match cli.command {
-        Command::Highd(args) => (highd::run(&args)?, args.stage.json),
-        Command::Shrp2(args) => (shrp2::run(&args)?, args.stage.json),
-        Command::Synth(SynthCommand::Highd(args)) => {
-            eprintln!("{}", synth::highd::run(&args)?);
+        Command::Highd(a) => {
+            let json = a.stage.json;
+            let options = HighdOptions {
+                raw: a.raw,
+                recordings: a.recordings,
+                stage: a.stage.options(),
+            };
+            (highd::run(&options)?, json)
+        }
+        Command::Shrp2(a) => {
+            let json = a.stage.json;
+            let options = Shrp2Options {
+                raw: a.raw,
+                categories: a.categories,
+                stage: a.stage.options(),
+            };
+            (shrp2::run(&options)?, json)
+        }
+        Command::Synth(SynthCommand::Highd(a)) => {
+            let options = SynthHighdOptions {
+                out: a.out,
+                recordings: a.recordings,
+                minutes: a.minutes,
+                seed: a.seed,
+                first_recording: a.first_recording,
+                truth: a.truth,
+                threads: a.threads,
+            };
+            eprintln!("{}", synth::highd::run(&options)?);
             return Ok(0);
         }
-        Command::Synth(SynthCommand::Shrp2(args)) => {
-            eprintln!("{}", synth::shrp2::run(&args)?);
+        Command::Synth(SynthCommand::Shrp2(a)) => {
+            let options = SynthShrp2Options {
+                out: a.out,
+                events: a.events,
+                seed: a.seed,
+                truth: a.truth,
+            };
+            eprintln!("{}", synth::shrp2::run(&options)?);
             return Ok(0);
         }
     };

@@ -2,9 +2,9 @@
 //! simulator's own state, every bad input, and the incremental behaviours.
 use arrow::array::{Array, AsArray};
 use arrow::datatypes::{Float64Type, Int32Type, Int64Type};
-use rhp_ingest::args::StageArgs;
-use rhp_ingest::highd::{self, HighdArgs};
-use rhp_ingest::synth::highd::{SynthHighdArgs, generate};
+use rhp_ingest::args::IngestOptions;
+use rhp_ingest::highd::{self, HighdOptions};
+use rhp_ingest::synth::highd::{SynthHighdOptions, generate};
 use rhp_schemas::parquet_io::read_checked;
 use rhp_schemas::tracks::tracks;
 use std::collections::HashMap;
@@ -12,7 +12,7 @@ use std::fs;
 use std::path::{Path, PathBuf};
 
 fn synth(out: &Path, recordings: u32, first: u32, minutes: f64, seed: u64) {
-    generate(&SynthHighdArgs {
+    generate(&SynthHighdOptions {
         out: out.to_path_buf(),
         recordings,
         minutes,
@@ -24,14 +24,14 @@ fn synth(out: &Path, recordings: u32, first: u32, minutes: f64, seed: u64) {
     .unwrap();
 }
 
-fn args(raw: &Path, store: &Path, hz: u32) -> HighdArgs {
-    HighdArgs {
+fn args(raw: &Path, store: &Path, hz: u32) -> HighdOptions {
+    HighdOptions {
         raw: raw.to_path_buf(),
         recordings: None,
-        stage: StageArgs {
+        stage: IngestOptions {
             hz,
             keep_going: true,
-            ..StageArgs::new(store.to_path_buf())
+            ..IngestOptions::new(store.to_path_buf())
         },
     }
 }

@@ -3,28 +3,28 @@
 //! ingest then writes exactly what it writes for the file without them. Lines that are not
 //! blank but hold nothing valid (spaces, commas only) are refused with their line number, and
 //! line numbers count the blank lines.
-use rhp_ingest::args::StageArgs;
-use rhp_ingest::highd::{self, HighdArgs};
-use rhp_ingest::synth::highd::{SynthHighdArgs, generate};
+use rhp_ingest::args::IngestOptions;
+use rhp_ingest::highd::{self, HighdOptions};
+use rhp_ingest::synth::highd::{SynthHighdOptions, generate};
 use std::fs;
 use std::path::Path;
 
 const FILES: [&str; 3] = ["01_recordingMeta.csv", "01_tracksMeta.csv", "01_tracks.csv"];
 
-fn args(raw: &Path, store: &Path) -> HighdArgs {
-    HighdArgs {
+fn args(raw: &Path, store: &Path) -> HighdOptions {
+    HighdOptions {
         raw: raw.to_path_buf(),
         recordings: None,
-        stage: StageArgs {
+        stage: IngestOptions {
             keep_going: true,
-            ..StageArgs::new(store)
+            ..IngestOptions::new(store)
         },
     }
 }
 
 /// One generated 6 s recording (01) in `out`.
 fn synth(out: &Path) {
-    generate(&SynthHighdArgs {
+    generate(&SynthHighdOptions {
         out: out.to_path_buf(),
         recordings: 1,
         minutes: 0.1,

@@ -2,9 +2,9 @@
 //! no work (each input matched on file name, size and BLAKE3, not on its path), while a changed
 //! file in it is still redone.
 mod shrp2_common;
-use rhp_ingest::args::StageArgs;
-use rhp_ingest::highd::{self, HighdArgs};
-use rhp_ingest::synth::highd::{SynthHighdArgs, generate};
+use rhp_ingest::args::IngestOptions;
+use rhp_ingest::highd::{self, HighdOptions};
+use rhp_ingest::synth::highd::{SynthHighdOptions, generate};
 use rhp_schemas::manifest::Manifest;
 use rhp_schemas::stage::Summary;
 use std::fs;
@@ -12,10 +12,10 @@ use std::path::{Path, PathBuf};
 use std::time::SystemTime;
 
 fn highd_run(raw: &Path, store: &Path) -> Summary {
-    highd::run(&HighdArgs {
+    highd::run(&HighdOptions {
         raw: raw.to_path_buf(),
         recordings: None,
-        stage: StageArgs::new(store),
+        stage: IngestOptions::new(store),
     })
     .unwrap()
 }
@@ -52,7 +52,7 @@ fn recorded_inputs(store: &Path) -> Vec<String> {
 fn a_moved_or_copied_highd_folder_does_no_work() {
     let dir = tempfile::tempdir().unwrap();
     let (raw, store) = (dir.path().join("raw"), dir.path().join("store"));
-    generate(&SynthHighdArgs {
+    generate(&SynthHighdOptions {
         out: raw.clone(),
         recordings: 2,
         minutes: 0.1,

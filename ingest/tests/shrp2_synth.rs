@@ -4,14 +4,14 @@
 mod shrp2_common;
 use arrow::array::{Array, AsArray};
 use arrow::datatypes::{Float64Type, Int64Type};
-use rhp_ingest::shrp2::synth::{self, SynthShrp2Args};
+use rhp_ingest::shrp2::synth::{self, SynthShrp2Options};
 use rhp_ingest::shrp2::{DEFAULT_OBJECT_LENGTH_M, DEFAULT_OBJECT_WIDTH_M};
 use shrp2_common::*;
 use std::collections::{BTreeMap, HashMap};
 use std::path::Path;
 
 fn generate(out: &Path, events: usize, seed: u64) -> String {
-    synth::run(&SynthShrp2Args {
+    synth::run(&SynthShrp2Options {
         out: out.to_path_buf(),
         events,
         seed,

@@ -2,7 +2,7 @@
 //! exactly as the code defines it, and the store reads back in polars' lazy engine with the
 //! documented column types.
 use polars::prelude::*;
-use rhp_ingest::args::StageArgs;
+use rhp_ingest::args::IngestOptions;
 use rhp_schemas::artifact::Artifact;
 use std::path::Path;
 
@@ -44,7 +44,7 @@ fn polars_type(t: &arrow::datatypes::DataType) -> DataType {
 fn highd_tracks_scan_lazily_with_the_documented_types() {
     let dir = tempfile::tempdir().unwrap();
     let (raw, store) = (dir.path().join("raw"), dir.path().join("store"));
-    rhp_ingest::synth::highd::generate(&rhp_ingest::synth::highd::SynthHighdArgs {
+    rhp_ingest::synth::highd::generate(&rhp_ingest::synth::highd::SynthHighdOptions {
         out: raw.clone(),
         recordings: 2,
         minutes: 0.2,
@@ -54,10 +54,10 @@ fn highd_tracks_scan_lazily_with_the_documented_types() {
         threads: None,
     })
     .unwrap();
-    let args = rhp_ingest::highd::HighdArgs {
+    let args = rhp_ingest::highd::HighdOptions {
         raw,
         recordings: None,
-        stage: StageArgs::new(store.clone()),
+        stage: IngestOptions::new(store.clone()),
     };
     let summary = rhp_ingest::highd::run(&args).unwrap();
     assert_eq!(summary.done, 2);
@@ -88,8 +88,8 @@ fn highd_tracks_scan_lazily_with_the_documented_types() {
     }
 }
 
-fn stage_args(store: &Path) -> StageArgs {
-    StageArgs::new(store.to_path_buf())
+fn stage_args(store: &Path) -> IngestOptions {
+    IngestOptions::new(store.to_path_buf())
 }
 
 #[test]
@@ -97,7 +97,7 @@ fn highd_and_shrp2_tracks_read_as_one_lazy_scan() {
     let dir = tempfile::tempdir().unwrap();
     let store = dir.path().join("store");
     let (highd_raw, shrp2_raw) = (dir.path().join("highD"), dir.path().join("SHRP2"));
-    rhp_ingest::synth::highd::generate(&rhp_ingest::synth::highd::SynthHighdArgs {
+    rhp_ingest::synth::highd::generate(&rhp_ingest::synth::highd::SynthHighdOptions {
         out: highd_raw.clone(),
         recordings: 1,
         minutes: 0.2,
@@ -107,20 +107,20 @@ fn highd_and_shrp2_tracks_read_as_one_lazy_scan() {
         threads: None,
     })
     .unwrap();
-    rhp_ingest::synth::shrp2::run(&rhp_ingest::synth::shrp2::SynthShrp2Args {
+    rhp_ingest::synth::shrp2::run(&rhp_ingest::synth::shrp2::SynthShrp2Options {
         out: shrp2_raw.clone(),
         events: 12,
         seed: 5,
         truth: false,
     })
     .unwrap();
-    let highd = rhp_ingest::highd::run(&rhp_ingest::highd::HighdArgs {
+    let highd = rhp_ingest::highd::run(&rhp_ingest::highd::HighdOptions {
         raw: highd_raw,
         recordings: None,
         stage: stage_args(&store),
     })
     .unwrap();
-    let shrp2 = rhp_ingest::shrp2::run(&rhp_ingest::shrp2::Shrp2Args {
+    let shrp2 = rhp_ingest::shrp2::run(&rhp_ingest::shrp2::Shrp2Options {
         raw: shrp2_raw,
         categories: None,
         stage: stage_args(&store),

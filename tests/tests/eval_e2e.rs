@@ -17,18 +17,6 @@ use rhp_train::eval::stage::eval_dir;
 use std::collections::HashMap;
 use std::path::Path;
 
-#[derive(Parser)]
-struct Synth {
-    #[command(flatten)]
-    args: rhp_ingest::synth::highd::SynthHighdArgs,
-}
-
-#[derive(Parser)]
-struct Ingest {
-    #[command(flatten)]
-    args: rhp_ingest::highd::HighdArgs,
-}
-
 fn concat(batches: Vec<RecordBatch>) -> RecordBatch {
     arrow::compute::concat_batches(&batches[0].schema(), &batches).unwrap()
 }
@@ -54,22 +42,15 @@ fn list(b: &RecordBatch, name: &str, row: usize) -> Vec<f32> {
 /// Builds the store up to a trained run `r` (1 epoch over the tiny data).
 fn build_store(store: &Path, raw: &Path) {
     let s = |v: &[&str]| v.iter().map(|x| x.to_string()).collect::<Vec<_>>();
-    let raw_s = raw.to_str().unwrap();
     let store_s = store.to_str().unwrap();
-    let synth = Synth::parse_from(s(&[
-        "synth",
-        "--out",
-        raw_s,
-        "--recordings",
-        "1",
-        "--minutes",
-        "1",
-        "--seed",
-        "3",
-    ]));
-    rhp_ingest::synth::highd::run(&synth.args).unwrap();
-    let ingest = Ingest::parse_from(s(&["ingest", "--raw", raw_s, "--store", store_s]));
-    rhp_ingest::highd::run(&ingest.args).unwrap();
+    rhp_ingest::synth::highd::run(&rhp_ingest::synth::highd::SynthHighdOptions {
+        recordings: 1,
+        minutes: 1.0,
+        seed: 3,
+        ..rhp_ingest::synth::highd::SynthHighdOptions::new(raw)
+    })
+    .unwrap();
+    rhp_ingest::highd::run(&rhp_ingest::highd::HighdOptions::new(raw, store)).unwrap();
     let mut features = rhp_features::stage::FeaturesConfig::new(store);
     features.datasets = vec![Dataset::HighD];
     features.stride = 5;

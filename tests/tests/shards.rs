@@ -111,7 +111,7 @@ fn four_concurrent_shards_leave_the_store_of_one_process() {
     let bin = bin_dir();
     let dir = tempfile::tempdir().unwrap();
     let raw = dir.path().join("raw");
-    rhp_ingest::synth::highd::generate(&rhp_ingest::synth::highd::SynthHighdArgs {
+    rhp_ingest::synth::highd::generate(&rhp_ingest::synth::highd::SynthHighdOptions {
         out: raw.join("highD"),
         recordings: 6,
         minutes: 0.25,
@@ -121,7 +121,7 @@ fn four_concurrent_shards_leave_the_store_of_one_process() {
         threads: Some(1),
     })
     .unwrap();
-    rhp_ingest::synth::shrp2::run(&rhp_ingest::synth::shrp2::SynthShrp2Args {
+    rhp_ingest::synth::shrp2::run(&rhp_ingest::synth::shrp2::SynthShrp2Options {
         out: raw.join("SHRP2"),
         events: 12,
         seed: 21,

@@ -6,7 +6,7 @@ use crate::{Outcome, Target, Verdict};
 use rand::RngExt;
 use rand_chacha::ChaCha8Rng;
 use rhp_ingest::highd::read_recording;
-use rhp_ingest::synth::highd::{SynthHighdArgs, generate};
+use rhp_ingest::synth::highd::{SynthHighdOptions, generate};
 use std::path::Path;
 
 /// The three files of recording 01.
@@ -21,7 +21,7 @@ impl HighdTarget {
     /// Generates one short recording (3 s, a few vehicles) under `setup`.
     pub fn new(setup: &Path) -> Result<Self, String> {
         let out = setup.join("highD");
-        generate(&SynthHighdArgs {
+        generate(&SynthHighdOptions {
             out: out.clone(),
             recordings: 1,
             minutes: 0.05,

@@ -11,9 +11,9 @@ use parquet::file::metadata::KeyValue;
 use rand_chacha::ChaCha8Rng;
 use rhp_features::perstep::{risk_batch, step_risk};
 use rhp_features::windows::{RiskFeatures, WindowConfig, Windower};
-use rhp_ingest::args::StageArgs;
-use rhp_ingest::highd::HighdArgs;
-use rhp_ingest::synth::highd::{SynthHighdArgs, generate};
+use rhp_ingest::args::IngestOptions;
+use rhp_ingest::highd::HighdOptions;
+use rhp_ingest::synth::highd::{SynthHighdOptions, generate};
 use rhp_schemas::enums::{Dataset, Scenario};
 use rhp_schemas::risk::RiskParams;
 use rhp_schemas::table::Table;
@@ -26,11 +26,11 @@ pub struct TracksTarget {
 }
 
 /// Options of a highD ingest of `raw` into `store` (every setting at its default, 5 Hz).
-pub fn highd_args(raw: &Path, store: &Path) -> HighdArgs {
-    HighdArgs {
+pub fn highd_args(raw: &Path, store: &Path) -> HighdOptions {
+    HighdOptions {
         raw: raw.to_path_buf(),
         recordings: None,
-        stage: StageArgs::new(store),
+        stage: IngestOptions::new(store),
     }
 }
 
@@ -40,7 +40,7 @@ impl TracksTarget {
     pub fn new(setup: &Path) -> Result<Self, String> {
         let raw = setup.join("raw");
         let store = setup.join("store");
-        generate(&SynthHighdArgs {
+        generate(&SynthHighdOptions {
             out: raw.clone(),
             recordings: 1,
             minutes: 0.15,

@@ -6,7 +6,7 @@
 //! and accelerations alike.
 pub mod format;
 
-use crate::args::StageArgs;
+use crate::args::IngestOptions;
 use crate::csv::{floats, ints, read_csv, texts};
 use crate::{Error, Result};
 use arrow::array::{
@@ -25,20 +25,26 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 /// Options of `rhp-ingest highd`.
-#[derive(Debug, Clone, clap::Args)]
-#[command(
-    after_help = "Example:\n  rhp-ingest highd --raw data/highD --store store --recordings 01,07 --json"
-)]
-pub struct HighdArgs {
+#[derive(Debug, Clone)]
+pub struct HighdOptions {
     /// Folder with `NN_recordingMeta.csv`, `NN_tracksMeta.csv`, `NN_tracks.csv`.
-    #[arg(long)]
     pub raw: PathBuf,
     /// Only these recordings (comma-separated ids, e.g. `01,07`); outputs of others are kept.
-    #[arg(long, value_delimiter = ',')]
     pub recordings: Option<Vec<String>>,
     /// Store and run options.
-    #[command(flatten)]
-    pub stage: StageArgs,
+    pub stage: IngestOptions,
+}
+
+impl HighdOptions {
+    /// Every recording of `raw` into `store`, the other options at their defaults
+    /// ([`IngestOptions::new`]).
+    pub fn new(raw: impl Into<PathBuf>, store: impl Into<PathBuf>) -> Self {
+        HighdOptions {
+            raw: raw.into(),
+            recordings: None,
+            stage: IngestOptions::new(store),
+        }
+    }
 }
 
 /// The configuration of a highD ingest that affects its outputs.
@@ -49,7 +55,7 @@ pub struct HighdConfig {
 }
 
 /// Runs `rhp-ingest highd`: every recording of `args.raw` that is new or changed is converted.
-pub fn run(args: &HighdArgs) -> Result<Summary> {
+pub fn run(args: &HighdOptions) -> Result<Summary> {
     init_threads(args.stage.threads)?;
     let config = HighdConfig { hz: args.stage.hz };
     if config.hz == 0 {

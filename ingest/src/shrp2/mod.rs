@@ -93,21 +93,27 @@ fn unknown_category(category: &str) -> String {
 }
 
 /// Options of `rhp-ingest shrp2`.
-#[derive(Debug, Clone, clap::Args)]
-#[command(
-    after_help = "Example:\n  rhp-ingest shrp2 --raw raw/SHRP2 --store store --categories Crash,NearCrash"
-)]
-pub struct Shrp2Args {
+#[derive(Debug, Clone)]
+pub struct Shrp2Options {
     /// The release folder (`metadata_birdseye.csv` and one folder per category).
-    #[arg(long)]
     pub raw: PathBuf,
     /// Only these category folders (comma-separated, e.g. `Crash,NearCrash`); outputs of the
     /// others are kept.
-    #[arg(long, value_delimiter = ',')]
     pub categories: Option<Vec<String>>,
     /// Store and run options.
-    #[command(flatten)]
-    pub stage: crate::args::StageArgs,
+    pub stage: crate::args::IngestOptions,
+}
+
+impl Shrp2Options {
+    /// Every category of the release folder `raw` into `store`, the other options at their
+    /// defaults ([`crate::args::IngestOptions::new`]).
+    pub fn new(raw: impl Into<PathBuf>, store: impl Into<PathBuf>) -> Self {
+        Shrp2Options {
+            raw: raw.into(),
+            categories: None,
+            stage: crate::args::IngestOptions::new(store),
+        }
+    }
 }
 
 /// The configuration of an SHRP2 ingest that affects its outputs.
@@ -349,7 +355,7 @@ pub fn discover(raw: &Path) -> Result<Vec<InputFile>> {
 }
 
 /// Runs `rhp-ingest shrp2`: every input file of `args.raw` that is new or changed is converted.
-pub fn run(args: &Shrp2Args) -> Result<Summary> {
+pub fn run(args: &Shrp2Options) -> Result<Summary> {
     init_threads(args.stage.threads)?;
     let stride = stride(args.stage.hz)?;
     let config = Shrp2Config {

@@ -35,21 +35,28 @@ pub const NEAR_CRASH_BRAKE_MPS2: f64 = 0.5 * 9.80665;
 pub const LANE_M: f64 = 3.5;
 
 /// Options of `rhp-ingest synth shrp2`.
-#[derive(Debug, Clone, clap::Args)]
-#[command(after_help = "Example:\n  rhp-ingest synth shrp2 --out raw/SHRP2 --events 40 --seed 7")]
-pub struct SynthShrp2Args {
+#[derive(Debug, Clone)]
+pub struct SynthShrp2Options {
     /// Output release folder.
-    #[arg(long)]
     pub out: std::path::PathBuf,
     /// Number of events.
-    #[arg(long, default_value_t = 40)]
     pub events: usize,
     /// Random seed (the output is a function of the seed and the number of events).
-    #[arg(long, default_value_t = 1)]
     pub seed: u64,
     /// Also write the simulator's ground truth under `OUT/ground_truth/`.
-    #[arg(long)]
     pub truth: bool,
+}
+
+impl SynthShrp2Options {
+    /// Forty events into `out`, seed 1, without the ground truth.
+    pub fn new(out: impl Into<std::path::PathBuf>) -> Self {
+        SynthShrp2Options {
+            out: out.into(),
+            events: 40,
+            seed: 1,
+            truth: false,
+        }
+    }
 }
 
 /// The kind of scene.
@@ -921,7 +928,7 @@ fn write_truth(dir: &Path, events: &[Event]) -> Result<()> {
 }
 
 /// Runs `rhp-ingest synth shrp2`; returns a one-line summary.
-pub fn run(args: &SynthShrp2Args) -> Result<String> {
+pub fn run(args: &SynthShrp2Options) -> Result<String> {
     if args.events == 0 {
         return Err(Error::usage("--events must be positive".into()));
     }

@@ -2,8 +2,8 @@
 #![allow(dead_code)]
 use arrow::array::{Array, AsArray, RecordBatch};
 use arrow::datatypes::{Float64Type, Int64Type};
-use rhp_ingest::args::StageArgs;
-use rhp_ingest::shrp2::{self, Shrp2Args};
+use rhp_ingest::args::IngestOptions;
+use rhp_ingest::shrp2::{self, Shrp2Options};
 use rhp_schemas::stage::Summary;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -28,13 +28,13 @@ pub fn copy_dir(from: &Path, to: &Path) {
 }
 
 /// Options of a run over `raw` into `store`.
-pub fn args(raw: &Path, store: &Path, hz: u32) -> Shrp2Args {
-    Shrp2Args {
+pub fn args(raw: &Path, store: &Path, hz: u32) -> Shrp2Options {
+    Shrp2Options {
         raw: raw.to_path_buf(),
         categories: None,
-        stage: StageArgs {
+        stage: IngestOptions {
             hz,
-            ..StageArgs::new(store.to_path_buf())
+            ..IngestOptions::new(store.to_path_buf())
         },
     }
 }

@@ -177,7 +177,7 @@ pub fn assert_same_store(
 /// Generates `recordings` highD recordings of `minutes` (seeded) into `raw` and ingests them
 /// into `store` (tracks with their manifest).
 pub fn highd_store(raw: &Path, store: &Path, recordings: u32, minutes: f64, seed: u64) {
-    rhp_ingest::synth::highd::generate(&rhp_ingest::synth::highd::SynthHighdArgs {
+    rhp_ingest::synth::highd::generate(&rhp_ingest::synth::highd::SynthHighdOptions {
         out: raw.to_path_buf(),
         recordings,
         minutes,
@@ -187,10 +187,10 @@ pub fn highd_store(raw: &Path, store: &Path, recordings: u32, minutes: f64, seed
         threads: Some(1),
     })
     .unwrap();
-    let args = rhp_ingest::highd::HighdArgs {
+    let args = rhp_ingest::highd::HighdOptions {
         raw: raw.to_path_buf(),
         recordings: None,
-        stage: rhp_ingest::args::StageArgs::new(store.to_path_buf()),
+        stage: rhp_ingest::args::IngestOptions::new(store.to_path_buf()),
     };
     let summary = rhp_ingest::highd::run(&args).unwrap();
     assert_eq!(summary.done, recordings as usize);

@@ -22,36 +22,42 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 
 /// Options of `rhp-ingest synth highd`.
-#[derive(Debug, Clone, clap::Args)]
-#[command(
-    after_help = "Example:\n  rhp-ingest synth highd --out raw/highD --recordings 3 --minutes 2 --seed 7 --truth"
-)]
-pub struct SynthHighdArgs {
+#[derive(Debug, Clone)]
+pub struct SynthHighdOptions {
     /// Output folder (created).
-    #[arg(long)]
     pub out: PathBuf,
     /// Number of recordings.
-    #[arg(long, default_value_t = 2)]
     pub recordings: u32,
     /// Minutes per recording (highD's are about 15).
-    #[arg(long, default_value_t = 1.0)]
     pub minutes: f64,
     /// Random seed: the same seed gives the same files.
-    #[arg(long, default_value_t = 7)]
     pub seed: u64,
     /// Id of the first recording (later ones follow on).
-    #[arg(long, default_value_t = 1)]
     pub first_recording: u32,
     /// Also write `NN_truth.csv`: the simulator's own road-frame state at full precision.
-    #[arg(long)]
     pub truth: bool,
     /// Worker threads (default: one per core).
-    #[arg(long)]
     pub threads: Option<usize>,
 }
 
+impl SynthHighdOptions {
+    /// Two recordings of one minute into `out`, seed 7, numbered from 1, without the truth
+    /// files, one thread per core.
+    pub fn new(out: impl Into<PathBuf>) -> Self {
+        SynthHighdOptions {
+            out: out.into(),
+            recordings: 2,
+            minutes: 1.0,
+            seed: 7,
+            first_recording: 1,
+            truth: false,
+            threads: None,
+        }
+    }
+}
+
 /// Runs the generator; returns a one-line summary.
-pub fn run(args: &SynthHighdArgs) -> Result<String> {
+pub fn run(args: &SynthHighdOptions) -> Result<String> {
     rhp_schemas::cli::init_threads(args.threads)?;
     let start = std::time::Instant::now();
     let written = generate(args)?;
@@ -77,7 +83,7 @@ pub struct Generated {
 }
 
 /// Writes the recordings of `args` (deterministic for `args.seed`), in parallel.
-pub fn generate(args: &SynthHighdArgs) -> Result<Vec<Generated>> {
+pub fn generate(args: &SynthHighdOptions) -> Result<Vec<Generated>> {
     if !(args.minutes > 0.0 && args.minutes.is_finite()) {
         return Err(Error::usage(format!(
             "--minutes {} must be positive",
