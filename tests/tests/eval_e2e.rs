@@ -41,8 +41,6 @@ fn list(b: &RecordBatch, name: &str, row: usize) -> Vec<f32> {
 
 /// Builds the store up to a trained run `r` (1 epoch over the tiny data).
 fn build_store(store: &Path, raw: &Path) {
-    let s = |v: &[&str]| v.iter().map(|x| x.to_string()).collect::<Vec<_>>();
-    let store_s = store.to_str().unwrap();
     rhp_ingest::synth::highd::run(&rhp_ingest::synth::highd::SynthHighdOptions {
         recordings: 1,
         minutes: 1.0,
@@ -71,27 +69,15 @@ fn build_store(store: &Path, raw: &Path) {
         wait_for_lock: true,
     })
     .unwrap();
-    let train = rhp_train::cli::TrainArgs::parse_from(s(&[
-        "rhp-train",
-        "--store",
-        store_s,
-        "--datasets",
-        "highD",
-        "--intentions",
-        "i8",
-        "--run",
-        "r",
-        "--epochs",
-        "1",
-        "--batch",
-        "32",
-        "--d-model",
-        "16",
-        "--modes",
-        "3",
-        "--seed",
-        "5",
-    ]));
+    let train = rhp_train::cli::TrainRequest {
+        intentions: Some("i8".into()),
+        epochs: Some(1),
+        batch: 32,
+        d_model: 16,
+        modes: 3,
+        seed: 5,
+        ..rhp_train::cli::TrainRequest::new(store, "r")
+    };
     rhp_train::cli::run(&train).unwrap();
 }
 
@@ -388,18 +374,13 @@ fn an_imported_authors_run_is_evaluated_beside_a_trained_one() {
     build_store(&store, &raw);
     let fixtures =
         Path::new(env!("CARGO_MANIFEST_DIR")).join("../train/tests/fixtures/authors/highd");
-    let import = rhp_train::authors::run::ImportArgs::parse_from([
-        "import-authors",
-        "--store",
-        store.to_str().unwrap(),
-        "--dataset",
-        "highD",
-        "--checkpoints",
-        fixtures.to_str().unwrap(),
-        "--templates",
-        fixtures.to_str().unwrap(),
-    ]);
-    let info = rhp_train::authors::run::import_command(&import).unwrap();
+    let import = rhp_train::authors::run::ImportOptions::new(
+        &store,
+        rhp_train::authors::AuthorsDataset::HighD,
+        &fixtures,
+        &fixtures,
+    );
+    let info = rhp_train::authors::run::import(&import).unwrap();
     assert_eq!(info.epoch, 12);
     for run in ["r", "authors-highd"] {
         let args = EvalArgs::parse_from([

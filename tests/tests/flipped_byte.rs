@@ -94,7 +94,7 @@ fn a_flipped_byte_in_windows_stops_cluster_and_train_naming_the_file() {
             .contains_key("highD-k4")
     );
 
-    let args = rhp_train::cli::TrainArgs {
+    let args = rhp_train::cli::TrainRequest {
         epochs: Some(1),
         ..train_args(&store, "sound", "r")
     };

@@ -27,8 +27,8 @@ const CHILD: &str = "RHP_FAULT_CHILD";
 const STORE: &str = "RHP_FAULT_STORE";
 const RUN: &str = "kill";
 
-fn train_args(store: &Path, resume: bool) -> rhp_train::cli::TrainArgs {
-    rhp_train::cli::TrainArgs {
+fn train_args(store: &Path, resume: bool) -> rhp_train::cli::TrainRequest {
+    rhp_train::cli::TrainRequest {
         checkpoint_every: 2,
         resume,
         ..common::train_args(store, "highD-k4", RUN)

@@ -14,137 +14,115 @@ use rhp_schemas::features::FUTURE_STEPS;
 use rhp_schemas::risk::FieldParams;
 use std::path::{Path, PathBuf};
 
-/// Arguments of `rhp-train`.
-#[derive(Debug, Clone, clap::Parser)]
-#[command(
-    name = "rhp-train",
-    about = "Train the RHP trajectory-prediction model on the store's windows",
-    after_help = "Example:\n  rhp-train --store store --datasets highD --intentions highD-k100 --run rhp-highd --epochs 12\n  rhp-train --store store --run rhp-highd --resume    # continue a killed run",
-    args_conflicts_with_subcommands = true
-)]
-pub struct TrainArgs {
-    /// A command other than training (training takes the options below). `main` dispatches
-    /// it before this parser runs; it is declared here so that `rhp-train -h` lists it.
-    #[command(subcommand)]
-    pub command: Option<TrainCommand>,
+/// What one `rhp-train` invocation asks for: which run, on which windows, with which model and
+/// training settings (fresh, or with `resume` the continuation of the run). `rhp-train`'s
+/// command line maps its flags onto this; [`TrainRequest::new`] gives its defaults.
+#[derive(Debug, Clone)]
+pub struct TrainRequest {
     /// The store folder.
-    #[arg(long, default_value = "store")]
     pub store: PathBuf,
     /// Comma-separated datasets whose windows to train on.
-    #[arg(long, default_value = "highD", value_delimiter = ',')]
     pub datasets: Vec<String>,
     /// Intentions name (`store/intentions/<NAME>.parquet`); required for variants with endpoint risk.
-    #[arg(long)]
     pub intentions: Option<String>,
     /// Run name (`store/runs/<RUN>/`).
-    #[arg(long)]
     pub run: String,
     /// The network: `rhp`, or the learned baselines `cs-lstm` and `s-lstm` (docs/baselines.md).
-    #[arg(long, default_value = "rhp")]
     pub model: ModelKind,
     /// Ablation variant of the RHP model: a..h, rhp, i, ii, iii.
-    #[arg(long, default_value = "rhp")]
     pub variant: Variant,
     /// The model's form where the project and the paper differ: `default` (the project's
     /// choices) or `paper` (the paper's, the authors' code where the paper is silent; see
     /// docs/deviations.md).
-    #[arg(long, default_value = "default")]
     pub preset: Preset,
     /// Single choices over the preset, comma-separated KEY=VALUE: output=residual|direct,
     /// loss_units=scales|metres, sigma=softplus|exp-clip, risk_residual=norm|plain,
     /// risk_gate=on|off, causal_decoder=on|off, endpoint_risk=totals|directional,
     /// detach_coarse=on|off, horizon_norm=on|off.
-    #[arg(long, value_delimiter = ',')]
     pub form: Vec<String>,
     /// Initial parameters of the learnable risk field: `windows` (those the windows were made
     /// with, from their `rhp.config`), `default` (METHOD.md's), or `authors` (the authors'
     /// highD decoder constants), each resolved at the training split's mean speed and width.
-    #[arg(long, default_value = "windows")]
     pub risk_init: RiskInit,
     /// Epochs [default: 12; on --resume, the run's own unless given: more extends the run].
-    #[arg(long)]
     pub epochs: Option<usize>,
     /// Windows per batch.
-    #[arg(long, default_value_t = 128)]
     pub batch: usize,
     /// Initial learning rate.
-    #[arg(long, default_value_t = 5e-4)]
     pub lr: f64,
     /// Learning-rate factor applied after each epoch.
-    #[arg(long, default_value_t = 0.4)]
     pub lr_decay: f64,
     /// Encoder blocks.
-    #[arg(long, default_value_t = 1)]
     pub encoder_layers: usize,
     /// Decoder layers.
-    #[arg(long, default_value_t = 1)]
     pub decoder_layers: usize,
     /// Modes c.
-    #[arg(long, default_value_t = 6)]
     pub modes: usize,
     /// Hidden size D.
-    #[arg(long, default_value_t = 64)]
     pub d_model: usize,
     /// Seed of the initialisation and the data order.
-    #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// Also checkpoint every this many steps (0: at epoch ends only).
-    #[arg(long, default_value_t = 0)]
     pub checkpoint_every: usize,
     /// Gradient clipping by global norm (0 = off).
-    #[arg(long, default_value_t = 5.0)]
     pub grad_clip: f32,
     /// Shuffle-buffer capacity in windows.
-    #[arg(long, default_value_t = 8192)]
     pub shuffle_buffer: usize,
     /// Continue the run from its latest checkpoint.
-    #[arg(long)]
     pub resume: bool,
     /// Backend: `cpu` (Flex, the default), `wgpu`, `cuda`, or `tch` / `tch-cuda` (LibTorch),
     /// each with the cargo feature of the same name.
-    #[arg(long, default_value = "cpu")]
     pub device: String,
     /// Train data-parallel on these devices instead of `--device` (comma-separated, e.g.
     /// `cuda:0,cuda:1`; `NAME:K` is device K of a backend): each batch is split across them;
     /// the first holds the model, validates and checkpoints.
-    #[arg(long, value_delimiter = ',')]
     pub devices: Option<Vec<String>>,
-    /// Print the summary as JSON on stdout.
-    #[arg(long)]
-    pub json: bool,
     /// Worker threads of the CPU backend (default: one per core).
-    #[arg(long)]
     pub threads: Option<usize>,
     /// The model's operations on the CPU: `fused` (its own kernels) or `burn` (the composed
     /// operations every other backend runs; the same maths, slower).
-    #[arg(long, value_enum, default_value = "fused")]
     pub kernels: crate::fused::Kernels,
 }
 
-impl TrainArgs {
-    /// The arguments of `rhp-train --store STORE --run RUN`: every other setting at its
-    /// command-line default (callers set the rest with struct update syntax).
+impl TrainRequest {
+    /// A fresh run `run` of `store`: every other setting at its default (the command line's):
+    /// RHP on highD, 12 epochs of batches of 128 at learning rate 5e-4 (x 0.4 per epoch), D = 64,
+    /// 6 modes, one encoder and one decoder layer, seed 0, the risk field started from the
+    /// windows' parameters, the fused kernels, on the CPU.
     pub fn new(store: &Path, run: &str) -> Self {
-        use clap::Parser;
-        let defaults = Self::try_parse_from(["rhp-train", "--run", "run"])
-            .expect("the command-line defaults parse");
-        Self {
+        TrainRequest {
             store: store.to_path_buf(),
+            datasets: vec!["highD".to_string()],
+            intentions: None,
             run: run.to_string(),
-            ..defaults
+            model: ModelKind::Rhp,
+            variant: Variant::Rhp,
+            preset: Preset::Project,
+            form: Vec::new(),
+            risk_init: RiskInit::Windows,
+            epochs: None,
+            batch: 128,
+            lr: 5e-4,
+            lr_decay: 0.4,
+            encoder_layers: 1,
+            decoder_layers: 1,
+            modes: 6,
+            d_model: 64,
+            seed: 0,
+            checkpoint_every: 0,
+            grad_clip: 5.0,
+            shuffle_buffer: 8192,
+            resume: false,
+            device: "cpu".to_string(),
+            devices: None,
+            threads: None,
+            kernels: crate::fused::Kernels::Fused,
         }
     }
 }
 
-/// The subcommands of `rhp-train`.
-#[derive(Debug, Clone, clap::Subcommand)]
-pub enum TrainCommand {
-    /// Import the authors' released RHP checkpoints as a run that rhp-eval evaluates.
-    ImportAuthors(crate::authors::run::ImportArgs),
-}
-
 /// Where the learnable risk field starts (`--risk-init`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum RiskInit {
     /// The parameters the windows were made with (`rhp-features --risk-params`).
     Windows,
@@ -152,6 +130,27 @@ pub enum RiskInit {
     Default,
     /// The authors' fixed highD constants of the decoder's future risk.
     Authors,
+}
+
+impl RiskInit {
+    /// The names, as `--risk-init` takes them.
+    pub const NAMES: [&str; 3] = ["windows", "default", "authors"];
+}
+
+impl std::str::FromStr for RiskInit {
+    type Err = String;
+
+    fn from_str(s: &str) -> std::result::Result<Self, String> {
+        match s {
+            "windows" => Ok(RiskInit::Windows),
+            "default" => Ok(RiskInit::Default),
+            "authors" => Ok(RiskInit::Authors),
+            other => Err(format!(
+                "unknown risk initialisation `{other}` (one of {})",
+                RiskInit::NAMES.join(", ")
+            )),
+        }
+    }
 }
 
 /// The risk-field parameters the windows were made with: `params` of every file's
@@ -305,7 +304,7 @@ pub fn read_intentions(path: &Path) -> Result<Vec<f32>> {
 }
 
 /// Runs `rhp-train`: a fresh run or, with `--resume`, the continuation of one.
-pub fn run(args: &TrainArgs) -> Result<TrainSummary> {
+pub fn run(args: &TrainRequest) -> Result<TrainSummary> {
     crate::allocator::keep_freed_memory();
     crate::fused::set_kernels(args.kernels);
     if let Some(t) = args.threads {
@@ -410,7 +409,7 @@ impl burn::module::ModuleVisitor for DrawParameters {
     }
 }
 
-fn new_config(args: &TrainArgs, files: &WindowFiles) -> Result<(TrainConfig, Vec<f32>)> {
+fn new_config(args: &TrainRequest, files: &WindowFiles) -> Result<(TrainConfig, Vec<f32>)> {
     // The learned baselines use no risk: their runs hold the risk-free variant's statistics.
     let variant = match args.model {
         ModelKind::Rhp => args.variant,
@@ -484,24 +483,4 @@ fn new_config(args: &TrainArgs, files: &WindowFiles) -> Result<(TrainConfig, Vec
         .with_learned((args.model != ModelKind::Rhp).then(crate::baselines::LearnedConfig::new));
     cfg.validate()?;
     Ok((cfg, intentions))
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    /// `TrainArgs::new` is the command line with only `--store` and `--run`.
-    #[test]
-    fn new_arguments_are_the_command_line_defaults() {
-        use clap::Parser;
-        let args = TrainArgs::new(Path::new("/tmp/s"), "r1");
-        let parsed = TrainArgs::parse_from(["rhp-train", "--store", "/tmp/s", "--run", "r1"]);
-        assert_eq!(format!("{args:?}"), format!("{parsed:?}"));
-        assert_eq!(
-            (args.store, args.run),
-            (PathBuf::from("/tmp/s"), "r1".to_string())
-        );
-        assert_eq!((args.batch, args.epochs, args.seed), (128, None, 0));
-        assert_eq!(args.datasets, ["highD"]);
-    }
 }

@@ -7,7 +7,7 @@ use burn::module::Module;
 use burn::prelude::*;
 use rhp_schemas::features::STEP_FEATURES;
 use rhp_schemas::stage::UnitError;
-use rhp_train::cli::{self, TrainArgs, fresh};
+use rhp_train::cli::{self, TrainRequest, fresh};
 use rhp_train::data::WindowFiles;
 use rhp_train::run::{RunDir, TrainConfig, load_checkpoint, load_intentions, read_log};
 use rhp_train::synthetic;
@@ -32,8 +32,8 @@ fn store() -> tempfile::TempDir {
     dir
 }
 
-fn args(store: &std::path::Path, run: &str, devices: Option<&[&str]>) -> TrainArgs {
-    TrainArgs {
+fn args(store: &std::path::Path, run: &str, devices: Option<&[&str]>) -> TrainRequest {
+    TrainRequest {
         intentions: Some("k6".into()),
         epochs: Some(2),
         batch: 9,
@@ -44,7 +44,7 @@ fn args(store: &std::path::Path, run: &str, devices: Option<&[&str]>) -> TrainAr
         checkpoint_every: 3,
         shuffle_buffer: 20,
         devices: devices.map(|d| d.iter().map(|s| s.to_string()).collect()),
-        ..TrainArgs::new(store, run)
+        ..TrainRequest::new(store, run)
     }
 }
 

@@ -6,7 +6,7 @@ use burn::prelude::*;
 use rhp_schemas::features::FUTURE_STEPS;
 use rhp_schemas::features::STEP_FEATURES;
 use rhp_schemas::stage::UnitError;
-use rhp_train::cli::{self, TrainArgs, fresh};
+use rhp_train::cli::{self, TrainRequest, fresh};
 use rhp_train::data::{StreamOptions, WindowFiles};
 use rhp_train::run::{
     RunDir, TrainConfig, load_checkpoint, load_intentions, read_log, save_checkpoint,
@@ -47,8 +47,8 @@ fn store() -> tempfile::TempDir {
     dir
 }
 
-fn args(store: &Path, run: &str) -> TrainArgs {
-    TrainArgs {
+fn args(store: &Path, run: &str) -> TrainRequest {
+    TrainRequest {
         intentions: Some("highD-k6".into()),
         epochs: Some(2),
         batch: 8,
@@ -58,7 +58,7 @@ fn args(store: &Path, run: &str) -> TrainArgs {
         seed: 3,
         checkpoint_every: 3,
         shuffle_buffer: 20,
-        ..TrainArgs::new(store, run)
+        ..TrainRequest::new(store, run)
     }
 }
 
@@ -279,7 +279,7 @@ fn the_risk_field_starts_from_the_windows_parameters() {
     write_windows_with(&w.join("01.parquet"), 40, 1, &params);
     write_intentions(&dir.path().join("intentions").join("highD-k6.parquet"), 6);
     let one_epoch = |run: &str, init: cli::RiskInit| {
-        let a = TrainArgs {
+        let a = TrainRequest {
             epochs: Some(1),
             risk_init: init,
             ..args(dir.path(), run)
@@ -320,7 +320,7 @@ fn the_risk_field_starts_from_the_windows_parameters() {
 #[test]
 fn the_paper_preset_trains_and_resumes_exactly() {
     let dir = store();
-    let paper = |run: &str| TrainArgs {
+    let paper = |run: &str| TrainRequest {
         preset: rhp_train::model::form::Preset::Paper,
         ..args(dir.path(), run)
     };

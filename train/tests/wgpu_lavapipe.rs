@@ -10,7 +10,7 @@
 //! `cargo test -p rhp-train --features wgpu --test wgpu_lavapipe` (run by `.ci/run`).
 #![cfg(feature = "wgpu")]
 use clap::Parser;
-use rhp_train::cli::{self, TrainArgs};
+use rhp_train::cli::{self, TrainRequest};
 use rhp_train::eval::cli::{EvalArgs, Outcome, run_command};
 use rhp_train::run::{RunDir, read_log};
 use rhp_train::synthetic;
@@ -22,14 +22,14 @@ const LOSS_RTOL: f64 = 2e-3;
 /// Relative difference allowed in the evaluation's minADE / minFDE.
 const METRIC_RTOL: f64 = 1e-2;
 
-fn args(store: &std::path::Path, run: &str, device: &str) -> TrainArgs {
-    TrainArgs {
+fn args(store: &std::path::Path, run: &str, device: &str) -> TrainRequest {
+    TrainRequest {
         intentions: Some("highD-k100".into()),
         epochs: Some(1),
         batch: 8,
         seed: 11,
         device: device.into(),
-        ..TrainArgs::new(store, run)
+        ..TrainRequest::new(store, run)
     }
 }
 

@@ -8,7 +8,7 @@ use crate::mutate::{corrupt_binary, mutate_json};
 use crate::{Outcome, Target, Verdict};
 use rand::RngExt;
 use rand_chacha::ChaCha8Rng;
-use rhp_train::cli::TrainArgs;
+use rhp_train::cli::TrainRequest;
 use rhp_train::inference::Checkpoint;
 use rhp_train::model_kind::load_any_run;
 use rhp_train::run::{RunDir, load_checkpoint, load_intentions};
@@ -46,7 +46,7 @@ impl CheckpointsTarget {
         rhp_train::synthetic::write_windows(&windows, 40, 4, 1, 16).map_err(|e| e.to_string())?;
         rhp_train::synthetic::write_intentions(&store.join("intentions/highD-k6.parquet"), 6)
             .map_err(|e| e.to_string())?;
-        let args = TrainArgs {
+        let args = TrainRequest {
             intentions: Some("highD-k6".into()),
             epochs: Some(1),
             batch: 8,
@@ -56,7 +56,7 @@ impl CheckpointsTarget {
             checkpoint_every: 2,
             shuffle_buffer: 16,
             threads: Some(1),
-            ..TrainArgs::new(&store, "r")
+            ..TrainRequest::new(&store, "r")
         };
         rhp_train::cli::run(&args).map_err(|e| e.to_string())?;
         let mut files = Vec::new();

@@ -226,8 +226,8 @@ pub fn cluster_options(store: &Path, wait: bool) -> rhp_cluster::stage::ClusterO
 
 /// The training arguments of the fault tests: a tiny RHP model (D = 16, 3 modes) on the highD
 /// windows of `store` with `intentions`, one thread, 2 epochs at batch 16, no step checkpoints.
-pub fn train_args(store: &Path, intentions: &str, run: &str) -> rhp_train::cli::TrainArgs {
-    rhp_train::cli::TrainArgs {
+pub fn train_args(store: &Path, intentions: &str, run: &str) -> rhp_train::cli::TrainRequest {
+    rhp_train::cli::TrainRequest {
         intentions: Some(intentions.into()),
         epochs: Some(2),
         batch: 16,
@@ -237,7 +237,7 @@ pub fn train_args(store: &Path, intentions: &str, run: &str) -> rhp_train::cli::
         seed: 3,
         shuffle_buffer: 64,
         threads: Some(1),
-        ..rhp_train::cli::TrainArgs::new(store, run)
+        ..rhp_train::cli::TrainRequest::new(store, run)
     }
 }
 

@@ -61,6 +61,26 @@ pub struct ImportOptions {
     pub epoch: usize,
 }
 
+impl ImportOptions {
+    /// The `dataset` network's files (`epoch12_*.tar` in `checkpoints`, the templates in
+    /// `templates`) as run `authors-highd` / `authors-shrp2` of `store`.
+    pub fn new(
+        store: impl Into<PathBuf>,
+        dataset: AuthorsDataset,
+        checkpoints: impl Into<PathBuf>,
+        templates: impl Into<PathBuf>,
+    ) -> Self {
+        ImportOptions {
+            store: store.into(),
+            dataset,
+            checkpoints: checkpoints.into(),
+            templates: templates.into(),
+            run: dataset.method().to_string(),
+            epoch: 12,
+        }
+    }
+}
+
 /// `store/runs/<run>`.
 pub fn run_root(store: &Path, run: &str) -> PathBuf {
     rhp_schemas::store::Store::new(store).run(run)
@@ -373,49 +393,4 @@ mod tests {
         );
         assert!((q.mu[0][0][0] - 0.6096).abs() < 1e-9 && (q.mu[0][0][1] - 3.048).abs() < 1e-9);
     }
-}
-
-/// Arguments of `rhp-train import-authors`.
-#[derive(Debug, Clone, clap::Parser)]
-#[command(
-    name = "import-authors",
-    bin_name = "rhp-train import-authors",
-    about = "Import the authors' released RHP checkpoints as a run that rhp-eval evaluates",
-    after_help = "Example:\n  rhp-train import-authors --dataset highD --checkpoints RHP/checkpoint/highd --templates RHP/data/highd --run authors-highd\n  rhp-eval --store store --run authors-highd --split test"
-)]
-pub struct ImportArgs {
-    /// The store folder.
-    #[arg(long, default_value = "store")]
-    pub store: PathBuf,
-    /// Which released network: highD or SHRP2.
-    #[arg(long)]
-    pub dataset: AuthorsDataset,
-    /// Folder of `epoch<N>_{gda,f,g}.tar` (their `checkpoint/highd` or `checkpoint/shrp2`).
-    #[arg(long)]
-    pub checkpoints: PathBuf,
-    /// Folder of the templates (their `data/highd`: ego_goal_{down,up}.mat; `data/shrp2`:
-    /// ego_goal_5s.mat).
-    #[arg(long)]
-    pub templates: PathBuf,
-    /// Run name (`store/runs/<RUN>/`) [default: authors-highd / authors-shrp2].
-    #[arg(long)]
-    pub run: Option<String>,
-    /// Epoch of the files (the released ones are epoch 12).
-    #[arg(long, default_value_t = 12)]
-    pub epoch: usize,
-}
-
-/// Runs `rhp-train import-authors`.
-pub fn import_command(args: &ImportArgs) -> Result<AuthorsRunInfo> {
-    import(&ImportOptions {
-        store: args.store.clone(),
-        dataset: args.dataset,
-        checkpoints: args.checkpoints.clone(),
-        templates: args.templates.clone(),
-        run: args
-            .run
-            .clone()
-            .unwrap_or_else(|| args.dataset.method().to_string()),
-        epoch: args.epoch,
-    })
 }

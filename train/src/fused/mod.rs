@@ -55,13 +55,30 @@ pub(crate) enum FlexInput {
 }
 
 /// Which implementation the model's hot operations take on Flex.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum Kernels {
     /// This module's fused kernels (where the crate's `fused` feature is on).
     #[default]
     Fused,
     /// The composed twins built from Burn's operations, as every other backend runs them.
     Burn,
+}
+
+impl Kernels {
+    /// The names, as `--kernels` takes them.
+    pub const NAMES: [&str; 2] = ["fused", "burn"];
+}
+
+impl std::str::FromStr for Kernels {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "fused" => Ok(Kernels::Fused),
+            "burn" => Ok(Kernels::Burn),
+            other => Err(format!("unknown kernels `{other}` (fused or burn)")),
+        }
+    }
 }
 
 /// The process-wide choice (0: fused, 1: Burn's operations).
