@@ -229,3 +229,54 @@ fn run() -> Result<i32, rhp_ingest::Error> {
 fn main() -> ExitCode {
     rhp_schemas::cli::exit("rhp-ingest", run())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Bare command lines give the library's defaults.
+    #[test]
+    fn the_command_line_defaults_are_the_library_defaults() {
+        let Command::Highd(h) = Cli::parse_from(["rhp-ingest", "highd", "--raw", "r"]).command
+        else {
+            panic!("not highd")
+        };
+        assert!(!h.stage.json);
+        let options = h.stage.options();
+        assert_eq!(
+            format!("{options:?}"),
+            format!("{:?}", IngestOptions::new("store"))
+        );
+        let Command::Synth(SynthCommand::Highd(s)) =
+            Cli::parse_from(["rhp-ingest", "synth", "highd", "--out", "o"]).command
+        else {
+            panic!("not synth highd")
+        };
+        let d = SynthHighdOptions::new("o");
+        assert_eq!(
+            (
+                s.recordings,
+                s.minutes,
+                s.seed,
+                s.first_recording,
+                s.truth,
+                s.threads
+            ),
+            (
+                d.recordings,
+                d.minutes,
+                d.seed,
+                d.first_recording,
+                d.truth,
+                d.threads
+            )
+        );
+        let Command::Synth(SynthCommand::Shrp2(s)) =
+            Cli::parse_from(["rhp-ingest", "synth", "shrp2", "--out", "o"]).command
+        else {
+            panic!("not synth shrp2")
+        };
+        let d = SynthShrp2Options::new("o");
+        assert_eq!((s.events, s.seed, s.truth), (d.events, d.seed, d.truth));
+    }
+}

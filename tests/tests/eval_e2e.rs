@@ -7,13 +7,13 @@ use arrow::array::{
     Array, BooleanArray, FixedSizeListArray, Float32Array, Float64Array, Int32Array, Int64Array,
     RecordBatch, StringArray,
 };
-use clap::Parser;
 use rhp_schemas::enums::{Dataset, Split};
 use rhp_schemas::features::{STEP_FEATURES, step_feature_index, windows};
 use rhp_schemas::parquet_io::read_checked;
 use rhp_schemas::stage::UnitError;
-use rhp_train::eval::cli::{EvalArgs, Outcome, run_command};
+use rhp_train::eval::commands::{CompareOptions, PlotOptions, compare, plot_window};
 use rhp_train::eval::stage::eval_dir;
+use rhp_train::eval::stage::{EvalOptions, run};
 use std::collections::HashMap;
 use std::path::Path;
 
@@ -286,18 +286,11 @@ fn evaluation_files_agree_with_an_independent_computation() {
     let dir = tempfile::tempdir().unwrap();
     let (store, raw) = (dir.path().join("store"), dir.path().join("raw"));
     build_store(&store, &raw);
-    let args = EvalArgs::parse_from([
-        "rhp-eval",
-        "--store",
-        store.to_str().unwrap(),
-        "--run",
-        "r",
-        "--plot-windows",
-        "2",
-    ]);
-    let Outcome::Evaluated(report) = run_command(&args).unwrap() else {
-        panic!("not an evaluation")
+    let args = EvalOptions {
+        plot_windows: 2,
+        ..EvalOptions::new(&store, "r")
     };
+    let report = run(&args).unwrap();
     assert_eq!(report.stage.done, 1, "{:?}", report.stage);
     let (w, test_rows) = check_evaluation(&store, "r", 3);
 
@@ -317,50 +310,27 @@ fn evaluation_files_agree_with_an_independent_computation() {
     }
 
     // A second evaluation has no work; a window plot on demand names its file.
-    let Outcome::Evaluated(again) = run_command(&args).unwrap() else {
-        panic!()
-    };
+    let again = run(&args).unwrap();
     assert_eq!((again.stage.done, again.stage.skipped), (0, 1));
     let (ego, t0) = (
         col::<Int64Array>(&w, "ego_id").value(test_rows[0]),
         col::<Int64Array>(&w, "t0_frame").value(test_rows[0]),
     );
-    let plot = EvalArgs::parse_from([
-        "rhp-eval",
-        "plot",
-        "--store",
-        store.to_str().unwrap(),
-        "--run",
-        "r",
-        "--window",
-        &format!("highD/01/{ego}/{t0}"),
-    ]);
-    let Outcome::Plotted(files) = run_command(&plot).unwrap() else {
-        panic!()
+    let plot = |window: String| PlotOptions {
+        store: store.clone(),
+        run: "r".into(),
+        split: "test".into(),
+        window,
     };
+    let files = plot_window(&plot(format!("highD/01/{ego}/{t0}"))).unwrap();
     assert_eq!(files.len(), 2);
     assert!(files.iter().all(|p| p.exists()));
 
     // Bad input: an unknown run and a malformed key are input errors (exit code 2).
-    let bad = EvalArgs::parse_from([
-        "rhp-eval",
-        "--store",
-        store.to_str().unwrap(),
-        "--run",
-        "nope",
-    ]);
-    assert_eq!(run_command(&bad).unwrap_err().exit_code(), 2);
-    let bad_key = EvalArgs::parse_from([
-        "rhp-eval",
-        "plot",
-        "--store",
-        store.to_str().unwrap(),
-        "--run",
-        "r",
-        "--window",
-        "highD/01/x",
-    ]);
-    assert_eq!(run_command(&bad_key).unwrap_err().exit_code(), 2);
+    let bad = EvalOptions::new(&store, "nope");
+    assert_eq!(run(&bad).unwrap_err().exit_code(), 2);
+    let bad_key = plot("highD/01/x".into());
+    assert_eq!(plot_window(&bad_key).unwrap_err().exit_code(), 2);
 }
 
 /// The authors' network, imported from checkpoints of their exact format (the test fixtures:
@@ -383,17 +353,11 @@ fn an_imported_authors_run_is_evaluated_beside_a_trained_one() {
     let info = rhp_train::authors::run::import(&import).unwrap();
     assert_eq!(info.epoch, 12);
     for run in ["r", "authors-highd"] {
-        let args = EvalArgs::parse_from([
-            "rhp-eval",
-            "--store",
-            store.to_str().unwrap(),
-            "--run",
-            run,
-            "--no-plots",
-        ]);
-        let Outcome::Evaluated(report) = run_command(&args).unwrap() else {
-            panic!("not an evaluation")
+        let args = EvalOptions {
+            plots: false,
+            ..EvalOptions::new(&store, run)
         };
+        let report = rhp_train::eval::stage::run(&args).unwrap();
         assert_eq!(report.stage.done, 1, "{run}: {:?}", report.stage);
     }
     let (_, r_rows) = check_evaluation(&store, "r", 3);
@@ -402,17 +366,12 @@ fn an_imported_authors_run_is_evaluated_beside_a_trained_one() {
         r_rows, authors_rows,
         "both runs score the same test windows"
     );
-    let compare = EvalArgs::parse_from([
-        "rhp-eval",
-        "compare",
-        "--store",
-        store.to_str().unwrap(),
-        "--runs",
-        "r,authors-highd",
-    ]);
-    let Outcome::Compared(rows) = run_command(&compare).unwrap() else {
-        panic!("not a comparison")
-    };
+    let rows = compare(&CompareOptions {
+        store: store.clone(),
+        runs: vec!["r".into(), "authors-highd".into()],
+        split: "test".into(),
+    })
+    .unwrap();
     for method in ["r", "authors-highd", "cv", "ca"] {
         assert!(
             rows.iter().any(|row| row.method == method),

@@ -32,6 +32,23 @@ pub enum Checkpoint {
     Last,
 }
 
+impl Checkpoint {
+    /// The names, as `rhp-eval --checkpoint` takes them.
+    pub const NAMES: [&str; 2] = ["best", "last"];
+}
+
+impl std::str::FromStr for Checkpoint {
+    type Err = String;
+
+    fn from_str(s: &str) -> std::result::Result<Self, String> {
+        match s {
+            "best" => Ok(Checkpoint::Best),
+            "last" => Ok(Checkpoint::Last),
+            other => Err(format!("checkpoint `{other}`: expected `best` or `last`")),
+        }
+    }
+}
+
 /// Loads a run's configuration and model (for evaluation) on `device` (without autodiff).
 pub fn load_run(
     store: &std::path::Path,

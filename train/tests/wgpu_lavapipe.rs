@@ -9,9 +9,9 @@
 //!
 //! `cargo test -p rhp-train --features wgpu --test wgpu_lavapipe` (run by `.ci/run`).
 #![cfg(feature = "wgpu")]
-use clap::Parser;
 use rhp_train::cli::{self, TrainRequest};
-use rhp_train::eval::cli::{EvalArgs, Outcome, run_command};
+use rhp_train::eval::baselines::Baseline;
+use rhp_train::eval::stage::EvalOptions;
 use rhp_train::run::{RunDir, read_log};
 use rhp_train::synthetic;
 
@@ -34,21 +34,13 @@ fn args(store: &std::path::Path, run: &str, device: &str) -> TrainRequest {
 }
 
 fn evaluate(store: &std::path::Path, run: &str, device: &str) -> Vec<(String, usize, f64, f64)> {
-    let args = EvalArgs::parse_from([
-        "rhp-eval",
-        "--store",
-        store.to_str().unwrap(),
-        "--run",
-        run,
-        "--device",
-        device,
-        "--baselines",
-        "cv",
-        "--no-plots",
-    ]);
-    let Outcome::Evaluated(report) = run_command(&args).unwrap() else {
-        panic!("not an evaluation")
+    let args = EvalOptions {
+        device: device.into(),
+        baselines: vec![Baseline::ConstantVelocity],
+        plots: false,
+        ..EvalOptions::new(store, run)
     };
+    let report = rhp_train::eval::stage::run(&args).unwrap();
     assert_eq!(report.stage.done, 1, "{:?}", report.stage);
     report
         .summary

@@ -31,6 +31,20 @@ impl Baseline {
         }
     }
 
+    /// A comma-separated list's names (`cv`, `ca`; empty names are skipped, repeats kept
+    /// once), in order.
+    pub fn parse_list(names: &[String]) -> Result<Vec<Baseline>, String> {
+        let mut out = Vec::new();
+        for name in names.iter().filter(|n| !n.is_empty()) {
+            let b = Baseline::parse(name)
+                .ok_or_else(|| format!("unknown baseline `{name}` (cv, ca)"))?;
+            if !out.contains(&b) {
+                out.push(b);
+            }
+        }
+        Ok(out)
+    }
+
     /// The 25 predicted positions (agent-centric frame, m) from a window's ego history
     /// `[16, F]` (the windows' `STEP_FEATURES`; the last step is t0).
     ///

@@ -8,7 +8,7 @@
 //! writes `seed_summary` (the spread over seeds of several runs) where it is told. The
 //! artifacts' schemas are `rhp_schemas::evaluation`.
 pub mod baselines;
-pub mod cli;
+pub mod commands;
 pub mod metrics;
 pub mod plots;
 pub mod seeds;

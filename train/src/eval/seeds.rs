@@ -13,25 +13,18 @@ use std::fmt::Write;
 use std::path::PathBuf;
 use std::sync::Arc;
 
-/// Arguments of `rhp-eval seeds`.
-#[derive(Debug, Clone, clap::Args)]
-pub struct SeedsArgs {
+/// Options of `rhp-eval seeds`.
+#[derive(Debug, Clone)]
+pub struct SeedsOptions {
     /// The store folder.
-    #[arg(long, default_value = "store")]
     pub store: PathBuf,
     /// Split.
-    #[arg(long, default_value = "test")]
     pub split: String,
-    /// A method and its runs, `LABEL=RUN,RUN,...` (repeat for each method). The baselines of
-    /// the first set's first run are shown once.
-    #[arg(long = "set", required = true)]
+    /// A method and its runs each, `LABEL=RUN,RUN,...`. The baselines of the first set's
+    /// first run are shown once.
     pub sets: Vec<String>,
     /// Write the rows as Parquet (`seed_summary`) to this file.
-    #[arg(long)]
     pub out: Option<PathBuf>,
-    /// Print the rows as JSON on stdout.
-    #[arg(long)]
-    pub json: bool,
 }
 
 /// One value over the seeds of a method.
@@ -132,7 +125,7 @@ pub fn aggregate(sets: &[(String, Vec<Vec<SummaryRow>>)]) -> Result<Vec<SeedRow>
 }
 
 /// Reads the sets of `args` from the store and aggregates them.
-pub fn seeds(args: &SeedsArgs) -> Result<Vec<SeedRow>> {
+pub fn seeds(args: &SeedsOptions) -> Result<Vec<SeedRow>> {
     let mut sets = Vec::new();
     for (k, set) in args.sets.iter().enumerate() {
         // Run names hold no `=`; a label may (`rhp:form=risk_gate=off`).

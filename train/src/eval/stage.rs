@@ -62,6 +62,28 @@ pub struct EvalOptions {
     pub wait_for_lock: bool,
 }
 
+impl EvalOptions {
+    /// The test split of run `run` of `store`, its best model, beside constant velocity and
+    /// constant acceleration, on the run's training datasets: batches of 256 on the CPU, 6
+    /// plotted windows of seed 0, waiting for another evaluation's lock.
+    pub fn new(store: impl Into<PathBuf>, run: &str) -> Self {
+        EvalOptions {
+            store: store.into(),
+            run: run.to_string(),
+            split: "test".to_string(),
+            datasets: None,
+            checkpoint: Checkpoint::Best,
+            baselines: vec![Baseline::ConstantVelocity, Baseline::ConstantAcceleration],
+            batch: 256,
+            device: "cpu".to_string(),
+            plot_windows: 6,
+            plots: true,
+            seed: 0,
+            wait_for_lock: true,
+        }
+    }
+}
+
 /// What an evaluation produced.
 #[derive(Debug, Clone)]
 pub struct EvalReport {
