@@ -6,7 +6,7 @@ use crate::eval::baselines::Baseline;
 use crate::eval::column;
 use crate::eval::metrics::window_metrics;
 use crate::eval::plots::{self, Figure, WindowPlot};
-use crate::eval::stage::{SummaryRow, WindowParts, eval_dir, read_summary, window_parts};
+use crate::eval::stage::{SummaryRow, WindowParts, eval_dir, read_run_summary, window_parts};
 use arrow::array::{
     AsArray, FixedSizeListArray, Float64Array, Int32Array, Int64Array, StringArray,
 };
@@ -41,16 +41,8 @@ pub struct CompareOptions {
 pub fn compare(args: &CompareOptions) -> Result<Vec<SummaryRow>> {
     let mut rows: Vec<SummaryRow> = Vec::new();
     for (k, run) in args.runs.iter().enumerate() {
-        let path = eval_dir(&args.store, run, &args.split).join("summary.parquet");
-        if !path.exists() {
-            return Err(Error::Input(format!(
-                "{}: no evaluation (run rhp-eval --run {run} --split {})",
-                path.display(),
-                args.split
-            )));
-        }
         rows.extend(
-            read_summary(&path)?
+            read_run_summary(&args.store, run, &args.split)?
                 .into_iter()
                 .filter(|r| r.method == *run || (k == 0 && Baseline::parse(&r.method).is_some())),
         );

@@ -5,7 +5,7 @@
 use crate::error::{Error, Result};
 use crate::eval::baselines::Baseline;
 use crate::eval::metrics::Convention;
-use crate::eval::stage::{SummaryRow, eval_dir, read_summary};
+use crate::eval::stage::{SummaryRow, read_run_summary};
 use arrow::array::{ArrayRef, Float64Array, Int32Array, Int64Array, RecordBatch, StringArray};
 use serde::Serialize;
 use std::collections::BTreeMap;
@@ -141,15 +141,7 @@ pub fn seeds(args: &SeedsOptions) -> Result<Vec<SeedRow>> {
         let mut per_run = Vec::new();
         let mut baselines: BTreeMap<String, Vec<SummaryRow>> = BTreeMap::new();
         for (i, run) in runs.iter().enumerate() {
-            let path = eval_dir(&args.store, run, &args.split).join("summary.parquet");
-            if !path.exists() {
-                return Err(Error::Input(format!(
-                    "{}: no evaluation (run rhp-eval --run {run} --split {})",
-                    path.display(),
-                    args.split
-                )));
-            }
-            let rows = read_summary(&path)?;
+            let rows = read_run_summary(&args.store, run, &args.split)?;
             if k == 0 && i == 0 {
                 for r in rows.iter().filter(|r| Baseline::parse(&r.method).is_some()) {
                     baselines

@@ -1037,6 +1037,19 @@ fn summary_batch(rows: &[SummaryRow]) -> Result<RecordBatch> {
         .map_err(|e| Error::Internal(e.to_string()))
 }
 
+/// The summary rows of run `run`'s evaluation of `split` (an input error naming the file, and
+/// the command that makes it, where there is none).
+pub fn read_run_summary(store: &Path, run: &str, split: &str) -> Result<Vec<SummaryRow>> {
+    let path = eval_dir(store, run, split).join("summary.parquet");
+    if !path.exists() {
+        return Err(Error::Input(format!(
+            "{}: no evaluation (run rhp-eval --run {run} --split {split})",
+            path.display()
+        )));
+    }
+    read_summary(&path)
+}
+
 /// Reads `summary.parquet` back (schema checked).
 pub fn read_summary(path: &Path) -> Result<Vec<SummaryRow>> {
     let mut rows = Vec::new();
