@@ -21,7 +21,7 @@ use std::path::{Path, PathBuf};
 pub struct TrainRequest {
     /// The store folder.
     pub store: PathBuf,
-    /// Comma-separated datasets whose windows to train on.
+    /// Datasets whose windows to train on.
     pub datasets: Vec<String>,
     /// Intentions name (`store/intentions/<NAME>.parquet`); required for variants with endpoint risk.
     pub intentions: Option<String>,
@@ -35,7 +35,7 @@ pub struct TrainRequest {
     /// choices) or `paper` (the paper's, the authors' code where the paper is silent; see
     /// docs/deviations.md).
     pub preset: Preset,
-    /// Single choices over the preset, comma-separated KEY=VALUE: output=residual|direct,
+    /// Single choices over the preset, each KEY=VALUE: output=residual|direct,
     /// loss_units=scales|metres, sigma=softplus|exp-clip, risk_residual=norm|plain,
     /// risk_gate=on|off, causal_decoder=on|off, endpoint_risk=totals|directional,
     /// detach_coarse=on|off, horizon_norm=on|off.
@@ -44,7 +44,8 @@ pub struct TrainRequest {
     /// with, from their `rhp.config`), `default` (METHOD.md's), or `authors` (the authors'
     /// highD decoder constants), each resolved at the training split's mean speed and width.
     pub risk_init: RiskInit,
-    /// Epochs [default: 12; on --resume, the run's own unless given: more extends the run].
+    /// Epochs (`None`: 12 for a fresh run; on resume the run's own, where a larger number
+    /// extends the run).
     pub epochs: Option<usize>,
     /// Windows per batch.
     pub batch: usize,
@@ -73,9 +74,9 @@ pub struct TrainRequest {
     /// Backend: `cpu` (Flex, the default), `wgpu`, `cuda`, or `tch` / `tch-cuda` (LibTorch),
     /// each with the cargo feature of the same name.
     pub device: String,
-    /// Train data-parallel on these devices instead of `--device` (comma-separated, e.g.
-    /// `cuda:0,cuda:1`; `NAME:K` is device K of a backend): each batch is split across them;
-    /// the first holds the model, validates and checkpoints.
+    /// Train data-parallel on these devices instead of `device` (e.g. `cuda:0`, `cuda:1`;
+    /// `NAME:K` is device K of a backend): each batch is split across them; the first holds
+    /// the model, validates and checkpoints.
     pub devices: Option<Vec<String>>,
     /// Worker threads of the CPU backend (default: one per core).
     pub threads: Option<usize>,

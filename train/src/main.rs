@@ -200,13 +200,15 @@ struct ImportCli {
 impl ImportCli {
     /// The library's options for these arguments.
     fn options(self) -> ImportOptions {
-        let defaults =
+        let mut options =
             ImportOptions::new(self.store, self.dataset, self.checkpoints, self.templates);
-        ImportOptions {
-            run: self.run.unwrap_or(defaults.run.clone()),
-            epoch: self.epoch.unwrap_or(defaults.epoch),
-            ..defaults
+        if let Some(run) = self.run {
+            options.run = run;
         }
+        if let Some(epoch) = self.epoch {
+            options.epoch = epoch;
+        }
+        options
     }
 }
 
