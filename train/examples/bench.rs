@@ -10,7 +10,7 @@ use rhp_schemas::risk::FieldParams;
 use rhp_train::loss::LossConfig;
 use rhp_train::model::config::{OutputScales, RhpConfig};
 use rhp_train::synthetic;
-use rhp_train::training::train_step;
+use rhp_train::training::{Step, train_step};
 use std::time::Instant;
 
 fn arg(name: &str, default: &str) -> String {
@@ -60,13 +60,13 @@ fn main() {
         .with_grad_clipping(Some(GradientClippingConfig::Norm(5.0)))
         .init();
     for _ in 0..3 {
-        model = train_step(model, &mut optim, &data, 5e-4, &loss).0;
+        model = train_step(model, &mut optim, &data, &Step::new(5e-4, &loss)).0;
     }
     let t = Instant::now();
     // Loss of the last timed step: below loss0 if the backend's gradients train the model.
     let mut loss_last = f64::NAN;
     for _ in 0..steps {
-        let (next, values) = train_step(model, &mut optim, &data, 5e-4, &loss);
+        let (next, values) = train_step(model, &mut optim, &data, &Step::new(5e-4, &loss));
         model = next;
         loss_last = values[0];
     }

@@ -10,7 +10,7 @@ use rhp_schemas::risk::FieldParams;
 use rhp_train::loss::LossConfig;
 use rhp_train::model::config::{OutputScales, RhpConfig, RiskFields};
 use rhp_train::synthetic;
-use rhp_train::training::train_step;
+use rhp_train::training::{Step, train_step};
 use std::time::Instant;
 
 fn arg(name: &str, default: &str) -> String {
@@ -204,7 +204,7 @@ fn main() {
     if want("train_step") {
         let step = time(steps, || {
             let cur = m.take().expect("model");
-            m = Some(train_step(cur, &mut optim, &data, 5e-4, &loss).0);
+            m = Some(train_step(cur, &mut optim, &data, &Step::new(5e-4, &loss)).0);
         });
         report("train_step", step, step);
     }

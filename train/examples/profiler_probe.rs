@@ -269,7 +269,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             keep_last: false,
         });
         while let Some(batch) = stream.next_batch(&device)? {
-            let (m, _) = rhp_train::training::train_step(model, &mut optim, &batch, lr, &cfg.loss);
+            let (m, _) = rhp_train::training::train_step(
+                model,
+                &mut optim,
+                &batch,
+                &rhp_train::training::Step::new(lr, &cfg.loss),
+            );
             model = m;
             step += 1;
             if step.is_multiple_of(every) {

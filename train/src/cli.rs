@@ -27,7 +27,8 @@ pub struct TrainRequest {
     pub intentions: Option<String>,
     /// Run name (`store/runs/<RUN>/`).
     pub run: String,
-    /// The network: `rhp`, or the learned baselines `cs-lstm` and `s-lstm` (docs/baselines.md).
+    /// The network: `rhp`, the learned baselines `cs-lstm` and `s-lstm` (docs/baselines.md),
+    /// or `authors`, the authors' own network trained their way (docs/authors-training.md).
     pub model: ModelKind,
     /// Ablation variant of the RHP model: a..h, rhp, i, ii, iii.
     pub variant: Variant,
@@ -51,8 +52,9 @@ pub struct TrainRequest {
     pub batch: usize,
     /// Initial learning rate.
     pub lr: f64,
-    /// Learning-rate factor applied after each epoch.
-    pub lr_decay: f64,
+    /// Learning-rate factor applied after each epoch (`None`: 0.4; the authors' model 0.4 on
+    /// highD, 0.6 on SHRP2, as their scripts).
+    pub lr_decay: Option<f64>,
     /// Encoder blocks.
     pub encoder_layers: usize,
     /// Decoder layers.
@@ -65,8 +67,13 @@ pub struct TrainRequest {
     pub seed: u64,
     /// Also checkpoint every this many steps (0: at epoch ends only).
     pub checkpoint_every: usize,
-    /// Gradient clipping by global norm (0 = off).
-    pub grad_clip: f32,
+    /// Gradient clipping by global norm, 0 = off (`None`: 5; the authors' model 10 over each
+    /// of its three modules, as their scripts).
+    pub grad_clip: Option<f32>,
+    /// The authors' model only: start from the network of this run (an imported run of their
+    /// checkpoints, `rhp-train import-authors`, or another `--model authors` run) instead of
+    /// their initialisation: fine-tuning.
+    pub init_from: Option<String>,
     /// Shuffle-buffer capacity in windows.
     pub shuffle_buffer: usize,
     /// Continue the run from its latest checkpoint.
@@ -104,14 +111,15 @@ impl TrainRequest {
             epochs: None,
             batch: 128,
             lr: 5e-4,
-            lr_decay: 0.4,
+            lr_decay: None,
             encoder_layers: 1,
             decoder_layers: 1,
             modes: 6,
             d_model: 64,
             seed: 0,
             checkpoint_every: 0,
-            grad_clip: 5.0,
+            grad_clip: None,
+            init_from: None,
             shuffle_buffer: 8192,
             resume: false,
             device: "cpu".to_string(),
@@ -352,11 +360,29 @@ pub fn run(args: &TrainRequest) -> Result<TrainSummary> {
     }
     let files = WindowFiles::discover(&args.store, &args.datasets)?;
     let (cfg, intentions) = new_config(args, &files)?;
+    // The authors' network's templates: from the run it starts from, or this store's
+    // intentions in their units (checked before the run folder is written).
+    let templates = match &cfg.authors {
+        Some(a) => Some(
+            crate::authors::train::starting_network(
+                &args.store,
+                a,
+                &intentions,
+                cfg.seed,
+                &device.clone().without_autodiff(),
+            )?
+            .1,
+        ),
+        None => None,
+    };
     std::fs::create_dir_all(&run.root).map_err(|source| Error::io(run.root.clone(), source))?;
     let _lock = lock_run(&run)?;
     cfg.save(run.config())
         .map_err(|source| Error::io(run.config(), source))?;
     save_intentions(&run.intentions(), &intentions)?;
+    if let Some(t) = &templates {
+        crate::authors::train::save_templates(&run, t)?;
+    }
     let j = intentions.len() / rhp_schemas::intentions::ENDPOINT_LEN;
     let intentions = Tensor::<3>::from_data(TensorData::new(intentions, [j, 5, 4]), &device);
     train_run(&run, &cfg, &files, None, intentions, &devices, &opts)
@@ -410,19 +436,66 @@ impl burn::module::ModuleVisitor for DrawParameters {
     }
 }
 
+/// The authors' model's settings of a request: their configuration from the one dataset
+/// trained on, their loss and dropout, and `--form sigma_reading=twice|once` (the only switch
+/// it takes).
+fn authors_config(args: &TrainRequest) -> Result<crate::authors::train::AuthorsTrainConfig> {
+    let [dataset] = args.datasets.as_slice() else {
+        return Err(Error::Input(format!(
+            "--model authors trains on one dataset's windows (its configuration, highD or SHRP2, is the dataset's); got {}",
+            args.datasets.join(",")
+        )));
+    };
+    let dataset: crate::authors::AuthorsDataset = dataset.parse()?;
+    let mut cfg = crate::authors::train::AuthorsTrainConfig::new(dataset);
+    cfg.init_from = args.init_from.clone();
+    for assignment in &args.form {
+        match assignment.split_once('=') {
+            Some(("sigma_reading", v)) => cfg.sigma = v.parse().map_err(Error::Input)?,
+            _ => {
+                return Err(Error::Input(format!(
+                    "--form {assignment}: --model authors takes only sigma_reading=twice|once"
+                )));
+            }
+        }
+    }
+    Ok(cfg)
+}
+
 fn new_config(args: &TrainRequest, files: &WindowFiles) -> Result<(TrainConfig, Vec<f32>)> {
     // The learned baselines use no risk: their runs hold the risk-free variant's statistics.
     let variant = match args.model {
         ModelKind::Rhp => args.variant,
         _ => Variant::A,
     };
-    let needs = variant.risk_source() != crate::model::variant::RiskSource::None;
+    let authors = match args.model {
+        ModelKind::Authors => Some(authors_config(args)?),
+        _ => {
+            if args.init_from.is_some() {
+                return Err(Error::Input(
+                    "--init-from is for --model authors (the other models resume with --resume)"
+                        .into(),
+                ));
+            }
+            None
+        }
+    };
+    // Their templates are this store's intentions in their units (unless they come from
+    // --init-from's run).
+    let needs = variant.risk_source() != crate::model::variant::RiskSource::None
+        || authors.as_ref().is_some_and(|a| a.init_from.is_none());
     let (name, intentions) = match (&args.intentions, needs) {
         (Some(n), _) => (
             n.clone(),
             read_intentions(&rhp_schemas::store::Store::new(&args.store).intentions(n))?,
         ),
         (None, false) => (String::new(), Vec::new()),
+        (None, true) if authors.is_some() => {
+            return Err(Error::Input(
+                "--model authors needs --intentions NAME (their templates) or --init-from RUN"
+                    .into(),
+            ));
+        }
         (None, true) => {
             return Err(Error::Input(format!(
                 "variant {} needs --intentions NAME",
@@ -442,7 +515,9 @@ fn new_config(args: &TrainRequest, files: &WindowFiles) -> Result<(TrainConfig, 
     };
     let mut form = args.preset.form();
     let mut gated = args.preset.gated_risk_memory();
-    for assignment in &args.form {
+    // The authors' model takes its own switches (authors_config); the RHP form is unused.
+    let rhp_form: &[String] = if authors.is_some() { &[] } else { &args.form };
+    for assignment in rhp_form {
         // The gate predates the form (a field of its own in the model configuration).
         match assignment.as_str() {
             "risk_gate=on" => gated = true,
@@ -474,14 +549,25 @@ fn new_config(args: &TrainRequest, files: &WindowFiles) -> Result<(TrainConfig, 
         .with_epochs(args.epochs.unwrap_or(12))
         .with_batch(args.batch)
         .with_lr(args.lr)
-        .with_lr_decay(args.lr_decay)
-        .with_grad_clip(args.grad_clip)
+        .with_lr_decay(
+            args.lr_decay
+                .unwrap_or_else(|| authors.as_ref().map_or(0.4, |a| a.lr_decay())),
+        )
+        .with_grad_clip(args.grad_clip.unwrap_or(if authors.is_some() {
+            crate::authors::train::CLIP_NORM
+        } else {
+            5.0
+        }))
         .with_seed(args.seed)
         .with_checkpoint_every(args.checkpoint_every)
         .with_shuffle_buffer(args.shuffle_buffer)
         .with_stats_windows(stats_windows)
         .with_kind(args.model)
-        .with_learned((args.model != ModelKind::Rhp).then(crate::baselines::LearnedConfig::new));
+        .with_learned(
+            matches!(args.model, ModelKind::CsLstm | ModelKind::SLstm)
+                .then(crate::baselines::LearnedConfig::new),
+        )
+        .with_authors(authors);
     cfg.validate()?;
     Ok((cfg, intentions))
 }

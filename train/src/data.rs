@@ -11,7 +11,7 @@
 use crate::error::{Error, Result};
 use crate::model::Batch;
 use arrow::array::{Array, AsArray, RecordBatch};
-use arrow::datatypes::Float32Type;
+use arrow::datatypes::{Float32Type, Float64Type};
 use parquet::arrow::ProjectionMask;
 use parquet::arrow::arrow_reader::{
     ArrowReaderMetadata, ArrowReaderOptions, ParquetRecordBatchReader,
@@ -29,6 +29,9 @@ use std::sync::Arc;
 use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
 use std::thread::JoinHandle;
 
+use crate::authors::AuthorsDataset;
+use crate::authors::batch::AuthorsBatch;
+use crate::authors::inputs::{TrackIndex, TrainingWindow, training_window};
 use burn::prelude::*;
 
 /// Columns the loader reads (what [`Chunk::from_batch`] needs of a windows batch).
@@ -58,7 +61,27 @@ pub struct WindowFiles {
     metadata: Vec<ArrowReaderMetadata>,
     /// Decode threads of a stream (0: [`default_readers`]).
     pub readers: usize,
+    /// Build the authors' network's inputs and targets of every window too
+    /// ([`WindowFiles::with_authors`]).
+    pub authors: Option<AuthorsSource>,
 }
+
+/// Where the authors' inputs of the windows come from: the store's `tracks` (their features
+/// and neighbour slots are not in `windows`), in their configuration `dataset`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct AuthorsSource {
+    /// The store folder.
+    pub store: PathBuf,
+    /// The configuration (agent rows, slots, units) the inputs are built for.
+    pub dataset: AuthorsDataset,
+}
+
+/// The window-key columns the authors' inputs are built from.
+const AUTHORS_KEY_COLUMNS: [&str; 4] = ["dataset", "recording", "ego_id", "t0_frame"];
+
+/// One reader thread's tracks of the recording it read last (the row groups of a file are of
+/// one recording, so a reader rebuilds an index only when its file changes).
+type TrackCache = Option<((String, String), TrackIndex)>;
 
 /// Decode threads of a stream by default: one per core, at most 4 (beyond that, copying the
 /// windows into batches on the consuming thread is the limit).
@@ -147,7 +170,19 @@ impl WindowFiles {
             features: STEP_FEATURES.len(),
             metadata,
             readers: 0,
+            authors: None,
         })
+    }
+
+    /// The same files, each batch also carrying the authors' network's inputs and targets of
+    /// its windows ([`Batch::authors`]), built from the store's `tracks` in `dataset`'s
+    /// configuration.
+    pub fn with_authors(mut self, store: &Path, dataset: AuthorsDataset) -> Self {
+        self.authors = Some(AuthorsSource {
+            store: store.to_path_buf(),
+            dataset,
+        });
+        self
     }
 
     /// The same files streamed with `readers` decode threads (0: [`default_readers`]).
@@ -194,6 +229,8 @@ pub struct Chunk {
     nbr_endpoints: Vec<f32>,
     nbr_endpoints_mask: Vec<f32>,
     widths: Vec<f32>,
+    /// The authors' inputs and targets of each row (streams with an [`AuthorsSource`]).
+    authors: Vec<TrainingWindow>,
 }
 
 /// A reader of the named `columns` of a Parquet file (all row groups, or `row_groups`),
@@ -253,26 +290,110 @@ fn read_chunk(
     row_group: usize,
     split: &str,
     n: usize,
+    authors: Option<(&AuthorsSource, &mut TrackCache)>,
 ) -> Result<Vec<Chunk>> {
-    rhp_schemas::parquet_io::guard_decode(path, || {
-        read_chunk_unguarded(path, meta, row_group, split, n)
-    })
+    let chunks = rhp_schemas::parquet_io::guard_decode(path, || {
+        read_chunk_unguarded(path, meta, row_group, split, n, authors.is_some())
+    })?;
+    match authors {
+        Some((source, cache)) => chunks
+            .into_iter()
+            .map(|(chunk, keys)| with_authors_windows(chunk, &keys, source, cache))
+            .collect(),
+        None => Ok(chunks.into_iter().map(|(c, _)| c).collect()),
+    }
 }
 
+/// The key of a window the authors' inputs are built for: (dataset, recording, ego, t0 frame).
+type AnchorKey = (String, String, i64, i64);
+
+/// `chunk` with the authors' inputs and targets of its rows (`keys`, in row order).
+fn with_authors_windows(
+    mut chunk: Chunk,
+    keys: &[(AnchorKey, f64)],
+    source: &AuthorsSource,
+    cache: &mut TrackCache,
+) -> Result<Chunk> {
+    chunk.authors.reserve(keys.len());
+    for ((dataset, recording, ego, t0), heading) in keys {
+        let key = (dataset.clone(), recording.clone());
+        if cache.as_ref().is_none_or(|(k, _)| *k != key) {
+            *cache = None;
+            *cache = Some((key, TrackIndex::read(&source.store, dataset, recording)?));
+        }
+        let Some((_, idx)) = cache.as_ref() else {
+            return Err(Error::Internal("track index not kept".into()));
+        };
+        let window = training_window(source.dataset, idx, *ego, *t0, *heading)?.ok_or_else(|| {
+            Error::Input(format!(
+                "{dataset}/{recording} ego {ego} t0 frame {t0}: the ego's 16 history steps are not in tracks"
+            ))
+        })?;
+        chunk.authors.push(window);
+    }
+    Ok(chunk)
+}
+
+/// The keys and headings of the rows of `split` in `batch`, in row order.
+fn split_keys(
+    batch: &RecordBatch,
+    split: &str,
+) -> std::result::Result<Vec<(AnchorKey, f64)>, String> {
+    let text = |name: &str| {
+        batch
+            .column_by_name(name)
+            .and_then(|c| c.as_string_opt::<i32>())
+            .ok_or_else(|| format!("no Utf8 column `{name}`"))
+    };
+    let int = |name: &str| {
+        batch
+            .column_by_name(name)
+            .and_then(|c| c.as_primitive_opt::<arrow::datatypes::Int64Type>())
+            .ok_or_else(|| format!("no Int64 column `{name}`"))
+    };
+    let (splits, datasets, recordings) = (text("split")?, text("dataset")?, text("recording")?);
+    let (egos, t0s) = (int("ego_id")?, int("t0_frame")?);
+    let headings = batch
+        .column_by_name("heading")
+        .and_then(|c| c.as_primitive_opt::<Float64Type>())
+        .ok_or("no Float64 column `heading`")?;
+    Ok((0..batch.num_rows())
+        .filter(|r| splits.value(*r) == split)
+        .map(|r| {
+            (
+                (
+                    datasets.value(r).to_string(),
+                    recordings.value(r).to_string(),
+                    egos.value(r),
+                    t0s.value(r),
+                ),
+                headings.value(r),
+            )
+        })
+        .collect())
+}
+
+/// The pieces of `split` of one row group, each with its rows' keys when `keys` is asked for.
 fn read_chunk_unguarded(
     path: &Path,
     meta: &ArrowReaderMetadata,
     row_group: usize,
     split: &str,
     n: usize,
-) -> Result<Vec<Chunk>> {
+    keys: bool,
+) -> Result<Vec<(Chunk, Vec<(AnchorKey, f64)>)>> {
     let read_err = |e: String| Error::Read {
         path: path.to_path_buf(),
         message: e,
     };
     let file = std::fs::File::open(path).map_err(|source| Error::io(path.to_path_buf(), source))?;
     let b = ParquetRecordBatchReaderBuilder::new_with_metadata(file, meta.clone());
-    let mask = projection(&b, path, &LOADER_COLUMNS)?;
+    let mut columns = LOADER_COLUMNS.to_vec();
+    if keys {
+        columns.extend(AUTHORS_KEY_COLUMNS);
+        columns.push("heading");
+    }
+    let mask = projection(&b, path, &columns)?;
     let reader = b
         .with_projection(mask)
         .with_batch_size(READ_PIECE_ROWS)
@@ -285,8 +406,13 @@ fn read_chunk_unguarded(
         let batch = batch.map_err(|e| read_err(e.to_string()))?;
         let mut chunk = Chunk::default();
         append(&mut chunk, &batch, split, n, f).map_err(read_err)?;
+        let row_keys = if keys {
+            split_keys(&batch, split).map_err(read_err)?
+        } else {
+            Vec::new()
+        };
         if chunk.rows > 0 {
-            pieces.push(chunk);
+            pieces.push((chunk, row_keys));
         }
     }
     Ok(pieces)
@@ -402,10 +528,17 @@ pub struct HostBatch {
     ego_future: Vec<f32>,
     nbr_endpoints: Vec<f32>,
     nbr_endpoints_mask: Vec<f32>,
+    /// The authors' inputs and targets of the windows (streams with an [`AuthorsSource`]).
+    authors: Vec<TrainingWindow>,
+    /// Their configuration (with `authors`).
+    authors_dataset: Option<AuthorsDataset>,
 }
 
 impl HostBatch {
     fn push(&mut self, c: &Chunk, r: usize, n: usize, f: usize) {
+        if let Some(w) = c.authors.get(r) {
+            self.authors.push(w.clone());
+        }
         // Ego first, then the neighbours: [A, 16, F] per window.
         self.hist
             .extend_from_slice(&c.ego_hist[r * HISTORY_STEPS * f..(r + 1) * HISTORY_STEPS * f]);
@@ -461,9 +594,13 @@ impl HostBatch {
         let mut ego_future = cut(self.ego_future).into_iter();
         let mut nbr_endpoints = cut(self.nbr_endpoints).into_iter();
         let mut nbr_endpoints_mask = cut(self.nbr_endpoints_mask).into_iter();
+        let mut authors = self.authors.into_iter();
+        let authors_dataset = self.authors_dataset;
         sizes
             .iter()
             .map(|r| HostBatch {
+                authors: authors.by_ref().take(*r).collect(),
+                authors_dataset,
                 rows: *r,
                 hist: hist.next().unwrap_or_default(),
                 nbr_hist_mask: nbr_hist_mask.next().unwrap_or_default(),
@@ -511,7 +648,15 @@ impl HostBatch {
                     .map(present),
             );
         }
+        let authors = match self.authors_dataset {
+            Some(ds) if self.authors.len() == b => {
+                let windows: Vec<&TrainingWindow> = self.authors.iter().collect();
+                Some(AuthorsBatch::new(ds, &windows, device))
+            }
+            _ => None,
+        };
         Batch {
+            authors,
             hist: Tensor::from_data(TensorData::new(self.hist, [b, a, HISTORY_STEPS, f]), device),
             hist_valid: Tensor::from_data(
                 TensorData::new(hist_valid, [b, a, HISTORY_STEPS]),
@@ -566,6 +711,8 @@ pub struct EpochStream {
     opts: StreamOptions,
     n: usize,
     f: usize,
+    /// The authors' configuration the batches carry inputs for.
+    authors: Option<AuthorsDataset>,
     done: bool,
 }
 
@@ -597,10 +744,19 @@ impl WindowFiles {
                 .map(|(file, g)| (self.files[*file].clone(), self.metadata[*file].clone(), *g))
                 .collect();
             let split = opts.split.clone();
+            let authors = self.authors.clone();
             handles.push(std::thread::spawn(move || {
+                let mut cache: TrackCache = None;
                 for (path, meta, g) in mine {
-                    let chunk = read_chunk(&path, &meta, g, &split, n)
-                        .map(|pieces| pieces.into_iter().map(Arc::new).collect());
+                    let chunk = read_chunk(
+                        &path,
+                        &meta,
+                        g,
+                        &split,
+                        n,
+                        authors.as_ref().map(|a| (a, &mut cache)),
+                    )
+                    .map(|pieces| pieces.into_iter().map(Arc::new).collect());
                     let failed = chunk.is_err();
                     if tx.send(chunk).is_err() || failed {
                         return;
@@ -619,6 +775,7 @@ impl WindowFiles {
             opts,
             n,
             f: self.features,
+            authors: self.authors.as_ref().map(|a| a.dataset),
             done: false,
         }
     }
@@ -655,7 +812,10 @@ impl EpochStream {
 
     /// The next batch on the host, or `None` at the end of the epoch.
     pub fn next_host(&mut self) -> Result<Option<HostBatch>> {
-        let mut out = HostBatch::default();
+        let mut out = HostBatch {
+            authors_dataset: self.authors,
+            ..HostBatch::default()
+        };
         while out.rows < self.opts.batch {
             self.refill()?;
             if self.buffer.is_empty() {
@@ -758,7 +918,7 @@ impl WindowFiles {
         let mut res = vec![0f64; FUTURE_STEPS * 4];
         let (mut speed, mut width, mut windows) = (0f64, 0f64, 0usize);
         'outer: for (k, g, _) in &self.row_groups {
-            for c in read_chunk(&self.files[*k], &self.metadata[*k], *g, split, n)? {
+            for c in read_chunk(&self.files[*k], &self.metadata[*k], *g, split, n, None)? {
                 for r in 0..c.rows {
                     if windows >= max_windows {
                         break 'outer;
@@ -873,6 +1033,7 @@ mod tests {
             ego_future,
             nbr_endpoints,
             nbr_endpoints_mask: m(b * n * HORIZONS),
+            ..HostBatch::default()
         }
     }
 

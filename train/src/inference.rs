@@ -5,9 +5,15 @@ use burn::prelude::*;
 
 /// minADE over the full 5 s and minFDE at 5 s of a prediction (mean over samples, metres).
 pub fn min_ade_fde(pred: &Prediction, ego_future: &Tensor<3>) -> (f64, f64) {
-    let [b, c, t, _] = pred.mu.dims();
+    min_ade_fde_of(&pred.mu, ego_future)
+}
+
+/// minADE over 5 s and minFDE at 5 s of position means `mu` [B, c, 25, 2] (m, agent frame)
+/// against the ego future [B, 25, >= 2] (mean over samples, metres).
+pub fn min_ade_fde_of(mu: &Tensor<4>, ego_future: &Tensor<3>) -> (f64, f64) {
+    let [b, c, t, _] = mu.dims();
     let u = ego_future.clone().narrow(2, 0, 2).unsqueeze_dim::<4>(1);
-    let err = (pred.mu.clone() - u)
+    let err = (mu.clone() - u)
         .square()
         .sum_dim(3)
         .sqrt()

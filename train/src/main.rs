@@ -44,9 +44,14 @@ struct TrainCli {
     /// Run name (`store/runs/<RUN>/`).
     #[arg(long)]
     run: String,
-    /// The network: `rhp`, or the learned baselines `cs-lstm` and `s-lstm` (docs/baselines.md).
+    /// The network: `rhp`, the learned baselines `cs-lstm` and `s-lstm` (docs/baselines.md),
+    /// or `authors`, the authors' own network trained their way (docs/authors-training.md).
     #[arg(long, default_value = "rhp")]
     model: ModelKind,
+    /// `--model authors` only: start from this run's network (an imported run of their
+    /// checkpoints, or another authors run) instead of their initialisation.
+    #[arg(long)]
+    init_from: Option<String>,
     /// Ablation variant of the RHP model: a..h, rhp, i, ii, iii.
     #[arg(long, default_value = "rhp")]
     variant: Variant,
@@ -58,7 +63,7 @@ struct TrainCli {
     /// Single choices over the preset, comma-separated KEY=VALUE: output=residual|direct,
     /// loss_units=scales|metres, sigma=softplus|exp-clip, risk_residual=norm|plain,
     /// risk_gate=on|off, causal_decoder=on|off, endpoint_risk=totals|directional,
-    /// detach_coarse=on|off, horizon_norm=on|off.
+    /// detach_coarse=on|off, horizon_norm=on|off; --model authors: sigma_reading=twice|once.
     #[arg(long, value_delimiter = ',')]
     form: Vec<String>,
     /// Initial parameters of the learnable risk field: `windows` (those the windows were made
@@ -75,9 +80,10 @@ struct TrainCli {
     /// Initial learning rate.
     #[arg(long, default_value_t = defaults().lr)]
     lr: f64,
-    /// Learning-rate factor applied after each epoch.
-    #[arg(long, default_value_t = defaults().lr_decay)]
-    lr_decay: f64,
+    /// Learning-rate factor applied after each epoch [default: 0.4; --model authors: 0.4 on
+    /// highD, 0.6 on SHRP2].
+    #[arg(long)]
+    lr_decay: Option<f64>,
     /// Encoder blocks.
     #[arg(long, default_value_t = defaults().encoder_layers)]
     encoder_layers: usize,
@@ -96,9 +102,10 @@ struct TrainCli {
     /// Also checkpoint every this many steps (0: at epoch ends only).
     #[arg(long, default_value_t = defaults().checkpoint_every)]
     checkpoint_every: usize,
-    /// Gradient clipping by global norm (0 = off).
-    #[arg(long, default_value_t = defaults().grad_clip)]
-    grad_clip: f32,
+    /// Gradient clipping by global norm, 0 = off [default: 5; --model authors: 10 over each of
+    /// its three modules].
+    #[arg(long)]
+    grad_clip: Option<f32>,
     /// Shuffle-buffer capacity in windows.
     #[arg(long, default_value_t = defaults().shuffle_buffer)]
     shuffle_buffer: usize,
@@ -150,6 +157,7 @@ impl TrainCli {
             seed: self.seed,
             checkpoint_every: self.checkpoint_every,
             grad_clip: self.grad_clip,
+            init_from: self.init_from,
             shuffle_buffer: self.shuffle_buffer,
             resume: self.resume,
             device: self.device,

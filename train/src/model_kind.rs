@@ -11,12 +11,13 @@ use crate::baselines::s_lstm::SLstm;
 use crate::baselines::{LearnedConfig, RunStatistics};
 use crate::data::WindowFiles;
 use crate::error::{Error, Result};
-use crate::inference::Checkpoint;
+use crate::inference::{Checkpoint, min_ade_fde};
 use crate::loss::{LossConfig, LossTerms};
 use crate::model::{Batch, Prediction, RhpModel};
 use crate::run::{RunDir, TrainConfig, TrainState, load_checkpoint_into};
 use crate::training::{TrainOptions, TrainSummary, train_on};
 use burn::module::Module;
+use burn::optim::GradientsParams;
 use burn::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::fmt;
@@ -33,11 +34,18 @@ pub enum ModelKind {
     CsLstm,
     /// S-LSTM, social pooling, one mode.
     SLstm,
+    /// The authors' own network, trained their way ([`crate::authors::train`]).
+    Authors,
 }
 
 impl ModelKind {
     /// Every kind, in the order of `--model`'s help.
-    pub const ALL: [ModelKind; 3] = [ModelKind::Rhp, ModelKind::CsLstm, ModelKind::SLstm];
+    pub const ALL: [ModelKind; 4] = [
+        ModelKind::Rhp,
+        ModelKind::CsLstm,
+        ModelKind::SLstm,
+        ModelKind::Authors,
+    ];
 
     /// The name on the command line and in `config.json` (`rhp`, `cs-lstm`, `s-lstm`).
     pub fn name(self) -> &'static str {
@@ -45,6 +53,7 @@ impl ModelKind {
             ModelKind::Rhp => "rhp",
             ModelKind::CsLstm => "cs-lstm",
             ModelKind::SLstm => "s-lstm",
+            ModelKind::Authors => "authors",
         }
     }
 }
@@ -63,28 +72,66 @@ impl FromStr for ModelKind {
         ModelKind::ALL
             .into_iter()
             .find(|k| k.name() == lower)
-            .ok_or_else(|| format!("unknown model `{s}` (expected rhp, cs-lstm or s-lstm)"))
+            .ok_or_else(|| {
+                format!("unknown model `{s}` (expected rhp, cs-lstm, s-lstm or authors)")
+            })
     }
+}
+
+/// What one loss evaluation needs besides the network's output and the batch.
+#[derive(Debug, Clone, Copy)]
+pub struct LossContext<'a> {
+    /// The run's loss weights.
+    pub weights: &'a LossConfig,
+    /// The epoch being trained (0-based; the authors' NLL weights depend on it).
+    pub epoch: usize,
 }
 
 /// What the trainer and the evaluation need of a network.
 pub trait Trainable: Module + 'static {
-    /// The predicted modes of a batch.
-    fn predict(&self, batch: &Batch) -> Prediction;
-    /// The training loss of `pred` (this network's prediction of `batch`) with the run's weights.
-    fn loss(&self, pred: &Prediction, batch: &Batch, weights: &LossConfig) -> LossTerms;
+    /// What the network returns for a batch (the loss and the metrics read it).
+    type Output;
+    /// The network's output for a batch.
+    fn predict(&self, batch: &Batch) -> Self::Output;
+    /// Whether `batch` holds what this network reads (the authors' network reads inputs that
+    /// the loader builds only when asked; every other network reads any batch).
+    fn check_batch(&self, _batch: &Batch) -> Result<()> {
+        Ok(())
+    }
+    /// The training loss of `out` (this network's output for `batch`).
+    fn loss(&self, out: &Self::Output, batch: &Batch, ctx: LossContext<'_>) -> LossTerms;
+    /// minADE over 5 s and minFDE at 5 s of `out` against the batch's ego future (mean over
+    /// windows, metres, agent frame).
+    fn displacement(&self, out: &Self::Output, batch: &Batch) -> (f64, f64);
+    /// Horizon-importance weights [B, 5] of `out` (networks with a horizon attention).
+    fn horizon_weights(&self, _out: &Self::Output) -> Option<Tensor<2>> {
+        None
+    }
     /// `tanh(g)` of the decoder's gate on the risk features, mean over layers (None without one).
     fn risk_gate(&self) -> Option<f64> {
         None
     }
+    /// Clips `grads` (this network's gradients) to a global L2 norm of `max_norm` and returns
+    /// the norm before clipping: over the whole network by default, as
+    /// `torch.nn.utils.clip_grad_norm_(model.parameters(), max_norm)`.
+    fn clip_gradients(&self, grads: &mut GradientsParams, max_norm: f64) -> Vec<f64> {
+        vec![crate::clip::clip_global_norm(grads, self, max_norm, None)]
+    }
 }
 
 impl Trainable for RhpModel {
+    type Output = Prediction;
     fn predict(&self, batch: &Batch) -> Prediction {
         self.forward(batch)
     }
-    fn loss(&self, pred: &Prediction, batch: &Batch, weights: &LossConfig) -> LossTerms {
-        weights.forward(self, pred, batch)
+    fn loss(&self, pred: &Prediction, batch: &Batch, ctx: LossContext<'_>) -> LossTerms {
+        ctx.weights.forward(self, pred, batch)
+    }
+    fn displacement(&self, pred: &Prediction, batch: &Batch) -> (f64, f64) {
+        min_ade_fde(pred, &batch.ego_future)
+    }
+    fn horizon_weights(&self, pred: &Prediction) -> Option<Tensor<2>> {
+        pred.horizon_weights.clone()
     }
     fn risk_gate(&self) -> Option<f64> {
         crate::training::risk_gate(self)
@@ -92,20 +139,28 @@ impl Trainable for RhpModel {
 }
 
 impl Trainable for CsLstm {
+    type Output = Prediction;
     fn predict(&self, batch: &Batch) -> Prediction {
         self.forward(batch)
     }
-    fn loss(&self, pred: &Prediction, batch: &Batch, weights: &LossConfig) -> LossTerms {
-        CsLstm::loss(self, pred, batch, weights.g0)
+    fn loss(&self, pred: &Prediction, batch: &Batch, ctx: LossContext<'_>) -> LossTerms {
+        CsLstm::loss(self, pred, batch, ctx.weights.g0)
+    }
+    fn displacement(&self, pred: &Prediction, batch: &Batch) -> (f64, f64) {
+        min_ade_fde(pred, &batch.ego_future)
     }
 }
 
 impl Trainable for SLstm {
+    type Output = Prediction;
     fn predict(&self, batch: &Batch) -> Prediction {
         self.forward(batch)
     }
-    fn loss(&self, pred: &Prediction, batch: &Batch, weights: &LossConfig) -> LossTerms {
-        SLstm::loss(self, pred, batch, weights.g0)
+    fn loss(&self, pred: &Prediction, batch: &Batch, ctx: LossContext<'_>) -> LossTerms {
+        SLstm::loss(self, pred, batch, ctx.weights.g0)
+    }
+    fn displacement(&self, pred: &Prediction, batch: &Batch) -> (f64, f64) {
+        min_ade_fde(pred, &batch.ego_future)
     }
 }
 
@@ -160,6 +215,11 @@ pub fn init_model(cfg: &TrainConfig, intentions: Tensor<3>, device: &Device) -> 
         ModelKind::Rhp => AnyModel::Rhp(cfg.model.init(intentions, device)),
         ModelKind::CsLstm => AnyModel::CsLstm(learned(cfg)?.init_cs_lstm(&stats(), device)),
         ModelKind::SLstm => AnyModel::SLstm(learned(cfg)?.init_s_lstm(&stats(), device)),
+        ModelKind::Authors => {
+            return Err(Error::Internal(
+                "the authors' network is built by crate::authors::train, not init_model".into(),
+            ));
+        }
     })
 }
 
@@ -177,6 +237,9 @@ pub fn train_run(
     let Some(device) = devices.first() else {
         return Err(Error::Input("no training device".into()));
     };
+    if cfg.kind == ModelKind::Authors {
+        return crate::authors::train::train_run(run, cfg, files, checkpoint, devices, opts);
+    }
     fn go<M: Trainable>(
         run: &RunDir,
         cfg: &TrainConfig,

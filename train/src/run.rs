@@ -53,9 +53,14 @@ pub struct TrainConfig {
     /// Factor applied to the learning rate after each epoch.
     #[config(default = 0.4)]
     pub lr_decay: f64,
-    /// Gradient clipping by global norm (0 = off).
+    /// Gradient clipping bound (0 = off), applied as `grad_clip_scope` says.
     #[config(default = 5.0)]
     pub grad_clip: f32,
+    /// What the clipping bound applies to: the global norm (PyTorch's `clip_grad_norm_`; over
+    /// each clipping group of the authors' network), or each tensor on its own (Burn's
+    /// clipping; runs from before the field read as this).
+    #[config(default = "crate::clip::ClipScope::Global")]
+    pub grad_clip_scope: crate::clip::ClipScope,
     /// Adam epsilon.
     #[config(default = 1e-8)]
     pub adam_epsilon: f32,
@@ -75,8 +80,10 @@ pub struct TrainConfig {
     /// field read as `rhp`.
     #[config(default = "ModelKind::Rhp")]
     pub kind: ModelKind,
-    /// The learned baseline's sizes (kinds other than `rhp`).
+    /// The learned baseline's sizes (kinds `cs-lstm` and `s-lstm`).
     pub learned: Option<crate::baselines::LearnedConfig>,
+    /// The authors' network's settings (kind `authors`).
+    pub authors: Option<crate::authors::train::AuthorsTrainConfig>,
 }
 
 impl TrainConfig {
@@ -99,18 +106,34 @@ impl TrainConfig {
         if let Some(learned) = &self.learned {
             learned.validate().map_err(Error::Input)?;
         }
-        if (self.kind == ModelKind::Rhp) != self.learned.is_none() {
+        let baseline = matches!(self.kind, ModelKind::CsLstm | ModelKind::SLstm);
+        if baseline != self.learned.is_some() {
             return Err(Error::Input(format!(
-                "a {} run needs `learned` sizes exactly when it is not an RHP run",
+                "a {} run needs `learned` sizes exactly when it is a learned baseline's",
+                self.kind
+            )));
+        }
+        if (self.kind == ModelKind::Authors) != self.authors.is_some() {
+            return Err(Error::Input(format!(
+                "a {} run needs the `authors` section exactly when it is an authors run",
                 self.kind
             )));
         }
         self.model.validate().map_err(Error::Input)
     }
 
-    /// The optimiser.
+    /// The global clipping bound of a training step (None: no clipping, or per-tensor clipping
+    /// inside the optimiser).
+    pub fn global_clip(&self) -> Option<f64> {
+        (self.grad_clip > 0.0 && self.grad_clip_scope == crate::clip::ClipScope::Global)
+            .then_some(f64::from(self.grad_clip))
+    }
+
+    /// The optimiser (Adam; with Burn's per-tensor clipping for runs of that scope).
     pub fn optimizer(&self) -> ModuleOptimizer {
-        let clip = (self.grad_clip > 0.0).then_some(GradientClippingConfig::Norm(self.grad_clip));
+        let clip = (self.grad_clip > 0.0
+            && self.grad_clip_scope == crate::clip::ClipScope::PerTensor)
+            .then_some(GradientClippingConfig::Norm(self.grad_clip));
         AdamConfig::new()
             .with_epsilon(self.adam_epsilon)
             .with_grad_clipping(clip)
@@ -320,7 +343,8 @@ impl RunDir {
 
     /// Reads `config.json`. Model options added after a run was trained read with the value
     /// that run was trained with (not today's default), so older runs keep loading:
-    /// `model.gated_risk_memory` is `false` where absent, `kind` is `rhp`.
+    /// `model.gated_risk_memory` is `false` where absent, `kind` is `rhp`, `grad_clip_scope`
+    /// is `per-tensor`.
     pub fn read_config(&self) -> Res<TrainConfig> {
         let path = self.config();
         let bad = |e: String| Error::Input(format!("{}: {e}", path.display()));
@@ -347,6 +371,9 @@ impl RunDir {
         }
         if let Some(run) = value.as_object_mut() {
             run.entry("kind").or_insert(serde_json::Value::from("rhp"));
+            // Runs from before global-norm clipping were clipped per tensor (Burn's).
+            run.entry("grad_clip_scope")
+                .or_insert(serde_json::Value::from("per-tensor"));
         }
         serde_json::from_value(value).map_err(|e| bad(e.to_string()))
     }
@@ -601,6 +628,8 @@ mod tests {
         let old_form = crate::model::form::ModelForm::new().with_horizon_norm(false);
         assert_eq!(read.model.form, old_form);
         assert_eq!(read.kind, ModelKind::Rhp);
+        assert_eq!(read.grad_clip_scope, crate::clip::ClipScope::PerTensor);
+        assert_eq!(cfg.grad_clip_scope, crate::clip::ClipScope::Global);
         assert_eq!(read.epochs, cfg.epochs);
         // A form from before the horizon attention's LayerNorm: the rest kept, the norm off.
         let mut form =

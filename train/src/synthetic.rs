@@ -140,6 +140,7 @@ fn batch_with(
         ego_future: Tensor::from_data(TensorData::new(fut, [b, FUTURE_STEPS, 4]), device),
         endpoints: Tensor::from_data(TensorData::new(ends, [b, a, HORIZONS, 4]), device),
         endpoints_valid: Tensor::from_data(TensorData::new(ends_valid, [b, a, HORIZONS]), device),
+        authors: None,
     }
 }
 

@@ -6,10 +6,9 @@ use crate::error::Error;
 
 /// The crate's result (named so that `#[derive(Config)]`, which says `Result`, keeps serde's).
 type Res<T> = crate::error::Result<T>;
-use crate::inference::min_ade_fde;
 use crate::loss::LossConfig;
 use crate::model::{Batch, RhpModel};
-use crate::model_kind::Trainable;
+use crate::model_kind::{LossContext, Trainable};
 use crate::run::{
     LogRow, ProfilerStats, RunDir, TrainConfig, TrainState, io, read_log, record_err,
     save_checkpoint, write_log,
@@ -20,23 +19,68 @@ use rhp_schemas::atomic::write_bytes_atomic;
 use serde::Serialize;
 use std::time::Instant;
 
-/// One optimisation step on `batch` at learning rate `lr`: returns the updated model and the
-/// loss terms before the step (total, coarse, nll, vel, ce).
+/// What one optimisation step needs besides the model, the optimiser and the batch.
+#[derive(Debug, Clone, Copy)]
+pub struct Step<'a> {
+    /// Learning rate.
+    pub lr: f64,
+    /// Loss weights.
+    pub loss: &'a LossConfig,
+    /// Epoch (0-based) the step belongs to.
+    pub epoch: usize,
+    /// Clip the gradients to this global L2 norm ([`Trainable::clip_gradients`]); `None`
+    /// for no clipping here (none at all, or Burn's per-tensor clipping inside the optimiser).
+    pub clip: Option<f64>,
+}
+
+impl<'a> Step<'a> {
+    /// A step at `lr` with `loss` in epoch 0, without clipping.
+    pub fn new(lr: f64, loss: &'a LossConfig) -> Self {
+        Self {
+            lr,
+            loss,
+            epoch: 0,
+            clip: None,
+        }
+    }
+
+    /// The step of a run of `cfg` in `epoch` (its learning rate, weights and clipping).
+    pub fn of(cfg: &'a TrainConfig, epoch: usize) -> Self {
+        Self {
+            lr: cfg.lr_at(epoch),
+            loss: &cfg.loss,
+            epoch,
+            clip: cfg.global_clip(),
+        }
+    }
+
+    fn context(&self) -> LossContext<'a> {
+        LossContext {
+            weights: self.loss,
+            epoch: self.epoch,
+        }
+    }
+}
+
+/// One optimisation step on `batch`: returns the updated model and the loss terms before the
+/// step (total, coarse, nll, vel, ce).
 pub fn train_step<M: Trainable>(
     model: M,
     optim: &mut ModuleOptimizer,
     batch: &Batch,
-    lr: f64,
-    loss: &LossConfig,
+    step: &Step<'_>,
 ) -> (M, [f64; 5]) {
     // The whole step (forward, backward, optimiser) on a pool thread on Flex: see
     // `fused::in_pool`.
     crate::model::layers::in_pool_on_flex(&batch.hist, move || {
-        let pred = model.predict(batch);
-        let terms = model.loss(&pred, batch, loss);
+        let out = model.predict(batch);
+        let terms = model.loss(&out, batch, step.context());
         let values = terms.values();
-        let grads = GradientsParams::from_grads(terms.total.backward(), &model);
-        (optim.step(lr, model, grads), values)
+        let mut grads = GradientsParams::from_grads(terms.total.backward(), &model);
+        if let Some(max) = step.clip {
+            model.clip_gradients(&mut grads, max);
+        }
+        (optim.step(step.lr, model, grads), values)
     })
 }
 
@@ -66,8 +110,7 @@ pub fn train_step_multi<M: Trainable>(
     optim: &mut ModuleOptimizer,
     shards: &[Batch],
     devices: &[Device],
-    lr: f64,
-    loss: &LossConfig,
+    step: &Step<'_>,
 ) -> Res<(M, [f64; 5])> {
     if shards.is_empty() || shards.len() > devices.len() {
         return Err(Error::Internal(format!(
@@ -79,7 +122,8 @@ pub fn train_step_multi<M: Trainable>(
     let windows: usize = shards.iter().map(Batch::len).sum();
     let pairs: Vec<f64> = shards.iter().map(coarse_pairs).collect();
     let all_pairs: f64 = pairs.iter().sum();
-    let g1 = loss.g1;
+    let g1 = step.loss.g1;
+    let ctx = step.context();
     let results = std::thread::scope(|scope| {
         let handles: Vec<_> = shards
             .iter()
@@ -92,7 +136,7 @@ pub fn train_step_multi<M: Trainable>(
                 scope.spawn(move || {
                     crate::model::layers::in_pool_on_flex(&shard.hist, move || {
                         let pred = replica.predict(shard);
-                        let terms = replica.loss(&pred, shard, loss);
+                        let terms = replica.loss(&pred, shard, ctx);
                         let values = terms.values();
                         // total = g1 coarse + (the per-window terms).
                         let coarse = terms.coarse.mul_scalar(g1);
@@ -118,7 +162,18 @@ pub fn train_step_multi<M: Trainable>(
         }
         grads.grads.push((g, device));
     }
-    let model = optim.step_multi(lr, model, grads).fork(&devices[0]);
+    let model = match step.clip {
+        // A global norm is that of the whole batch's gradient: the shards' gradients are
+        // added on the first device, clipped, and applied there.
+        Some(max) => {
+            let parts = grads.grads.into_iter().map(|(g, _)| g).collect();
+            let home = devices[0].clone().without_autodiff();
+            let mut sum = crate::clip::sum_on(parts, &model, &home);
+            model.clip_gradients(&mut sum, max);
+            optim.step(step.lr, model, sum)
+        }
+        None => optim.step_multi(step.lr, model, grads).fork(&devices[0]),
+    };
     Ok((model, terms))
 }
 
@@ -190,12 +245,14 @@ pub struct Validation {
     pub profiler: ProfilerStats,
 }
 
-/// Evaluates `model` (its inference copy) on `split`; `None` when the split has no window.
+/// Evaluates `model` (its inference copy) on `split` with the loss of `epoch`; `None` when
+/// the split has no window.
 pub fn validate<M: Trainable>(
     model: &M,
     files: &WindowFiles,
     cfg: &TrainConfig,
     split: &str,
+    epoch: usize,
     device: &Device,
 ) -> Res<Option<Validation>> {
     let model = model.valid();
@@ -212,10 +269,15 @@ pub fn validate<M: Trainable>(
     });
     let (mut n, mut terms, mut ade, mut fde) = (0usize, [0.0; 5], 0.0, 0.0);
     let mut weights = WeightSums::default();
+    let ctx = LossContext {
+        weights: &cfg.loss,
+        epoch,
+    };
     while let Some(batch) = stream.next_batch(&device)? {
+        model.check_batch(&batch)?;
         let b = batch.len() as f64;
         let pred = model.predict(&batch);
-        if let Some(w) = &pred.horizon_weights {
+        if let Some(w) = model.horizon_weights(&pred) {
             let host = w
                 .to_data()
                 .convert::<f32>()
@@ -223,8 +285,8 @@ pub fn validate<M: Trainable>(
                 .map_err(|e| Error::Internal(format!("horizon weights off the device: {e:?}")))?;
             weights.add(&host);
         }
-        let t = model.loss(&pred, &batch, &cfg.loss).values();
-        let (a, f) = min_ade_fde(&pred, &batch.ego_future);
+        let t = model.loss(&pred, &batch, ctx).values();
+        let (a, f) = model.displacement(&pred, &batch);
         for k in 0..5 {
             terms[k] += t[k] * b;
         }
@@ -365,9 +427,13 @@ pub fn train_on<M: Trainable>(
             };
             let windows: usize = shards.iter().map(Batch::len).sum();
             let ts = Instant::now();
+            let step = Step::of(cfg, epoch);
+            for shard in &shards {
+                model.check_batch(shard)?;
+            }
             let (m, terms) = match shards.as_slice() {
-                [batch] => train_step(model, &mut optim, batch, lr, &cfg.loss),
-                _ => train_step_multi(model, &mut optim, &shards, devices, lr, &cfg.loss)?,
+                [batch] => train_step(model, &mut optim, batch, &step),
+                _ => train_step_multi(model, &mut optim, &shards, devices, &step)?,
             };
             model = m;
             if !terms[0].is_finite() {
@@ -405,7 +471,7 @@ pub fn train_on<M: Trainable>(
             }
         }
         bar.finish_and_clear();
-        let val = validate(&model, files, cfg, "val", device)?;
+        let val = validate(&model, files, cfg, "val", epoch, device)?;
         if let Some(v) = &val {
             last_ade = Some(v.min_ade_m);
             log.push(LogRow {

@@ -13,7 +13,7 @@ use rhp_train::fused::{Kernels, set_kernels};
 use rhp_train::loss::LossConfig;
 use rhp_train::model::Batch;
 use rhp_train::model::config::{InputNorm, OutputScales, RhpConfig};
-use rhp_train::model_kind::Trainable;
+use rhp_train::model_kind::{LossContext, Trainable};
 use rhp_train::synthetic;
 use std::collections::BTreeMap;
 
@@ -48,7 +48,15 @@ fn loss_and_grads<M: Trainable>(
 ) -> ([f64; 5], BTreeMap<ParamId, Vec<f32>>) {
     set_kernels(kernels);
     let pred = model.predict(batch);
-    let terms = model.loss(&pred, batch, &LossConfig::new());
+    let weights = LossConfig::new();
+    let terms = model.loss(
+        &pred,
+        batch,
+        LossContext {
+            weights: &weights,
+            epoch: 0,
+        },
+    );
     let values = terms.values();
     let grads = terms.total.backward();
     let mut collect = Collect {

@@ -8,7 +8,7 @@ use rhp_train::loss::LossConfig;
 use rhp_train::model::config::{InputNorm, OutputScales, RhpConfig};
 use rhp_train::model::variant::Variant;
 use rhp_train::synthetic;
-use rhp_train::training::train_step;
+use rhp_train::training::{Step, train_step};
 
 const F: usize = 6;
 
@@ -70,7 +70,7 @@ fn overfit_steps(
     // its coarse MSE just short of a tenth (10.4 -> 1.12) after the 8-lane sums; 700 passes
     // with room.
     for _ in 0..steps {
-        let (m, v) = train_step(model, &mut optim, &batch, lr, &loss);
+        let (m, v) = train_step(model, &mut optim, &batch, &Step::new(lr, &loss));
         model = m;
         first.get_or_insert(v);
         last = v;
@@ -148,7 +148,7 @@ fn overfit_baseline(kind: rhp_train::model_kind::ModelKind) {
     };
     let batch = synthetic::batch(6, 3, F, 3, &device);
     let loss = LossConfig::new();
-    fn run<M: Trainable>(
+    fn run<M: Trainable<Output = rhp_train::model::Prediction>>(
         mut model: M,
         batch: &rhp_train::model::Batch,
         loss: &LossConfig,
@@ -159,7 +159,7 @@ fn overfit_baseline(kind: rhp_train::model_kind::ModelKind) {
         let mut first = None;
         let mut last = [0.0; 5];
         for _ in 0..steps {
-            let (m, v) = train_step(model, &mut optim, batch, 5e-3, loss);
+            let (m, v) = train_step(model, &mut optim, batch, &Step::new(5e-3, loss));
             model = m;
             first.get_or_insert(v);
             last = v;
@@ -173,7 +173,7 @@ fn overfit_baseline(kind: rhp_train::model_kind::ModelKind) {
         // 3.17 -> 1.54 m had just halved).
         ModelKind::CsLstm => run(cfg.init_cs_lstm(&stats, &device), &batch, &loss, 600),
         ModelKind::SLstm => run(cfg.init_s_lstm(&stats, &device), &batch, &loss, 300),
-        ModelKind::Rhp => unreachable!("the RHP model has its own test"),
+        ModelKind::Rhp | ModelKind::Authors => unreachable!("the RHP model has its own test"),
     };
     eprintln!("{kind}: minADE {ade0:.3} -> {ade1:.3} m; loss {first:?} -> {last:?}");
     assert!(

@@ -508,7 +508,7 @@ fn learned_baseline_runs_train_resume_and_evaluate() {
             run: name.to_string(),
             split: "test".into(),
             datasets: None,
-            checkpoint: Checkpoint::Best,
+            checkpoint: Some(Checkpoint::Best),
             baselines: vec![rhp_train::eval::baselines::Baseline::ConstantVelocity],
             batch: 4,
             device: "cpu".into(),

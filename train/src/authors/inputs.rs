@@ -13,7 +13,7 @@
 //! formulas (with its rotation quirk) are applied to them.
 use super::{AuthorsDataset, FEATURES, FT};
 use crate::error::{Error, Result};
-use rhp_schemas::features::HISTORY_STEPS;
+use rhp_schemas::features::{FUTURE_STEPS, HISTORY_STEPS, HORIZONS};
 use rhp_schemas::table::Table;
 use std::collections::HashMap;
 use std::path::Path;
@@ -342,6 +342,16 @@ pub fn window_input(
     ego: i64,
     t0: i64,
 ) -> Result<Option<WindowInput>> {
+    Ok(input_and_slots(dataset, idx, ego, t0)?.map(|(input, _)| input))
+}
+
+/// [`window_input`] and the neighbour ids of its rows 1.. (0: an empty slot).
+fn input_and_slots(
+    dataset: AuthorsDataset,
+    idx: &TrackIndex,
+    ego: i64,
+    t0: i64,
+) -> Result<Option<(WindowInput, Vec<i64>)>> {
     let step = frame_step(dataset);
     let n = dataset.agents();
     let history = |agent: i64| -> Option<Vec<usize>> {
@@ -403,11 +413,116 @@ pub fn window_input(
         AuthorsDataset::HighD => i64::from(e.x - first.x > 0.0),
         AuthorsDataset::Shrp2 => 0,
     };
-    Ok(Some(WindowInput {
-        grid,
-        adj,
-        direction,
-        signs: AxisSigns::of(dataset, road),
+    Ok(Some((
+        WindowInput {
+            grid,
+            adj,
+            direction,
+            signs: AxisSigns::of(dataset, road),
+        },
+        slots,
+    )))
+}
+
+/// One window's inputs and training targets in their loader's layout (AUTHORS-CODE.md 1.2):
+/// what their training step reads of a sample.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TrainingWindow {
+    /// The network's inputs.
+    pub input: WindowInput,
+    /// `[25, 2]` the ego's future offsets from its t0 position (ft, (y, x) as `grid`).
+    pub fut: Vec<f32>,
+    /// `[25, 2]` the ego's future velocities (ft/s, (vy, vx)).
+    pub v_fut: Vec<f32>,
+    /// `[25]` 1 where the ego's future step is in the tracks.
+    pub mask: Vec<f32>,
+    /// `[N, 5, 4]` every filled row's state at 1..5 s relative to the ego's t0 position
+    /// (m, (x, y, vx, vy)): the track where it has the frame, else constant velocity from t0;
+    /// 0 on empty rows. The coarse endpoint predictor's targets.
+    pub foe_future: Vec<f32>,
+    /// The window's heading (rad, road frame): with `input.signs`, the map to the agent frame.
+    pub heading: f64,
+}
+
+impl TrainingWindow {
+    /// The 2 x 2 map (row-major) from their raw-axis offsets (x, y) to the agent frame of
+    /// the window: `R(-heading) diag(sx, sy)` (as [`super::run::to_agent_frame`]).
+    pub fn to_agent(&self) -> [f32; 4] {
+        let (s, c) = self.heading.sin_cos();
+        let (sx, sy) = (self.input.signs.sx, self.input.signs.sy);
+        [
+            (c * sx) as f32,
+            (s * sy) as f32,
+            (-s * sx) as f32,
+            (c * sy) as f32,
+        ]
+    }
+}
+
+/// Builds the inputs and training targets of the window of `ego` at frame `t0` (heading
+/// `heading`, from the windows file); `Ok(None)` when the ego lacks its 16 history steps.
+pub fn training_window(
+    dataset: AuthorsDataset,
+    idx: &TrackIndex,
+    ego: i64,
+    t0: i64,
+    heading: f64,
+) -> Result<Option<TrainingWindow>> {
+    let Some((input, slots)) = input_and_slots(dataset, idx, ego, t0)? else {
+        return Ok(None);
+    };
+    let step = frame_step(dataset);
+    let per_second = step * (FUTURE_STEPS / HORIZONS) as i64;
+    let Some(r0) = idx.at(ego, t0) else {
+        return Ok(None);
+    };
+    let e = idx.raw(dataset, r0);
+    let mut fut = vec![0f32; FUTURE_STEPS * 2];
+    let mut v_fut = vec![0f32; FUTURE_STEPS * 2];
+    let mut mask = vec![0f32; FUTURE_STEPS];
+    for k in 0..FUTURE_STEPS {
+        if let Some(r) = idx.at(ego, t0 + (k as i64 + 1) * step) {
+            let st = idx.raw(dataset, r);
+            fut[2 * k] = ((st.y - e.y) / FT) as f32;
+            fut[2 * k + 1] = ((st.x - e.x) / FT) as f32;
+            v_fut[2 * k] = (st.vy / FT) as f32;
+            v_fut[2 * k + 1] = (st.vx / FT) as f32;
+            mask[k] = 1.0;
+        }
+    }
+    // Row ids in the input's order: the ego, then the filled neighbour slots.
+    let n = dataset.agents();
+    let mut foe_future = vec![0f32; n * HORIZONS * 4];
+    for row in 0..n {
+        if input.adj[row] == 0.0 {
+            continue;
+        }
+        let id = if row == 0 { ego } else { slots[row - 1] };
+        let Some(rj) = idx.at(id, t0) else { continue };
+        let j0 = idx.raw(dataset, rj);
+        for h in 0..HORIZONS {
+            let secs = (h + 1) as f64;
+            let st = idx
+                .at(id, t0 + (h as i64 + 1) * per_second)
+                .map(|r| idx.raw(dataset, r))
+                .map_or(
+                    (j0.x + j0.vx * secs, j0.y + j0.vy * secs, j0.vx, j0.vy),
+                    |s| (s.x, s.y, s.vx, s.vy),
+                );
+            let at = (row * HORIZONS + h) * 4;
+            foe_future[at] = (st.0 - e.x) as f32;
+            foe_future[at + 1] = (st.1 - e.y) as f32;
+            foe_future[at + 2] = st.2 as f32;
+            foe_future[at + 3] = st.3 as f32;
+        }
+    }
+    Ok(Some(TrainingWindow {
+        input,
+        fut,
+        v_fut,
+        mask,
+        foe_future,
+        heading,
     }))
 }
 

@@ -14,11 +14,14 @@
 //!
 //! The facts come from `shared/design/AUTHORS-CODE.md` (checked against the authors' source);
 //! docs/authors-checkpoints.md says how to fetch, import and evaluate the released files.
+pub mod batch;
 pub mod inputs;
+pub mod loss;
 pub mod net;
 pub mod run;
 pub mod state_dict;
 pub mod templates;
+pub mod train;
 
 use crate::error::{Error, Result};
 

@@ -11,10 +11,12 @@ use super::state_dict::StateDict;
 use super::templates::Templates;
 use super::{AuthorsDataset, FEATURES, FT, MODES};
 use crate::error::{Error, Result};
-use burn::module::{Module, Param};
+use burn::module::{Module, Param, ParamId};
 use burn::prelude::*;
-use burn::tensor::activation::{elu, relu, sigmoid, softmax};
+use burn::tensor::Distribution;
+use burn::tensor::activation::{relu, sigmoid, softmax};
 use rhp_schemas::features::{FUTURE_STEPS, HISTORY_STEPS, HORIZONS};
+use std::collections::HashSet;
 
 /// Hidden width of every part.
 pub const D: usize = 64;
@@ -27,6 +29,57 @@ const CUSTOM_SCALE: f64 = 0.125;
 const D_FF: usize = 384;
 /// LayerNorm epsilon (PyTorch's default).
 const LN_EPS: f64 = 1e-5;
+
+/// A tensor kept with the module (moved and saved with it) that is never trained: their
+/// registered buffers and plain tensors (positional encodings, intention templates).
+fn constant<const R: usize>(t: Tensor<R>) -> Param<Tensor<R>> {
+    Param::from_tensor(t).set_require_grad(false)
+}
+
+/// `base ^ exponent` element-wise with PyTorch's gradients where `base` is 0: zero for the
+/// exponent (a plain `exp(p ln x)` gives `0 * -inf`, NaN, there) and for the base. Their
+/// learned risk-field exponents meet zero gaps (overlapping vehicles) in every batch.
+fn pow_like_torch(base: Tensor<4>, exponent: Tensor<4>) -> Tensor<4> {
+    let zero = base.clone().equal_elem(0.0);
+    base.mask_fill(zero.clone(), 1.0)
+        .powf(exponent)
+        .mask_fill(zero, 0.0)
+}
+
+/// ELU with alpha 1, written so its gradient is finite for large inputs: `relu(x) +
+/// exp(min(x, 0)) - 1`. (Burn's `elu` takes `exp(x)` on the positive side too, where a large
+/// input overflows and its masked-out gradient, `0 * inf`, is NaN; their grid features in feet
+/// reach such inputs.)
+fn elu1<const R: usize>(x: Tensor<R>) -> Tensor<R> {
+    relu(x.clone()) + x.clamp_max(0.0).exp() - 1.0
+}
+
+/// A trainable parameter drawn from `dist` (on the device's seeded generator).
+fn drawn<const R: usize>(shape: [usize; R], dist: Distribution, dev: &Device) -> Param<Tensor<R>> {
+    Param::from_tensor(Tensor::random(shape, dist, dev))
+}
+
+/// A trainable parameter of zeros.
+fn zeros<const R: usize>(shape: [usize; R], dev: &Device) -> Param<Tensor<R>> {
+    Param::from_tensor(Tensor::zeros(shape, dev))
+}
+
+/// PyTorch's default of `nn.Linear`, `nn.LSTM` and the like: U(-1/sqrt(fan), 1/sqrt(fan)).
+fn torch_uniform(fan: usize) -> Distribution {
+    let b = 1.0 / (fan as f64).sqrt();
+    Distribution::Uniform(-b, b)
+}
+
+/// `nn.init.xavier_uniform_` for the given fans.
+fn xavier_uniform(fan_in: usize, fan_out: usize) -> Distribution {
+    let b = (6.0 / (fan_in + fan_out) as f64).sqrt();
+    Distribution::Uniform(-b, b)
+}
+
+/// `nn.init.xavier_normal_` with `gain` for the given fans.
+fn xavier_normal(fan_in: usize, fan_out: usize, gain: f64) -> Distribution {
+    Distribution::Normal(0.0, gain * (2.0 / (fan_in + fan_out) as f64).sqrt())
+}
 
 /// A PyTorch `nn.Linear`: `y = x W^T + b` with `W` `[out, in]`.
 #[derive(Module, Debug)]
@@ -46,6 +99,22 @@ impl TorchLinear {
         let w = sd.take(&format!("{prefix}.weight"), &[n_out, n_in])?;
         let b = sd.take(&format!("{prefix}.bias"), &[n_out])?;
         Ok(Self::from_values(w, b, n_in, n_out, dev))
+    }
+
+    /// PyTorch's default initialisation of `nn.Linear(n_in, n_out)`.
+    fn init(n_in: usize, n_out: usize, dev: &Device) -> Self {
+        Self {
+            weight: drawn([n_out, n_in], torch_uniform(n_in), dev),
+            bias: drawn([n_out], torch_uniform(n_in), dev),
+        }
+    }
+
+    /// Xavier-normal weights with `gain` and zero biases (their output and risk embeddings).
+    fn init_xavier_normal(n_in: usize, n_out: usize, gain: f64, dev: &Device) -> Self {
+        Self {
+            weight: drawn([n_out, n_in], xavier_normal(n_in, n_out, gain), dev),
+            bias: zeros([n_out], dev),
+        }
     }
 
     fn from_values(w: Vec<f32>, b: Vec<f32>, n_in: usize, n_out: usize, dev: &Device) -> Self {
@@ -69,6 +138,35 @@ impl TorchLinear {
     }
 }
 
+/// One tensor of their state dicts and the parameters it is made of, concatenated along the
+/// first axis (their packed attention projections are three parameters here).
+#[derive(Debug, Clone, PartialEq)]
+pub struct StateDictEntry {
+    /// The state-dict key.
+    pub key: String,
+    /// The tensor's shape in their layout.
+    pub shape: Vec<usize>,
+    /// The parameters, in order.
+    pub parts: Vec<ParamId>,
+}
+
+fn entry<const R: usize>(out: &mut Vec<StateDictEntry>, key: String, parts: &[&Param<Tensor<R>>]) {
+    let mut shape = parts[0].val().dims().to_vec();
+    shape[0] = parts.iter().map(|p| p.val().dims()[0]).sum();
+    out.push(StateDictEntry {
+        key,
+        shape,
+        parts: parts.iter().map(|p| p.id).collect(),
+    });
+}
+
+impl TorchLinear {
+    fn entries(&self, prefix: &str, out: &mut Vec<StateDictEntry>) {
+        entry(out, format!("{prefix}.weight"), &[&self.weight]);
+        entry(out, format!("{prefix}.bias"), &[&self.bias]);
+    }
+}
+
 /// A PyTorch `nn.LayerNorm` over the last axis (biased variance, eps 1e-5, affine).
 #[derive(Module, Debug)]
 pub struct TorchLayerNorm {
@@ -77,6 +175,18 @@ pub struct TorchLayerNorm {
 }
 
 impl TorchLayerNorm {
+    fn entries(&self, prefix: &str, out: &mut Vec<StateDictEntry>) {
+        entry(out, format!("{prefix}.weight"), &[&self.weight]);
+        entry(out, format!("{prefix}.bias"), &[&self.bias]);
+    }
+
+    fn init(dev: &Device) -> Self {
+        Self {
+            weight: Param::from_tensor(Tensor::ones([D], dev)),
+            bias: zeros([D], dev),
+        }
+    }
+
     fn load(sd: &mut StateDict, prefix: &str, dev: &Device) -> Result<Self> {
         let w = sd.take(&format!("{prefix}.weight"), &[D])?;
         let b = sd.take(&format!("{prefix}.bias"), &[D])?;
@@ -99,7 +209,9 @@ impl TorchLayerNorm {
 
 /// Head-major multi-head attention over axis 1 of `[M, L, heads * width]` tensors:
 /// head `h` uses columns `h * width .. (h + 1) * width` of q, k and v, and the heads are
-/// concatenated back in order. `mask` (`[Lq, Lk]`, additive) blocks keys.
+/// concatenated back in order. `mask` (`[Lq, Lk]`, additive) blocks keys; `dropout` is the
+/// probability of dropping an attention weight, applied in training only (an autodiff
+/// device), as PyTorch's `nn.MultiheadAttention` does.
 fn attend(
     q: Tensor<3>,
     k: Tensor<3>,
@@ -107,6 +219,7 @@ fn attend(
     heads: usize,
     scale: f64,
     mask: Option<Tensor<2>>,
+    dropout: f64,
 ) -> Tensor<3> {
     let [m, lq, inner] = q.dims();
     let lk = k.dims()[1];
@@ -117,10 +230,13 @@ fn attend(
     if let Some(mask) = mask {
         scores = scores + mask.unsqueeze::<4>();
     }
-    softmax(scores, 3)
-        .matmul(v)
-        .swap_dims(1, 2)
-        .reshape([m, lq, inner])
+    let mut weights = softmax(scores, 3);
+    if dropout > 0.0 && weights.device().is_autodiff() {
+        let keep = 1.0 - dropout;
+        let kept = weights.random_like(burn::tensor::Distribution::Bernoulli(keep));
+        weights = weights * kept / keep;
+    }
+    weights.matmul(v).swap_dims(1, 2).reshape([m, lq, inner])
 }
 
 /// Their own attention projections: qff, kff, vff (64 -> 192) and ffn (192 -> 64).
@@ -134,6 +250,23 @@ pub struct Projections {
 }
 
 impl Projections {
+    fn entries(&self, prefix: &str, out: &mut Vec<StateDictEntry>) {
+        self.q.entries(&format!("{prefix}.qff"), out);
+        self.k.entries(&format!("{prefix}.kff"), out);
+        self.v.entries(&format!("{prefix}.vff"), out);
+        self.ffn.entries(&format!("{prefix}.ffn"), out);
+    }
+
+    fn init(dev: &Device) -> Self {
+        let inner = HEADS * HEAD_W;
+        Self {
+            q: TorchLinear::init(D, inner, dev),
+            k: TorchLinear::init(D, inner, dev),
+            v: TorchLinear::init(D, inner, dev),
+            ffn: TorchLinear::init(inner, D, dev),
+        }
+    }
+
     fn load(sd: &mut StateDict, prefix: &str, dev: &Device) -> Result<Self> {
         let inner = HEADS * HEAD_W;
         Ok(Self {
@@ -153,6 +286,20 @@ pub struct Glu {
 }
 
 impl Glu {
+    fn entries(&self, prefix: &str, out: &mut Vec<StateDictEntry>) {
+        self.activation
+            .entries(&format!("{prefix}.activation_layer"), out);
+        self.gate.entries(&format!("{prefix}.gated_layer"), out);
+    }
+
+    fn init(dev: &Device) -> Self {
+        let inner = HEADS * HEAD_W;
+        Self {
+            activation: TorchLinear::init(inner, D, dev),
+            gate: TorchLinear::init(inner, D, dev),
+        }
+    }
+
     fn load(sd: &mut StateDict, prefix: &str, dev: &Device) -> Result<Self> {
         let inner = HEADS * HEAD_W;
         Ok(Self {
@@ -186,7 +333,50 @@ pub struct EncoderBlock {
     norm: TorchLayerNorm,
 }
 
+/// Their positional encoding `[1, 1, 16, 64]`: for even `i`, `sin(pos / 10000^(2i/64))` at
+/// `i` and `cos(pos / 10000^(2(i+1)/64))` at `i + 1` (the exponent uses 2i, not i).
+pub fn positional_encoding() -> Vec<f32> {
+    let mut pe = vec![0f32; HISTORY_STEPS * D];
+    for pos in 0..HISTORY_STEPS {
+        for i in (0..D).step_by(2) {
+            let p = pos as f64;
+            pe[pos * D + i] = (p / 10000f64.powf(2.0 * i as f64 / D as f64)).sin() as f32;
+            pe[pos * D + i + 1] = (p / 10000f64.powf(2.0 * (i + 1) as f64 / D as f64)).cos() as f32;
+        }
+    }
+    pe
+}
+
 impl EncoderBlock {
+    fn entries(&self, prefix: &str, out: &mut Vec<StateDictEntry>) {
+        let p = |s: &str| format!("{prefix}.{s}");
+        self.spatial.entries(&p("spatial"), out);
+        self.first_glu.entries(&p("first_glu"), out);
+        self.second_glu.entries(&p("second_glu"), out);
+        entry(out, p("position_encoding.pe"), &[&self.pe]);
+        self.qt.entries(&p("qt"), out);
+        self.kt.entries(&p("kt"), out);
+        self.vt.entries(&p("vt"), out);
+        self.norm.entries(&p("addAndNorm.normalize"), out);
+    }
+
+    fn init(dev: &Device) -> Self {
+        let inner = HEADS * HEAD_W;
+        Self {
+            spatial: Projections::init(dev),
+            first_glu: Glu::init(dev),
+            second_glu: Glu::init(dev),
+            pe: constant(Tensor::from_data(
+                TensorData::new(positional_encoding(), [1, 1, HISTORY_STEPS, D]),
+                dev,
+            )),
+            qt: TorchLinear::init(D, inner, dev),
+            kt: TorchLinear::init(D, inner, dev),
+            vt: TorchLinear::init(D, inner, dev),
+            norm: TorchLayerNorm::init(dev),
+        }
+    }
+
     fn load(sd: &mut StateDict, prefix: &str, dev: &Device) -> Result<Self> {
         let inner = HEADS * HEAD_W;
         let p = |s: &str| format!("{prefix}.{s}");
@@ -195,7 +385,7 @@ impl EncoderBlock {
             spatial: Projections::load(sd, &p("spatial"), dev)?,
             first_glu: Glu::load(sd, &p("first_glu"), dev)?,
             second_glu: Glu::load(sd, &p("second_glu"), dev)?,
-            pe: Param::from_tensor(Tensor::from_data(
+            pe: constant(Tensor::from_data(
                 TensorData::new(pe, [1, 1, HISTORY_STEPS, D]),
                 dev,
             )),
@@ -219,10 +409,11 @@ impl EncoderBlock {
             HEADS,
             CUSTOM_SCALE,
             None,
+            0.0,
         )
         .reshape([b, t, n, HEADS * HEAD_W]);
         let u = self.norm.forward(g + self.first_glu.forward(s));
-        let u = u.swap_dims(1, 2) + self.pe.val().narrow(2, 0, t);
+        let u = u.swap_dims(1, 2) + self.pe.val().detach().narrow(2, 0, t);
         let tv = attend(
             flat(self.qt.forward(u.clone()), b * n, t),
             flat(self.kt.forward(u.clone()), b * n, t),
@@ -230,6 +421,7 @@ impl EncoderBlock {
             HEADS,
             CUSTOM_SCALE,
             None,
+            0.0,
         )
         .reshape([b, n, t, HEADS * HEAD_W]);
         self.norm.forward(x + self.second_glu.forward(tv))
@@ -241,10 +433,30 @@ impl EncoderBlock {
 pub struct TorchLstm {
     w_ih: Param<Tensor<2>>,
     w_hh: Param<Tensor<2>>,
-    bias: Param<Tensor<1>>,
+    // Two biases as PyTorch keeps them: their sum is what the cell adds, but each is a
+    // parameter of its own to Adam and to the gradient norm.
+    b_ih: Param<Tensor<1>>,
+    b_hh: Param<Tensor<1>>,
 }
 
 impl TorchLstm {
+    fn entries(&self, out: &mut Vec<StateDictEntry>) {
+        entry(out, "lstm.weight_ih_l0".into(), &[&self.w_ih]);
+        entry(out, "lstm.weight_hh_l0".into(), &[&self.w_hh]);
+        entry(out, "lstm.bias_ih_l0".into(), &[&self.b_ih]);
+        entry(out, "lstm.bias_hh_l0".into(), &[&self.b_hh]);
+    }
+
+    fn init(n_in: usize, dev: &Device) -> Self {
+        let g = 4 * D;
+        Self {
+            w_ih: drawn([g, n_in], torch_uniform(D), dev),
+            w_hh: drawn([g, D], torch_uniform(D), dev),
+            b_ih: drawn([g], torch_uniform(D), dev),
+            b_hh: drawn([g], torch_uniform(D), dev),
+        }
+    }
+
     fn load(sd: &mut StateDict, n_in: usize, dev: &Device) -> Result<Self> {
         let g = 4 * D;
         let w_ih = sd.take("lstm.weight_ih_l0", &[g, n_in])?;
@@ -254,12 +466,12 @@ impl TorchLstm {
         let t2 = |v: Vec<f32>, s: [usize; 2]| {
             Param::from_tensor(Tensor::from_data(TensorData::new(v, s), dev))
         };
-        let b_ih = Tensor::<1>::from_data(TensorData::new(b_ih, [g]), dev);
-        let b_hh = Tensor::<1>::from_data(TensorData::new(b_hh, [g]), dev);
+        let t1 = |v: Vec<f32>| Param::from_tensor(Tensor::from_data(TensorData::new(v, [g]), dev));
         Ok(Self {
             w_ih: t2(w_ih, [g, n_in]),
             w_hh: t2(w_hh, [g, D]),
-            bias: Param::from_tensor(b_ih + b_hh),
+            b_ih: t1(b_ih),
+            b_hh: t1(b_hh),
         })
     }
 
@@ -268,7 +480,7 @@ impl TorchLstm {
         let [m, t, n_in] = x.dims();
         let dev = x.device();
         let xg = (x.reshape([m * t, n_in]).matmul(self.w_ih.val().transpose())
-            + self.bias.val().unsqueeze::<2>())
+            + (self.b_ih.val() + self.b_hh.val()).unsqueeze::<2>())
         .reshape([m, t, 4 * D]);
         let w_hh = self.w_hh.val().transpose();
         let mut h = Tensor::<2>::zeros([m, D], &dev);
@@ -302,6 +514,38 @@ pub struct TorchMha {
 }
 
 impl TorchMha {
+    fn entries(&self, prefix: &str, out: &mut Vec<StateDictEntry>) {
+        entry(
+            out,
+            format!("{prefix}.in_proj_weight"),
+            &[&self.q.weight, &self.k.weight, &self.v.weight],
+        );
+        entry(
+            out,
+            format!("{prefix}.in_proj_bias"),
+            &[&self.q.bias, &self.k.bias, &self.v.bias],
+        );
+        self.out.entries(&format!("{prefix}.out_proj"), out);
+    }
+
+    /// `nn.MultiheadAttention`'s own initialisation: the packed in_proj Xavier-uniform over
+    /// `[192, 64]`, zero in_proj and out_proj biases, out_proj weights as `nn.Linear`'s.
+    fn init(dev: &Device) -> Self {
+        let part = || TorchLinear {
+            weight: drawn([D, D], xavier_uniform(D, 3 * D), dev),
+            bias: zeros([D], dev),
+        };
+        Self {
+            q: part(),
+            k: part(),
+            v: part(),
+            out: TorchLinear {
+                weight: drawn([D, D], torch_uniform(D), dev),
+                bias: zeros([D], dev),
+            },
+        }
+    }
+
     fn load(sd: &mut StateDict, prefix: &str, dev: &Device) -> Result<Self> {
         let w = sd.take(&format!("{prefix}.in_proj_weight"), &[3 * D, D])?;
         let b = sd.take(&format!("{prefix}.in_proj_bias"), &[3 * D])?;
@@ -322,7 +566,13 @@ impl TorchMha {
         })
     }
 
-    fn forward(&self, query: Tensor<3>, kv: Tensor<3>, mask: Option<Tensor<2>>) -> Tensor<3> {
+    fn forward(
+        &self,
+        query: Tensor<3>,
+        kv: Tensor<3>,
+        mask: Option<Tensor<2>>,
+        dropout: f64,
+    ) -> Tensor<3> {
         let scale = 1.0 / ((D / HEADS) as f64).sqrt();
         let ctx = attend(
             self.q.forward(query),
@@ -331,6 +581,7 @@ impl TorchMha {
             HEADS,
             scale,
             mask,
+            dropout,
         );
         self.out.forward(ctx)
     }
@@ -349,6 +600,29 @@ pub struct TorchDecoderLayer {
 }
 
 impl TorchDecoderLayer {
+    fn entries(&self, prefix: &str, out: &mut Vec<StateDictEntry>) {
+        let p = |s: &str| format!("{prefix}.{s}");
+        self.self_attn.entries(&p("self_attn"), out);
+        self.cross_attn.entries(&p("multihead_attn"), out);
+        self.linear1.entries(&p("linear1"), out);
+        self.linear2.entries(&p("linear2"), out);
+        self.norm1.entries(&p("norm1"), out);
+        self.norm2.entries(&p("norm2"), out);
+        self.norm3.entries(&p("norm3"), out);
+    }
+
+    fn init(dev: &Device) -> Self {
+        Self {
+            self_attn: TorchMha::init(dev),
+            cross_attn: TorchMha::init(dev),
+            linear1: TorchLinear::init(D, D_FF, dev),
+            linear2: TorchLinear::init(D_FF, D, dev),
+            norm1: TorchLayerNorm::init(dev),
+            norm2: TorchLayerNorm::init(dev),
+            norm3: TorchLayerNorm::init(dev),
+        }
+    }
+
     fn load(sd: &mut StateDict, prefix: &str, dev: &Device) -> Result<Self> {
         let p = |s: &str| format!("{prefix}.{s}");
         Ok(Self {
@@ -365,10 +639,10 @@ impl TorchDecoderLayer {
     fn forward(&self, x: Tensor<3>, memory: Tensor<3>, causal: Tensor<2>) -> Tensor<3> {
         let x = self
             .norm1
-            .forward(x.clone() + self.self_attn.forward(x.clone(), x, Some(causal)));
+            .forward(x.clone() + self.self_attn.forward(x.clone(), x, Some(causal), 0.0));
         let x = self
             .norm2
-            .forward(x.clone() + self.cross_attn.forward(x, memory, None));
+            .forward(x.clone() + self.cross_attn.forward(x, memory, None, 0.0));
         let ff = self.linear2.forward(relu(self.linear1.forward(x.clone())));
         self.norm3.forward(x + ff)
     }
@@ -406,23 +680,47 @@ fn objective(
         FieldParams::Learned([d, t, bp, bt]) => {
             let shape = dm2.dims();
             (
-                (dm2 / d).powf(bp.expand(shape)),
-                (td / t).powf(bt.expand(shape)),
+                pow_like_torch(dm2 / d, bp.expand(shape)),
+                pow_like_torch(td / t, bt.expand(shape)),
             )
         }
     };
     miss.neg().exp() * time.neg().exp() * moving
 }
 
-/// The dataset configuration as a module constant.
+/// The configuration as a module constant: the dataset's, and the dropout of the risk
+/// cross-attention (theirs: 0.3, in training only).
 #[derive(Debug, Clone, Copy)]
-struct Config(AuthorsDataset);
+struct Config {
+    dataset: AuthorsDataset,
+    risk_dropout: f64,
+}
+
+/// Their dropout on the risk cross-attention's weights.
+pub const RISK_DROPOUT: f64 = 0.3;
+
+/// The template sets and channels `dataset`'s network takes.
+fn check_templates(dataset: AuthorsDataset, templates: &Templates) -> Result<()> {
+    let want_sets = match dataset {
+        AuthorsDataset::HighD => 2,
+        AuthorsDataset::Shrp2 => 1,
+    };
+    if templates.sets != want_sets || templates.channels != dataset.template_channels() {
+        return Err(Error::Input(format!(
+            "{dataset} needs {want_sets} template set(s) of {} channels, got {} of {}",
+            dataset.template_channels(),
+            templates.sets,
+            templates.channels
+        )));
+    }
+    Ok(())
+}
 
 /// The whole network with the templates it was imported with.
 #[derive(Module, Debug)]
 pub struct AuthorsNet {
     #[module(skip)]
-    dataset: Config,
+    config: Config,
     // Encoder.
     linear1: TorchLinear,
     lstm: TorchLstm,
@@ -483,18 +781,7 @@ impl AuthorsNet {
         templates: &Templates,
         dev: &Device,
     ) -> Result<Self> {
-        let want_sets = match dataset {
-            AuthorsDataset::HighD => 2,
-            AuthorsDataset::Shrp2 => 1,
-        };
-        if templates.sets != want_sets || templates.channels != dataset.template_channels() {
-            return Err(Error::Input(format!(
-                "{dataset} needs {want_sets} template set(s) of {} channels, got {} of {}",
-                dataset.template_channels(),
-                templates.sets,
-                templates.channels
-            )));
-        }
+        check_templates(dataset, templates)?;
         let e = &mut encoder;
         let linear1 = TorchLinear::load(e, "linear1", FEATURES, 32, dev)?;
         let lstm = TorchLstm::load(e, 32, dev)?;
@@ -535,7 +822,10 @@ impl AuthorsNet {
         decoder.finish()?;
         let tshape = [templates.sets, templates.j, HORIZONS, templates.channels];
         Ok(Self {
-            dataset: Config(dataset),
+            config: Config {
+                dataset,
+                risk_dropout: RISK_DROPOUT,
+            },
             linear1,
             lstm,
             blocks,
@@ -554,16 +844,110 @@ impl AuthorsNet {
             prob_predictor,
             risk_embed,
             horizon_attn,
-            templates: Param::from_tensor(Tensor::from_data(
+            templates: constant(Tensor::from_data(
                 TensorData::new(templates.values.clone(), tshape),
                 dev,
             )),
         })
     }
 
+    /// A freshly initialised network of `dataset` over `templates`, as their modules start
+    /// (PyTorch's default initialisations, theirs where they set one: Xavier-uniform queries,
+    /// Xavier-normal output and risk embedding with gain sqrt 2, zero risk-field offsets),
+    /// drawn on the device's seeded generator.
+    pub fn init(dataset: AuthorsDataset, templates: &Templates, dev: &Device) -> Result<Self> {
+        check_templates(dataset, templates)?;
+        let gain = std::f64::consts::SQRT_2;
+        let tshape = [templates.sets, templates.j, HORIZONS, templates.channels];
+        // Xavier fans of the 4-D [25, 1, 6, 64] queries: fan_in = 1 * 384, fan_out = 25 * 384.
+        let receptive = MODES * D;
+        Ok(Self {
+            config: Config {
+                dataset,
+                risk_dropout: RISK_DROPOUT,
+            },
+            linear1: TorchLinear::init(FEATURES, 32, dev),
+            lstm: TorchLstm::init(32, dev),
+            blocks: (0..dataset.encoder_blocks())
+                .map(|_| EncoderBlock::init(dev))
+                .collect(),
+            goal_pred: TorchLinear::init(HISTORY_STEPS * D, HORIZONS * 4, dev),
+            queries: drawn(
+                [FUTURE_STEPS, 1, MODES, D],
+                xavier_uniform(receptive, FUTURE_STEPS * receptive),
+                dev,
+            ),
+            risk_para: zeros([11], dev),
+            risk_attn: TorchMha::init(dev),
+            decoder_layers: (0..dataset.decoder_layers())
+                .map(|_| TorchDecoderLayer::init(dev))
+                .collect(),
+            obs1: TorchLinear::init_xavier_normal(D, D, gain, dev),
+            obs2: TorchLinear::init_xavier_normal(D, D, gain, dev),
+            obs3: TorchLinear::init_xavier_normal(D, 7, gain, dev),
+            mlp_prob: TorchLinear::init(FUTURE_STEPS, 1, dev),
+            prob_predictor: TorchLinear::init(D, 1, dev),
+            risk_embed: TorchLinear::init_xavier_normal(
+                dataset.risk_embedding_inputs(),
+                D,
+                gain,
+                dev,
+            ),
+            horizon_attn: Projections::init(dev),
+            templates: constant(Tensor::from_data(
+                TensorData::new(templates.values.clone(), tshape),
+                dev,
+            )),
+        })
+    }
+
+    /// The same network with dropout `p` on the risk cross-attention's weights in training
+    /// (theirs: [`RISK_DROPOUT`]; 0 for the step-for-step comparison with PyTorch).
+    pub fn with_risk_dropout(mut self, p: f64) -> Self {
+        self.config.risk_dropout = p;
+        self
+    }
+
+    /// The parameters of each of their three modules, the groups their training clips
+    /// separately: encoder (`_gda.tar`), coarse endpoint predictor (`_f.tar`), risk profiler
+    /// and decoder (`_g.tar`).
+    pub fn clip_groups(&self) -> [HashSet<ParamId>; 3] {
+        self.state_dict_layout()
+            .map(|entries| entries.into_iter().flat_map(|e| e.parts).collect())
+    }
+
+    /// Where each tensor of their three state dicts (`_gda`, `_f`, `_g`, in that order) is
+    /// in this network: the key, their shape and the parameters it is made of.
+    pub fn state_dict_layout(&self) -> [Vec<StateDictEntry>; 3] {
+        let mut encoder = Vec::new();
+        self.linear1.entries("linear1", &mut encoder);
+        self.lstm.entries(&mut encoder);
+        for (i, b) in self.blocks.iter().enumerate() {
+            b.entries(&format!("encoder_blocks.{i}"), &mut encoder);
+        }
+        let mut predictor = Vec::new();
+        self.goal_pred.entries("goal_pred", &mut predictor);
+        let mut d = Vec::new();
+        entry(&mut d, "Q".into(), &[&self.queries]);
+        entry(&mut d, "risk_para".into(), &[&self.risk_para]);
+        self.risk_attn.entries("risk_attn_layers", &mut d);
+        for (i, l) in self.decoder_layers.iter().enumerate() {
+            l.entries(&format!("tx_decoder.{i}"), &mut d);
+        }
+        let obs = "output_model.observation_model";
+        self.obs1.entries(&format!("{obs}.0"), &mut d);
+        self.obs2.entries(&format!("{obs}.2"), &mut d);
+        self.obs3.entries(&format!("{obs}.4"), &mut d);
+        self.mlp_prob.entries("mlp_prob", &mut d);
+        self.prob_predictor.entries("prob_predictor", &mut d);
+        self.risk_embed.entries("riskembed1.0", &mut d);
+        self.horizon_attn.entries("transition_encode", &mut d);
+        [encoder, predictor, d]
+    }
+
     /// The configuration.
     pub fn dataset(&self) -> AuthorsDataset {
-        self.dataset.0
+        self.config.dataset
     }
 
     /// Intentions per template set.
@@ -574,7 +958,7 @@ impl AuthorsNet {
     /// The encoder: `[B, N, 16, 13]` -> `[B, N, 16, 64]` (adj is not used: no padding mask).
     pub fn encode(&self, grid: Tensor<4>) -> Tensor<4> {
         let [b, n, t, f] = grid.dims();
-        let x = elu(self.linear1.forward(grid.reshape([b * n, t, f])), 1.0);
+        let x = elu1(self.linear1.forward(grid.reshape([b * n, t, f])));
         let mut h = self.lstm.forward(x).reshape([b, n, t, D]);
         for block in &self.blocks {
             h = block.forward(h);
@@ -592,7 +976,7 @@ impl AuthorsNet {
             .reshape([b, n, HORIZONS, 4]);
         let last = grid.dims()[2] - 1;
         let rel = grid.narrow(2, last, 1).narrow(3, 9, 2); // [B, N, 1, 2] (y, x) ft
-        let [sx, sy, svx, svy] = self.dataset.0.endpoint_scale();
+        let [sx, sy, svx, svy] = self.config.dataset.endpoint_scale();
         let col = |i: usize| o.clone().narrow(3, i, 1);
         let x = col(0) * sx + rel.clone().narrow(3, 1, 1) * FT;
         let y = col(1) * sy + rel.narrow(3, 0, 1) * FT;
@@ -609,10 +993,10 @@ impl AuthorsNet {
         endpoints: Tensor<4>,
         grid: Tensor<4>,
     ) -> (Tensor<4>, Tensor<4>, Tensor<4>) {
-        let ds = self.dataset.0;
+        let ds = self.config.dataset;
         let [b, n, _, _] = endpoints.dims();
         let m = n - 1;
-        let all = self.templates.val();
+        let all = self.templates.val().detach();
         let [_, j, _, c] = all.dims();
         let e = match ds {
             AuthorsDataset::HighD => all.select(0, direction),
@@ -672,7 +1056,7 @@ impl AuthorsNet {
             AuthorsDataset::HighD => {
                 let shape = gx.dims();
                 let bx = (speed_x.clone() * 0.04 + 2.0).expand(shape);
-                let sx = (gx.clone() / speed_x.clone()).abs().powf(bx);
+                let sx = pow_like_torch((gx.clone() / speed_x.clone()).abs(), bx);
                 let sy = (gy.clone() / (speed_x * 0.03)).abs().powf_scalar(5.5);
                 let s = (-(sx) - sy).exp() * present.clone();
                 (
@@ -695,8 +1079,8 @@ impl AuthorsNet {
                 let bx = (speed_x * (pi(4) + 0.04) + pi(5) + 2.0).clamp_min(1.0);
                 let by = (pi(6) + 5.5).clamp_min(1.0);
                 let shape = gx.dims();
-                let sx = (gx.clone() / gxs).abs().powf(bx.expand(shape));
-                let sy = (gy.clone() / gys).abs().powf(by.expand(shape));
+                let sx = pow_like_torch((gx.clone() / gxs).abs(), bx.expand(shape));
+                let sy = pow_like_torch((gy.clone() / gys).abs(), by.expand(shape));
                 let s = (-(sx) - sy).exp() * present.clone();
                 let learned = [
                     (pi(7) + 5.0).clamp_min(1.0),
@@ -763,7 +1147,10 @@ impl AuthorsNet {
         let causal =
             Tensor::<2>::from_data(TensorData::new(causal, [FUTURE_STEPS, FUTURE_STEPS]), &dev);
         for layer in &self.decoder_layers {
-            out = out.clone() + self.risk_attn.forward(out, memory.clone(), None);
+            out = out.clone()
+                + self
+                    .risk_attn
+                    .forward(out, memory.clone(), None, self.config.risk_dropout);
             out = layer.forward(out, context.clone(), causal.clone());
         }
         let raw = self
@@ -792,12 +1179,14 @@ impl AuthorsNet {
 
     /// The whole network, in the order of their evaluation.
     pub fn forward(&self, input: &AuthorsInput) -> AuthorsOutput {
-        let ds = self.dataset.0;
+        let ds = self.config.dataset;
         let values = self.encode(input.grid.clone());
         let endpoints = self.endpoints(input.grid.clone(), input.adj.clone(), values.clone());
+        // The decoder reads the coarse endpoints detached: the predictor learns from its own
+        // loss alone (their `foe_goal.detach()`).
         let (s, o, e) = self.risk(
             input.direction.clone(),
-            endpoints.clone(),
+            endpoints.clone().detach(),
             input.grid.clone(),
         );
         let [b, j, h, c] = e.dims();
@@ -817,7 +1206,7 @@ impl AuthorsNet {
         let v = ha.v.forward(r).reshape([b * j, h, inner]);
         let profile = ha
             .ffn
-            .forward(attend(q, k, v, HEADS, CUSTOM_SCALE, None))
+            .forward(attend(q, k, v, HEADS, CUSTOM_SCALE, None, 0.0))
             .reshape([b, j, D]);
         let t = values.dims()[2];
         let ego = values.narrow(1, 0, 1).reshape([b, t, D]);

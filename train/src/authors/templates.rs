@@ -93,7 +93,7 @@ fn variant_name(d: &matfile::NumericData) -> &'static str {
 /// The network's templates: `[sets, J, 5, channels]` row-major, feet, (x, y, vx, vy[, psi]).
 /// highD has two sets (index 0 = `ego_goal_down.mat`, 1 = `ego_goal_up.mat`, chosen per
 /// window by the driving direction), SHRP2 one.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Templates {
     /// Template sets (2 highD, 1 SHRP2).
     pub sets: usize,

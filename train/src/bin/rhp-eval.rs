@@ -64,9 +64,10 @@ struct RunCli {
     /// Comma-separated datasets to evaluate on [default: the run's training datasets].
     #[arg(long, value_delimiter = ',')]
     datasets: Option<Vec<String>>,
-    /// Which model of the run: `best` (lowest validation loss) or `last`.
-    #[arg(long, default_value = "best", value_parser = clap::builder::PossibleValuesParser::new(Checkpoint::NAMES).try_map(|s| s.parse::<Checkpoint>()))]
-    checkpoint: Checkpoint,
+    /// Which model of the run: `best` (lowest validation loss) or `last` [default: last for
+    /// --model authors runs, as the authors release their last epoch; best otherwise].
+    #[arg(long, value_parser = clap::builder::PossibleValuesParser::new(Checkpoint::NAMES).try_map(|s| s.parse::<Checkpoint>()))]
+    checkpoint: Option<Checkpoint>,
     /// Comma-separated baselines evaluated beside the model (`cv`, `ca`; empty for none).
     #[arg(long, default_value = "cv,ca", value_delimiter = ',')]
     baselines: Vec<String>,

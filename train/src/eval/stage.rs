@@ -44,8 +44,10 @@ pub struct EvalOptions {
     /// Datasets whose windows are evaluated (`None`: the run's training datasets; others
     /// measure how the model carries over).
     pub datasets: Option<Vec<String>>,
-    /// Which saved model of the run.
-    pub checkpoint: Checkpoint,
+    /// Which saved model of the run (`None`: the run's default, the last epoch's for the
+    /// authors' model trained here (their released files are their last epoch's), the best by
+    /// validation loss otherwise).
+    pub checkpoint: Option<Checkpoint>,
     /// Baselines evaluated beside the model.
     pub baselines: Vec<Baseline>,
     /// Windows per forward pass.
@@ -72,7 +74,7 @@ impl EvalOptions {
             run: run.to_string(),
             split: "test".to_string(),
             datasets: None,
-            checkpoint: Checkpoint::Best,
+            checkpoint: None,
             baselines: vec![Baseline::ConstantVelocity, Baseline::ConstantAcceleration],
             batch: 256,
             device: "cpu".to_string(),
@@ -185,7 +187,7 @@ pub fn run(options: &EvalOptions) -> Result<EvalReport> {
         )
     } else {
         let cfg = run_dir.read_config()?;
-        let model_file = match options.checkpoint {
+        let model_file = match checkpoint_of(options, &cfg) {
             Checkpoint::Best => run_dir.best().join("model.bpk"),
             Checkpoint::Last => run_dir
                 .latest_checkpoint()?
@@ -196,13 +198,23 @@ pub fn run(options: &EvalOptions) -> Result<EvalReport> {
     };
     let datasets = options.datasets.as_ref().unwrap_or(&run_datasets);
     let files = WindowFiles::discover(&options.store, datasets)?;
+    let resolved = if authors_run {
+        None
+    } else {
+        Some(checkpoint_of(options, &run_dir.read_config()?))
+    };
+    let options = &EvalOptions {
+        checkpoint: resolved,
+        ..options.clone()
+    };
     let config = EvalConfig {
         run: &options.run,
         split: &options.split,
         datasets,
-        checkpoint: match options.checkpoint {
-            Checkpoint::Best => "best",
-            Checkpoint::Last => "last",
+        checkpoint: match (authors_run, &resolved) {
+            (true, _) => "imported",
+            (false, Some(Checkpoint::Best)) => "best",
+            (false, _) => "last",
         },
         baselines: options.baselines.iter().map(|b| b.name()).collect(),
         plot_windows: options.plot_windows,
@@ -641,8 +653,17 @@ fn window_plot(
     }
 }
 
+/// The saved model of a run that `options` evaluate: the one asked for, else the run's
+/// default ([`EvalOptions::checkpoint`]).
+fn checkpoint_of(options: &EvalOptions, cfg: &crate::run::TrainConfig) -> Checkpoint {
+    options.checkpoint.unwrap_or(match cfg.kind {
+        crate::model_kind::ModelKind::Authors => Checkpoint::Last,
+        _ => Checkpoint::Best,
+    })
+}
+
 /// The model a run holds: one trained here (RHP or a learned baseline), or the authors'
-/// imported checkpoints.
+/// network (their imported checkpoints, or trained here with `--model authors`).
 // One per evaluation, moved once: the size of the trained model's variant does not matter.
 #[allow(clippy::large_enum_variant)]
 enum EvalModel {
@@ -658,13 +679,21 @@ impl EvalModel {
             let p = crate::authors::run::AuthorsPredictor::new(net, &options.store, plain.clone());
             return Ok(Self::Authors(Box::new(p)));
         }
+        let run = RunDir::new(&options.store, &options.run);
+        let cfg = run.read_config()?;
+        let which = checkpoint_of(options, &cfg);
+        if let Some(a) = &cfg.authors {
+            let templates = crate::authors::train::read_templates(&run)?;
+            let net = crate::authors::net::AuthorsNet::init(a.dataset, &templates, plain)?;
+            let path = crate::inference::model_file(&run, which)?;
+            let model = crate::authors::train::AuthorsModel::new(net, a);
+            let net = crate::run::load_model_record(model, &path)?.net;
+            let p = crate::authors::run::AuthorsPredictor::new(net, &options.store, plain.clone());
+            return Ok(Self::Authors(Box::new(p)));
+        }
         // A run of any kind, labelled by the run's name.
-        let (_cfg, model) = crate::model_kind::load_any_run(
-            &options.store,
-            &options.run,
-            options.checkpoint,
-            device,
-        )?;
+        let (_cfg, model) =
+            crate::model_kind::load_any_run(&options.store, &options.run, which, device)?;
         use burn::module::Module;
         Ok(Self::Trained(model.valid(), plain.clone()))
     }

@@ -69,6 +69,10 @@ pub struct Batch {
     pub endpoints: Tensor<4>,
     /// Where `endpoints` exist [B, A, 5].
     pub endpoints_valid: Tensor<3, Bool>,
+    /// The same windows as the authors' network reads them (their features, slots, feet and
+    /// targets, built from `tracks`), where the loader was asked for them
+    /// ([`crate::data::WindowFiles::with_authors`]).
+    pub authors: Option<crate::authors::batch::AuthorsBatch>,
 }
 
 impl Batch {
@@ -100,6 +104,7 @@ impl Batch {
             ego_future: self.ego_future.to_device(device),
             endpoints: self.endpoints.to_device(device),
             endpoints_valid: self.endpoints_valid.to_device(device),
+            authors: self.authors.map(|a| a.to_device(device)),
         }
     }
 }

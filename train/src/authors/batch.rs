@@ -1,0 +1,102 @@
+//! A training batch of the authors' network: their inputs and targets
+//! ([`super::inputs::TrainingWindow`]) of the windows of one loader batch, on the device.
+use super::inputs::TrainingWindow;
+use super::net::AuthorsInput;
+use super::{AuthorsDataset, FEATURES};
+use burn::prelude::*;
+use rhp_schemas::features::{FUTURE_STEPS, HISTORY_STEPS, HORIZONS};
+
+/// What their training step reads of a batch (AUTHORS-CODE.md 1.2, 3), and the map of their
+/// outputs to this project's agent frame (for the metrics).
+#[derive(Debug, Clone)]
+pub struct AuthorsBatch {
+    /// The network's inputs.
+    pub input: AuthorsInput,
+    /// `[B, 25, 2]` the ego's future offsets (ft, (y, x)).
+    pub fut: Tensor<3>,
+    /// `[B, 25, 2]` the ego's future velocities (ft/s, (vy, vx)).
+    pub v_fut: Tensor<3>,
+    /// `[B, 25]` 1 where a future step exists.
+    pub mask: Tensor<2>,
+    /// `[B, N, 5, 4]` the rows' states at 1..5 s (m, (x, y, vx, vy), ego-relative); the
+    /// coarse endpoints' targets.
+    pub foe_future: Tensor<4>,
+    /// `[B, 2, 2]` raw-axis offsets (x, y) to agent-frame offsets, per window.
+    pub to_agent: Tensor<3>,
+}
+
+impl AuthorsBatch {
+    /// The batch of `windows` (in order) of `dataset`'s configuration, on `device`.
+    pub fn new(dataset: AuthorsDataset, windows: &[&TrainingWindow], device: &Device) -> Self {
+        let b = windows.len();
+        let n = dataset.agents();
+        let cat = |f: fn(&TrainingWindow) -> &[f32]| -> Vec<f32> {
+            windows.iter().flat_map(|w| f(w).iter().copied()).collect()
+        };
+        let grid = cat(|w| &w.input.grid);
+        let adj = cat(|w| &w.input.adj);
+        let direction: Vec<i64> = windows.iter().map(|w| w.input.direction).collect();
+        let to_agent: Vec<f32> = windows.iter().flat_map(|w| w.to_agent()).collect();
+        Self {
+            input: AuthorsInput {
+                grid: Tensor::from_data(
+                    TensorData::new(grid, [b, n, HISTORY_STEPS, FEATURES]),
+                    device,
+                ),
+                adj: Tensor::from_data(TensorData::new(adj, [b, n]), device),
+                direction: Tensor::from_data(TensorData::new(direction, [b]), device),
+            },
+            fut: Tensor::from_data(
+                TensorData::new(cat(|w| &w.fut), [b, FUTURE_STEPS, 2]),
+                device,
+            ),
+            v_fut: Tensor::from_data(
+                TensorData::new(cat(|w| &w.v_fut), [b, FUTURE_STEPS, 2]),
+                device,
+            ),
+            mask: Tensor::from_data(TensorData::new(cat(|w| &w.mask), [b, FUTURE_STEPS]), device),
+            foe_future: Tensor::from_data(
+                TensorData::new(cat(|w| &w.foe_future), [b, n, HORIZONS, 4]),
+                device,
+            ),
+            to_agent: Tensor::from_data(TensorData::new(to_agent, [b, 2, 2]), device),
+        }
+    }
+
+    /// Moves every tensor to `device`.
+    pub fn to_device(self, device: &Device) -> Self {
+        Self {
+            input: AuthorsInput {
+                grid: self.input.grid.to_device(device),
+                adj: self.input.adj.to_device(device),
+                direction: self.input.direction.to_device(device),
+            },
+            fut: self.fut.to_device(device),
+            v_fut: self.v_fut.to_device(device),
+            mask: self.mask.to_device(device),
+            foe_future: self.foe_future.to_device(device),
+            to_agent: self.to_agent.to_device(device),
+        }
+    }
+
+    /// Windows in the batch.
+    pub fn len(&self) -> usize {
+        self.mask.dims()[0]
+    }
+
+    /// Whether the batch holds no window.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Position means of their output `[B, 6, 25, 7]` in the agent frame `[B, 6, 25, 2]` (m).
+    pub fn agent_frame_mu(&self, trajectory: &Tensor<4>) -> Tensor<4> {
+        let [b, c, t, _] = trajectory.dims();
+        // Channels 0, 1 are (y, x) in feet: (x, y) in metres, then the window's map.
+        let yx = trajectory.clone().narrow(3, 0, 2) * super::FT;
+        let xy = Tensor::cat(vec![yx.clone().narrow(3, 1, 1), yx.narrow(3, 0, 1)], 3);
+        xy.reshape([b, c * t, 2])
+            .matmul(self.to_agent.clone().swap_dims(1, 2))
+            .reshape([b, c, t, 2])
+    }
+}

@@ -1,0 +1,438 @@
+//! The authors' training step here against theirs in PyTorch, step for step: the committed
+//! fixtures (bench/authors/make_train_fixtures.py: their modules' initial state dicts, three
+//! batches in their loader's layout, their loss terms, gradients and the parameters after
+//! three optimiser steps, dropout off) go through `rhp_train`'s own step (the loss of
+//! `authors::loss`, the clipping of each of their three modules to a global norm of 10, Adam,
+//! the learning-rate decay crossed once).
+use burn::optim::{AdamConfig, GradientsParams};
+use burn::prelude::*;
+use rhp_train::authors::batch::AuthorsBatch;
+use rhp_train::authors::net::{AuthorsInput, AuthorsNet, StateDictEntry};
+use rhp_train::authors::state_dict::StateDict;
+use rhp_train::authors::templates::Templates;
+use rhp_train::authors::train::{AuthorsModel, AuthorsTrainConfig, CLIP_NORM};
+use rhp_train::authors::{AuthorsDataset, FEATURES};
+use rhp_train::loss::LossConfig;
+use rhp_train::model::Batch;
+use rhp_train::model_kind::{LossContext, Trainable};
+use rhp_train::training::{Step, train_step};
+use std::collections::{BTreeMap, HashMap};
+use std::path::{Path, PathBuf};
+
+fn fixture(ds: AuthorsDataset) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/fixtures/authors_train")
+        .join(ds.folder())
+}
+
+/// Every tensor of a torch.save'd dict, any dtype, as (shape, f64 values).
+fn read_all(path: &Path) -> BTreeMap<String, (Vec<usize>, Vec<f64>)> {
+    use pytorch_reader::DType;
+    let r = pytorch_reader::PytorchReader::new(path).unwrap();
+    let mut out = BTreeMap::new();
+    for (name, t) in r.tensors() {
+        let b = t.read().unwrap();
+        let v: Vec<f64> = match t.dtype() {
+            DType::F32 => b
+                .chunks_exact(4)
+                .map(|c| f32::from_ne_bytes(c.try_into().unwrap()) as f64)
+                .collect(),
+            DType::F64 => b
+                .chunks_exact(8)
+                .map(|c| f64::from_ne_bytes(c.try_into().unwrap()))
+                .collect(),
+            DType::I64 => b
+                .chunks_exact(8)
+                .map(|c| i64::from_ne_bytes(c.try_into().unwrap()) as f64)
+                .collect(),
+            other => panic!("{name}: dtype {other:?}"),
+        };
+        out.insert(name.clone(), (t.shape().to_vec(), v));
+    }
+    out
+}
+
+struct Fixture {
+    ds: AuthorsDataset,
+    dir: PathBuf,
+    steps: BTreeMap<String, (Vec<usize>, Vec<f64>)>,
+}
+
+impl Fixture {
+    fn load(ds: AuthorsDataset) -> Self {
+        let dir = fixture(ds);
+        let steps = read_all(&dir.join("steps.pt"));
+        Self { ds, dir, steps }
+    }
+
+    fn get(&self, key: &str) -> &(Vec<usize>, Vec<f64>) {
+        self.steps
+            .get(key)
+            .unwrap_or_else(|| panic!("{key} not in steps.pt"))
+    }
+
+    fn scalar(&self, key: &str) -> f64 {
+        self.get(key).1[0]
+    }
+
+    fn f32s(&self, key: &str) -> Vec<f32> {
+        self.get(key).1.iter().map(|v| *v as f32).collect()
+    }
+
+    /// The network of the `init_*` (or `final_*`) state dicts.
+    fn net(&self, which: &str, dev: &Device) -> AuthorsNet {
+        let sd = |m: &str| StateDict::read(&self.dir.join(format!("{which}_{m}.tar"))).unwrap();
+        let templates = Templates::read(self.ds, &self.dir).unwrap();
+        AuthorsNet::from_state_dicts(self.ds, sd("gda"), sd("f"), sd("g"), &templates, dev).unwrap()
+    }
+
+    /// Step `s`'s batch: their inputs and targets in a `Batch` (whose own fields, which their
+    /// network does not read, are a generated stand-in).
+    fn batch(&self, s: usize, dev: &Device) -> Batch {
+        let k = |name: &str| format!("s{s}.{name}");
+        let grid_shape = self.get(&k("grid_feature")).0.clone();
+        let (b, n) = (grid_shape[0], grid_shape[1]);
+        let t = |name: &str, shape: Vec<usize>| {
+            Tensor::<1>::from_data(
+                TensorData::new(self.f32s(&k(name)), [shape.iter().product::<usize>()]),
+                dev,
+            )
+        };
+        let ego = self.get(&k("ego_current")).1.clone();
+        let direction: Vec<i64> = match self.ds {
+            AuthorsDataset::HighD => (0..b).map(|i| ego[i * 3 + 2] as i64).collect(),
+            AuthorsDataset::Shrp2 => vec![0; b],
+        };
+        // foe_future [B, N, 6, 8]: the targets are indices 1..5, channels 0..4.
+        let foe = t("foe_future", vec![b, n, 6, 8])
+            .reshape([b, n, 6, 8])
+            .narrow(2, 1, 5)
+            .narrow(3, 0, 4);
+        let identity: Vec<f32> = (0..b).flat_map(|_| [1.0, 0.0, 0.0, 1.0]).collect();
+        let authors = AuthorsBatch {
+            input: AuthorsInput {
+                grid: t("grid_feature", grid_shape.clone()).reshape([b, n, 16, FEATURES]),
+                adj: t("adj", vec![b, n]).reshape([b, n]),
+                direction: Tensor::from_data(TensorData::new(direction, [b]), dev),
+            },
+            fut: t("fut", vec![b, 25, 2]).reshape([b, 25, 2]),
+            v_fut: t("v_fut", vec![b, 25, 2]).reshape([b, 25, 2]),
+            mask: t("mask", vec![b, 25]).reshape([b, 25]),
+            foe_future: foe,
+            to_agent: Tensor::from_data(TensorData::new(identity, [b, 2, 2]), dev),
+        };
+        let mut batch = rhp_train::synthetic::batch(b, 3, 6, s as u64, dev);
+        batch.authors = Some(authors);
+        batch
+    }
+}
+
+/// Relative difference of two tensors: max |a - b| over max |b| (a non-finite value on either
+/// side is an infinite difference).
+fn rel(a: &[f32], b: &[f64]) -> f64 {
+    assert_eq!(a.len(), b.len());
+    let scale = b.iter().fold(0.0f64, |m, v| m.max(v.abs())).max(1e-30);
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| {
+            let d = (*x as f64 - y).abs();
+            if d.is_finite() { d } else { f64::INFINITY }
+        })
+        .fold(0.0, f64::max)
+        / scale
+}
+
+/// Whether part `part` of state-dict tensor `key` has an exact gradient of 0: the key bias of
+/// a softmax attention (it shifts every score of a query alike: their custom attentions'
+/// `kff` / `kt` biases, and the middle third of every `in_proj_bias`), or a bias added to every
+/// mode's probability logit alike (`mlp_prob`, `prob_predictor`). Both frameworks compute
+/// round-off there, and Adam turns round-off into steps of up to the learning rate: such a
+/// part is compared by those bounds, not value for value.
+fn exact_zero_gradient(key: &str, part: usize) -> bool {
+    key.ends_with(".kff.bias")
+        || key.ends_with(".kt.bias")
+        || key == "mlp_prob.bias"
+        || key == "prob_predictor.bias"
+        || (key.ends_with("in_proj_bias") && part == 1)
+}
+
+/// The parts of a state-dict tensor (ours from the parameters, theirs cut to the same
+/// lengths), with whether each has an exact gradient of 0.
+fn parts<'a>(
+    e: &StateDictEntry,
+    by_id: &'a HashMap<burn::module::ParamId, Vec<f32>>,
+    theirs: &'a [f64],
+) -> Option<Vec<(bool, &'a [f32], &'a [f64])>> {
+    let mut out = Vec::new();
+    let mut at = 0;
+    for (k, id) in e.parts.iter().enumerate() {
+        let ours = by_id.get(id)?;
+        out.push((
+            exact_zero_gradient(&e.key, k),
+            ours.as_slice(),
+            &theirs[at..at + ours.len()],
+        ));
+        at += ours.len();
+    }
+    assert_eq!(at, theirs.len(), "{}", e.key);
+    Some(out)
+}
+
+/// A state-dict tensor assembled from its parameters' values.
+fn assemble(
+    e: &StateDictEntry,
+    by_id: &HashMap<burn::module::ParamId, Vec<f32>>,
+) -> Option<Vec<f32>> {
+    let mut v = Vec::new();
+    for id in &e.parts {
+        v.extend_from_slice(by_id.get(id)?);
+    }
+    Some(v)
+}
+
+fn max_abs(v: impl Iterator<Item = f64>) -> f64 {
+    v.fold(0.0, |m, x| m.max(x.abs()))
+}
+
+const MODULES: [&str; 3] = ["gda", "f", "g"];
+
+fn training_config(ds: AuthorsDataset) -> AuthorsTrainConfig {
+    let mut cfg = AuthorsTrainConfig::new(ds);
+    cfg.risk_dropout = 0.0;
+    cfg
+}
+
+/// Step 0: the loss terms and every parameter's gradient against theirs.
+fn first_step_terms_and_gradients(ds: AuthorsDataset) {
+    let fx = Fixture::load(ds);
+    let dev = Device::flex().autodiff();
+    let model = AuthorsModel::new(fx.net("init", &dev), &training_config(ds));
+    let batch = fx.batch(0, &dev);
+    let weights = LossConfig::new();
+    let epoch = fx.scalar("s0.epoch") as usize;
+    let out = model.predict(&batch);
+    let terms = model.loss(
+        &out,
+        &batch,
+        LossContext {
+            weights: &weights,
+            epoch,
+        },
+    );
+    let v = terms.values();
+    for (name, ours) in [
+        ("loss", v[0]),
+        ("loss_goal", v[1]),
+        ("loss_nll", v[2]),
+        ("loss_mse", v[3]),
+        ("loss_cls", v[4]),
+    ] {
+        let theirs = fx.scalar(&format!("s0.{name}"));
+        let r = (ours - theirs).abs() / theirs.abs().max(1e-12);
+        eprintln!("{ds} {name}: ours {ours:.8e} theirs {theirs:.8e} rel {r:.2e}");
+        assert!(r < 1e-5, "{ds} {name}: {ours} vs {theirs} ({r:.2e})");
+    }
+    // A changed loss weight would show: their total with the other dataset's goal divisor is
+    // far from theirs.
+    let other = match ds {
+        AuthorsDataset::HighD => 2.0,
+        AuthorsDataset::Shrp2 => 5.0,
+    };
+    let changed = v[2] + 100.0 * (v[4] - 1.2) + v[3] + v[1] / other;
+    let theirs = fx.scalar("s0.loss");
+    assert!(
+        (changed - theirs).abs() / theirs.abs() > 1e-3,
+        "a changed goal weight must show: {changed} vs {theirs}"
+    );
+    let grads = GradientsParams::from_grads(terms.total.backward(), &model);
+    let by_id = rhp_train::params::grads_by_id(&model, &grads);
+    let (mut compared, mut worst) = (0, 0.0f64);
+    for (module, entries) in MODULES.iter().zip(model.net.state_dict_layout()) {
+        // The module's largest gradient: the scale of its round-off.
+        let prefix = format!("s0.grad.{module}.");
+        let module_scale = max_abs(
+            fx.steps
+                .iter()
+                .filter(|(k, _)| k.starts_with(&prefix))
+                .flat_map(|(_, (_, v))| v.iter().copied()),
+        );
+        for e in entries {
+            let key = format!("{prefix}{}", e.key);
+            let Some((shape, theirs)) = fx.steps.get(&key) else {
+                // No gradient in PyTorch (the encoder's unused spatial ffn, highD's risk_para):
+                // none here either, or only zeros.
+                if let Some(ours) = assemble(&e, &by_id) {
+                    assert!(
+                        ours.iter().all(|g| *g == 0.0),
+                        "{ds} {key}: a gradient where PyTorch has none"
+                    );
+                }
+                continue;
+            };
+            assert_eq!(shape, &e.shape, "{key}");
+            let Some(parts) = parts(&e, &by_id, theirs) else {
+                panic!("{ds} {key}: PyTorch has a gradient, we have none");
+            };
+            for (k, (zero, ours, theirs)) in parts.into_iter().enumerate() {
+                if zero {
+                    let (a, b) = (
+                        max_abs(ours.iter().map(|x| *x as f64)),
+                        max_abs(theirs.iter().copied()),
+                    );
+                    assert!(
+                        a <= 1e-6 * module_scale && b <= 1e-6 * module_scale,
+                        "{ds} {key} part {k}: an exact-zero gradient at {a:.2e} (ours) / {b:.2e} (theirs) of {module_scale:.2e}"
+                    );
+                } else {
+                    let r = rel(ours, theirs);
+                    assert!(
+                        r < 1e-4,
+                        "{ds} gradient {key} part {k}: relative difference {r:.2e}"
+                    );
+                    worst = worst.max(r);
+                    compared += 1;
+                }
+            }
+        }
+    }
+    eprintln!("{ds}: {compared} gradients compared, worst relative difference {worst:.2e}");
+    assert!(compared > 60, "{ds}: {compared} gradients compared");
+}
+
+/// Three optimiser steps (their schedule crosses one decay) against their parameters; returns
+/// the worst relative difference (max-abs difference over max-abs value, per tensor).
+fn three_steps(ds: AuthorsDataset, per_tensor: bool) -> f64 {
+    let fx = Fixture::load(ds);
+    let dev = Device::flex().autodiff();
+    let cfg = training_config(ds);
+    let mut model = AuthorsModel::new(fx.net("init", &dev), &cfg);
+    // One Adam over all parameters with their settings (lr 5e-4, betas 0.9 / 0.999, eps 1e-8):
+    // their three optimisers take the same element-wise steps.
+    let mut optim = if per_tensor {
+        AdamConfig::new()
+            .with_epsilon(1e-8)
+            .with_grad_clipping(Some(burn::grad_clipping::GradientClippingConfig::Norm(
+                CLIP_NORM,
+            )))
+            .init()
+    } else {
+        AdamConfig::new().with_epsilon(1e-8).init()
+    };
+    let weights = LossConfig::new();
+    let mut lr_sum = 0.0;
+    for s in 0..3 {
+        let epoch = fx.scalar(&format!("s{s}.epoch")) as usize;
+        let lr = 5e-4 * cfg.lr_decay().powi(epoch as i32);
+        let theirs_lr = fx.scalar(&format!("s{s}.lr"));
+        assert!(
+            (lr - theirs_lr).abs() <= 1e-12 * theirs_lr,
+            "{lr} vs {theirs_lr}"
+        );
+        lr_sum += lr;
+        let batch = fx.batch(s, &dev);
+        let step = Step {
+            lr,
+            loss: &weights,
+            epoch,
+            clip: (!per_tensor).then_some(f64::from(CLIP_NORM)),
+        };
+        let (m, v) = train_step(model, &mut optim, &batch, &step);
+        model = m;
+        let theirs = fx.scalar(&format!("s{s}.loss"));
+        if !per_tensor {
+            let r = (v[0] - theirs).abs() / theirs.abs();
+            assert!(
+                r < 1e-5,
+                "{ds} step {s} loss {} vs {theirs} ({r:.2e})",
+                v[0]
+            );
+        }
+    }
+    let read = |which: &str| -> [HashMap<String, (Vec<usize>, Vec<f64>)>; 3] {
+        MODULES.map(|m| {
+            read_all(&fx.dir.join(format!("{which}_{m}.tar")))
+                .into_iter()
+                .collect()
+        })
+    };
+    let (finals, inits) = (read("final"), read("init"));
+    let values = rhp_train::params::values_by_id(&model);
+    let (mut worst, mut worst_update) = (0.0f64, 0.0f64);
+    let mut failed = Vec::new();
+    for (k, (entries, module)) in model
+        .net
+        .state_dict_layout()
+        .iter()
+        .zip(MODULES)
+        .enumerate()
+    {
+        for e in entries {
+            let (_, t) = &finals[k][&e.key];
+            let t0 = &inits[k][&e.key].1;
+            let ours_all = assemble(e, &values).unwrap();
+            worst = worst.max(rel(&ours_all, t));
+            let mut at = 0;
+            for (p, (zero, ours, theirs)) in parts(e, &values, t).unwrap().into_iter().enumerate() {
+                let start = &t0[at..at + ours.len()];
+                at += ours.len();
+                if zero {
+                    // Steps of round-off: each side within Adam's largest move, sum of lr.
+                    let moved = |v: &mut dyn Iterator<Item = f64>| max_abs(v);
+                    let a = moved(&mut ours.iter().zip(start).map(|(x, y)| *x as f64 - y));
+                    let b = moved(&mut theirs.iter().zip(start).map(|(x, y)| x - y));
+                    if a > 1.01 * lr_sum || b > 1.01 * lr_sum {
+                        failed.push(format!(
+                            "{module} {} part {p}: moved {a:.2e} / {b:.2e}",
+                            e.key
+                        ));
+                    }
+                    continue;
+                }
+                // The difference against the size of their update (final - initial), in L2.
+                let l2 = |v: &mut dyn Iterator<Item = f64>| v.map(|x| x * x).sum::<f64>().sqrt();
+                let update = l2(&mut theirs.iter().zip(start).map(|(x, y)| x - y));
+                let off = l2(&mut ours.iter().zip(theirs).map(|(x, y)| *x as f64 - y));
+                let of_update = if update > 0.0 { off / update } else { off };
+                worst_update = worst_update.max(of_update);
+                if of_update > 1e-3 {
+                    failed.push(format!(
+                        "{module} {} part {p}: {of_update:.2e} of their update",
+                        e.key
+                    ));
+                }
+            }
+        }
+    }
+    eprintln!(
+        "{ds}: parameters after 3 steps (per-tensor clipping: {per_tensor}): worst difference {worst:.2e} of the value, {worst_update:.2e} of their update"
+    );
+    if !per_tensor {
+        assert!(failed.is_empty(), "{ds} after 3 steps: {failed:#?}");
+    }
+    worst_update
+}
+
+#[test]
+fn highd_first_step_equals_pytorch() {
+    first_step_terms_and_gradients(AuthorsDataset::HighD);
+}
+
+#[test]
+fn shrp2_first_step_equals_pytorch() {
+    first_step_terms_and_gradients(AuthorsDataset::Shrp2);
+}
+
+#[test]
+fn highd_three_steps_equal_pytorch_and_per_tensor_clipping_does_not() {
+    three_steps(AuthorsDataset::HighD, false);
+    let worst = three_steps(AuthorsDataset::HighD, true);
+    assert!(
+        worst > 0.1,
+        "per-tensor clipping must differ: {worst:.2e} of their update"
+    );
+}
+
+#[test]
+fn shrp2_three_steps_equal_pytorch() {
+    three_steps(AuthorsDataset::Shrp2, false);
+}
