@@ -17,7 +17,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             let [r, m, t] = file_names(id);
             read_csv(&raw.join(r), &RECORDING_META)?;
             read_csv(&raw.join(m), &TRACKS_META)?;
-            Ok(read_csv(&raw.join(t), &TRACKS)?.height())
+            Ok(read_csv(&raw.join(t), &TRACKS)?.rows())
         })
         .collect::<Result<Vec<_>, rhp_ingest::Error>>()?
         .into_iter()

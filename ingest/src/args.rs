@@ -1,5 +1,6 @@
 //! Options shared by every ingest run (the library's types; `rhp-ingest`'s command line maps
 //! its flags onto them).
+use crate::bounds::Bounds;
 use rhp_schemas::stage::Shard;
 use std::path::PathBuf;
 
@@ -18,11 +19,16 @@ pub struct IngestOptions {
     pub threads: Option<usize>,
     /// Refuse at once, instead of waiting, when another run of this stage holds the lock.
     pub no_wait: bool,
+    /// The physical bounds every raw value must keep ([`crate::bounds`]); they decide only
+    /// whether a recording is accepted, never its outputs (so they are not in the manifest's
+    /// configuration).
+    pub bounds: Bounds,
 }
 
 impl IngestOptions {
     /// The options of a plain run over `store`: every other option at its command-line default
-    /// (5 Hz, no shard, stop at the first failure, one thread per core, wait for locks).
+    /// (5 Hz, no shard, stop at the first failure, one thread per core, wait for locks,
+    /// [`Bounds::DEFAULT`]).
     pub fn new(store: impl Into<PathBuf>) -> Self {
         IngestOptions {
             store: store.into(),
@@ -31,6 +37,7 @@ impl IngestOptions {
             keep_going: false,
             threads: None,
             no_wait: false,
+            bounds: Bounds::DEFAULT,
         }
     }
 }

@@ -7,7 +7,8 @@
 //! nothing on it (`\n`, or `\r\n`). A line holding only spaces or only commas is not blank: it
 //! is a record with the wrong number of fields or empty fields, and is refused with its line
 //! number, as is every other malformed line. Line numbers in errors are the file's own
-//! (1-based, blank lines counted).
+//! (1-based, blank lines counted), in the checks made while parsing and in those made after it
+//! on the parsed rows alike: [`Csv::line`] gives each data row's file line.
 use crate::{Error, Result};
 use polars::prelude::*;
 use std::borrow::Cow;
@@ -78,10 +79,33 @@ impl CsvSpec {
     }
 }
 
+/// A CSV file parsed under its [`CsvSpec`]: the rows as a polars frame, and the file line of
+/// each row (blank lines skipped by the parse are counted, so a check made after parsing names
+/// the line `sed -n Np` shows).
+#[derive(Debug, Clone)]
+pub struct Csv {
+    /// The data rows, in file order.
+    pub frame: DataFrame,
+    /// The 1-based file line of each data row.
+    lines: Vec<u64>,
+}
+
+impl Csv {
+    /// The 1-based file line of data row `row` (0-based, in file order).
+    pub fn line(&self, row: usize) -> u64 {
+        self.lines[row]
+    }
+
+    /// Number of data rows.
+    pub fn rows(&self) -> usize {
+        self.lines.len()
+    }
+}
+
 /// Reads `path` under `spec`: checks the header, skips blank lines (see the module docs),
 /// parses with polars, and rejects nulls and non-finite numbers. Errors name the file, the line
 /// and the column.
-pub fn read_csv(path: &Path, spec: &CsvSpec) -> Result<DataFrame> {
+pub fn read_csv(path: &Path, spec: &CsvSpec) -> Result<Csv> {
     let bytes = std::fs::read(path).map_err(|e| match e.kind() {
         std::io::ErrorKind::NotFound => Error::input(path, None, None, "file is missing"),
         _ => Error::io(path, e),
@@ -129,7 +153,34 @@ pub fn read_csv(path: &Path, spec: &CsvSpec) -> Result<DataFrame> {
             }));
         }
     }
-    Ok(frame)
+    let lines = data_lines(&bytes);
+    if lines.len() != frame.height() {
+        // Only a quoted field holding a line break parses into fewer rows than lines (highD
+        // files quote nothing).
+        return Err(Error::input(
+            path,
+            None,
+            None,
+            format!(
+                "{} data rows parsed from {} data lines: a quoted field spans lines (highD files quote nothing)",
+                frame.height(),
+                lines.len()
+            ),
+        ));
+    }
+    Ok(Csv { frame, lines })
+}
+
+/// The 1-based file lines of the data rows: the lines after the header that are not blank.
+fn data_lines(bytes: &[u8]) -> Vec<u64> {
+    let Some((header_no, _)) = header_line(bytes) else {
+        return Vec::new();
+    };
+    numbered_lines(bytes)
+        .skip(header_no as usize)
+        .filter(|(_, l)| !is_blank(l))
+        .map(|(n, _)| n)
+        .collect()
 }
 
 /// Whether a line (without its `\n`) is blank: empty, or only the `\r` of a CRLF ending.
@@ -314,10 +365,33 @@ mod tests {
     };
 
     fn read(text: &str) -> Result<DataFrame> {
+        read_lines(text).map(|c| c.frame)
+    }
+
+    fn read_lines(text: &str) -> Result<Csv> {
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("t.csv");
         std::fs::write(&p, text).unwrap();
         read_csv(&p, &SPEC)
+    }
+
+    #[test]
+    fn rows_know_their_file_lines_after_blank_lines_boms_and_crlf() {
+        let text = "\r\n\u{feff}frame,x,class\r\n1,2.5,Car\r\n\r\n\n2,3.5,Car\n3,4.5,Car";
+        let csv = read_lines(text).unwrap();
+        // The lines, counted independently: every line holding `,Car`.
+        let want: Vec<u64> = text
+            .split('\n')
+            .enumerate()
+            .filter(|(_, l)| l.contains(",Car"))
+            .map(|(i, _)| i as u64 + 1)
+            .collect();
+        assert_eq!(want, [3, 6, 7]);
+        assert_eq!(csv.rows(), 3);
+        assert_eq!((0..3).map(|r| csv.line(r)).collect::<Vec<_>>(), want);
+        // Without blank lines, row r is line r + 2.
+        let csv = read_lines("frame,x,class\n1,2.5,Car\n2,3.5,Car\n").unwrap();
+        assert_eq!((csv.line(0), csv.line(1)), (2, 3));
     }
 
     #[test]

@@ -4,6 +4,7 @@
 //! that a default has one home.
 use clap::{Args, Parser, Subcommand};
 use rhp_ingest::args::IngestOptions;
+use rhp_ingest::bounds::Bounds;
 use rhp_ingest::highd::HighdOptions;
 use rhp_ingest::shrp2::Shrp2Options;
 use rhp_ingest::synth::highd::SynthHighdOptions;
@@ -73,6 +74,23 @@ struct StageCli {
     /// Refuse at once, instead of waiting, when another run of this stage holds the lock.
     #[arg(long)]
     no_wait: bool,
+    /// Largest speed and velocity component of any raw row (m/s); a faster row fails its
+    /// recording, naming file, line and column (docs/raw-input.md).
+    #[arg(long, value_name = "M_S", default_value_t = ingest_defaults().bounds.max_speed_m_s)]
+    max_speed: f64,
+    /// Largest acceleration magnitude of any raw row (m/s^2); crash events may need more.
+    #[arg(long, value_name = "M_S2", default_value_t = ingest_defaults().bounds.max_accel_m_s2)]
+    max_accel: f64,
+    /// Largest vehicle length (m).
+    #[arg(long, value_name = "M", default_value_t = ingest_defaults().bounds.max_length_m)]
+    max_length: f64,
+    /// Largest vehicle width (m).
+    #[arg(long, value_name = "M", default_value_t = ingest_defaults().bounds.max_width_m)]
+    max_width: f64,
+    /// How far (m) a raw position may lie outside its recording's extent (highD: the 420 m
+    /// section and the lane markings' span; SHRP2: the distance covered at --max-speed).
+    #[arg(long, value_name = "M", default_value_t = ingest_defaults().bounds.position_margin_m)]
+    position_margin: f64,
 }
 
 impl StageCli {
@@ -84,6 +102,13 @@ impl StageCli {
             keep_going: self.keep_going,
             threads: self.threads,
             no_wait: self.no_wait,
+            bounds: Bounds {
+                max_speed_m_s: self.max_speed,
+                max_accel_m_s2: self.max_accel,
+                max_length_m: self.max_length,
+                max_width_m: self.max_width,
+                position_margin_m: self.position_margin,
+            },
         }
     }
 }
@@ -246,6 +271,38 @@ mod tests {
         assert_eq!(
             format!("{options:?}"),
             format!("{:?}", IngestOptions::new("store"))
+        );
+        assert_eq!(options.bounds, Bounds::DEFAULT);
+        // Each bound's flag sets its field.
+        let Command::Shrp2(s) = Cli::parse_from([
+            "rhp-ingest",
+            "shrp2",
+            "--raw",
+            "r",
+            "--max-speed",
+            "120",
+            "--max-accel",
+            "90",
+            "--max-length",
+            "40",
+            "--max-width",
+            "6",
+            "--position-margin",
+            "0",
+        ])
+        .command
+        else {
+            panic!("not shrp2")
+        };
+        assert_eq!(
+            s.stage.options().bounds,
+            Bounds {
+                max_speed_m_s: 120.0,
+                max_accel_m_s2: 90.0,
+                max_length_m: 40.0,
+                max_width_m: 6.0,
+                position_margin_m: 0.0,
+            }
         );
         let Command::Synth(SynthCommand::Highd(s)) =
             Cli::parse_from(["rhp-ingest", "synth", "highd", "--out", "o"]).command

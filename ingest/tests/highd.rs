@@ -141,7 +141,8 @@ fn literal_lines_of_the_real_files_parse() {
     // The real recordingMeta row of recording 01.
     let rec = dir.path().join("01_recordingMeta.csv");
     fs::write(&rec, RECORDING_META_01).unwrap();
-    let (meta, stride) = highd::read_recording_meta(&rec, "01", 5).unwrap();
+    let (meta, stride) =
+        highd::read_recording_meta(&rec, "01", 5, &rhp_ingest::bounds::Bounds::DEFAULT).unwrap();
     assert_eq!(stride, 5);
     assert_eq!(
         (meta.source_hz, meta.location_id, meta.speed_limit),
@@ -166,7 +167,8 @@ fn literal_lines_of_the_real_files_parse() {
     assert_eq!(meta.markings_road2_y, vec![-21.0, -24.96, -28.8]);
 
     // A recording made of the real tracksMeta rows and the real first tracks row (the other
-    // rows continue it), with the recording totals set to these three vehicles.
+    // rows continue it, within the recorded 420 m section), with the recording totals set to
+    // these three vehicles.
     let raw = dir.path().join("raw");
     fs::create_dir_all(&raw).unwrap();
     let rec_row = RECORDING_META_01.replace(",1047,863,184,", ",3,2,1,");
@@ -182,7 +184,8 @@ fn literal_lines_of_the_real_files_parse() {
             if id == 1 && frame == 1 {
                 csv.push_str("1,1,362.26,21.68,4.85,2.12,40.85,0.00,0.30,0.00,50.00,300.00,0.00,0.00,0.00,0.00,0,0,0,0,0,0,0,0,5\n");
             } else {
-                let x = 362.26 + 1.64 * f64::from(frame - 1);
+                let x0 = if id == 1 { 362.26 } else { 20.0 };
+                let x = x0 + 1.64 * f64::from(frame - 1);
                 csv.push_str(&format!("{frame},{id},{x:.2},21.68,{w:.2},{h:.2},40.85,0.00,0.30,0.00,50.00,300.00,0.00,0.00,0.00,0.00,0,0,0,0,0,0,0,0,5\n"));
             }
         }

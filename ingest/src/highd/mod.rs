@@ -7,7 +7,8 @@
 pub mod format;
 
 use crate::args::IngestOptions;
-use crate::csv::{floats, ints, read_csv, texts};
+use crate::bounds::{Bounds, Extent, Quantity};
+use crate::csv::{Csv, floats, ints, read_csv, texts};
 use crate::{Error, Result};
 use arrow::array::{
     ArrayRef, Float64Array, Float64Builder, Int32Array, Int64Array, ListBuilder, RecordBatch,
@@ -61,13 +62,17 @@ pub fn run(args: &HighdOptions) -> Result<Summary> {
     if config.hz == 0 {
         return Err(Error::usage("--hz must be positive".into()));
     }
+    let bounds = args.stage.bounds;
+    bounds.validate().map_err(Error::usage)?;
     let mut units = discover(&args.raw)?;
     if let Some(wanted) = &args.recordings {
         let wanted: Vec<String> = wanted.iter().map(|w| normalise_id(w)).collect();
         for w in &wanted {
             if !units.contains_key(w) {
                 return Err(Error::usage(format!(
-                    "--recordings: no files of recording `{w}` in {}",
+                    "--recordings: no files of recording `{w}` in {} (recordings are named by \
+                     their two-digit id: `{w}_tracks.csv`, `{w}_tracksMeta.csv`, \
+                     `{w}_recordingMeta.csv`)",
                     args.raw.display()
                 )));
             }
@@ -101,7 +106,7 @@ pub fn run(args: &HighdOptions) -> Result<Summary> {
     let store = rhp_schemas::store::Store::new(&args.stage.store);
     Ok(run_units(&options, unit_list, |unit| {
         let id = unit.name.trim_start_matches("highD/");
-        let recording = read_recording(&raw, id, config.hz)?;
+        let recording = read_recording_within(&raw, id, config.hz, &bounds)?;
         let tracks_path = store.tracks(Dataset::HighD.as_str(), id);
         let meta_path = store.recordings(id);
         let rows = recording.tracks.len() as u64;
@@ -241,9 +246,41 @@ pub struct Recording {
     pub tracks: TrackRows,
 }
 
-/// Reads, validates and converts recording `id` of folder `raw` at `hz`.
+/// Reads, validates and converts recording `id` of folder `raw` at `hz`, under the default
+/// bounds ([`Bounds::DEFAULT`]; [`read_recording_within`] takes others).
 pub fn read_recording(raw: &Path, id: &str, hz: u32) -> Result<Recording> {
+    read_recording_within(raw, id, hz, &Bounds::DEFAULT)
+}
+
+/// The naming rule of highD files: `NN_recordingMeta.csv`, `NN_tracksMeta.csv` and
+/// `NN_tracks.csv`, where `NN` is the recording's id in two digits (`01`..`60`).
+pub const NAMING_RULE: &str = "highD files are named by the recording's two-digit id: \
+     `01_recordingMeta.csv`, `01_tracksMeta.csv`, `01_tracks.csv` for recording 1";
+
+/// Reads, validates and converts recording `id` of folder `raw` at `hz`; every raw value of
+/// every row must keep `bounds` ([`crate::bounds`]).
+pub fn read_recording_within(raw: &Path, id: &str, hz: u32, bounds: &Bounds) -> Result<Recording> {
     let [rec_name, meta_name, tracks_name] = file_names(id);
+    if id.len() != 2 || !id.bytes().all(|b| b.is_ascii_digit()) {
+        // The first of the recording's files that is there (discovery found at least one).
+        let present = [&rec_name, &meta_name, &tracks_name]
+            .into_iter()
+            .map(|n| raw.join(n))
+            .find(|p| p.exists())
+            .unwrap_or_else(|| raw.join(&tracks_name));
+        let two = normalise_id(id);
+        let hint = if two.len() == 2 && two.bytes().all(|b| b.is_ascii_digit()) {
+            format!(" (rename it to `{two}_...`)")
+        } else {
+            String::new()
+        };
+        return Err(Error::input(
+            present,
+            None,
+            None,
+            format!("`{id}` is not a two-digit recording id: {NAMING_RULE}{hint}"),
+        ));
+    }
     let (rec_path, meta_path, tracks_path) = (
         raw.join(rec_name),
         raw.join(meta_name),
@@ -259,17 +296,41 @@ pub fn read_recording(raw: &Path, id: &str, hz: u32) -> Result<Recording> {
             ));
         }
     }
-    let (meta, stride) = read_recording_meta(&rec_path, id, hz)?;
-    let vehicles = read_tracks_meta(&meta_path)?;
-    check_vehicle_totals(&rec_path, &meta, &vehicles)?;
-    let tracks = read_tracks(&tracks_path, &meta_path, id, &meta, &vehicles, stride)?;
+    let (meta, stride, meta_line) = parse_recording_meta(&rec_path, id, hz, bounds)?;
+    let vehicles = read_tracks_meta(&meta_path, bounds)?;
+    check_vehicle_totals(&rec_path, meta_line, &meta, &vehicles)?;
+    let tracks = read_tracks(
+        &tracks_path,
+        &meta_path,
+        id,
+        &meta,
+        &vehicles,
+        stride,
+        bounds,
+    )?;
     Ok(Recording { meta, tracks })
 }
 
 /// Parses `NN_recordingMeta.csv` of recording `id`; returns the metadata and the decimation
-/// stride (source frames per output step) for `hz`.
-pub fn read_recording_meta(path: &Path, id: &str, hz: u32) -> Result<(RecordingMeta, i64)> {
-    let df = read_csv(path, &RECORDING_META)?;
+/// stride (source frames per output step) for `hz`. Its values must keep `bounds`.
+pub fn read_recording_meta(
+    path: &Path,
+    id: &str,
+    hz: u32,
+    bounds: &Bounds,
+) -> Result<(RecordingMeta, i64)> {
+    parse_recording_meta(path, id, hz, bounds).map(|(meta, stride, _)| (meta, stride))
+}
+
+/// [`read_recording_meta`], and the file line of the metadata row.
+fn parse_recording_meta(
+    path: &Path,
+    id: &str,
+    hz: u32,
+    bounds: &Bounds,
+) -> Result<(RecordingMeta, i64, u64)> {
+    let csv = read_csv(path, &RECORDING_META)?;
+    let df = &csv.frame;
     if df.height() != 1 {
         return Err(Error::input(
             path,
@@ -278,10 +339,11 @@ pub fn read_recording_meta(path: &Path, id: &str, hz: u32) -> Result<(RecordingM
             format!("{} data rows, expected exactly 1", df.height()),
         ));
     }
-    let text = |name: &str| -> Result<String> { Ok(texts(&df, name, path)?.remove(0)) };
-    let float = |name: &str| -> Result<f64> { Ok(floats(&df, name, path)?[0]) };
-    let int = |name: &str| -> Result<i64> { Ok(ints(&df, name, path)?[0]) };
-    let bad = |column: &str, message: String| Error::input(path, Some(2), Some(column), message);
+    let line = csv.line(0);
+    let text = |name: &str| -> Result<String> { Ok(texts(df, name, path)?.remove(0)) };
+    let float = |name: &str| -> Result<f64> { Ok(floats(df, name, path)?[0]) };
+    let int = |name: &str| -> Result<i64> { Ok(ints(df, name, path)?[0]) };
+    let bad = |column: &str, message: String| Error::input(path, Some(line), Some(column), message);
 
     let source_hz = float("frameRate")?;
     let rounded = source_hz.round();
@@ -328,14 +390,31 @@ pub fn read_recording_meta(path: &Path, id: &str, hz: u32) -> Result<(RecordingM
                     ),
                 )
             })?;
+        let position = Quantity::Position(Extent::highd_markings());
+        if let Some((_, _, m)) = bounds.first_outside(&[(name, &values[..], position)]) {
+            return Err(bad(name, format!("in `{t}`: {m}")));
+        }
         Ok(values)
     };
     let speed_limit = float("speedLimit")?;
+    if speed_limit >= 0.0
+        && let Err(m) = bounds.check(&Quantity::Speed, speed_limit)
+    {
+        return Err(bad("speedLimit", format!("{m} (-1 means no limit)")));
+    }
     let file_id = int("id")?;
     if normalise_id(&file_id.to_string()) != id {
+        let file = path
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default();
         return Err(bad(
             "id",
-            format!("recording id {file_id} does not match the file name `{id}`"),
+            format!(
+                "recording id {file_id} does not match the file name `{file}`, which names \
+                 recording `{id}` ({NAMING_RULE}; recording {file_id} belongs in `{}_...`)",
+                normalise_id(&file_id.to_string())
+            ),
         ));
     }
     // Direction 1 keeps image y (its driver's left is image-down); direction 2 flips it.
@@ -364,7 +443,7 @@ pub fn read_recording_meta(path: &Path, id: &str, hz: u32) -> Result<(RecordingM
         markings_road1_y: road1,
         markings_road2_y: road2,
     };
-    Ok((meta, source / i64::from(hz)))
+    Ok((meta, source / i64::from(hz), line))
 }
 
 /// One row of `tracksMeta`.
@@ -378,34 +457,35 @@ struct Vehicle {
     direction: i32,
 }
 
-fn read_tracks_meta(path: &Path) -> Result<HashMap<i64, Vehicle>> {
-    let df = read_csv(path, &TRACKS_META)?;
-    let id = ints(&df, "id", path)?;
-    let width = floats(&df, "width", path)?;
-    let height = floats(&df, "height", path)?;
-    let initial = ints(&df, "initialFrame", path)?;
-    let fin = ints(&df, "finalFrame", path)?;
-    let num = ints(&df, "numFrames", path)?;
-    let class = texts(&df, "class", path)?;
-    let direction = ints(&df, "drivingDirection", path)?;
+fn read_tracks_meta(path: &Path, bounds: &Bounds) -> Result<HashMap<i64, Vehicle>> {
+    let csv = read_csv(path, &TRACKS_META)?;
+    let df = &csv.frame;
+    let id = ints(df, "id", path)?;
+    let width = floats(df, "width", path)?;
+    let height = floats(df, "height", path)?;
+    let initial = ints(df, "initialFrame", path)?;
+    let fin = ints(df, "finalFrame", path)?;
+    let num = ints(df, "numFrames", path)?;
+    let class = texts(df, "class", path)?;
+    let direction = ints(df, "drivingDirection", path)?;
+    // Every field is finite (read_csv refuses NaN and inf); these must keep their bounds too
+    // (highD's `width` is the vehicle's length, `height` its width).
+    let speeds = ["minXVelocity", "maxXVelocity", "meanXVelocity"]
+        .map(|c| floats(df, c, path).map(|v| (c, v)));
+    let mut columns = vec![
+        ("width", &width[..], Quantity::Length),
+        ("height", &height[..], Quantity::Width),
+    ];
+    let speeds: Vec<(&str, Vec<f64>)> = speeds.into_iter().collect::<Result<_>>()?;
+    for (c, v) in &speeds {
+        columns.push((c, &v[..], Quantity::Speed));
+    }
+    check_bounds(path, &csv, bounds, &columns)?;
     let mut vehicles = HashMap::with_capacity(id.len());
     for i in 0..id.len() {
-        let line = i as u64 + 2;
+        let line = csv.line(i);
         let bad =
             |column: &str, message: String| Error::input(path, Some(line), Some(column), message);
-        // Fields are finite here (read_csv rejects NaN and inf).
-        if width[i] <= 0.0 {
-            return Err(bad(
-                "width",
-                format!("{} is not a positive length", width[i]),
-            ));
-        }
-        if height[i] <= 0.0 {
-            return Err(bad(
-                "height",
-                format!("{} is not a positive width", height[i]),
-            ));
-        }
         if fin[i] < initial[i] || num[i] != fin[i] - initial[i] + 1 {
             return Err(bad(
                 "numFrames",
@@ -441,8 +521,27 @@ fn read_tracks_meta(path: &Path) -> Result<HashMap<i64, Vehicle>> {
     Ok(vehicles)
 }
 
+/// The first value of `columns` outside its bound, as an error naming the file line.
+fn check_bounds(
+    path: &Path,
+    csv: &Csv,
+    bounds: &Bounds,
+    columns: &[(&str, &[f64], Quantity)],
+) -> Result<()> {
+    match bounds.first_outside(columns) {
+        Some((row, column, message)) => Err(Error::input(
+            path,
+            Some(csv.line(row)),
+            Some(column),
+            message,
+        )),
+        None => Ok(()),
+    }
+}
+
 fn check_vehicle_totals(
     path: &Path,
+    line: u64,
     meta: &RecordingMeta,
     vehicles: &HashMap<i64, Vehicle>,
 ) -> Result<()> {
@@ -459,7 +558,7 @@ fn check_vehicle_totals(
         if stated != found {
             return Err(Error::input(
                 path,
-                Some(2),
+                Some(line),
                 Some(column),
                 format!("{stated} disagrees with the {found} found in tracksMeta"),
             ));
@@ -475,11 +574,41 @@ fn read_tracks(
     meta: &RecordingMeta,
     vehicles: &HashMap<i64, Vehicle>,
     stride: i64,
+    bounds: &Bounds,
 ) -> Result<TrackRows> {
-    let df = read_csv(path, &TRACKS)?;
-    let frame = ints(&df, "frame", path)?;
-    let vid = ints(&df, "id", path)?;
+    let csv = read_csv(path, &TRACKS)?;
+    let df = &csv.frame;
+    let frame = ints(df, "frame", path)?;
+    let vid = ints(df, "id", path)?;
     let n = frame.len();
+    let x = floats(df, "x", path)?;
+    let y = floats(df, "y", path)?;
+    let w = floats(df, "width", path)?;
+    let h = floats(df, "height", path)?;
+    let xv = floats(df, "xVelocity", path)?;
+    let yv = floats(df, "yVelocity", path)?;
+    let xa = floats(df, "xAcceleration", path)?;
+    let ya = floats(df, "yAcceleration", path)?;
+    let pv = floats(df, "precedingXVelocity", path)?;
+    // Every row's values within their bounds, the rows the decimation drops included.
+    let mut markings = meta.markings_road1_y.clone();
+    markings.extend(meta.markings_road2_y.iter().map(|y| -y));
+    check_bounds(
+        path,
+        &csv,
+        bounds,
+        &[
+            ("x", &x, Quantity::Position(Extent::highd_x())),
+            ("y", &y, Quantity::Position(Extent::highd_y(&markings))),
+            ("width", &w, Quantity::Length),
+            ("height", &h, Quantity::Width),
+            ("xVelocity", &xv, Quantity::Speed),
+            ("yVelocity", &yv, Quantity::Speed),
+            ("xAcceleration", &xa, Quantity::Acceleration),
+            ("yAcceleration", &ya, Quantity::Acceleration),
+            ("precedingXVelocity", &pv, Quantity::Speed),
+        ],
+    )?;
     // Rows are grouped by vehicle and ordered by frame in the real files; sort otherwise,
     // keeping each row's line number for errors.
     let sorted = (1..n).all(|i| (vid[i - 1], frame[i - 1]) <= (vid[i], frame[i]));
@@ -490,7 +619,7 @@ fn read_tracks(
         o.sort_by_key(|&i| (vid[i], frame[i]));
         o
     };
-    let line = |row: usize| row as u64 + 2;
+    let line = |row: usize| csv.line(row);
 
     // Per-vehicle checks on the full-rate rows.
     let mut start = 0;
@@ -566,18 +695,10 @@ fn read_tracks(
         }
     }
 
-    let x = floats(&df, "x", path)?;
-    let y = floats(&df, "y", path)?;
-    let w = floats(&df, "width", path)?;
-    let h = floats(&df, "height", path)?;
-    let xv = floats(&df, "xVelocity", path)?;
-    let yv = floats(&df, "yVelocity", path)?;
-    let xa = floats(&df, "xAcceleration", path)?;
-    let ya = floats(&df, "yAcceleration", path)?;
-    let lane = ints(&df, "laneId", path)?;
+    let lane = ints(df, "laneId", path)?;
     let neighbours: Vec<Vec<i64>> = NEIGHBOUR_COLUMNS
         .iter()
-        .map(|c| ints(&df, c, path))
+        .map(|c| ints(df, c, path))
         .collect::<Result<_>>()?;
 
     let keep: Vec<usize> = order
@@ -589,18 +710,6 @@ fn read_tracks(
     let dt = 1.0 / meta.source_hz;
     for &r in &keep {
         let vehicle = &vehicles[&vid[r]];
-        if w[r] <= 0.0 || h[r] <= 0.0 {
-            let column = if w[r] > 0.0 { "height" } else { "width" };
-            return Err(Error::input(
-                path,
-                Some(line(r)),
-                Some(column),
-                format!(
-                    "{} is not a positive size",
-                    if w[r] > 0.0 { h[r] } else { w[r] }
-                ),
-            ));
-        }
         let (xc, yc) = (x[r] + w[r] / 2.0, y[r] + h[r] / 2.0);
         let (sx, sy) = if vehicle.direction == 2 {
             (1.0, -1.0)

@@ -27,6 +27,7 @@ pub mod h5;
 pub mod synth;
 pub mod table;
 
+use crate::bounds::{Bounds, Extent, Quantity};
 use crate::{Error, Result};
 use arrow::array::{ArrayRef, Float64Array, Int64Array, RecordBatch, StringArray};
 use rhp_schemas::cli::init_threads;
@@ -158,10 +159,15 @@ pub struct EventMeta {
     pub impact_timestamp: Option<i64>,
 }
 
+/// Reads `metadata_birdseye.csv` under the default bounds ([`read_metadata_within`]).
+pub fn read_metadata(path: &Path) -> Result<BTreeMap<i64, EventMeta>> {
+    read_metadata_within(path, &Bounds::DEFAULT)
+}
+
 /// Reads `metadata_birdseye.csv`: required columns `event_id`, `event_category`, `ego_length`,
 /// `ego_width`; optional `target_id`, `target_length`, `target_width`, `impact_timestamp`
-/// (empty where unknown). Other columns are ignored.
-pub fn read_metadata(path: &Path) -> Result<BTreeMap<i64, EventMeta>> {
+/// (empty where unknown). Other columns are ignored. Sizes must keep `bounds`.
+pub fn read_metadata_within(path: &Path, bounds: &Bounds) -> Result<BTreeMap<i64, EventMeta>> {
     if !path.is_file() {
         return Err(Error::input(
             path,
@@ -186,18 +192,28 @@ pub fn read_metadata(path: &Path) -> Result<BTreeMap<i64, EventMeta>> {
     let target_lengths = optional("target_length")?;
     let target_widths = optional("target_width")?;
     let impacts = optional("impact_timestamp")?;
-    let parse_f = |col: &Option<Vec<String>>, name: &str, row: usize| -> Result<Option<f64>> {
+    let size = |quantity: &Quantity, name: &str, row: usize, v: f64| -> Result<f64> {
+        bounds
+            .check(quantity, v)
+            .map(|()| v)
+            .map_err(|m| f.error(Some(row), Some(name), m))
+    };
+    let parse_f = |col: &Option<Vec<String>>,
+                   name: &str,
+                   quantity: Quantity,
+                   row: usize|
+     -> Result<Option<f64>> {
         let Some(v) = col else { return Ok(None) };
         let s = v[row].trim();
         if s.is_empty() || s.eq_ignore_ascii_case("nan") {
             return Ok(None);
         }
         match s.parse::<f64>() {
-            Ok(x) if x.is_finite() && x > 0.0 => Ok(Some(x)),
-            _ => Err(f.error(
+            Ok(x) => size(&quantity, name, row, x).map(Some),
+            Err(_) => Err(f.error(
                 Some(row),
                 Some(name),
-                format!("`{s}` is not a positive number"),
+                format!("`{s}` is not a number (empty or NaN where unknown)"),
             )),
         }
     };
@@ -222,18 +238,13 @@ pub fn read_metadata(path: &Path) -> Result<BTreeMap<i64, EventMeta>> {
                 unknown_category(&category),
             ));
         }
-        for (name, v) in [("ego_length", lengths[row]), ("ego_width", widths[row])] {
-            if v <= 0.0 {
-                return Err(f.error(Some(row), Some(name), format!("{v} is not a positive size")));
-            }
-        }
         let meta = EventMeta {
             category,
-            ego_length: lengths[row],
-            ego_width: widths[row],
+            ego_length: size(&Quantity::Length, "ego_length", row, lengths[row])?,
+            ego_width: size(&Quantity::Width, "ego_width", row, widths[row])?,
             target_id: parse_i(&target_ids, "target_id", row)?,
-            target_length: parse_f(&target_lengths, "target_length", row)?,
-            target_width: parse_f(&target_widths, "target_width", row)?,
+            target_length: parse_f(&target_lengths, "target_length", Quantity::Length, row)?,
+            target_width: parse_f(&target_widths, "target_width", Quantity::Width, row)?,
             impact_timestamp: parse_i(&impacts, "impact_timestamp", row)?,
         };
         if out.insert(ids[row], meta).is_some() {
@@ -358,6 +369,8 @@ pub fn discover(raw: &Path) -> Result<Vec<InputFile>> {
 pub fn run(args: &Shrp2Options) -> Result<Summary> {
     init_threads(args.stage.threads)?;
     let stride = stride(args.stage.hz)?;
+    let bounds = args.stage.bounds;
+    bounds.validate().map_err(Error::usage)?;
     let config = Shrp2Config {
         hz: args.stage.hz,
         source_hz: SOURCE_HZ,
@@ -383,7 +396,7 @@ pub fn run(args: &Shrp2Options) -> Result<Summary> {
         }
         files.retain(|f| wanted.contains(&f.category));
     }
-    let metadata = read_metadata(&meta_path)?;
+    let metadata = read_metadata_within(&meta_path, &bounds)?;
     let config_json = serde_json::to_string(&config).unwrap_or_default();
     let options = StageOptions {
         store: args.stage.store.clone(),
@@ -431,7 +444,15 @@ pub fn run(args: &Shrp2Options) -> Result<Summary> {
             .unwrap_or(&file.ego)
             .display()
             .to_string();
-        let converted = convert(&ego, &sur, &metadata, &file.category, stride, &source)?;
+        let converted = convert_within(
+            &ego,
+            &sur,
+            &metadata,
+            &file.category,
+            stride,
+            &source,
+            &bounds,
+        )?;
         let tracks_path = store.tracks(Dataset::Shrp2.as_str(), &file.stem);
         let events_path = store.events(&file.stem);
         let events_rows = converted.events.len() as u64;
@@ -666,9 +687,7 @@ pub fn finite_difference(frames: &[i64], v: &[f64]) -> Vec<f64> {
         .collect()
 }
 
-/// Converts one ego table and its surrounding table (of the folder `category`) to `tracks` rows
-/// decimated by `stride`, and one `events` row per event; `source` names the ego file in the
-/// events table.
+/// [`convert_within`] under the default bounds ([`Bounds::DEFAULT`]).
 pub fn convert(
     ego: &Frame,
     sur: &Frame,
@@ -676,6 +695,42 @@ pub fn convert(
     category: &str,
     stride: i64,
     source: &str,
+) -> Result<Converted> {
+    convert_within(
+        ego,
+        sur,
+        metadata,
+        category,
+        stride,
+        source,
+        &Bounds::DEFAULT,
+    )
+}
+
+/// The first value of `columns` (of `frame`) outside its bound, as an error naming the row.
+fn check_bounds(
+    frame: &Frame,
+    bounds: &Bounds,
+    columns: &[(&str, &[f64], Quantity)],
+) -> Result<()> {
+    match bounds.first_outside(columns) {
+        Some((row, column, message)) => Err(frame.error(Some(row), Some(column), message)),
+        None => Ok(()),
+    }
+}
+
+/// Converts one ego table and its surrounding table (of the folder `category`) to `tracks` rows
+/// decimated by `stride`, and one `events` row per event; `source` names the ego file in the
+/// events table. Every row's values (the rows the decimation drops included) must keep
+/// `bounds` ([`crate::bounds`]; positions within the event's extent).
+pub fn convert_within(
+    ego: &Frame,
+    sur: &Frame,
+    metadata: &BTreeMap<i64, EventMeta>,
+    category: &str,
+    stride: i64,
+    source: &str,
+    bounds: &Bounds,
 ) -> Result<Converted> {
     for c in EGO_COLUMNS {
         ego.column(c)?;
@@ -695,6 +750,16 @@ pub fn convert(
     let e_omega = ego.f64s("omega_ekf")?;
     let e_acc = ego.f64s("acc_ekf")?;
     let e_flag = ego.i64s("event")?;
+    check_bounds(
+        ego,
+        bounds,
+        &[
+            ("psi_ekf", &e_psi, Quantity::Heading),
+            ("v_ekf", &e_v, Quantity::Speed),
+            ("omega_ekf", &e_omega, Quantity::YawRate),
+            ("acc_ekf", &e_acc, Quantity::Acceleration),
+        ],
+    )?;
     if let Some(r) = e_flag.iter().position(|&f| f != 0 && f != 1) {
         return Err(ego.error(
             Some(r),
@@ -715,6 +780,14 @@ pub fn convert(
     let s_y = sur.f64s("y_ekf")?;
     let s_v = sur.f64s("v_ekf")?;
     let s_psi = sur.f64s("psi_ekf")?;
+    check_bounds(
+        sur,
+        bounds,
+        &[
+            ("v_ekf", &s_v, Quantity::Speed),
+            ("psi_ekf", &s_psi, Quantity::Heading),
+        ],
+    )?;
     let mut objects: BTreeMap<i64, BTreeMap<i64, Vec<usize>>> = BTreeMap::new();
     for r in 0..sur.rows {
         let id = s_id[r];
@@ -770,6 +843,39 @@ pub fn convert(
         }
         let ts0 = e_ts[first];
         let frames = frames_of(ego, rows, &e_ts, ts0, id, "")?;
+        let empty = BTreeMap::new();
+        let objs = objects.get(&id).unwrap_or(&empty);
+        let object_frames: Vec<Vec<i64>> = objs
+            .iter()
+            .map(|(&target, orows)| {
+                frames_of(sur, orows, &s_ts, ts0, id, &format!(", target {target}"))
+            })
+            .collect::<Result<_>>()?;
+        // Every position of the event, on every row, within its extent: the distance covered
+        // at the speed bound over the event's duration, from the ego's start at the origin.
+        let last = object_frames
+            .iter()
+            .flatten()
+            .chain(&frames)
+            .copied()
+            .max()
+            .unwrap_or(0);
+        let extent = Quantity::Position(Extent::shrp2_event(
+            id,
+            last as f64 / f64::from(SOURCE_HZ),
+            bounds.max_speed_m_s,
+        ));
+        for (frame, rows, x, y) in std::iter::once((ego, rows, &e_x, &e_y))
+            .chain(objs.values().map(|orows| (sur, orows, &s_x, &s_y)))
+        {
+            for &r in rows {
+                for (name, v) in [("x_ekf", x[r]), ("y_ekf", y[r])] {
+                    bounds
+                        .check(&extent, v)
+                        .map_err(|m| frame.error(Some(r), Some(name), m))?;
+                }
+            }
+        }
         let recording = id.to_string();
         let mut flags: HashMap<i64, bool> = HashMap::with_capacity(rows.len());
         let (mut start, mut end) = (None, None);
@@ -806,11 +912,7 @@ pub fn convert(
                 Some(flag),
             );
         }
-        let empty = BTreeMap::new();
-        let objs = objects.get(&id).unwrap_or(&empty);
-        for (&target, orows) in objs {
-            let what = format!(", target {target}");
-            let of = frames_of(sur, orows, &s_ts, ts0, id, &what)?;
+        for ((&target, orows), of) in objs.iter().zip(object_frames) {
             let known = meta.target_id == Some(target);
             let length = meta.target_length.filter(|_| known);
             let width = meta
