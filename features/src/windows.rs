@@ -30,6 +30,9 @@ use std::ops::Range;
 use std::path::Path;
 use std::sync::Arc;
 
+/// The names of a state's values (`ego_future`, `nbr_end`), in order.
+const STATE: [&str; 4] = ["x", "y", "vx", "vy"];
+
 /// Windows per record batch (and per row group of the file).
 pub const BATCH_WINDOWS: usize = 2048;
 
@@ -420,6 +423,7 @@ impl<'a> Windower<'a> {
         let mut tensors = SCRATCH.with(|c| c.take());
         let keys = self.fill(cands, None, &mut tensors);
         let result = (|| {
+            let keys = keys?;
             let mut key_cols = self.key_columns(&keys, &tensors.nbr_ids)?.into_iter();
             let mut tensor_cols = tensors.columns(self.config.neighbours).into_iter();
             let writers = factory.create_column_writers(index).map_err(pq)?;
@@ -570,10 +574,61 @@ impl<'a> Windower<'a> {
         near.into_iter().map(|n| n.2).collect()
     }
 
+    /// `Ok` when every value the window of ego row `r0` took from track row `row` into tensor
+    /// `tensor` (the values `values`, named by `names`) is finite; otherwise the error naming
+    /// the recording, the window and the source row. A finite input can still give `inf` here:
+    /// a huge coordinate overflows the f32 of the windows, or a difference of two overflows.
+    fn finite(
+        &self,
+        r0: usize,
+        row: usize,
+        tensor: &str,
+        names: &[&str],
+        values: &[f32],
+    ) -> Result<()> {
+        if values.iter().all(|v| v.is_finite()) {
+            return Ok(());
+        }
+        let t = self.table;
+        let k = values.iter().position(|v| !v.is_finite()).unwrap_or(0);
+        let name = names.get(k).copied().unwrap_or("value");
+        Err(Error::Input {
+            path: t.path.clone(),
+            message: format!(
+                "recording `{}`: the window of agent {} at frame {} would hold {} in `{tensor}` \
+                 (`{name}`), computed from row {row} of this file (agent {}, frame {}; x {:?}, \
+                 y {:?}, vx {:?}, vy {:?}, ax {:?}, ay {:?}, length {:?}, width {:?}): refused, \
+                 not written \
+                 (a value beyond the f32 range, or an overflow of the values above)",
+                t.recordings[t.rec[r0] as usize],
+                t.agent_id[r0],
+                t.frame[r0],
+                values[k],
+                t.agent_id[row],
+                t.frame[row],
+                t.x[row],
+                t.y[row],
+                t.vx[row],
+                t.vy[row],
+                t.ax[row],
+                t.ay[row],
+                t.length[row],
+                t.width[row],
+            ),
+        })
+    }
+
     /// Writes the windows of `cands` into `out` (resized to fit; every value is written, so
     /// the previous contents do not matter) and returns their keys; the neighbours are the
-    /// configured selection's, or `given[w]` (rows at t0) for window `w` where given.
-    fn fill(&self, cands: &[Candidate], given: Option<&[Vec<usize>]>, out: &mut Tensors) -> Keys {
+    /// configured selection's, or `given[w]` (rows at t0) for window `w` where given. A value
+    /// that is not finite is an error naming the recording and its source row ([`Self::finite`]):
+    /// nothing non-finite is ever written.
+    fn fill(
+        &self,
+        cands: &[Candidate],
+        given: Option<&[Vec<usize>]>,
+        out: &mut Tensors,
+    ) -> Result<Keys> {
         let t = self.table;
         let n = self.config.neighbours;
         let (h, fut, e, nf) = (
@@ -621,16 +676,22 @@ impl<'a> Windower<'a> {
             let q = self.ratio;
             for s in 0..h {
                 let row = rows[cand.k - (h - 1 - s) * q] as usize;
-                self.features(row, o, cs, &mut ego_hist[s * nf..(s + 1) * nf]);
+                let at = &mut ego_hist[s * nf..(s + 1) * nf];
+                self.features(row, o, cs, at);
+                self.finite(r0, row, "ego_hist", &STEP_FEATURES, at)?;
             }
             for s in 0..fut {
                 let row = rows[cand.k + (1 + s) * q] as usize;
-                self.state(row, o, cs, &mut ego_future[s * 4..(s + 1) * 4]);
+                let at = &mut ego_future[s * 4..(s + 1) * 4];
+                self.state(row, o, cs, at);
+                self.finite(r0, row, "ego_future", &STATE, at)?;
             }
             classes[0] = t.class[r0];
             lanes[0] = t.lane_id[r0].map_or(MISSING_ID as f32, |l| l as f32);
             lengths[0] = t.length[r0] as f32;
             widths[0] = t.width[r0] as f32;
+            self.finite(r0, r0, "lengths", &["length"], &lengths[..1])?;
+            self.finite(r0, r0, "widths", &["width"], &widths[..1])?;
             let nbrs = match given {
                 Some(g) => g[w].clone(),
                 None => self.neighbours(r0),
@@ -643,13 +704,16 @@ impl<'a> Windower<'a> {
                 lanes[1 + slot] = t.lane_id[j0].map_or(MISSING_ID as f32, |l| l as f32);
                 lengths[1 + slot] = t.length[j0] as f32;
                 widths[1 + slot] = t.width[j0] as f32;
+                self.finite(r0, j0, "lengths", &["length"], &lengths[1 + slot..2 + slot])?;
+                self.finite(r0, j0, "widths", &["width"], &widths[1 + slot..2 + slot])?;
                 for s in 0..h {
                     let back = (h - 1 - s) as i64;
                     if let Some(row) =
                         self.row_at(jrun, p0 - back * q as i64, f0 - back * self.window_step)
                     {
-                        let at = (slot * h + s) * nf;
-                        self.features(row, o, cs, &mut nbr_hist[at..at + nf]);
+                        let at = &mut nbr_hist[(slot * h + s) * nf..(slot * h + s + 1) * nf];
+                        self.features(row, o, cs, at);
+                        self.finite(r0, row, "nbr_hist", &STEP_FEATURES, at)?;
                         nbr_hist_mask[slot * h + s] = 1.0;
                     }
                 }
@@ -658,15 +722,16 @@ impl<'a> Windower<'a> {
                     if let Some(row) =
                         self.row_at(jrun, p0 + ahead * q as i64, f0 + ahead * self.window_step)
                     {
-                        let at = (slot * e + q) * 4;
-                        self.state(row, o, cs, &mut nbr_end[at..at + 4]);
+                        let at = &mut nbr_end[(slot * e + q) * 4..(slot * e + q + 1) * 4];
+                        self.state(row, o, cs, at);
+                        self.finite(r0, row, "nbr_end", &STATE, at)?;
                         nbr_end_mask[slot * e + q] = 1.0;
                     }
                 }
             }
             keys.push(self.key(r0, nbrs.len()));
         }
-        keys
+        Ok(keys)
     }
 
     /// The key and labels of the window of ego row `r0` with `num_neighbours` filled slots.
@@ -769,7 +834,7 @@ impl<'a> Windower<'a> {
 
     fn batch(&self, cands: &[Candidate]) -> Result<RecordBatch> {
         let mut tensors = Tensors::default();
-        let keys = self.fill(cands, None, &mut tensors);
+        let keys = self.fill(cands, None, &mut tensors)?;
         let cols = self.key_columns(&keys, &tensors.nbr_ids)?;
         self.with_tensors(cols, &tensors)
     }
@@ -837,7 +902,7 @@ impl<'a> Windower<'a> {
             given.push(rows);
         }
         let mut tensors = Tensors::default();
-        self.fill(&cands, Some(&given), &mut tensors);
+        self.fill(&cands, Some(&given), &mut tensors)?;
         self.with_tensors(key_columns, &tensors)
     }
 

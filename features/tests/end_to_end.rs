@@ -566,3 +566,74 @@ fn shrp2_windows_use_the_ego_and_the_category_label() {
             .contains("no tracks of SHRP2")
     );
 }
+
+#[test]
+fn a_value_too_large_for_the_windows_is_refused_naming_the_recording_and_the_row() {
+    // Vehicle 5 (80 m ahead, a neighbour of no one) is at x = 1e308 on one step: finite in the
+    // tracks (f64) but beyond the windows' f32, and its differences overflow. Its own windows
+    // would hold inf: the windows step refuses the file, naming the row, and writes nothing.
+    let mut rows = scene();
+    let k = rows
+        .iter()
+        .position(|r| r.agent_id == 5 && r.frame == 1 + 5 * 20)
+        .unwrap();
+    rows[k].x = 1e308;
+    let dir = setup(&rows, "01");
+    let out = cli(dir.path(), &["--datasets", "highD", "--stride", "1"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    // The row of the file, counted independently: the rows are written sorted by agent, frame.
+    let mut sorted: Vec<(i64, i64)> = rows.iter().map(|r| (r.agent_id, r.frame)).collect();
+    sorted.sort();
+    let row = sorted.iter().position(|&r| r == (5, 101)).unwrap();
+    // Its first window is anchored at the last step of its first full history, whose 25-step
+    // future holds step 20.
+    let h = rhp_schemas::features::HISTORY_STEPS as i64;
+    assert!(h - 1 < 20 && 20 <= h - 1 + rhp_schemas::features::FUTURE_STEPS as i64);
+    let first = format!(
+        "recording `01`: the window of agent 5 at frame {} would hold inf in `ego_future` (`x`)",
+        1 + 5 * (h - 1)
+    );
+    for part in [
+        "risk/highD/01.parquet",
+        &first,
+        &format!("computed from row {row} of this file (agent 5, frame 101; x 1e308"),
+        "refused, not written",
+    ] {
+        assert!(err.contains(part), "`{part}` not in: {err}");
+    }
+    assert!(!dir.path().join("windows/highD/01.parquet").exists());
+    let report = std::fs::read_dir(dir.path().join("windows/highD"))
+        .map(|d| d.count())
+        .unwrap_or(0);
+    assert_eq!(report, 0, "no temporary file either");
+}
+
+#[test]
+fn a_neighbour_value_too_large_for_the_windows_is_refused_naming_its_row() {
+    // Vehicle 2 (a neighbour of 1) at vx = 1e308 on one step: the risk stays finite, but the
+    // neighbour's horizon-end state in 1's window would be inf in f32. The row named is the
+    // neighbour's, not the ego's.
+    let mut rows = scene();
+    let k = rows
+        .iter()
+        .position(|r| r.agent_id == 2 && r.frame == 1 + 5 * 20)
+        .unwrap();
+    rows[k].vx = 1e308;
+    let dir = setup(&rows, "01");
+    let out = cli(dir.path(), &["--datasets", "highD"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    let mut sorted: Vec<(i64, i64)> = rows.iter().map(|r| (r.agent_id, r.frame)).collect();
+    sorted.sort();
+    let row = sorted.iter().position(|&r| r == (2, 101)).unwrap();
+    let part = format!("computed from row {row} of this file (agent 2, frame 101;");
+    assert!(
+        err.contains("recording `01`: the window of agent 1 at frame ")
+            && err.contains("in `nbr_end` (`vx`)")
+            && err.contains(&part),
+        "{err}"
+    );
+    assert!(dir.path().join("risk/highD/01.parquet").exists());
+    assert!(!dir.path().join("windows/highD/01.parquet").exists());
+}

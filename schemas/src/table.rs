@@ -153,7 +153,10 @@ impl Table {
             ("y", &t.y),
             ("vx", &t.vx),
             ("vy", &t.vy),
+            ("ax", &t.ax),
+            ("ay", &t.ay),
             ("heading", &t.heading),
+            ("length", &t.length),
             ("width", &t.width),
         ] {
             if let Some(row) = v.iter().position(|x| !x.is_finite()) {

@@ -631,6 +631,27 @@ mod tests {
     }
 
     #[test]
+    fn a_table_refuses_every_non_finite_numeric_column() {
+        let ok = two_rows();
+        assert!(crate::table::Table::from_batch(Path::new("t"), ok.to_batch().unwrap()).is_ok());
+        type Set = fn(&mut TrackRows);
+        let cases: [(&str, Set); 4] = [
+            ("ax", |r| r.ax[1] = f64::INFINITY),
+            ("ay", |r| r.ay[1] = f64::NAN),
+            ("length", |r| r.length[1] = f64::NEG_INFINITY),
+            ("x", |r| r.x[1] = f64::INFINITY),
+        ];
+        for (column, set) in cases {
+            let mut rows = two_rows();
+            set(&mut rows);
+            let e = crate::table::Table::from_batch(Path::new("t"), rows.to_batch().unwrap())
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(&format!("row 1: column `{column}` is")), "{e}");
+        }
+    }
+
+    #[test]
     fn rows_round_trip_through_a_batch_in_schema_order() {
         let mut rows = two_rows();
         rows.sort();
