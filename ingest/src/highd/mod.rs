@@ -470,17 +470,21 @@ fn read_tracks_meta(path: &Path, bounds: &Bounds) -> Result<HashMap<i64, Vehicle
     let direction = ints(df, "drivingDirection", path)?;
     // Every field is finite (read_csv refuses NaN and inf); these must keep their bounds too
     // (highD's `width` is the vehicle's length, `height` its width).
-    let speeds = ["minXVelocity", "maxXVelocity", "meanXVelocity"]
-        .map(|c| floats(df, c, path).map(|v| (c, v)));
-    let mut columns = vec![
-        ("width", &width[..], Quantity::Length),
-        ("height", &height[..], Quantity::Width),
-    ];
-    let speeds: Vec<(&str, Vec<f64>)> = speeds.into_iter().collect::<Result<_>>()?;
-    for (c, v) in &speeds {
-        columns.push((c, &v[..], Quantity::Speed));
-    }
-    check_bounds(path, &csv, bounds, &columns)?;
+    let min_v = floats(df, "minXVelocity", path)?;
+    let max_v = floats(df, "maxXVelocity", path)?;
+    let mean_v = floats(df, "meanXVelocity", path)?;
+    check_bounds(
+        path,
+        &csv,
+        bounds,
+        &[
+            ("width", &width, Quantity::Length),
+            ("height", &height, Quantity::Width),
+            ("minXVelocity", &min_v, Quantity::Speed),
+            ("maxXVelocity", &max_v, Quantity::Speed),
+            ("meanXVelocity", &mean_v, Quantity::Speed),
+        ],
+    )?;
     let mut vehicles = HashMap::with_capacity(id.len());
     for i in 0..id.len() {
         let line = csv.line(i);
