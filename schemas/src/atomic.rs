@@ -261,9 +261,18 @@ mod tests {
         writer.lock().unwrap();
         assert_eq!(remove_stale_temps(dir.path()).unwrap(), 1);
         assert!(!orphan.exists() && held.exists());
-        // The writer dies (its lock goes with its files): the next cleanup removes it.
+        // The writer dies (its lock goes with its files): the next cleanup removes it. (A
+        // process another test spawns meanwhile holds a copy of every open file of this one
+        // until it execs, so the lock may outlive the drop by a moment.)
         drop(writer);
-        assert_eq!(remove_stale_temps(dir.path()).unwrap(), 1);
+        let deadline = std::time::Instant::now() + std::time::Duration::from_secs(5);
+        while remove_stale_temps(dir.path()).unwrap() == 0 {
+            assert!(
+                std::time::Instant::now() < deadline,
+                "the lock was never released"
+            );
+            std::thread::sleep(std::time::Duration::from_millis(5));
+        }
         assert!(!held.exists());
     }
 
