@@ -381,3 +381,78 @@ fn without_keep_going_the_run_stops_at_the_first_failure() {
     assert_eq!(s.exit_code(), 2);
     assert!(!store.path().join("tracks/SHRP2/Crash.parquet").exists());
 }
+
+#[test]
+fn post_parse_checks_name_the_file_line_after_a_blank_line_a_bom_and_crlf() {
+    type Edit = fn(&mut Vec<String>);
+    // (file, the bad line's index, its edit, column, message)
+    let cases: [(&str, usize, Edit, &str, &str); 5] = [
+        (
+            "Surrounding_birdseye.csv",
+            2,
+            |l| l[2] = l[2].replacen("101,", "999,", 1),
+            "event_id",
+            "surrounding rows of unknown event 999",
+        ),
+        (
+            "Surrounding_birdseye.csv",
+            1,
+            |l| l[1] = l[1].replacen(",7001,", ",0,", 1),
+            "target_id",
+            "agent 0 is the ego",
+        ),
+        (
+            "Ego_birdseye.csv",
+            2,
+            |l| l[2] = l[2].replacen(",1100,", ",1150,", 1),
+            "timestamp",
+            "not on the event's 10 Hz clock",
+        ),
+        (
+            "Ego_birdseye.csv",
+            4,
+            |l| l.swap(3, 4),
+            "timestamp",
+            "timestamps not increasing",
+        ),
+        (
+            "Ego_birdseye.csv",
+            1,
+            |l| {
+                let k = l[1].rfind(',').unwrap();
+                l[1] = format!("{},2", &l[1][..k]);
+            },
+            "event",
+            "not a 0/1 flag",
+        ),
+    ];
+    for (file, at, edit, column, message) in cases {
+        let raw = release();
+        let path = raw.path().join("Crash").join(file);
+        let mut lines: Vec<String> = std::fs::read_to_string(&path)
+            .unwrap()
+            .lines()
+            .map(str::to_string)
+            .collect();
+        edit(&mut lines);
+        let bad = lines[at].clone();
+        lines.insert(at, String::new());
+        let text = format!("\u{feff}{}\r\n", lines.join("\r\n"));
+        std::fs::write(&path, &text).unwrap();
+        // Counted independently: the 1-based line of the bad row in the file as written.
+        let line = text
+            .split('\n')
+            .position(|l| l.trim_end_matches('\r') == bad)
+            .unwrap()
+            + 1;
+        assert_eq!(line, at + 2);
+        let e = crash_error(raw.path());
+        assert_has(
+            &e,
+            &[
+                &format!("Crash/{file}:{line}: column `{column}`: "),
+                message,
+            ],
+        );
+    }
+}
