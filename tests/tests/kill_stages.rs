@@ -4,8 +4,9 @@
 //! `rhp-features`, `rhp-cluster` and `rhp-train` run in child processes (this test binary
 //! re-executed with `RHP_FAULT_CHILD` set, so no other package's binary has to be built) on
 //! copies of a tiny generated store, and are SIGKILLed at seeded random moments, twice per
-//! trial (the second kill hits the recovery run), then run to completion (training with
-//! `--resume` once a checkpoint exists, as a user would). Each final store must equal, file for
+//! trial (the second kill hits the recovery run; in every other trial that second killed
+//! process is left unreaped, a zombie, while the stage runs again), then run to completion
+//! (training with `--resume` once a checkpoint exists, as a user would). Each final store must equal, file for
 //! file and row for row, the store of an uninterrupted run, with no temporary file left, and
 //! `rhp-check` must find it clean. Then two runs of one stage on one store at once: the second
 //! waits for the first (its message names the lock file and the holder) or, with `--no-wait`,
@@ -176,16 +177,27 @@ fn kill_trials(dir: &Path, rng: &mut ChaCha8Rng, s: &Stage) -> usize {
     for trial in 0..s.trials {
         let store = dir.join(format!("{}-{trial}", s.name));
         copy_tree(&s.from, &store);
-        for _ in 0..2 {
+        let mut unreaped = Vec::new();
+        for k in 0..2 {
             let mut c = spawn(s.name, &store, false);
             std::thread::sleep(Duration::from_millis(rng.random_range(1..ms * 9 / 10)));
             if c.try_wait().unwrap().is_none() {
                 c.kill().unwrap();
                 killed += 1;
             }
-            c.wait().unwrap();
+            // Every other trial leaves its second killed process unreaped while the stage
+            // runs again (a zombie, as under a container without an init: its PID stays
+            // taken); its temporary files must go all the same (issue 27).
+            if k == 1 && trial % 2 == 1 {
+                unreaped.push(c);
+            } else {
+                c.wait().unwrap();
+            }
         }
         complete(s.name, &store);
+        for mut c in unreaped {
+            c.wait().unwrap();
+        }
         let context = format!("{} trial {trial}", s.name);
         assert_eq!(
             temps(&store),

@@ -1,7 +1,6 @@
 //! The `rhp-train` command: arguments and the run it starts or resumes.
 use crate::data::WindowFiles;
 use crate::error::{Error, Result};
-use crate::loss::LossConfig;
 use crate::model::config::{InputNorm, OutputScales, RhpConfig};
 use crate::model::form::Preset;
 use crate::model::variant::Variant;
@@ -545,29 +544,34 @@ fn new_config(args: &TrainRequest, files: &WindowFiles) -> Result<(TrainConfig, 
         stats.feature_mean.clone(),
         stats.feature_std.clone(),
     ));
-    let cfg = TrainConfig::new(model, LossConfig::new(), args.datasets.clone(), name)
-        .with_epochs(args.epochs.unwrap_or(12))
-        .with_batch(args.batch)
-        .with_lr(args.lr)
-        .with_lr_decay(
-            args.lr_decay
-                .unwrap_or_else(|| authors.as_ref().map_or(0.4, |a| a.lr_decay())),
-        )
-        .with_grad_clip(args.grad_clip.unwrap_or(if authors.is_some() {
-            crate::authors::train::CLIP_NORM
-        } else {
-            5.0
-        }))
-        .with_seed(args.seed)
-        .with_checkpoint_every(args.checkpoint_every)
-        .with_shuffle_buffer(args.shuffle_buffer)
-        .with_stats_windows(stats_windows)
-        .with_kind(args.model)
-        .with_learned(
-            matches!(args.model, ModelKind::CsLstm | ModelKind::SLstm)
-                .then(crate::baselines::LearnedConfig::new),
-        )
-        .with_authors(authors);
+    let cfg = TrainConfig::new(
+        model,
+        args.preset.loss(&args.datasets),
+        args.datasets.clone(),
+        name,
+    )
+    .with_epochs(args.epochs.unwrap_or(12))
+    .with_batch(args.batch)
+    .with_lr(args.lr)
+    .with_lr_decay(
+        args.lr_decay
+            .unwrap_or_else(|| authors.as_ref().map_or(0.4, |a| a.lr_decay())),
+    )
+    .with_grad_clip(args.grad_clip.unwrap_or(if authors.is_some() {
+        crate::authors::train::CLIP_NORM
+    } else {
+        5.0
+    }))
+    .with_seed(args.seed)
+    .with_checkpoint_every(args.checkpoint_every)
+    .with_shuffle_buffer(args.shuffle_buffer)
+    .with_stats_windows(stats_windows)
+    .with_kind(args.model)
+    .with_learned(
+        matches!(args.model, ModelKind::CsLstm | ModelKind::SLstm)
+            .then(crate::baselines::LearnedConfig::new),
+    )
+    .with_authors(authors);
     cfg.validate()?;
     Ok((cfg, intentions))
 }

@@ -202,7 +202,11 @@ mod tests {
     }
 
     fn host<const D: usize>(g: &GradientsParams, id: ParamId) -> Vec<f32> {
-        g.get::<D>(id).unwrap().into_data().to_vec::<f32>().unwrap()
+        g.get::<D>(id)
+            .unwrap()
+            .into_data()
+            .try_to_vec::<f32>()
+            .unwrap()
     }
 
     #[test]

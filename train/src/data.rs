@@ -31,7 +31,7 @@ use std::thread::JoinHandle;
 
 use crate::authors::AuthorsDataset;
 use crate::authors::batch::AuthorsBatch;
-use crate::authors::inputs::{TrackIndex, TrainingWindow, training_window};
+use crate::authors::inputs::{TrackSource, TrainingWindow, training_window};
 use burn::prelude::*;
 
 /// Columns the loader reads (what [`Chunk::from_batch`] needs of a windows batch).
@@ -79,9 +79,9 @@ pub struct AuthorsSource {
 /// The window-key columns the authors' inputs are built from.
 const AUTHORS_KEY_COLUMNS: [&str; 4] = ["dataset", "recording", "ego_id", "t0_frame"];
 
-/// One reader thread's tracks of the recording it read last (the row groups of a file are of
-/// one recording, so a reader rebuilds an index only when its file changes).
-type TrackCache = Option<((String, String), TrackIndex)>;
+/// One reader thread's tracks: the file and the recording it read last (a windows file's row
+/// groups are of one tracks file, so a reader reads a file only when its file changes).
+type TrackCache = Option<TrackSource>;
 
 /// Decode threads of a stream by default: one per core, at most 4 (beyond that, copying the
 /// windows into batches on the consuming thread is the limit).
@@ -307,6 +307,9 @@ fn read_chunk(
 /// The key of a window the authors' inputs are built for: (dataset, recording, ego, t0 frame).
 type AnchorKey = (String, String, i64, i64);
 
+/// The keys and headings of a piece's rows, in row order.
+type RowKeys = Vec<(AnchorKey, f64)>;
+
 /// `chunk` with the authors' inputs and targets of its rows (`keys`, in row order).
 fn with_authors_windows(
     mut chunk: Chunk,
@@ -316,14 +319,9 @@ fn with_authors_windows(
 ) -> Result<Chunk> {
     chunk.authors.reserve(keys.len());
     for ((dataset, recording, ego, t0), heading) in keys {
-        let key = (dataset.clone(), recording.clone());
-        if cache.as_ref().is_none_or(|(k, _)| *k != key) {
-            *cache = None;
-            *cache = Some((key, TrackIndex::read(&source.store, dataset, recording)?));
-        }
-        let Some((_, idx)) = cache.as_ref() else {
-            return Err(Error::Internal("track index not kept".into()));
-        };
+        let idx = cache
+            .get_or_insert_with(|| TrackSource::new(&source.store))
+            .index(dataset, recording)?;
         let window = training_window(source.dataset, idx, *ego, *t0, *heading)?.ok_or_else(|| {
             Error::Input(format!(
                 "{dataset}/{recording} ego {ego} t0 frame {t0}: the ego's 16 history steps are not in tracks"
@@ -335,10 +333,7 @@ fn with_authors_windows(
 }
 
 /// The keys and headings of the rows of `split` in `batch`, in row order.
-fn split_keys(
-    batch: &RecordBatch,
-    split: &str,
-) -> std::result::Result<Vec<(AnchorKey, f64)>, String> {
+fn split_keys(batch: &RecordBatch, split: &str) -> std::result::Result<RowKeys, String> {
     let text = |name: &str| {
         batch
             .column_by_name(name)
@@ -381,7 +376,7 @@ fn read_chunk_unguarded(
     split: &str,
     n: usize,
     keys: bool,
-) -> Result<Vec<(Chunk, Vec<(AnchorKey, f64)>)>> {
+) -> Result<Vec<(Chunk, RowKeys)>> {
     let read_err = |e: String| Error::Read {
         path: path.to_path_buf(),
         message: e,

@@ -25,6 +25,10 @@ pub struct LossConfig {
     /// g2: weight of the trajectory loss.
     #[config(default = 1.0)]
     pub g2: f64,
+    /// Taken off the cross-entropy before its weight (the authors' `100 (L_cls - 1.2)`): it
+    /// moves the reported loss, not its gradient. Runs from before it read as 0.
+    #[config(default = 0.0)]
+    pub ce_offset: f64,
 }
 
 /// The loss and its terms, each a tensor of shape [1].
@@ -36,7 +40,8 @@ pub struct LossTerms {
     pub coarse: Tensor<1>,
     /// Mean Gaussian NLL of the best mode.
     pub nll: Tensor<1>,
-    /// Mean (scaled) velocity MSE of the best mode.
+    /// Mean (scaled) velocity MSE of the best mode (plus its position MSE with the form's
+    /// `position_mse`; the authors' network: positions and velocities, in feet).
     pub vel: Tensor<1>,
     /// Mode cross-entropy.
     pub ce: Tensor<1>,
@@ -109,17 +114,29 @@ impl LossConfig {
             .reshape([b, FUTURE_STEPS]);
         let u = batch.ego_future.clone().narrow(2, 0, 2);
         let v = batch.ego_future.clone().narrow(2, 2, 2);
-        let nll = bivariate_nll(mu, sigma, rho, u).mean().reshape([1]);
+        let nll = bivariate_nll(mu.clone(), sigma, rho, u.clone())
+            .mean()
+            .reshape([1]);
         let vel_err = match model.form.loss_units {
             LossUnits::Scales => (vel - v) / model.vel_scale.clone().reshape([1, FUTURE_STEPS, 2]),
             LossUnits::Metres => vel - v,
         };
-        let vel_mse = vel_err.square().sum_dim(2).mean().reshape([1]);
+        let mut vel_mse = vel_err.square().sum_dim(2).mean().reshape([1]);
+        if model.form.position_mse {
+            let pos_err = match model.form.loss_units {
+                LossUnits::Scales => {
+                    (mu.clone() - u.clone()) / model.pos_scale.clone().reshape([1, FUTURE_STEPS, 2])
+                }
+                LossUnits::Metres => mu.clone() - u.clone(),
+            };
+            vel_mse = vel_mse + pos_err.square().sum_dim(2).mean().reshape([1]);
+        }
         let ce = -(pred.log_probs.clone() * onehot)
             .sum_dim(1)
             .mean()
             .reshape([1]);
-        let traj = nll.clone() + vel_mse.clone() + ce.clone().mul_scalar(self.g0);
+        let traj =
+            nll.clone() + vel_mse.clone() + (ce.clone() - self.ce_offset).mul_scalar(self.g0);
         let coarse = match (&pred.coarse, model.variant.coarse_endpoints()) {
             (Some(coarse), true) => coarse_loss(model, coarse.clone(), batch),
             _ => Tensor::zeros([1], &device),

@@ -363,11 +363,18 @@ impl RunDir {
                 .map_err(|e| bad(e.to_string()))?;
                 model.insert("form".into(), form);
             }
-            // Runs from before the horizon attention's LayerNorm existed have none.
+            // Runs from before the horizon attention's LayerNorm existed have none, nor the
+            // position MSE.
             if let Some(form) = model.get_mut("form").and_then(|f| f.as_object_mut()) {
                 form.entry("horizon_norm")
                     .or_insert(serde_json::Value::Bool(false));
+                form.entry("position_mse")
+                    .or_insert(serde_json::Value::Bool(false));
             }
+        }
+        if let Some(loss) = value.get_mut("loss").and_then(|l| l.as_object_mut()) {
+            loss.entry("ce_offset")
+                .or_insert(serde_json::Value::from(0.0));
         }
         if let Some(run) = value.as_object_mut() {
             run.entry("kind").or_insert(serde_json::Value::from("rhp"));
@@ -620,8 +627,21 @@ mod tests {
             .unwrap()
             .remove("gated_risk_memory");
         old["model"].as_object_mut().unwrap().remove("form");
-        // Nor a model kind: those were RHP runs.
+        // Nor a model kind: those were RHP runs; nor a clipping scope, nor the loss's offset.
         assert!(old.as_object_mut().unwrap().remove("kind").is_some());
+        assert!(
+            old.as_object_mut()
+                .unwrap()
+                .remove("grad_clip_scope")
+                .is_some()
+        );
+        assert!(
+            old["loss"]
+                .as_object_mut()
+                .unwrap()
+                .remove("ce_offset")
+                .is_some()
+        );
         std::fs::write(run.config(), old.to_string()).unwrap();
         let read = run.read_config().unwrap();
         assert!(!read.model.gated_risk_memory);
@@ -629,6 +649,7 @@ mod tests {
         assert_eq!(read.model.form, old_form);
         assert_eq!(read.kind, ModelKind::Rhp);
         assert_eq!(read.grad_clip_scope, crate::clip::ClipScope::PerTensor);
+        assert_eq!(read.loss.ce_offset, 0.0);
         assert_eq!(cfg.grad_clip_scope, crate::clip::ClipScope::Global);
         assert_eq!(read.epochs, cfg.epochs);
         // A form from before the horizon attention's LayerNorm: the rest kept, the norm off.

@@ -25,8 +25,14 @@ fn fixture(ds: AuthorsDataset) -> PathBuf {
         .join(ds.folder())
 }
 
+/// A tensor of a fixture: shape and values.
+type Stored = (Vec<usize>, Vec<f64>);
+
+/// One state-dict tensor cut into its parts: (exact zero gradient, ours, theirs) per part.
+type Parts<'a> = Vec<(bool, &'a [f32], &'a [f64])>;
+
 /// Every tensor of a torch.save'd dict, any dtype, as (shape, f64 values).
-fn read_all(path: &Path) -> BTreeMap<String, (Vec<usize>, Vec<f64>)> {
+fn read_all(path: &Path) -> BTreeMap<String, Stored> {
     use pytorch_reader::DType;
     let r = pytorch_reader::PytorchReader::new(path).unwrap();
     let mut out = BTreeMap::new();
@@ -55,7 +61,7 @@ fn read_all(path: &Path) -> BTreeMap<String, (Vec<usize>, Vec<f64>)> {
 struct Fixture {
     ds: AuthorsDataset,
     dir: PathBuf,
-    steps: BTreeMap<String, (Vec<usize>, Vec<f64>)>,
+    steps: BTreeMap<String, Stored>,
 }
 
 impl Fixture {
@@ -65,7 +71,7 @@ impl Fixture {
         Self { ds, dir, steps }
     }
 
-    fn get(&self, key: &str) -> &(Vec<usize>, Vec<f64>) {
+    fn get(&self, key: &str) -> &Stored {
         self.steps
             .get(key)
             .unwrap_or_else(|| panic!("{key} not in steps.pt"))
@@ -162,7 +168,7 @@ fn parts<'a>(
     e: &StateDictEntry,
     by_id: &'a HashMap<burn::module::ParamId, Vec<f32>>,
     theirs: &'a [f64],
-) -> Option<Vec<(bool, &'a [f32], &'a [f64])>> {
+) -> Option<Parts<'a>> {
     let mut out = Vec::new();
     let mut at = 0;
     for (k, id) in e.parts.iter().enumerate() {
@@ -348,7 +354,7 @@ fn three_steps(ds: AuthorsDataset, per_tensor: bool) -> f64 {
             );
         }
     }
-    let read = |which: &str| -> [HashMap<String, (Vec<usize>, Vec<f64>)>; 3] {
+    let read = |which: &str| -> [HashMap<String, Stored>; 3] {
         MODULES.map(|m| {
             read_all(&fx.dir.join(format!("{which}_{m}.tar")))
                 .into_iter()
@@ -435,4 +441,91 @@ fn highd_three_steps_equal_pytorch_and_per_tensor_clipping_does_not() {
 #[test]
 fn shrp2_three_steps_equal_pytorch() {
     three_steps(AuthorsDataset::Shrp2, false);
+}
+
+/// `--init-from` an imported run: the training starts from exactly the imported network. The
+/// fixture's initial state dicts are imported as if released (`rhp-train import-authors`); the
+/// network `--init-from` builds holds the same parameters and templates, and its first
+/// training step's loss is the imported network's loss on that batch, and PyTorch's.
+#[test]
+fn init_from_an_imported_run_continues_from_its_network() {
+    use rhp_train::authors::run::{ImportOptions, import, load_run, run_root};
+    use rhp_train::authors::train::starting_network;
+    let ds = AuthorsDataset::HighD;
+    let fx = Fixture::load(ds);
+    let released = tempfile::tempdir().unwrap();
+    for m in MODULES {
+        std::fs::copy(
+            fx.dir.join(format!("init_{m}.tar")),
+            released.path().join(format!("epoch12_{m}.tar")),
+        )
+        .unwrap();
+    }
+    for f in ds.template_files() {
+        std::fs::copy(fx.dir.join(f), released.path().join(f)).unwrap();
+    }
+    let store = tempfile::tempdir().unwrap();
+    import(&ImportOptions::new(
+        store.path(),
+        ds,
+        released.path(),
+        released.path(),
+    ))
+    .unwrap();
+    let dev = Device::flex().autodiff();
+    let mut cfg = training_config(ds);
+    cfg.init_from = Some(ds.method().to_string());
+    let (started, templates) = starting_network(store.path(), &cfg, &[], 0, &dev).unwrap();
+    assert_eq!(templates, Templates::read(ds, released.path()).unwrap());
+    let (_, imported) = load_run(&run_root(store.path(), ds.method()), &dev).unwrap();
+    let (a, b) = (
+        AuthorsModel::new(started, &cfg),
+        AuthorsModel::new(imported, &cfg),
+    );
+    let (va, vb) = (
+        rhp_train::params::values_by_id(&a),
+        rhp_train::params::values_by_id(&b),
+    );
+    for (ea, eb) in a
+        .net
+        .state_dict_layout()
+        .iter()
+        .flatten()
+        .zip(b.net.state_dict_layout().iter().flatten())
+    {
+        assert_eq!(ea.key, eb.key);
+        assert_eq!(assemble(ea, &va), assemble(eb, &vb), "{}", ea.key);
+    }
+    let batch = fx.batch(0, &dev);
+    let weights = LossConfig::new();
+    let ctx = LossContext {
+        weights: &weights,
+        epoch: 0,
+    };
+    let imported_loss = b.loss(&b.predict(&batch), &batch, ctx).values()[0];
+    let mut optim = AdamConfig::new().with_epsilon(1e-8).init();
+    let step = Step {
+        lr: 5e-4,
+        loss: &weights,
+        epoch: 0,
+        clip: Some(f64::from(CLIP_NORM)),
+    };
+    let (_, first) = train_step(a, &mut optim, &batch, &step);
+    assert_eq!(first[0], imported_loss);
+    let theirs = fx.scalar("s0.loss");
+    assert!(
+        (first[0] - theirs).abs() / theirs < 1e-5,
+        "{} vs {theirs}",
+        first[0]
+    );
+
+    // A run that is neither imported nor an authors run, or of the other configuration, is
+    // refused, naming it.
+    let mut other = training_config(AuthorsDataset::Shrp2);
+    other.init_from = Some(ds.method().to_string());
+    let err = starting_network(store.path(), &other, &[], 0, &dev).unwrap_err();
+    assert!(err.to_string().contains("a highD network"), "{err}");
+    let mut missing = training_config(ds);
+    missing.init_from = Some("no-such-run".into());
+    assert!(starting_network(store.path(), &missing, &[], 0, &dev).is_err());
 }

@@ -146,7 +146,11 @@ mod seeded {
         for (name, cases) in [
             ("highd", &[47544u64][..]),
             ("intentions", &[4960, 8700, 9228, 9834][..]),
-            ("checkpoints", &[3902, 3931, 4770, 6026, 9557, 9941][..]),
+            // 4770 was one too; a case mutates the fixture run's bytes, and its `config.json`
+            // has since gained fields (the clipping scope, the authors' section, the loss's
+            // offset, the position MSE), so that case now mutates another byte and is accepted.
+            // 9557 still reaches Burn's constructors inside the guard.
+            ("checkpoints", &[3902, 3931, 6026, 9557, 9941][..]),
             (
                 "windows",
                 &[6478, 22990, 30295, 36285, 72031, 76389, 81610][..],

@@ -100,3 +100,70 @@ impl AuthorsBatch {
             .reshape([b, c, t, 2])
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::authors::inputs::{AxisSigns, WindowInput};
+    use crate::authors::run::to_agent_frame;
+
+    /// The batch's agent-frame means are those of [`to_agent_frame`], the evaluation's map,
+    /// for both highD driving directions and a turned heading.
+    #[test]
+    fn agent_frame_means_match_the_evaluations_map() {
+        let dev = Device::flex();
+        let ds = AuthorsDataset::HighD;
+        let n = ds.agents();
+        let modes = crate::authors::MODES;
+        let window = |signs: AxisSigns, heading: f64| TrainingWindow {
+            input: WindowInput {
+                grid: vec![0.0; n * HISTORY_STEPS * FEATURES],
+                adj: vec![1.0; n],
+                direction: 0,
+                signs,
+            },
+            fut: vec![0.0; FUTURE_STEPS * 2],
+            v_fut: vec![0.0; FUTURE_STEPS * 2],
+            mask: vec![1.0; FUTURE_STEPS],
+            foe_future: vec![0.0; n * HORIZONS * 4],
+            heading,
+        };
+        let windows = [
+            window(AxisSigns::of(ds, 1), 0.0),
+            window(AxisSigns::of(ds, 2), 0.3),
+        ];
+        let refs: Vec<&TrainingWindow> = windows.iter().collect();
+        let batch = AuthorsBatch::new(ds, &refs, &dev);
+        let per = modes * FUTURE_STEPS * 7;
+        let traj: Vec<f32> = (0..2 * per)
+            .map(|i| ((i * 37) % 101) as f32 - 50.0)
+            .collect();
+        let t = Tensor::<4>::from_data(
+            TensorData::new(traj.clone(), [2, modes, FUTURE_STEPS, 7]),
+            &dev,
+        );
+        let mu = batch
+            .agent_frame_mu(&t)
+            .into_data()
+            .try_to_vec::<f32>()
+            .unwrap();
+        let prob = vec![1.0 / modes as f32; modes];
+        for (b, w) in windows.iter().enumerate() {
+            let want = to_agent_frame(
+                &traj[b * per..(b + 1) * per],
+                &prob,
+                w.input.signs,
+                w.heading,
+            );
+            for k in 0..modes {
+                for s in 0..FUTURE_STEPS {
+                    let at = ((b * modes + k) * FUTURE_STEPS + s) * 2;
+                    for c in 0..2 {
+                        let d = (f64::from(mu[at + c]) - want.mu[k][s][c]).abs();
+                        assert!(d < 1e-4, "window {b} mode {k} step {s}: {d}");
+                    }
+                }
+            }
+        }
+    }
+}

@@ -16,7 +16,8 @@ use crate::error::{Error, Result};
 use rhp_schemas::features::{FUTURE_STEPS, HISTORY_STEPS, HORIZONS};
 use rhp_schemas::table::Table;
 use std::collections::HashMap;
-use std::path::Path;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 /// The raw-axis signs of a road: raw `x = sx * X`, raw `y = sy * Y` (and the same for
 /// velocities and accelerations).
@@ -54,10 +55,11 @@ struct RawState {
     lane_or_psi: f64,
 }
 
-/// One recording's tracks, indexed by agent and frame.
+/// One recording's tracks, indexed by agent and frame (rows of a tracks table, which may hold
+/// other recordings too: SHRP2's files are one per scenario, several events each).
 #[derive(Debug)]
 pub struct TrackIndex {
-    table: Table,
+    table: Arc<Table>,
     /// Rows of each agent, sorted by frame.
     by_agent: HashMap<i64, Vec<usize>>,
     /// Rows of each frame.
@@ -65,28 +67,32 @@ pub struct TrackIndex {
 }
 
 impl TrackIndex {
-    /// Reads `store/tracks/<dataset>/<recording>.parquet`.
+    /// Reads the tracks of `recording` of `dataset` ([`TrackSource`] finds its file).
     pub fn read(store: &Path, dataset: &str, recording: &str) -> Result<Self> {
-        let path = rhp_schemas::store::Store::new(store).tracks(dataset, recording);
-        if !path.exists() {
-            return Err(Error::Input(format!(
-                "{}: no such tracks file (the authors' inputs are built from tracks)",
-                path.display()
-            )));
-        }
-        let table =
-            Table::read(&path, &rhp_schemas::tracks::tracks()).map_err(|e| Error::Read {
-                path: path.clone(),
-                message: e.to_string(),
-            })?;
-        Ok(Self::new(table))
+        let mut source = TrackSource::new(store);
+        source.load(dataset, recording)?;
+        source
+            .current
+            .map(|(_, idx)| idx)
+            .ok_or_else(|| Error::Internal("track index not kept".into()))
     }
 
-    /// The index of a table.
+    /// The index of every row of a table (one recording's).
     pub fn new(table: Table) -> Self {
+        Self::of_recording(Arc::new(table), None)
+    }
+
+    /// The index of the rows of `recording` in `table` (all rows with `None`).
+    pub fn of_recording(table: Arc<Table>, recording: Option<&str>) -> Self {
+        let wanted = recording.map(|name| table.recordings.iter().position(|r| r == name));
         let mut by_agent: HashMap<i64, Vec<usize>> = HashMap::new();
         let mut by_frame: HashMap<i64, Vec<usize>> = HashMap::new();
         for r in 0..table.len() {
+            if let Some(w) = wanted
+                && Some(table.rec[r] as usize) != w
+            {
+                continue;
+            }
             by_agent.entry(table.agent_id[r]).or_default().push(r);
             by_frame.entry(table.frame[r]).or_default().push(r);
         }
@@ -139,6 +145,106 @@ impl TrackIndex {
             },
         }
     }
+}
+
+/// The store's tracks, read a file at a time and indexed a recording at a time: a
+/// recording's file is `tracks/<dataset>/<recording>.parquet` where it exists (highD), else
+/// the file of the dataset's tracks that holds it (SHRP2: one file per scenario).
+#[derive(Debug)]
+pub struct TrackSource {
+    store: PathBuf,
+    /// The file of each recording found so far.
+    located: HashMap<(String, String), PathBuf>,
+    /// The last file read.
+    file: Option<(PathBuf, Arc<Table>)>,
+    /// The last recording indexed.
+    current: Option<((String, String), TrackIndex)>,
+}
+
+impl TrackSource {
+    /// Tracks of `store`, nothing read yet.
+    pub fn new(store: &Path) -> Self {
+        Self {
+            store: store.to_path_buf(),
+            located: HashMap::new(),
+            file: None,
+            current: None,
+        }
+    }
+
+    /// The index of `recording` of `dataset`.
+    pub fn index(&mut self, dataset: &str, recording: &str) -> Result<&TrackIndex> {
+        self.load(dataset, recording)?;
+        match &self.current {
+            Some((_, idx)) => Ok(idx),
+            None => Err(Error::Internal("track index not kept".into())),
+        }
+    }
+
+    fn load(&mut self, dataset: &str, recording: &str) -> Result<()> {
+        let key = (dataset.to_string(), recording.to_string());
+        if self.current.as_ref().is_some_and(|(k, _)| *k == key) {
+            return Ok(());
+        }
+        let path = self.locate(dataset, recording)?;
+        let table = match &self.file {
+            Some((p, t)) if *p == path => t.clone(),
+            _ => {
+                let t = Arc::new(read_table(&path)?);
+                self.file = Some((path, t.clone()));
+                t
+            }
+        };
+        self.current = Some((key, TrackIndex::of_recording(table, Some(recording))));
+        Ok(())
+    }
+
+    /// The tracks file that holds `recording`.
+    fn locate(&mut self, dataset: &str, recording: &str) -> Result<PathBuf> {
+        let key = (dataset.to_string(), recording.to_string());
+        if let Some(p) = self.located.get(&key) {
+            return Ok(p.clone());
+        }
+        let store = rhp_schemas::store::Store::new(&self.store);
+        let own = store.tracks(dataset, recording);
+        if own.exists() {
+            self.located.insert(key, own.clone());
+            return Ok(own);
+        }
+        let dir = own.parent().map(Path::to_path_buf).unwrap_or_default();
+        let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)
+            .map_err(|source| Error::io(dir.clone(), source))?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| p.extension().is_some_and(|x| x == "parquet"))
+            .collect();
+        files.sort();
+        for f in files {
+            if self.located.values().any(|p| *p == f) {
+                continue;
+            }
+            let table = read_table(&f)?;
+            for r in &table.recordings {
+                self.located
+                    .insert((dataset.to_string(), r.clone()), f.clone());
+            }
+            if table.recordings.iter().any(|r| r == recording) {
+                self.file = Some((f.clone(), Arc::new(table)));
+                return Ok(f);
+            }
+        }
+        Err(Error::Input(format!(
+            "{}: no tracks of {dataset} recording `{recording}` (the authors' inputs are built from tracks)",
+            dir.display()
+        )))
+    }
+}
+
+/// Reads one tracks file (schema checked).
+fn read_table(path: &Path) -> Result<Table> {
+    Table::read(path, &rhp_schemas::tracks::tracks()).map_err(|e| Error::Read {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    })
 }
 
 /// The inputs of one window in the collate layout of their loader.

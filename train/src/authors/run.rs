@@ -4,7 +4,7 @@
 //! key and shape first and writes the folder through a temporary sibling renamed into place,
 //! so a failed import writes nothing. `rhp-eval` loads the run through the same checks and
 //! turns the network's outputs into this project's metres and agent frame.
-use super::inputs::{AxisSigns, TrackIndex, WindowInput, window_input};
+use super::inputs::{AxisSigns, TrackIndex, TrackSource, WindowInput, window_input};
 use super::net::{AuthorsInput, AuthorsNet};
 use super::state_dict::{CheckpointFiles, StateDict};
 use super::templates::Templates;
@@ -252,13 +252,12 @@ pub fn to_agent_frame(
 }
 
 /// Predicts windows of the store with an imported network: their inputs from `tracks`
-/// (one recording's index kept at a time), one forward pass per batch.
+/// (one file and one recording's index kept at a time), one forward pass per batch.
 pub struct AuthorsPredictor {
     net: AuthorsNet,
     dataset: AuthorsDataset,
-    store: PathBuf,
     device: Device,
-    tracks: Option<((String, String), TrackIndex)>,
+    tracks: TrackSource,
 }
 
 /// The key of a window to predict: where it is anchored and its agent frame.
@@ -283,22 +282,13 @@ impl AuthorsPredictor {
         Self {
             net,
             dataset,
-            store: store.to_path_buf(),
             device,
-            tracks: None,
+            tracks: TrackSource::new(store),
         }
     }
 
     fn index(&mut self, dataset: &str, recording: &str) -> Result<&TrackIndex> {
-        let key = (dataset.to_string(), recording.to_string());
-        if self.tracks.as_ref().is_none_or(|(k, _)| *k != key) {
-            let idx = TrackIndex::read(&self.store, dataset, recording)?;
-            self.tracks = Some((key, idx));
-        }
-        match &self.tracks {
-            Some((_, idx)) => Ok(idx),
-            None => Err(Error::Internal("track index not kept".into())),
-        }
+        self.tracks.index(dataset, recording)
     }
 
     /// The inputs of one window (`None`: the ego lacks its history in the tracks).

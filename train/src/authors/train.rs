@@ -326,3 +326,46 @@ pub fn train_run(
     };
     Ok(crate::training::train_on(run, cfg, &files, start, devices, opts)?.1)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// An intention 30 m ahead and 2 m to the left at 1 s, in their units and raw axes: highD's
+    /// "down" set (raw x decreasing) flips x, the "up" set flips y; SHRP2 keeps both, psi 0.
+    #[test]
+    fn templates_from_intentions_are_their_units_and_axes() {
+        let mut e = vec![0f32; HORIZONS * 4];
+        e[..4].copy_from_slice(&[30.0, 2.0, 30.0, 0.5]);
+        let ft = |m: f32| (f64::from(m) / FT) as f32;
+        let h = Templates::from_intentions(AuthorsDataset::HighD, &e).unwrap();
+        assert_eq!((h.sets, h.j, h.channels), (2, 1, 4));
+        let down = &h.values[..4];
+        let up = &h.values[HORIZONS * 4..HORIZONS * 4 + 4];
+        let want_down = [-ft(30.0), ft(2.0), -ft(30.0), ft(0.5)].map(|v| v + 1e-4);
+        let want_up = [ft(30.0), -ft(2.0), ft(30.0), -ft(0.5)].map(|v| v + 1e-4);
+        assert_eq!(down, want_down);
+        assert_eq!(up, want_up);
+        let s = Templates::from_intentions(AuthorsDataset::Shrp2, &e).unwrap();
+        assert_eq!((s.sets, s.j, s.channels), (1, 1, 5));
+        assert_eq!(&s.values[..5], &[ft(30.0), ft(2.0), ft(30.0), ft(0.5), 0.0]);
+        assert!(Templates::from_intentions(AuthorsDataset::HighD, &e[..7]).is_err());
+        assert!(Templates::from_intentions(AuthorsDataset::HighD, &[]).is_err());
+    }
+
+    #[test]
+    fn their_schedules_and_warmups() {
+        let h = AuthorsTrainConfig::new(AuthorsDataset::HighD);
+        let s = AuthorsTrainConfig::new(AuthorsDataset::Shrp2);
+        assert_eq!((h.lr_decay(), s.lr_decay()), (0.4, 0.6));
+        assert_eq!(h.loss().warmup_offset(0), 0.005);
+        assert_eq!(h.loss().warmup_offset(1), 0.0);
+        assert_eq!(s.loss().warmup_offset(9), 0.01);
+        assert_eq!(s.loss().warmup_offset(10), 0.0);
+        assert_eq!(
+            (h.loss().goal_divisor(), s.loss().goal_divisor()),
+            (5.0, 2.0)
+        );
+        assert_eq!(h.risk_dropout, 0.3);
+    }
+}

@@ -13,6 +13,11 @@
 //! | `endpoint_risk` | `totals`: r_s and r_o per intention and horizon | `directional`: 4 + 4 front / rear / left / right components | paper, section 3.1 |
 //! | `detach_coarse` | `off` | `on`: no gradient from the risk path into the coarse head | authors (the paper is silent) |
 //! | `horizon_norm` | `on`: LayerNorm over the horizon attention's keys and query | `off` | paper and authors: the embeddings as they are |
+//! | `position_mse` | `off` | `off` | paper: only the velocity MSE (the authors add the positions' MSE: `on`) |
+//!
+//! The paper preset also takes the authors' loss weights where the paper leaves them open
+//! ([`Preset::loss`]): gamma_0 = 100 on the mode cross-entropy (less their offset 1.2) and
+//! gamma_1 = 1/5 (1/2 on SHRP2) on the coarse endpoints.
 use burn::config::Config;
 use std::fmt;
 use std::str::FromStr;
@@ -95,6 +100,10 @@ pub struct ModelForm {
     /// 1/5 (`docs/deviations.md`, the profiler). Runs trained before it existed read as `off`.
     #[config(default = true)]
     pub horizon_norm: bool,
+    /// Add the best mode's position MSE to the velocity MSE (the authors' `L_mse`; the paper
+    /// names only the velocity term). Runs trained before it existed read as `off`.
+    #[config(default = false)]
+    pub position_mse: bool,
 }
 
 /// A set of choices picked together.
@@ -130,6 +139,23 @@ impl fmt::Display for Preset {
 }
 
 impl Preset {
+    /// The loss weights of the preset for a run on `datasets`: the project's (all 1), or the
+    /// paper's terms with the authors' values where the paper leaves them open: 100 on the
+    /// mode cross-entropy with their offset of 1.2 taken off it, and 1/5 on the coarse
+    /// endpoints (1/2 for a run on SHRP2 alone, as their `train_shrp2.py`).
+    pub fn loss(self, datasets: &[String]) -> crate::loss::LossConfig {
+        match self {
+            Preset::Project => crate::loss::LossConfig::new(),
+            Preset::Paper => {
+                let shrp2_alone = datasets.len() == 1 && datasets[0] == "SHRP2";
+                crate::loss::LossConfig::new()
+                    .with_g0(100.0)
+                    .with_ce_offset(1.2)
+                    .with_g1(if shrp2_alone { 0.5 } else { 0.2 })
+            }
+        }
+    }
+
     /// The model form of the preset.
     pub fn form(self) -> ModelForm {
         match self {
@@ -154,7 +180,7 @@ impl Preset {
 }
 
 /// The keys of [`ModelForm::set`] with their values (`--help` and errors).
-pub const FORM_KEYS: &str = "output=residual|direct, loss_units=scales|metres, sigma=softplus|exp-clip, risk_residual=norm|plain, risk_gate=on|off, causal_decoder=on|off, endpoint_risk=totals|directional, detach_coarse=on|off, horizon_norm=on|off";
+pub const FORM_KEYS: &str = "output=residual|direct, loss_units=scales|metres, sigma=softplus|exp-clip, risk_residual=norm|plain, risk_gate=on|off, causal_decoder=on|off, endpoint_risk=totals|directional, detach_coarse=on|off, horizon_norm=on|off, position_mse=on|off";
 
 fn on_off(key: &str, value: &str) -> Result<bool, String> {
     match value {
@@ -210,6 +236,7 @@ impl ModelForm {
             }
             "detach_coarse" => self.detach_coarse = on_off(key, value)?,
             "horizon_norm" => self.horizon_norm = on_off(key, value)?,
+            "position_mse" => self.position_mse = on_off(key, value)?,
             _ => return Err(format!("unknown key `{key}` ({FORM_KEYS})")),
         }
         Ok(())

@@ -733,6 +733,64 @@ fn metre_losses_are_the_scaled_ones_times_the_squared_scale() {
     assert_eq!((metres[2], metres[4]), (scaled[2], scaled[4]));
 }
 
+/// `position_mse=on` adds the best mode's position MSE to the velocity term, computed here
+/// from the predicted means and the true positions (metres, the best mode by mean error);
+/// the paper preset's loss weights put 100 on the cross-entropy less 1.2 and 1/5 on the
+/// coarse term (1/2 for SHRP2 alone).
+#[test]
+fn the_position_mse_and_the_paper_weights() {
+    let device = Device::flex();
+    let batch = synthetic::batch(3, 3, F, 28, &device);
+    device.seed(18);
+    let cfg = config(Variant::B, 0);
+    let base = cfg.init(Tensor::zeros([0, HORIZONS, 4], &device), &device);
+    let off = switched(&base, "loss_units=metres", &device);
+    let on = switched(&off, "position_mse=on", &device);
+    let p = on.forward(&batch);
+    let (t_off, t_on) = (
+        LossConfig::new().forward(&off, &p, &batch).values(),
+        LossConfig::new().forward(&on, &p, &batch).values(),
+    );
+    // The position MSE of the best mode, from the host values.
+    let best = values(crate::loss::best_mode(&p, &batch.ego_future).float());
+    let mu = values(p.mu.clone());
+    let fut = values(batch.ego_future.clone());
+    let [b, c, t, _] = p.mu.dims();
+    let mut sum = 0.0f64;
+    for w in 0..b {
+        let k = best[w] as usize;
+        for s in 0..t {
+            for d in 0..2 {
+                let e = mu[((w * c + k) * t + s) * 2 + d] - fut[(w * t + s) * 4 + d];
+                sum += f64::from(e) * f64::from(e);
+            }
+        }
+    }
+    let pos_mse = sum / (b * t) as f64;
+    assert!(
+        (t_on[3] - t_off[3] - pos_mse).abs() < 1e-4 * pos_mse.max(1.0),
+        "vel {} -> {} with position MSE {pos_mse}",
+        t_off[3],
+        t_on[3]
+    );
+    assert_eq!((t_on[1], t_on[2], t_on[4]), (t_off[1], t_off[2], t_off[4]));
+    // The paper's weights on the same terms.
+    use crate::model::form::Preset;
+    let w = Preset::Paper.loss(&["highD".to_string()]);
+    let total = w.forward(&off, &p, &batch).values()[0];
+    let want = 0.2 * t_off[1] + t_off[2] + t_off[3] + 100.0 * (t_off[4] - 1.2);
+    assert!(
+        (total - want).abs() < 1e-4 * want.abs(),
+        "{total} vs {want}"
+    );
+    assert_eq!(Preset::Paper.loss(&["SHRP2".to_string()]).g1, 0.5);
+    let project = Preset::Project.loss(&["SHRP2".to_string()]);
+    assert_eq!(
+        (project.g0, project.g1, project.g2, project.ce_offset),
+        (1.0, 1.0, 1.0, 0.0)
+    );
+}
+
 /// The paper preset builds, runs and differentiates for every variant.
 #[test]
 fn the_paper_preset_runs_and_differentiates_for_every_variant() {
