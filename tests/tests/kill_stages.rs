@@ -189,6 +189,7 @@ fn kill_trials(dir: &Path, rng: &mut ChaCha8Rng, s: &Stage) -> usize {
             // runs again (a zombie, as under a container without an init: its PID stays
             // taken); its temporary files must go all the same (issue 27).
             if k == 1 && trial % 2 == 1 {
+                wait_for_zombie(c.id());
                 unreaped.push(c);
             } else {
                 c.wait().unwrap();
@@ -213,6 +214,25 @@ fn kill_trials(dir: &Path, rng: &mut ChaCha8Rng, s: &Stage) -> usize {
         std::fs::remove_dir_all(&store).unwrap();
     }
     killed
+}
+
+/// Waits until process `pid` (killed, not waited on) is a zombie: dead, its files closed and
+/// their locks released, its PID still taken.
+fn wait_for_zombie(pid: u32) {
+    let stat = format!("/proc/{pid}/stat");
+    let until = Instant::now() + Duration::from_secs(20);
+    loop {
+        let state = std::fs::read_to_string(&stat)
+            .ok()
+            .and_then(|s| s.rsplit_once(") ").map(|(_, rest)| rest.chars().next()));
+        match state {
+            Some(Some('Z')) => return,
+            // Reaped already (it had finished before the kill): no zombie to keep.
+            None => return,
+            _ if Instant::now() > until => panic!("process {pid} is not a zombie after 20 s"),
+            _ => std::thread::sleep(Duration::from_millis(5)),
+        }
+    }
 }
 
 /// Two runs of one stage on one store at once.

@@ -431,6 +431,17 @@ pub fn train_on<M: Trainable>(
             for shard in &shards {
                 model.check_batch(shard)?;
             }
+            // The step's random draws (dropout: the authors' network's risk attention) are a
+            // function of the run's seed and the step alone, so a resumed run draws what the
+            // uninterrupted one draws.
+            let draw = cfg.seed
+                ^ state
+                    .step
+                    .wrapping_add(1)
+                    .wrapping_mul(0x9E37_79B9_7F4A_7C15);
+            for d in devices {
+                d.seed(draw);
+            }
             let (m, terms) = match shards.as_slice() {
                 [batch] => train_step(model, &mut optim, batch, &step),
                 _ => train_step_multi(model, &mut optim, &shards, devices, &step)?,
