@@ -69,6 +69,10 @@ pub struct TrainRequest {
     /// Gradient clipping by global norm, 0 = off (`None`: 5; the authors' model 10 over each
     /// of its three modules, as their scripts).
     pub grad_clip: Option<f32>,
+    /// What the clipping bound applies to: `global` (the norm of the whole gradient, or of each
+    /// of the authors' modules: PyTorch's `clip_grad_norm_`) or `per-tensor` (Burn's own
+    /// clipping, as runs before global clipping were trained).
+    pub grad_clip_scope: crate::clip::ClipScope,
     /// The authors' model only: start from the network of this run (an imported run of their
     /// checkpoints, `rhp-train import-authors`, or another `--model authors` run) instead of
     /// their initialisation: fine-tuning.
@@ -118,6 +122,7 @@ impl TrainRequest {
             seed: 0,
             checkpoint_every: 0,
             grad_clip: None,
+            grad_clip_scope: crate::clip::ClipScope::Global,
             init_from: None,
             shuffle_buffer: 8192,
             resume: false,
@@ -562,6 +567,7 @@ fn new_config(args: &TrainRequest, files: &WindowFiles) -> Result<(TrainConfig, 
     } else {
         5.0
     }))
+    .with_grad_clip_scope(args.grad_clip_scope)
     .with_seed(args.seed)
     .with_checkpoint_every(args.checkpoint_every)
     .with_shuffle_buffer(args.shuffle_buffer)

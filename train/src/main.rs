@@ -106,6 +106,10 @@ struct TrainCli {
     /// its three modules].
     #[arg(long)]
     grad_clip: Option<f32>,
+    /// What the clipping bound applies to: `global` (the whole gradient's norm, PyTorch's
+    /// clip_grad_norm_) or `per-tensor` (Burn's, each tensor on its own).
+    #[arg(long, default_value = "global", value_parser = clap::builder::PossibleValuesParser::new(rhp_train::clip::ClipScope::NAMES).try_map(|s| s.parse::<rhp_train::clip::ClipScope>()))]
+    grad_clip_scope: rhp_train::clip::ClipScope,
     /// Shuffle-buffer capacity in windows.
     #[arg(long, default_value_t = defaults().shuffle_buffer)]
     shuffle_buffer: usize,
@@ -157,6 +161,7 @@ impl TrainCli {
             seed: self.seed,
             checkpoint_every: self.checkpoint_every,
             grad_clip: self.grad_clip,
+            grad_clip_scope: self.grad_clip_scope,
             init_from: self.init_from,
             shuffle_buffer: self.shuffle_buffer,
             resume: self.resume,

@@ -5,12 +5,15 @@
 //! - [`state_dict`]: the PyTorch `state_dict` files (`epoch12_{gda,f,g}.tar`) through Burn's
 //!   own PyTorch reader, with every expected key and shape checked;
 //! - [`templates`]: their intention templates (MAT v7 files, variable `C2`);
-//! - [`net`]: the network in Burn's composed tensor operations, inference-exact (feet, the
-//!   loader's (y, x) order, their attention layouts and scales, clips and risk constants);
+//! - [`net`]: the network in Burn's composed tensor operations, exact for inference and for
+//!   training (feet, the loader's (y, x) order, their attention layouts and scales, clips and
+//!   risk constants);
 //! - [`inputs`]: the network's inputs built from this project's `tracks`, for the windows of
 //!   `windows`;
 //! - [`run`]: the imported run folder (`rhp-train import-authors`) and its predictions in
-//!   this project's metres and agent frame, for `rhp-eval`.
+//!   this project's metres and agent frame, for `rhp-eval`;
+//! - [`batch`], [`loss`], [`train`]: training it their way (`rhp-train --model authors`, their
+//!   targets, loss, clipping and schedule; docs/authors-training.md).
 //!
 //! The facts come from `shared/design/AUTHORS-CODE.md` (checked against the authors' source);
 //! docs/authors-checkpoints.md says how to fetch, import and evaluate the released files.
