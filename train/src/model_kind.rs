@@ -111,6 +111,11 @@ pub trait Trainable: Module + 'static {
     fn risk_gate(&self) -> Option<f64> {
         None
     }
+    /// Whether a training step draws at random (dropout); the trainer then seeds each step's
+    /// draws from the run's seed and the step.
+    fn draws_in_training(&self) -> bool {
+        false
+    }
     /// Clips `grads` (this network's gradients) to a global L2 norm of `max_norm` and returns
     /// the norm before clipping: over the whole network by default, as
     /// `torch.nn.utils.clip_grad_norm_(model.parameters(), max_norm)`.

@@ -431,16 +431,19 @@ pub fn train_on<M: Trainable>(
             for shard in &shards {
                 model.check_batch(shard)?;
             }
-            // The step's random draws (dropout: the authors' network's risk attention) are a
-            // function of the run's seed and the step alone, so a resumed run draws what the
-            // uninterrupted one draws.
-            let draw = cfg.seed
-                ^ state
-                    .step
-                    .wrapping_add(1)
-                    .wrapping_mul(0x9E37_79B9_7F4A_7C15);
-            for d in devices {
-                d.seed(draw);
+            // A network that draws at random in training (the authors' dropout) draws from the
+            // run's seed and the step alone, so a resumed run draws what the uninterrupted one
+            // draws. (Only then: the device's generator is shared by the process, and other
+            // networks draw their lazily initialised parameters from it.)
+            if model.draws_in_training() {
+                let draw = cfg.seed
+                    ^ state
+                        .step
+                        .wrapping_add(1)
+                        .wrapping_mul(0x9E37_79B9_7F4A_7C15);
+                for d in devices {
+                    d.seed(draw);
+                }
             }
             let (m, terms) = match shards.as_slice() {
                 [batch] => train_step(model, &mut optim, batch, &step),

@@ -908,6 +908,11 @@ impl AuthorsNet {
         self
     }
 
+    /// The dropout of the risk cross-attention's weights in training.
+    pub fn risk_dropout(&self) -> f64 {
+        self.config.risk_dropout
+    }
+
     /// The parameters of each of their three modules, the groups their training clips
     /// separately: encoder (`_gda.tar`), coarse endpoint predictor (`_f.tar`), risk profiler
     /// and decoder (`_g.tar`).

@@ -152,6 +152,10 @@ impl Trainable for AuthorsModel {
         }
     }
 
+    fn draws_in_training(&self) -> bool {
+        self.net.risk_dropout() > 0.0
+    }
+
     fn clip_gradients(&self, grads: &mut GradientsParams, max_norm: f64) -> Vec<f64> {
         self.net
             .clip_groups()
