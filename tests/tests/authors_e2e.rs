@@ -1,11 +1,11 @@
 //! `rhp-train --model authors` end to end on a generated store: the authors' network trained
 //! their way on highD windows (their inputs built from `tracks` by the loader, dropout on),
-//! killed after an epoch and resumed to the same parameters as the uninterrupted run, then
-//! scored by `rhp-eval` with its last model (the authors' default).
+//! killed after an epoch and resumed to the same parameters as the uninterrupted run,
+//! fine-tuned from (`--init-from`), then scored by `rhp-eval` with its last model (the
+//! authors' default).
 mod common;
 
 use common::*;
-use rhp_train::authors::train::AuthorsModel;
 use rhp_train::cli::{TrainRequest, run};
 use rhp_train::model_kind::ModelKind;
 use rhp_train::run::RunDir;
@@ -24,13 +24,9 @@ fn request(store: &std::path::Path, run_name: &str, epochs: usize, resume: bool)
 /// The parameters of a run's last checkpoint.
 fn last_parameters(store: &std::path::Path, run_name: &str) -> Vec<Vec<f32>> {
     let dir = RunDir::new(store, run_name);
-    let cfg = dir.read_config().unwrap();
-    let a = cfg.authors.clone().unwrap();
-    let templates = rhp_train::authors::train::read_templates(&dir).unwrap();
     let dev = burn::prelude::Device::flex();
-    let net = rhp_train::authors::net::AuthorsNet::init(a.dataset, &templates, &dev).unwrap();
     let path = dir.latest_checkpoint().unwrap().unwrap().join("model.bpk");
-    let model = rhp_train::run::load_model_record(AuthorsModel::new(net, &a), &path).unwrap();
+    let (model, _) = rhp_train::authors::train::load_saved(&dir, &path, &dev).unwrap();
     let values = rhp_train::params::values_by_id(&model);
     rhp_train::params::param_ids(&model)
         .into_iter()
@@ -73,6 +69,14 @@ fn the_authors_model_trains_resumes_exactly_and_is_evaluated() {
             .fold(0.0f32, f32::max);
         assert!(d <= 1e-6, "resumed parameters differ by {d}");
     }
+
+    // --init-from another authors run starts from its last checkpoint (an AuthorsModel record).
+    let finetune = TrainRequest {
+        init_from: Some("whole".into()),
+        intentions: None,
+        ..request(&store, "finetuned", 1, false)
+    };
+    assert_eq!(run(&finetune).unwrap().epochs, 1);
 
     // rhp-eval scores the last model by default, beside the kinematic baselines.
     let report = rhp_train::eval::stage::run(&rhp_train::eval::stage::EvalOptions {

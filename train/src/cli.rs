@@ -367,16 +367,12 @@ pub fn run(args: &TrainRequest) -> Result<TrainSummary> {
     // The authors' network's templates: from the run it starts from, or this store's
     // intentions in their units (checked before the run folder is written).
     let templates = match &cfg.authors {
-        Some(a) => Some(
-            crate::authors::train::starting_network(
-                &args.store,
-                a,
-                &intentions,
-                cfg.seed,
-                &device.clone().without_autodiff(),
-            )?
-            .1,
-        ),
+        Some(a) => Some(crate::authors::train::starting_templates(
+            &args.store,
+            a,
+            &intentions,
+            &device.clone().without_autodiff(),
+        )?),
         None => None,
     };
     std::fs::create_dir_all(&run.root).map_err(|source| Error::io(run.root.clone(), source))?;

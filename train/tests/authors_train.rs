@@ -450,7 +450,7 @@ fn shrp2_three_steps_equal_pytorch() {
 #[test]
 fn init_from_an_imported_run_continues_from_its_network() {
     use rhp_train::authors::run::{ImportOptions, import, load_run, run_root};
-    use rhp_train::authors::train::starting_network;
+    use rhp_train::authors::train::initial_network;
     let ds = AuthorsDataset::HighD;
     let fx = Fixture::load(ds);
     let released = tempfile::tempdir().unwrap();
@@ -475,7 +475,7 @@ fn init_from_an_imported_run_continues_from_its_network() {
     let dev = Device::flex().autodiff();
     let mut cfg = training_config(ds);
     cfg.init_from = Some(ds.method().to_string());
-    let (started, templates) = starting_network(store.path(), &cfg, &[], 0, &dev).unwrap();
+    let (started, templates) = initial_network(store.path(), &cfg, &dev).unwrap();
     assert_eq!(templates, Templates::read(ds, released.path()).unwrap());
     let (_, imported) = load_run(&run_root(store.path(), ds.method()), &dev).unwrap();
     let (a, b) = (
@@ -523,9 +523,9 @@ fn init_from_an_imported_run_continues_from_its_network() {
     // refused, naming it.
     let mut other = training_config(AuthorsDataset::Shrp2);
     other.init_from = Some(ds.method().to_string());
-    let err = starting_network(store.path(), &other, &[], 0, &dev).unwrap_err();
+    let err = initial_network(store.path(), &other, &dev).unwrap_err();
     assert!(err.to_string().contains("a highD network"), "{err}");
     let mut missing = training_config(ds);
     missing.init_from = Some("no-such-run".into());
-    assert!(starting_network(store.path(), &missing, &[], 0, &dev).is_err());
+    assert!(initial_network(store.path(), &missing, &dev).is_err());
 }

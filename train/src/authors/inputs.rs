@@ -67,30 +67,13 @@ pub struct TrackIndex {
 }
 
 impl TrackIndex {
-    /// Reads the tracks of `recording` of `dataset` ([`TrackSource`] finds its file).
-    pub fn read(store: &Path, dataset: &str, recording: &str) -> Result<Self> {
-        let mut source = TrackSource::new(store);
-        source.load(dataset, recording)?;
-        source
-            .current
-            .map(|(_, idx)| idx)
-            .ok_or_else(|| Error::Internal("track index not kept".into()))
-    }
-
-    /// The index of every row of a table (one recording's).
-    pub fn new(table: Table) -> Self {
-        Self::of_recording(Arc::new(table), None)
-    }
-
-    /// The index of the rows of `recording` in `table` (all rows with `None`).
-    pub fn of_recording(table: Arc<Table>, recording: Option<&str>) -> Self {
-        let wanted = recording.map(|name| table.recordings.iter().position(|r| r == name));
+    /// The index of the rows of `recording` in `table`.
+    pub fn of_recording(table: Arc<Table>, recording: &str) -> Self {
+        let wanted = table.recordings.iter().position(|r| r == recording);
         let mut by_agent: HashMap<i64, Vec<usize>> = HashMap::new();
         let mut by_frame: HashMap<i64, Vec<usize>> = HashMap::new();
         for r in 0..table.len() {
-            if let Some(w) = wanted
-                && Some(table.rec[r] as usize) != w
-            {
+            if Some(table.rec[r] as usize) != wanted {
                 continue;
             }
             by_agent.entry(table.agent_id[r]).or_default().push(r);
@@ -195,7 +178,7 @@ impl TrackSource {
                 t
             }
         };
-        self.current = Some((key, TrackIndex::of_recording(table, Some(recording))));
+        self.current = Some((key, TrackIndex::of_recording(table, recording)));
         Ok(())
     }
 

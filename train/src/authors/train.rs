@@ -105,6 +105,16 @@ impl AuthorsModel {
     }
 }
 
+/// The authors' inputs of a batch that [`Trainable::check_batch`] accepted.
+fn checked(batch: &Batch) -> &AuthorsBatch {
+    match &batch.authors {
+        Some(a) => a,
+        // `check_batch` refuses such batches before any forward pass; an empty output here
+        // would only hide the bug, so it fails loudly.
+        None => unreachable!("check_batch refuses batches without the authors' inputs"),
+    }
+}
+
 fn authors_of(batch: &Batch) -> Result<&AuthorsBatch> {
     batch.authors.as_ref().ok_or_else(|| {
         Error::Internal(
@@ -117,12 +127,7 @@ impl Trainable for AuthorsModel {
     type Output = AuthorsOutput;
 
     fn predict(&self, batch: &Batch) -> AuthorsOutput {
-        match &batch.authors {
-            Some(a) => self.net.forward(&a.input),
-            // `check_batch` refuses such batches before any forward pass; an empty output
-            // here would only hide the bug, so it fails loudly.
-            None => unreachable!("check_batch refuses batches without the authors' inputs"),
-        }
+        self.net.forward(&checked(batch).input)
     }
 
     fn check_batch(&self, batch: &Batch) -> Result<()> {
@@ -139,17 +144,12 @@ impl Trainable for AuthorsModel {
     }
 
     fn loss(&self, out: &AuthorsOutput, batch: &Batch, ctx: LossContext<'_>) -> LossTerms {
-        match &batch.authors {
-            Some(a) => self.loss.0.terms(out, a, ctx.epoch),
-            None => unreachable!("check_batch refuses batches without the authors' inputs"),
-        }
+        self.loss.0.terms(out, checked(batch), ctx.epoch)
     }
 
     fn displacement(&self, out: &AuthorsOutput, batch: &Batch) -> (f64, f64) {
-        match &batch.authors {
-            Some(a) => min_ade_fde_of(&a.agent_frame_mu(&out.trajectory), &batch.ego_future),
-            None => unreachable!("check_batch refuses batches without the authors' inputs"),
-        }
+        let mu = checked(batch).agent_frame_mu(&out.trajectory);
+        min_ade_fde_of(&mu, &batch.ego_future)
     }
 
     fn draws_in_training(&self) -> bool {
@@ -238,22 +238,31 @@ fn store_of(run: &RunDir) -> Result<&Path> {
         .ok_or_else(|| Error::Internal(format!("{}: not a run folder", run.root.display())))
 }
 
-/// The network and templates an authors run starts from: those of `init_from` (an imported
-/// run of their checkpoints, or the last checkpoint of another authors run), else their
-/// initialisation over `intentions` (this store's, `[J, 5, 4]`), seeded with `seed`.
-pub fn starting_network(
+/// The network an authors run saved at `path` (a `model.bpk` of its checkpoints or of
+/// `best/`: an [`AuthorsModel`] record), built from the run's configuration and templates.
+pub fn load_saved(run: &RunDir, path: &Path, device: &Device) -> Result<(AuthorsModel, Templates)> {
+    let cfg = run.read_config()?;
+    let a = cfg.authors.as_ref().ok_or_else(|| {
+        Error::Input(format!(
+            "{}: not an authors run (no `authors` section)",
+            run.config().display()
+        ))
+    })?;
+    let templates = read_templates(run)?;
+    let model = AuthorsModel::new(AuthorsNet::init(a.dataset, &templates, device)?, a);
+    Ok((crate::run::load_model_record(model, path)?, templates))
+}
+
+/// The network and templates of `cfg.init_from`: an imported run of their checkpoints, or the
+/// last checkpoint of another authors run, of `cfg`'s configuration.
+pub fn initial_network(
     store: &Path,
     cfg: &AuthorsTrainConfig,
-    intentions: &[f32],
-    seed: u64,
     device: &Device,
 ) -> Result<(AuthorsNet, Templates)> {
     let Some(from) = &cfg.init_from else {
-        let templates = Templates::from_intentions(cfg.dataset, intentions)?;
-        device.seed(seed);
-        return Ok((
-            AuthorsNet::init(cfg.dataset, &templates, device)?,
-            templates,
+        return Err(Error::Internal(
+            "initial_network without --init-from".into(),
         ));
     };
     let source = RunDir::new(store, from);
@@ -262,20 +271,17 @@ pub fn starting_network(
         let templates = Templates::read(info.dataset, &source.root.join("templates"))?;
         (net, templates)
     } else {
-        let src = source.read_config()?;
-        let Some(a) = src.authors.as_ref() else {
+        if source.read_config()?.authors.is_none() {
             return Err(Error::Input(format!(
                 "--init-from {from}: {} is neither an imported run of the authors' checkpoints nor an authors run",
                 source.root.display()
             )));
-        };
-        let templates = read_templates(&source)?;
+        }
         let ckpt = source.latest_checkpoint()?.ok_or_else(|| {
             Error::Input(format!("--init-from {from}: the run has no checkpoint"))
         })?;
-        let net = AuthorsNet::init(a.dataset, &templates, device)?;
-        let net = crate::run::load_model_record(net, &ckpt.join("model.bpk"))?;
-        (net, templates)
+        let (model, templates) = load_saved(&source, &ckpt.join("model.bpk"), device)?;
+        (model.net, templates)
     };
     if net.dataset() != cfg.dataset {
         return Err(Error::Input(format!(
@@ -285,6 +291,21 @@ pub fn starting_network(
         )));
     }
     Ok((net, templates))
+}
+
+/// The templates a new authors run is built with: those of the `--init-from` run (whose
+/// network is checked to load, before the run folder is written), else this store's
+/// intentions `[J, 5, 4]` in their units.
+pub fn starting_templates(
+    store: &Path,
+    cfg: &AuthorsTrainConfig,
+    intentions: &[f32],
+    device: &Device,
+) -> Result<Templates> {
+    match cfg.init_from {
+        Some(_) => Ok(initial_network(store, cfg, device)?.1),
+        None => Templates::from_intentions(cfg.dataset, intentions),
+    }
 }
 
 /// Trains an authors run (fresh from `start`'s network, or resumed from `checkpoint`) on the
@@ -315,7 +336,7 @@ pub fn train_run(
         }
         None => {
             let net = match &a.init_from {
-                Some(_) => starting_network(store_of(run)?, a, &[], cfg.seed, device)?.0,
+                Some(_) => initial_network(store_of(run)?, a, device)?.0,
                 None => {
                     device.seed(cfg.seed);
                     AuthorsNet::init(a.dataset, &templates, device)?

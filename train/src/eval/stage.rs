@@ -179,30 +179,31 @@ pub fn run(options: &EvalOptions) -> Result<EvalReport> {
             options.run
         )));
     }
-    let (run_datasets, model_files) = if authors_run {
+    let (run_datasets, model_files, resolved) = if authors_run {
         let info = crate::authors::run::read_info(&run_dir.root)?;
         (
             info.datasets,
             crate::authors::run::run_inputs(&run_dir.root)?,
+            None,
         )
     } else {
         let cfg = run_dir.read_config()?;
-        let model_file = match checkpoint_of(options, &cfg) {
+        let which = checkpoint_of(options, &cfg);
+        let model_file = match which {
             Checkpoint::Best => run_dir.best().join("model.bpk"),
             Checkpoint::Last => run_dir
                 .latest_checkpoint()?
                 .ok_or_else(|| Error::Input(format!("{}: no checkpoint", run_dir.root.display())))?
                 .join("model.bpk"),
         };
-        (cfg.datasets, vec![run_dir.config(), model_file])
+        (
+            cfg.datasets,
+            vec![run_dir.config(), model_file],
+            Some(which),
+        )
     };
     let datasets = options.datasets.as_ref().unwrap_or(&run_datasets);
     let files = WindowFiles::discover(&options.store, datasets)?;
-    let resolved = if authors_run {
-        None
-    } else {
-        Some(checkpoint_of(options, &run_dir.read_config()?))
-    };
     let options = &EvalOptions {
         checkpoint: resolved,
         ..options.clone()
@@ -682,13 +683,14 @@ impl EvalModel {
         let run = RunDir::new(&options.store, &options.run);
         let cfg = run.read_config()?;
         let which = checkpoint_of(options, &cfg);
-        if let Some(a) = &cfg.authors {
-            let templates = crate::authors::train::read_templates(&run)?;
-            let net = crate::authors::net::AuthorsNet::init(a.dataset, &templates, plain)?;
+        if cfg.authors.is_some() {
             let path = crate::inference::model_file(&run, which)?;
-            let model = crate::authors::train::AuthorsModel::new(net, a);
-            let net = crate::run::load_model_record(model, &path)?.net;
-            let p = crate::authors::run::AuthorsPredictor::new(net, &options.store, plain.clone());
+            let (model, _) = crate::authors::train::load_saved(&run, &path, plain)?;
+            let p = crate::authors::run::AuthorsPredictor::new(
+                model.net,
+                &options.store,
+                plain.clone(),
+            );
             return Ok(Self::Authors(Box::new(p)));
         }
         // A run of any kind, labelled by the run's name.
