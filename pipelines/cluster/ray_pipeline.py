@@ -8,7 +8,8 @@ Every node of the Ray cluster needs the repository's pipelines/, the binaries at
 shared store and raw folders at the same paths. Each task runs pipelines/cluster/shard.sh (the
 ingest and features of its shard); a failed task is retried (the steps are incremental). The
 k-means and training step runs as one more task once every shard succeeded (give it a GPU with
---gpus-for-train 1 and --train-args "--device cuda").
+--gpus-for-train 1 and --train-args "--device cuda"). The settings of shard.sh and finish.sh
+(HZ, FEATURES_ARGS, DATASET, K, SEED, RUN) are read from this driver's environment.
 """
 import argparse
 import os
@@ -18,6 +19,9 @@ import sys
 import ray
 
 HERE = os.path.dirname(os.path.abspath(__file__))
+# The scripts' settings passed on from the driver: a task's environment is its worker's, which
+# the node's raylet started, not the driver's.
+PASSED_ON = ("HZ", "FEATURES_ARGS", "DATASET", "K", "SEED", "RUN")
 
 
 def run_script(script, env_extra, args=()):
@@ -41,7 +45,8 @@ def main():
     a = p.parse_args()
     ray.init(address=a.address)
     env = {"STORE": a.store, "RAW": a.raw, "BIN": os.path.abspath(a.bin),
-           "THREADS": str(a.cpus_per_shard), "TRAIN_ARGS": a.train_args}
+           "THREADS": str(a.cpus_per_shard), "TRAIN_ARGS": a.train_args,
+           **{k: os.environ[k] for k in PASSED_ON if k in os.environ}}
     shard = ray.remote(num_cpus=a.cpus_per_shard, max_retries=3)(run_script)
     ray.get([shard.remote("shard.sh", env, (i, a.shards)) for i in range(1, a.shards + 1)])
     finish = ray.remote(num_cpus=max(1, a.cpus_per_shard), num_gpus=a.gpus_for_train,
