@@ -1,16 +1,19 @@
-//! Kills mid-write and runs side by side, for the stages after the ingest (the ingest has its
-//! own kill test in ingest/tests/kill.rs).
+//! Kills mid-write and runs side by side, for every stage: the highD ingest, features,
+//! clustering, training and evaluation (the ingest also has its own kill test in
+//! ingest/tests/kill.rs).
 //!
-//! `rhp-features`, `rhp-cluster` and `rhp-train` run in child processes (this test binary
-//! re-executed with `RHP_FAULT_CHILD` set, so no other package's binary has to be built) on
-//! copies of a tiny generated store, and are SIGKILLed at seeded random moments, twice per
-//! trial (the second kill hits the recovery run; in every other trial that second killed
-//! process is left unreaped, a zombie, while the stage runs again), then run to completion
-//! (training with `--resume` once a checkpoint exists, as a user would). Each final store must equal, file for
-//! file and row for row, the store of an uninterrupted run, with no temporary file left, and
-//! `rhp-check` must find it clean. Then two runs of one stage on one store at once: the second
-//! waits for the first (its message names the lock file and the holder) or, with `--no-wait`,
-//! refuses with that message; the store ends as one run leaves it.
+//! Each stage runs in child processes (this test binary re-executed with `RHP_FAULT_CHILD` set,
+//! so no other package's binary has to be built) on copies of a tiny generated store, and is
+//! SIGKILLed at seeded random moments, twice per trial (the second kill hits the recovery run; in
+//! every other trial that second killed process is left unreaped, a zombie, while the stage runs
+//! again), then run to completion (training with `--resume` once a checkpoint exists, as a user
+//! would). Then, for each stage, a kill that surely leaves a temporary file: the child is
+//! SIGKILLed as soon as one appears in the store and left unreaped (its PID still taken, as
+//! under a container without an init) while the stage runs again (issue 27). Each final store
+//! must equal, file for file and row for row, the store of an uninterrupted run, with no
+//! temporary file left, and `rhp-check` must find it clean. Then two runs of one stage on one
+//! store at once: the second waits for the first (its message names the lock file and the
+//! holder) or, with `--no-wait`, refuses with that message; the store ends as one run leaves it.
 //!
 //! A custom harness (`harness = false`): the same binary is the test and the children.
 mod common;
@@ -22,10 +25,13 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-/// Set in a child: the stage it runs (`features`, `cluster`, `cluster-nowait`, `train`).
+/// Set in a child: the stage it runs (`ingest`, `features`, `cluster`, `cluster-nowait`,
+/// `train`, `eval`).
 const CHILD: &str = "RHP_FAULT_CHILD";
 /// Set in a child: the store.
 const STORE: &str = "RHP_FAULT_STORE";
+/// Set in a child: the raw highD folder (ingest).
+const RAW: &str = "RHP_FAULT_RAW";
 const RUN: &str = "kill";
 
 fn train_args(store: &Path, resume: bool) -> rhp_train::cli::TrainRequest {
@@ -33,6 +39,16 @@ fn train_args(store: &Path, resume: bool) -> rhp_train::cli::TrainRequest {
         checkpoint_every: 2,
         resume,
         ..common::train_args(store, "highD-k4", RUN)
+    }
+}
+
+/// The evaluation of the fault tests: the test split of the trained run beside the two
+/// baselines, without plots (drawing them would only slow the trials down).
+fn eval_options(store: &Path) -> rhp_train::eval::stage::EvalOptions {
+    rhp_train::eval::stage::EvalOptions {
+        plots: false,
+        plot_windows: 0,
+        ..rhp_train::eval::stage::EvalOptions::new(store, RUN)
     }
 }
 
@@ -47,6 +63,14 @@ fn child(stage: &str) -> i32 {
         }
     };
     match stage {
+        "ingest" => {
+            let raw = PathBuf::from(std::env::var_os(RAW).expect("RHP_FAULT_RAW"));
+            code(
+                rhp_ingest::highd::run(&rhp_ingest::highd::HighdOptions::new(raw, &store))
+                    .map(|s| rhp_schemas::stage::finish(&s, false))
+                    .map_err(|e| e.to_string()),
+            )
+        }
         "features" => code(
             rhp_features::stage::run(&features_config(&store))
                 .map(|s| {
@@ -71,12 +95,20 @@ fn child(stage: &str) -> i32 {
                     .map_err(|e| e.to_string()),
             )
         }
+        "eval" => code(
+            rhp_train::eval::stage::run(&eval_options(&store))
+                .map(|r| rhp_schemas::stage::finish(&r.stage, false))
+                .map_err(|e| e.to_string()),
+        ),
         other => {
             eprintln!("unknown child stage {other}");
             2
         }
     }
 }
+
+/// The raw highD folder every ingest child reads (set once by `main`).
+static RAW_DIR: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
 
 fn spawn(stage: &str, store: &Path, capture: bool) -> Child {
     let out = || {
@@ -89,6 +121,7 @@ fn spawn(stage: &str, store: &Path, capture: bool) -> Child {
     Command::new(std::env::current_exe().unwrap())
         .env(CHILD, stage)
         .env(STORE, store)
+        .env(RAW, RAW_DIR.get().expect("RAW_DIR set by main"))
         .stdout(Stdio::null())
         .stderr(out())
         .spawn()
@@ -216,6 +249,80 @@ fn kill_trials(dir: &Path, rng: &mut ChaCha8Rng, s: &Stage) -> usize {
     killed
 }
 
+/// The process state letter of `pid` (`Z` for a zombie), from /proc; `None` once reaped.
+fn state(pid: u32) -> Option<char> {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    stat.rsplit_once(") ")?.1.chars().next()
+}
+
+/// A kill that surely leaves a temporary file: the stage's process is SIGKILLed as soon as a
+/// temporary file of a write appears in the store, and left unreaped (a zombie, its PID still
+/// taken, as under a container without an init) while the stage runs again to completion; the
+/// zombie must outlive that run, whose store must equal the uninterrupted run's, hold no
+/// temporary file and be clean for rhp-check (issue 27: the PID in a temporary file's name
+/// said "alive"; the lock its writer held, released by the kernel at the kill, says "dead").
+/// Tries until a kill leaves a file (the writer may rename it into place between the sighting
+/// and the kill); returns the attempts it took.
+fn kill_at_a_temp(dir: &Path, s: &Stage) -> usize {
+    for attempt in 1..=30 {
+        let store = dir.join(format!("{}-temp-{attempt}", s.name));
+        copy_tree(&s.from, &store);
+        let mut c = spawn(s.name, &store, false);
+        let until = Instant::now() + Duration::from_secs(120);
+        let seen = loop {
+            if !temps(&store).is_empty() {
+                c.kill().unwrap();
+                break true;
+            }
+            // Finished before any write was seen: reaping it is harmless.
+            if c.try_wait().unwrap().is_some() {
+                break false;
+            }
+            assert!(Instant::now() < until, "{}: ran for 120 s", s.name);
+            std::thread::yield_now();
+        };
+        if !seen {
+            std::fs::remove_dir_all(&store).unwrap();
+            continue;
+        }
+        let pid = c.id();
+        wait_for_zombie(pid);
+        let left = temps(&store);
+        if left.is_empty() {
+            c.wait().unwrap();
+            std::fs::remove_dir_all(&store).unwrap();
+            continue;
+        }
+        let context = format!("{}: killed at a temporary file, unreaped", s.name);
+        assert_eq!(
+            state(pid),
+            Some('Z'),
+            "{context}: pid {pid} is not a zombie"
+        );
+        complete(s.name, &store);
+        assert_eq!(
+            state(pid),
+            Some('Z'),
+            "{context}: the zombie must outlive the re-run"
+        );
+        assert_eq!(
+            temps(&store),
+            Vec::<String>::new(),
+            "{context}: {left:?} left by pid {pid}; temporary files survived the re-run"
+        );
+        assert_same_store(&s.to, &store, &context, &how);
+        if s.name == "train" {
+            same_final_parameters(&s.to, &store, &context);
+        }
+        let report = rhp_check::check_store(&store).unwrap();
+        assert!(report.is_clean(), "{context}: {}", report.text());
+        c.wait().unwrap();
+        std::fs::remove_dir_all(&store).unwrap();
+        return attempt;
+    }
+    panic!("{}: no kill of 30 left a temporary file", s.name);
+}
+
 /// Waits until process `pid` (killed, not waited on) is a zombie: dead, its files closed and
 /// their locks released, its PID still taken.
 fn wait_for_zombie(pid: u32) {
@@ -301,12 +408,27 @@ fn main() {
     }
     let started = Instant::now();
     let dir = tempfile::tempdir().unwrap();
-    let tracks = dir.path().join("tracks-only");
-    highd_store(&dir.path().join("raw"), &tracks, 2, 0.5, 11);
+    let raw = dir.path().join("raw");
+    rhp_ingest::synth::highd::generate(&rhp_ingest::synth::highd::SynthHighdOptions {
+        out: raw.clone(),
+        recordings: 2,
+        minutes: 0.5,
+        seed: 11,
+        first_recording: 1,
+        truth: false,
+        threads: Some(1),
+    })
+    .unwrap();
+    RAW_DIR.set(raw).unwrap();
 
     // The uninterrupted reference, stage by stage, timing each run.
+    let empty = dir.path().join("empty");
+    std::fs::create_dir_all(&empty).unwrap();
     let reference = dir.path().join("reference");
-    copy_tree(&tracks, &reference);
+    std::fs::create_dir_all(&reference).unwrap();
+    let d_ingest = complete("ingest", &reference);
+    let tracks = dir.path().join("tracks-only");
+    copy_tree(&reference, &tracks);
     let d_features = complete("features", &reference);
     let after_features = dir.path().join("after-features");
     copy_tree(&reference, &after_features);
@@ -314,17 +436,30 @@ fn main() {
     let after_cluster = dir.path().join("after-cluster");
     copy_tree(&reference, &after_cluster);
     let d_train = complete("train", &reference);
+    let after_train = dir.path().join("after-train");
+    copy_tree(&reference, &after_train);
+    let d_eval = complete("eval", &reference);
     eprintln!(
-        "uninterrupted: features {:.2} s, cluster {:.2} s, train {:.2} s",
+        "uninterrupted: ingest {:.2} s, features {:.2} s, cluster {:.2} s, train {:.2} s, eval \
+         {:.2} s",
+        d_ingest.as_secs_f64(),
         d_features.as_secs_f64(),
         d_cluster.as_secs_f64(),
-        d_train.as_secs_f64()
+        d_train.as_secs_f64(),
+        d_eval.as_secs_f64()
     );
     let windows = rhp_check::check_store(&reference).unwrap();
     assert!(windows.is_clean(), "{}", windows.text());
 
     let mut rng = ChaCha8Rng::seed_from_u64(8);
     let stages = [
+        Stage {
+            name: "ingest",
+            from: empty.clone(),
+            to: tracks.clone(),
+            trials: 4,
+            duration: d_ingest,
+        },
         Stage {
             name: "features",
             from: tracks.clone(),
@@ -342,9 +477,16 @@ fn main() {
         Stage {
             name: "train",
             from: after_cluster.clone(),
-            to: reference.clone(),
+            to: after_train.clone(),
             trials: 5,
             duration: d_train,
+        },
+        Stage {
+            name: "eval",
+            from: after_train.clone(),
+            to: reference.clone(),
+            trials: 4,
+            duration: d_eval,
         },
     ];
     // Runs side by side first: they need no training.
@@ -360,6 +502,14 @@ fn main() {
             t.elapsed().as_secs_f64()
         );
         total += killed;
+        let t = Instant::now();
+        let attempts = kill_at_a_temp(dir.path(), s);
+        eprintln!(
+            "{}: killed at a temporary file and left unreaped during the re-run (attempt \
+             {attempts}); the store recovered and rhp-check found it clean ({:.1} s)",
+            s.name,
+            t.elapsed().as_secs_f64()
+        );
     }
     assert!(
         total >= 20,
@@ -367,7 +517,8 @@ fn main() {
     );
 
     eprintln!(
-        "kill_stages: {total} kills across features, cluster and train, locks ok, {:.1} s",
+        "kill_stages: {total} kills across ingest, features, cluster, train and eval, locks ok, \
+         {:.1} s",
         started.elapsed().as_secs_f64()
     );
 }
