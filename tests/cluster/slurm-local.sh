@@ -29,6 +29,8 @@ if [ "$cmd" = stop ]; then
   exit 0
 fi
 port=${3:?usage: slurm-local.sh start DIR PORT}
+# Debian installs munged and the Slurm daemons in /usr/sbin, which a user's PATH may lack.
+export PATH=$PATH:/usr/sbin:/sbin
 for b in munged mungekey slurmctld slurmd sinfo; do
   command -v "$b" >/dev/null || { echo "slurm-local: $b is not installed (pipelines/setup-cluster.sh)" >&2; exit 3; }
 done

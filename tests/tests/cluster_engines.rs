@@ -80,14 +80,24 @@ fn skip(engine: &str, why: &str) {
              pipelines/setup-cluster.sh"
         );
     }
-    eprintln!(
+    // Straight to the process's stderr, not through eprintln!, which the test harness captures
+    // and shows only for a failed test: a skip must be seen in a plain `cargo test`.
+    use std::io::Write;
+    let _ = writeln!(
+        std::io::stderr(),
         "SKIPPED: the {engine} recipe's test: {why} (pipelines/setup-cluster.sh installs it)"
     );
 }
 
+/// Whether `program` is on the PATH or in the system folders (Debian puts munged and the Slurm
+/// daemons in /usr/sbin, which a user's PATH may lack; tests/cluster/slurm-local.sh looks there
+/// too).
 fn have(program: &str) -> bool {
     Command::new("sh")
-        .args(["-c", &format!("command -v {program}")])
+        .args([
+            "-c",
+            &format!("PATH=$PATH:/usr/sbin:/sbin command -v {program}"),
+        ])
         .stdout(Stdio::null())
         .status()
         .is_ok_and(|s| s.success())
