@@ -35,10 +35,8 @@ pub struct TrainRequest {
     /// choices) or `paper` (the paper's, the authors' code where the paper is silent; see
     /// docs/deviations.md).
     pub preset: Preset,
-    /// Single choices over the preset, each KEY=VALUE: output=residual|direct,
-    /// loss_units=scales|metres, sigma=softplus|exp-clip, risk_residual=norm|plain,
-    /// risk_gate=on|off, causal_decoder=on|off, endpoint_risk=totals|directional,
-    /// detach_coarse=on|off, horizon_norm=on|off.
+    /// Single choices over the preset, each KEY=VALUE
+    /// ([`crate::model::form::FORM_KEYS`]).
     pub form: Vec<String>,
     /// Initial parameters of the learnable risk field: `windows` (those the windows were made
     /// with, from their `rhp.config`), `default` (METHOD.md's), or `authors` (the authors'

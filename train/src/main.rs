@@ -63,7 +63,9 @@ struct TrainCli {
     /// Single choices over the preset, comma-separated KEY=VALUE: output=residual|direct,
     /// loss_units=scales|metres, sigma=softplus|exp-clip, risk_residual=norm|plain,
     /// risk_gate=on|off, causal_decoder=on|off, endpoint_risk=totals|directional,
-    /// detach_coarse=on|off, horizon_norm=on|off; --model authors: sigma_reading=twice|once.
+    /// detach_coarse=on|off, horizon_norm=on|off, position_mse=on|off,
+    /// risk_scale=linear|log, risk_bias=on|off, risk_entry=attention|context; --model
+    /// authors: sigma_reading=twice|once.
     #[arg(long, value_delimiter = ',')]
     form: Vec<String>,
     /// Initial parameters of the learnable risk field: `windows` (those the windows were made

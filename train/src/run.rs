@@ -370,6 +370,12 @@ impl RunDir {
                     .or_insert(serde_json::Value::Bool(false));
                 form.entry("position_mse")
                     .or_insert(serde_json::Value::Bool(false));
+                form.entry("risk_scale")
+                    .or_insert(serde_json::Value::from("Linear"));
+                form.entry("risk_bias")
+                    .or_insert(serde_json::Value::Bool(false));
+                form.entry("risk_entry")
+                    .or_insert(serde_json::Value::from("Attention"));
             }
         }
         if let Some(loss) = value.get_mut("loss").and_then(|l| l.as_object_mut()) {

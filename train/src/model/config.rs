@@ -5,7 +5,7 @@ use super::decoder::DecoderConfig;
 use super::encoder::EncoderConfig;
 use super::heads::CoarseHeadConfig;
 use super::profiler::ProfilerConfig;
-use crate::model::form::ModelForm;
+use crate::model::form::{ModelForm, RiskEntry};
 use crate::model::risk_field::RiskField;
 use crate::model::variant::{RiskSource, Variant};
 use burn::config::Config;
@@ -173,12 +173,19 @@ impl RhpConfig {
                 .with_query(self.variant.query())
                 .with_dropout(self.dropout)
                 .with_horizon_norm(self.form.horizon_norm)
+                .with_risk_scale(self.form.risk_scale)
+                .with_risk_bias(self.form.risk_bias)
                 .init(intentions.clone(), device)
         });
         let decoder =
             DecoderConfig::new(d, self.n_heads, self.d_ff, self.decoder_layers, self.modes)
                 .with_dropout(self.dropout)
-                .with_risk_memory(profiler.is_some())
+                .with_risk_memory(
+                    profiler.is_some() && self.form.risk_entry == RiskEntry::Attention,
+                )
+                .with_risk_in_context(
+                    profiler.is_some() && self.form.risk_entry == RiskEntry::Context,
+                )
                 .with_gated_risk_memory(self.gated_risk_memory)
                 .with_risk_residual(self.form.risk_residual)
                 .with_causal(self.form.causal_decoder)

@@ -38,6 +38,10 @@ pub struct DecoderConfig {
     /// The residual around that cross-attention.
     #[config(default = "RiskResidual::Norm")]
     pub risk_residual: RiskResidual,
+    /// Whether the risk features P join the ego's encoded history as the memory of each
+    /// layer's cross-attention ([`crate::model::form::RiskEntry::Context`]).
+    #[config(default = false)]
+    pub risk_in_context: bool,
     /// Whether each mode's self-attention over its 25 steps is causal.
     #[config(default = false)]
     pub causal: bool,
@@ -99,6 +103,7 @@ impl DecoderConfig {
             mode_hidden: LinearConfig::new(d, d).init(device),
             mode_out: LinearConfig::new(d, 1).init(device),
             causal: self.causal,
+            risk_in_context: self.risk_in_context,
         }
     }
 }
@@ -131,12 +136,20 @@ pub struct Decoder {
     /// Whether the self-attention over the steps is causal.
     #[module(skip)]
     pub causal: bool,
+    /// Whether P joins the ego context (then `risk_attn` is empty).
+    #[module(skip)]
+    pub risk_in_context: bool,
 }
 
 impl Decoder {
     /// `ego_ctx` [B, 16, D], `memory` P [B, L, D] -> (raw outputs [B, c, 25, 7], logits [B, c]).
+    /// P is attended by its own cross-attention, or joins `ego_ctx` (`risk_in_context`).
     pub fn forward(&self, ego_ctx: Tensor<3>, memory: Option<Tensor<3>>) -> (Tensor<4>, Tensor<2>) {
         let [b, _, d] = ego_ctx.dims();
+        let (ego_ctx, memory) = match memory {
+            Some(p) if self.risk_in_context => (Tensor::cat(vec![ego_ctx, p], 1), None),
+            other => (ego_ctx, other),
+        };
         let q0 = self.queries.val();
         let c = q0.dims()[0];
         let mut q =

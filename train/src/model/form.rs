@@ -51,6 +51,18 @@ pub enum SigmaForm {
     ExpClip,
 }
 
+/// Where the risk features P enter the decoder.
+#[derive(Config, Debug, Copy, PartialEq, Eq)]
+pub enum RiskEntry {
+    /// A cross-attention over P before each decoder layer, added to the queries (the paper;
+    /// its residual is [`RiskResidual`], its gate `risk_gate`).
+    Attention,
+    /// P's J tokens join the ego's encoded history as the memory of each decoder layer's
+    /// cross-attention: one softmax shares the queries' attention between the history and the
+    /// risk features, so P never overwrites a query (no residual, no gate).
+    Context,
+}
+
 /// The residual around the decoder's cross-attention over the risk features.
 #[derive(Config, Debug, Copy, PartialEq, Eq)]
 pub enum RiskResidual {
@@ -69,6 +81,21 @@ pub enum EndpointRiskForm {
     /// intention's own axes (8 values with both fields; the paper, section 3.1).
     Directional,
 }
+
+/// How the endpoint risks enter the profiler's embedding.
+#[derive(Config, Debug, Copy, PartialEq, Eq)]
+pub enum RiskScale {
+    /// As the field gives them: sums of values in 0..1 that fall off with a power of at
+    /// least 2 of the distance, so most (intention, horizon) pairs read 0 (the paper).
+    Linear,
+    /// `ln(1 + r / r0) / ln(1 + 1 / r0)` with `r0` = [`RISK_LOG_FLOOR`]: 0 stays 0 and 1 stays
+    /// 1, but a risk of 1e-3 reads 0.26 instead of 0.001, so the pairs a few field widths
+    /// away from a neighbour still tell the embedding how far away they are.
+    Log,
+}
+
+/// The risk below which [`RiskScale::Log`] is nearly linear.
+pub const RISK_LOG_FLOOR: f64 = 1e-4;
 
 /// One value per deviation from the paper (module docs).
 #[derive(Config, Debug, PartialEq)]
@@ -104,6 +131,20 @@ pub struct ModelForm {
     /// names only the velocity term). Runs trained before it existed read as `off`.
     #[config(default = false)]
     pub position_mse: bool,
+    /// How the endpoint risks enter the profiler. Runs trained before it existed read as
+    /// `linear`.
+    #[config(default = "RiskScale::Linear")]
+    pub risk_scale: RiskScale,
+    /// Add each horizon's endpoint risk (its values summed, as the embedding reads them),
+    /// times a learned factor that starts at 1, to the horizon attention's scores: the
+    /// weights then lean towards the horizons where an intention meets risk from the first
+    /// step, and training tunes by how much. The paper's attention has no such term. Runs
+    /// trained before it existed read as `off`.
+    #[config(default = false)]
+    pub risk_bias: bool,
+    /// Where P enters the decoder. Runs trained before it existed read as `attention`.
+    #[config(default = "RiskEntry::Attention")]
+    pub risk_entry: RiskEntry,
 }
 
 /// A set of choices picked together.
@@ -180,7 +221,7 @@ impl Preset {
 }
 
 /// The keys of [`ModelForm::set`] with their values (`--help` and errors).
-pub const FORM_KEYS: &str = "output=residual|direct, loss_units=scales|metres, sigma=softplus|exp-clip, risk_residual=norm|plain, risk_gate=on|off, causal_decoder=on|off, endpoint_risk=totals|directional, detach_coarse=on|off, horizon_norm=on|off, position_mse=on|off";
+pub const FORM_KEYS: &str = "output=residual|direct, loss_units=scales|metres, sigma=softplus|exp-clip, risk_residual=norm|plain, risk_gate=on|off, causal_decoder=on|off, endpoint_risk=totals|directional, detach_coarse=on|off, horizon_norm=on|off, position_mse=on|off, risk_scale=linear|log, risk_bias=on|off, risk_entry=attention|context";
 
 fn on_off(key: &str, value: &str) -> Result<bool, String> {
     match value {
@@ -237,6 +278,21 @@ impl ModelForm {
             "detach_coarse" => self.detach_coarse = on_off(key, value)?,
             "horizon_norm" => self.horizon_norm = on_off(key, value)?,
             "position_mse" => self.position_mse = on_off(key, value)?,
+            "risk_bias" => self.risk_bias = on_off(key, value)?,
+            "risk_entry" => {
+                self.risk_entry = match value {
+                    "attention" => RiskEntry::Attention,
+                    "context" => RiskEntry::Context,
+                    _ => return Err(bad()),
+                }
+            }
+            "risk_scale" => {
+                self.risk_scale = match value {
+                    "linear" => RiskScale::Linear,
+                    "log" => RiskScale::Log,
+                    _ => return Err(bad()),
+                }
+            }
             _ => return Err(format!("unknown key `{key}` ({FORM_KEYS})")),
         }
         Ok(())

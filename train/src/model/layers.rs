@@ -291,6 +291,17 @@ pub fn attend_one(
     attend_one_with(attn, query, kv, true)
 }
 
+/// [`attend_one`] with `bias` [S, L] added to every head's scores (after their scaling),
+/// before the softmax. Composed from Burn's operations (the fused kernel has no bias).
+pub fn attend_one_biased(
+    attn: &MultiHeadAttention,
+    query: Tensor<3>,
+    kv: Tensor<3>,
+    bias: Tensor<2>,
+) -> (Tensor<3>, Tensor<3>) {
+    attend_one_inner(attn, query, kv, false, Some(bias))
+}
+
 /// [`attend_one`], through the fused kernel on Flex where `fusable` and the attention has no
 /// dropout and a plain softmax, composed from Burn's operations otherwise.
 pub(super) fn attend_one_with(
@@ -298,6 +309,16 @@ pub(super) fn attend_one_with(
     query: Tensor<3>,
     kv: Tensor<3>,
     fusable: bool,
+) -> (Tensor<3>, Tensor<3>) {
+    attend_one_inner(attn, query, kv, fusable, None)
+}
+
+fn attend_one_inner(
+    attn: &MultiHeadAttention,
+    query: Tensor<3>,
+    kv: Tensor<3>,
+    fusable: bool,
+    bias: Option<Tensor<2>>,
 ) -> (Tensor<3>, Tensor<3>) {
     let [s, _, d] = kv.dims();
     let (h, dk) = (attn.n_heads, attn.d_k);
@@ -327,6 +348,10 @@ pub(super) fn attend_one_with(
                 scores = scores + qb;
             }
             let scores = scores.mul_scalar(scale);
+            let scores = match bias {
+                Some(bias) => scores + bias.reshape([s, l, 1]),
+                None => scores,
+            };
             let weights = if attn.quiet_softmax {
                 burn::tensor::activation::quiet_softmax(scores, 1)
             } else {

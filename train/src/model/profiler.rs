@@ -2,10 +2,10 @@
 //! horizon attention that weighs the five horizons.
 use super::config::RiskFields;
 use super::layers::{
-    LAYER_NORM_EPS, attend_one, dense, dense_relu, endpoint_risk_directional, endpoint_risk_totals,
-    layer_norm, narrow,
+    LAYER_NORM_EPS, attend_one, attend_one_biased, dense, dense_relu, endpoint_risk_directional,
+    endpoint_risk_totals, layer_norm, narrow,
 };
-use crate::model::form::EndpointRiskForm;
+use crate::model::form::{EndpointRiskForm, RISK_LOG_FLOOR, RiskScale};
 use crate::model::risk_field::RiskField;
 use crate::model::variant::RiskQuery;
 use burn::config::Config;
@@ -33,6 +33,13 @@ pub struct ProfilerConfig {
     /// LayerNorm over the embeddings before the horizon attention ([`ModelForm::horizon_norm`]).
     #[config(default = false)]
     pub horizon_norm: bool,
+    /// How the endpoint risks enter the embedding ([`ModelForm::risk_scale`]).
+    #[config(default = "RiskScale::Linear")]
+    pub risk_scale: RiskScale,
+    /// Whether the endpoint risks bias the horizon attention's scores
+    /// ([`ModelForm::risk_bias`]).
+    #[config(default = false)]
+    pub risk_bias: bool,
 }
 
 impl ProfilerConfig {
@@ -75,6 +82,9 @@ impl ProfilerConfig {
             intentions_scaled: intentions.clone() / scale,
             intentions,
             query: self.query,
+            risk_scale: self.risk_scale,
+            risk_bias: self.risk_bias.then(|| Initializer::Ones.init([1], device)),
+            uniform_weights: false,
         }
     }
 }
@@ -103,6 +113,16 @@ pub struct Profiler {
     /// Query mode.
     #[module(skip)]
     pub query: RiskQuery,
+    /// How the endpoint risks enter the embedding.
+    #[module(skip)]
+    pub risk_scale: RiskScale,
+    /// Factor of the endpoint risks added to the horizon attention's scores [1] (where the
+    /// form has it).
+    pub risk_bias: Option<Param<Tensor<1>>>,
+    /// Replace the horizon attention's weights by 1/5 each (an attribution probe: what the
+    /// learned weighting adds; never set in training).
+    #[module(skip)]
+    pub uniform_weights: bool,
 }
 
 impl Profiler {
@@ -168,7 +188,14 @@ impl Profiler {
             .clone()
             .unsqueeze_dim::<4>(0)
             .expand([b as i64, j as i64, e as i64, 4]);
-        let x = Tensor::cat(vec![inten, risk], 3);
+        let risk = match self.risk_scale {
+            RiskScale::Linear => risk,
+            RiskScale::Log => risk
+                .div_scalar(RISK_LOG_FLOOR)
+                .log1p()
+                .div_scalar((1.0 / RISK_LOG_FLOOR).ln_1p()),
+        };
+        let x = Tensor::cat(vec![inten, risk.clone()], 3);
         let emb = dense(&self.embed_out, dense_relu(&self.embed_in, x));
         let d = emb.dims()[3];
         let emb = emb + self.horizon.val().reshape([1, 1, e, d]);
@@ -196,7 +223,21 @@ impl Profiler {
                 .reshape([1, 1, d])
                 .expand([(b * j) as i64, 1, d as i64]),
         };
-        let (context, weights) = attend_one(&self.attn, query, keys);
+        if self.uniform_weights {
+            // Uniform weights: the value projection is linear, so the context is the
+            // projection of the keys' mean.
+            let context = dense(&self.attn.output, dense(&self.attn.value, keys.mean_dim(1)));
+            let p = layer_norm(context.reshape([b, j, d]), &self.norm, LAYER_NORM_EPS);
+            let w = Tensor::full([b, j, e], 1.0 / e as f64, &p.device());
+            return (p, Some(w));
+        }
+        let (context, weights) = match &self.risk_bias {
+            Some(factor) => {
+                let bias = risk.sum_dim(3).reshape([b * j, e]) * factor.val().reshape([1, 1]);
+                attend_one_biased(&self.attn, query, keys, bias)
+            }
+            None => attend_one(&self.attn, query, keys),
+        };
         let p = layer_norm(context.reshape([b, j, d]), &self.norm, LAYER_NORM_EPS);
         // weights [B*J, 5, H] -> mean over heads -> [B, J, 5].
         let h = weights.dims()[2];

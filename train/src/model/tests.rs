@@ -1017,3 +1017,145 @@ fn shared_memory_decoder_layer_matches_burns_layer() {
     assert!(max_diff(first(q.clone(), true), first(later.clone(), true)) < 1e-6);
     assert!(max_diff(first(q, false), first(later, false)) > 1e-3);
 }
+
+/// `attend_one_biased`: a bias b_l on token l's score multiplies its weight by e^(b_l) before
+/// the weights are renormalised (computed here from the unbiased weights), and the context is
+/// the attention's output projection of the value projection of the weighted keys.
+#[test]
+fn a_bias_on_the_scores_reweights_the_tokens_by_its_exponential() {
+    let device = Device::flex();
+    device.seed(13);
+    let (s, l, d) = (3, 5, 8);
+    let attn = MultiHeadAttentionConfig::new(d, 2).init(&device);
+    let query = Tensor::<3>::random(
+        [s, 1, d],
+        burn::tensor::Distribution::Normal(0.0, 1.0),
+        &device,
+    );
+    let kv = Tensor::<3>::random(
+        [s, l, d],
+        burn::tensor::Distribution::Normal(0.0, 1.0),
+        &device,
+    );
+    let bias_v: Vec<f32> = (0..s * l)
+        .map(|i| ((i * 7) % 5) as f32 * 0.4 - 0.8)
+        .collect();
+    let bias = Tensor::<2>::from_data(TensorData::new(bias_v.clone(), [s, l]), &device);
+    let (_, plain) = attend_one(&attn, query.clone(), kv.clone());
+    let (ctx, biased) = attend_one_biased(&attn, query.clone(), kv.clone(), bias);
+    let (plain, biased) = (values(plain), values(biased));
+    let h = 2;
+    for si in 0..s {
+        for hi in 0..h {
+            let w: Vec<f64> = (0..l)
+                .map(|li| plain[(si * l + li) * h + hi] as f64 * (bias_v[si * l + li] as f64).exp())
+                .collect();
+            let total: f64 = w.iter().sum();
+            for li in 0..l {
+                let got = biased[(si * l + li) * h + hi] as f64;
+                assert!((got - w[li] / total).abs() < 1e-5, "{si} {hi} {li}: {got}");
+            }
+        }
+    }
+    // A zero bias is the plain attention, context included.
+    let (ctx0, _) = attend_one_biased(
+        &attn,
+        query.clone(),
+        kv.clone(),
+        Tensor::zeros([s, l], &device),
+    );
+    let (ctx_plain, _) = attend_one_with(&attn, query, kv, false);
+    assert!(values((ctx0 - ctx_plain).abs().max())[0] < 1e-5);
+    assert_eq!(ctx.dims(), [s, 1, d]);
+}
+
+/// `risk_scale=log` feeds the profiler `ln(1 + r / 1e-4) / ln(1 + 1e4)`: the same profiler
+/// fed those values (computed on the host) with `linear` gives the same memory and weights.
+#[test]
+fn the_log_risk_scale_is_the_linear_profiler_on_log_scaled_risks() {
+    let device = Device::flex();
+    device.seed(17);
+    let (b, j) = (2, 4);
+    let log_profiler = ProfilerConfig::new(16, 2, 2)
+        .with_horizon_norm(true)
+        .with_risk_scale(crate::model::form::RiskScale::Log)
+        .init(synthetic::intentions(j, 3, &device), &device);
+    let mut linear = log_profiler.clone();
+    linear.risk_scale = crate::model::form::RiskScale::Linear;
+    let raw: Vec<f32> = (0..b * j * HORIZONS * 2)
+        .map(|i| [0.0, 1e-5, 1e-3, 0.05, 0.7, 1.3][i % 6])
+        .collect();
+    let scaled: Vec<f32> = raw
+        .iter()
+        .map(|r| ((1.0 + *r as f64 / 1e-4).ln() / (1.0 + 1e4f64).ln()) as f32)
+        .collect();
+    assert!(
+        (scaled[2] - 0.2603).abs() < 1e-3,
+        "1e-3 reads {}",
+        scaled[2]
+    );
+    let t = |v: Vec<f32>| Tensor::<4>::from_data(TensorData::new(v, [b, j, HORIZONS, 2]), &device);
+    let (p_log, w_log) = log_profiler.forward_per_intention(t(raw));
+    let (p_lin, w_lin) = linear.forward_per_intention(t(scaled));
+    assert!(values((p_log - p_lin).abs().max())[0] < 1e-5);
+    assert!(values((w_log.unwrap() - w_lin.unwrap()).abs().max())[0] < 1e-6);
+}
+
+/// `uniform_weights` (the attribution probe) is the attention whose scores are all equal:
+/// the same profiler with its key projection zeroed gives the same memory, and every weight
+/// is 1/5.
+#[test]
+fn uniform_horizon_weights_are_the_attention_of_equal_scores() {
+    let device = Device::flex();
+    device.seed(19);
+    let mut flat = ProfilerConfig::new(16, 2, 2)
+        .with_horizon_norm(true)
+        .init(synthetic::intentions(3, 4, &device), &device);
+    flat.attn.key.weight = Param::from_tensor(flat.attn.key.weight.val().zeros_like());
+    let mut uniform = flat.clone();
+    uniform.uniform_weights = true;
+    let risk = Tensor::<4>::random(
+        [2, 3, HORIZONS, 2],
+        burn::tensor::Distribution::Uniform(0.0, 1.0),
+        &device,
+    );
+    let (p_flat, w_flat) = flat.forward_per_intention(risk.clone());
+    let (p_uni, w_uni) = uniform.forward_per_intention(risk);
+    assert!(values((w_flat.unwrap().sub_scalar(0.2)).abs().max())[0] < 1e-6);
+    assert!(values((w_uni.unwrap().sub_scalar(0.2)).abs().max())[0] < 1e-7);
+    assert!(values((p_flat - p_uni).abs().max())[0] < 1e-5);
+}
+
+/// `risk_entry=context`: the decoder has no risk cross-attention and no gate; P reaches the
+/// prediction through the decoder layers' memory (another P, another prediction), and the
+/// model equals one whose decoder is handed the history and P joined as its context.
+#[test]
+fn risk_in_context_joins_p_to_the_decoders_memory() {
+    let device = Device::flex();
+    device.seed(23);
+    let model = config(Variant::III, 4)
+        .with_form(ModelForm::new().with_risk_entry(crate::model::form::RiskEntry::Context))
+        .init(synthetic::intentions(4, 5, &device), &device);
+    assert!(model.decoder.risk_attn.is_empty() && model.decoder.risk_gate.is_empty());
+    let batch = synthetic::batch(3, 3, F, 31, &device);
+    let pred = model.forward(&batch);
+    let d = 16;
+    let ctx = Tensor::<3>::random(
+        [3, HISTORY_STEPS, d],
+        burn::tensor::Distribution::Normal(0.0, 1.0),
+        &device,
+    );
+    let p = Tensor::<3>::random(
+        [3, 4, d],
+        burn::tensor::Distribution::Normal(0.0, 1.0),
+        &device,
+    );
+    let (joined, _) = model.decoder.forward(ctx.clone(), Some(p.clone()));
+    let mut plain = model.decoder.clone();
+    plain.risk_in_context = false;
+    let (by_hand, _) = plain.forward(Tensor::cat(vec![ctx.clone(), p.clone()], 1), None);
+    assert!(values((joined.clone() - by_hand).abs().max())[0] < 1e-5);
+    let (other, _) = model.decoder.forward(ctx, Some(p.mul_scalar(-1.0)));
+    assert!(values((joined - other).abs().max())[0] > 1e-3);
+    assert!(pred.horizon_weights.is_some());
+}

@@ -1,0 +1,147 @@
+//! Where does a trained run's risk information enter its prediction? Evaluates the run's
+//! model on a split's windows as it is and with one part of the risk path switched off at a
+//! time (issue 28's attribution):
+//! - `no risk`: the endpoint risks are 0 (a risk field of no reach: its four scales at the
+//!   initialiser's smallest margin);
+//! - `uniform weights`: the horizon attention's weights fixed at 1/5;
+//! - `gate 0` / `gate 1`: `tanh(g)` of the decoder's risk gate forced to 0 / 1 (gated models).
+//!
+//! One JSON line per probe on stdout: minADE and minFDE at 5 s (mean over windows of the best
+//! of the c modes by ADE, as `train_log` reports them), the change against the model as it is,
+//! and the horizon weights' spread across windows.
+//!
+//! `cargo run -p rhp-train --example risk_attribution -- --store S --run R [--split test] [--checkpoint best|last]`
+use burn::module::Param;
+use burn::prelude::*;
+use rhp_schemas::risk::FieldParams;
+use rhp_train::data::{StreamOptions, WindowFiles};
+use rhp_train::inference::{Checkpoint, min_ade_fde};
+use rhp_train::model::RhpModel;
+use rhp_train::model::risk_field::RiskField;
+use rhp_train::model_kind::{AnyModel, load_any_run};
+
+fn arg(name: &str) -> Option<String> {
+    let args: Vec<String> = std::env::args().collect();
+    args.iter()
+        .position(|a| a == name)
+        .and_then(|i| args.get(i + 1).cloned())
+}
+
+/// The model with every risk gate's `g` set to `g`.
+fn with_gate(model: &RhpModel, g: f64) -> RhpModel {
+    let mut m = model.clone();
+    m.decoder.risk_gate = m
+        .decoder
+        .risk_gate
+        .iter()
+        .map(|p| Param::from_tensor(p.val().zeros_like().add_scalar(g)))
+        .collect();
+    m
+}
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    rhp_train::allocator::keep_freed_memory();
+    let store = std::path::PathBuf::from(arg("--store").ok_or("--store STORE")?);
+    let run = arg("--run").ok_or("--run RUN")?;
+    let split = arg("--split").unwrap_or_else(|| "test".into());
+    let which = match arg("--checkpoint").as_deref() {
+        None | Some("best") => Checkpoint::Best,
+        Some("last") => Checkpoint::Last,
+        Some(other) => return Err(format!("--checkpoint {other}: expected best or last").into()),
+    };
+    let device = Device::flex();
+    let (cfg, model) = load_any_run(&store, &run, which, &device)?;
+    let AnyModel::Rhp(model) = model else {
+        return Err(format!("run {run} is not an RHP run").into());
+    };
+    if model.profiler.is_none() {
+        return Err(format!("run {run}'s variant has no risk path").into());
+    }
+    let mut probes: Vec<(&str, RhpModel)> = vec![("as is", model.clone())];
+    let mut no_risk = model.clone();
+    let v = model
+        .risk
+        .values()
+        .into_data()
+        .convert::<f64>()
+        .try_to_vec::<f64>()?;
+    // The run's exponents, and scales of no reach (the initialiser's smallest margin, 1e-6).
+    let reachless = FieldParams {
+        gx: 0.0,
+        gy: 0.0,
+        bx: v[2],
+        by: v[3],
+        bp: v[4],
+        bt: v[5],
+        d_star: 0.0,
+        t_star: 0.0,
+    };
+    no_risk.risk = RiskField::init(&reachless, &device);
+    probes.push(("no risk", no_risk));
+    let mut uniform = model.clone();
+    if let Some(p) = uniform.profiler.as_mut() {
+        p.uniform_weights = true;
+    }
+    probes.push(("uniform weights", uniform));
+    if !model.decoder.risk_gate.is_empty() {
+        probes.push(("gate 0", with_gate(&model, 0.0)));
+        // tanh(20) is 1 in f32.
+        probes.push(("gate 1", with_gate(&model, 20.0)));
+    }
+    let files = WindowFiles::discover(&store, &cfg.datasets)?;
+    let mut sums = vec![(0.0f64, 0.0f64); probes.len()];
+    let mut weights: Vec<Vec<Vec<f32>>> = vec![Vec::new(); probes.len()];
+    let mut windows = 0usize;
+    let mut stream = files.stream(StreamOptions {
+        split: split.clone(),
+        batch: 256,
+        shuffle_buffer: 0,
+        seed: 0,
+        epoch: 0,
+        prefetch: 2,
+        shuffle: false,
+        keep_last: true,
+    });
+    while let Some(batch) = stream.next_batch(&device)? {
+        let b = batch.len();
+        for (k, (_, m)) in probes.iter().enumerate() {
+            let pred = m.forward(&batch);
+            let (ade, fde) = min_ade_fde(&pred, &batch.ego_future);
+            sums[k].0 += ade * b as f64;
+            sums[k].1 += fde * b as f64;
+            if let Some(w) = pred.horizon_weights {
+                let v = w.into_data().convert::<f32>().try_to_vec::<f32>()?;
+                weights[k].extend(v.chunks(5).map(<[f32]>::to_vec));
+            }
+        }
+        windows += b;
+    }
+    if windows == 0 {
+        return Err(format!("no {split} windows").into());
+    }
+    let base = (sums[0].0 / windows as f64, sums[0].1 / windows as f64);
+    for (k, (name, _)) in probes.iter().enumerate() {
+        let (ade, fde) = (sums[k].0 / windows as f64, sums[k].1 / windows as f64);
+        // Standard deviation of each horizon's weight across windows.
+        let spread: Vec<f64> = (0..5)
+            .map(|h| {
+                let v: Vec<f64> = weights[k].iter().map(|w| w[h] as f64).collect();
+                if v.is_empty() {
+                    return 0.0;
+                }
+                let mean = v.iter().sum::<f64>() / v.len() as f64;
+                (v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / v.len() as f64).sqrt()
+            })
+            .collect();
+        println!(
+            "{}",
+            serde_json::json!({
+                "run": run, "split": split, "windows": windows, "probe": name,
+                "min_ade_m": ade, "min_fde_m": fde,
+                "min_fde_change": fde / base.1 - 1.0,
+                "weight_spread": spread,
+            })
+        );
+    }
+    Ok(())
+}
