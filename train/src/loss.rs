@@ -7,7 +7,7 @@
 //! output scales ([`crate::model::config::OutputScales`]), so the terms are of comparable size whatever
 //! the dataset; with [`LossUnits::Metres`] (the paper) they are plain MSE in m and m/s. The
 //! NLL is that of the bivariate Gaussian in metres.
-use crate::model::form::LossUnits;
+use crate::model::form::{LossUnits, ModeLoss, RELAXED_MODE_WEIGHT};
 use crate::model::{Batch, Prediction, RhpModel};
 use burn::config::Config;
 use burn::prelude::*;
@@ -114,9 +114,37 @@ impl LossConfig {
             .reshape([b, FUTURE_STEPS]);
         let u = batch.ego_future.clone().narrow(2, 0, 2);
         let v = batch.ego_future.clone().narrow(2, 2, 2);
-        let nll = bivariate_nll(mu.clone(), sigma, rho, u.clone())
-            .mean()
-            .reshape([1]);
+        let nll = match model.form.mode_loss {
+            ModeLoss::Best => bivariate_nll(mu.clone(), sigma, rho, u.clone())
+                .mean()
+                .reshape([1]),
+            ModeLoss::Relaxed => {
+                // Every mode's NLL [B, c], weighted 1 - eps on the best, eps / (c - 1) on each
+                // other (all on the best where c = 1).
+                let per_mode = bivariate_nll(
+                    pred.mu.clone(),
+                    pred.sigma.clone(),
+                    pred.rho.clone(),
+                    u.clone().unsqueeze_dim::<4>(1).expand([
+                        b as i64,
+                        c as i64,
+                        FUTURE_STEPS as i64,
+                        2,
+                    ]),
+                )
+                .mean_dim(2)
+                .reshape([b, c]);
+                let eps = if c > 1 { RELAXED_MODE_WEIGHT } else { 0.0 };
+                let others = (c.max(2) - 1) as f64;
+                let weights = onehot.clone().mul_scalar(1.0 - eps)
+                    + onehot
+                        .clone()
+                        .neg()
+                        .add_scalar(1.0)
+                        .mul_scalar(eps / others);
+                (per_mode * weights).sum_dim(1).mean().reshape([1])
+            }
+        };
         let vel_err = match model.form.loss_units {
             LossUnits::Scales => (vel - v) / model.vel_scale.clone().reshape([1, FUTURE_STEPS, 2]),
             LossUnits::Metres => vel - v,

@@ -376,6 +376,8 @@ impl RunDir {
                     .or_insert(serde_json::Value::Bool(false));
                 form.entry("risk_entry")
                     .or_insert(serde_json::Value::from("Attention"));
+                form.entry("mode_loss")
+                    .or_insert(serde_json::Value::from("Best"));
             }
         }
         if let Some(loss) = value.get_mut("loss").and_then(|l| l.as_object_mut()) {

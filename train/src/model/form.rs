@@ -51,6 +51,21 @@ pub enum SigmaForm {
     ExpClip,
 }
 
+/// Which modes the trajectory NLL trains.
+#[derive(Config, Debug, Copy, PartialEq, Eq)]
+pub enum ModeLoss {
+    /// The best mode alone (winner takes all; the paper's best-mode terms).
+    Best,
+    /// The best mode with weight 1 - [`RELAXED_MODE_WEIGHT`], every other mode sharing the
+    /// rest: a mode that is never the best still moves towards the data instead of staying
+    /// where it was initialised (relaxed winner-takes-all).
+    Relaxed,
+}
+
+/// The share of the NLL that [`ModeLoss::Relaxed`] spreads over the modes that are not the
+/// best.
+pub const RELAXED_MODE_WEIGHT: f64 = 0.05;
+
 /// Where the risk features P enter the decoder.
 #[derive(Config, Debug, Copy, PartialEq, Eq)]
 pub enum RiskEntry {
@@ -145,6 +160,9 @@ pub struct ModelForm {
     /// Where P enters the decoder. Runs trained before it existed read as `attention`.
     #[config(default = "RiskEntry::Attention")]
     pub risk_entry: RiskEntry,
+    /// Which modes the NLL trains. Runs trained before it existed read as `best`.
+    #[config(default = "ModeLoss::Best")]
+    pub mode_loss: ModeLoss,
 }
 
 /// A set of choices picked together.
@@ -221,7 +239,7 @@ impl Preset {
 }
 
 /// The keys of [`ModelForm::set`] with their values (`--help` and errors).
-pub const FORM_KEYS: &str = "output=residual|direct, loss_units=scales|metres, sigma=softplus|exp-clip, risk_residual=norm|plain, risk_gate=on|off, causal_decoder=on|off, endpoint_risk=totals|directional, detach_coarse=on|off, horizon_norm=on|off, position_mse=on|off, risk_scale=linear|log, risk_bias=on|off, risk_entry=attention|context";
+pub const FORM_KEYS: &str = "output=residual|direct, loss_units=scales|metres, sigma=softplus|exp-clip, risk_residual=norm|plain, risk_gate=on|off, causal_decoder=on|off, endpoint_risk=totals|directional, detach_coarse=on|off, horizon_norm=on|off, position_mse=on|off, risk_scale=linear|log, risk_bias=on|off, risk_entry=attention|context, mode_loss=best|relaxed";
 
 fn on_off(key: &str, value: &str) -> Result<bool, String> {
     match value {
@@ -279,6 +297,13 @@ impl ModelForm {
             "horizon_norm" => self.horizon_norm = on_off(key, value)?,
             "position_mse" => self.position_mse = on_off(key, value)?,
             "risk_bias" => self.risk_bias = on_off(key, value)?,
+            "mode_loss" => {
+                self.mode_loss = match value {
+                    "best" => ModeLoss::Best,
+                    "relaxed" => ModeLoss::Relaxed,
+                    _ => return Err(bad()),
+                }
+            }
             "risk_entry" => {
                 self.risk_entry = match value {
                     "attention" => RiskEntry::Attention,

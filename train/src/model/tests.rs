@@ -1159,3 +1159,68 @@ fn risk_in_context_joins_p_to_the_decoders_memory() {
     assert!(values((joined - other).abs().max())[0] > 1e-3);
     assert!(pred.horizon_weights.is_some());
 }
+
+/// `mode_loss=relaxed`: the NLL is the best mode's with weight 0.95 plus 0.05 shared by the
+/// other modes, each mode's NLL computed here on the host from the bivariate Gaussian's
+/// density; the best mode's term alone is the default's NLL.
+#[test]
+fn the_relaxed_mode_loss_weighs_every_modes_nll() {
+    let device = Device::flex();
+    let batch = synthetic::batch(3, 3, F, 33, &device);
+    device.seed(21);
+    let base = config(Variant::B, 0).init(Tensor::zeros([0, HORIZONS, 4], &device), &device);
+    let relaxed = switched(&base, "mode_loss=relaxed", &device);
+    let p = base.forward(&batch);
+    let nll_best = LossConfig::new().forward(&base, &p, &batch).values()[2];
+    let nll_relaxed = LossConfig::new().forward(&relaxed, &p, &batch).values()[2];
+    let best = values(crate::loss::best_mode(&p, &batch.ego_future).float());
+    let (mu, sigma, rho) = (
+        values(p.mu.clone()),
+        values(p.sigma.clone()),
+        values(p.rho.clone()),
+    );
+    let fut = values(batch.ego_future.clone());
+    let [b, c, t, _] = p.mu.dims();
+    let nll = |w: usize, k: usize| -> f64 {
+        (0..t)
+            .map(|s| {
+                let i = ((w * c + k) * t + s) * 2;
+                let (sx, sy, r) = (
+                    f64::from(sigma[i]),
+                    f64::from(sigma[i + 1]),
+                    f64::from(rho[(w * c + k) * t + s]),
+                );
+                let zx = (f64::from(fut[(w * t + s) * 4]) - f64::from(mu[i])) / sx;
+                let zy = (f64::from(fut[(w * t + s) * 4 + 1]) - f64::from(mu[i + 1])) / sy;
+                let q = (zx * zx + zy * zy - 2.0 * r * zx * zy) / (2.0 * (1.0 - r * r));
+                (2.0 * std::f64::consts::PI * sx * sy * (1.0 - r * r).sqrt()).ln() + q
+            })
+            .sum::<f64>()
+            / t as f64
+    };
+    let (mut want_best, mut want_relaxed) = (0.0, 0.0);
+    for w in 0..b {
+        let k_best = best[w] as usize;
+        want_best += nll(w, k_best) / b as f64;
+        for k in 0..c {
+            let weight = if k == k_best {
+                0.95
+            } else {
+                0.05 / (c - 1) as f64
+            };
+            want_relaxed += weight * nll(w, k) / b as f64;
+        }
+    }
+    assert!(
+        (nll_best - want_best).abs() < 1e-4 * want_best.abs().max(1.0),
+        "{nll_best} vs {want_best}"
+    );
+    assert!(
+        (nll_relaxed - want_relaxed).abs() < 1e-4 * want_relaxed.abs().max(1.0),
+        "{nll_relaxed} vs {want_relaxed}"
+    );
+    assert!(
+        (nll_relaxed - nll_best).abs() > 1e-3,
+        "the other modes count"
+    );
+}
