@@ -186,6 +186,14 @@ fn run_command(cli: EvalCli) -> Result<i32, Error> {
             rhp_train::fused::set_kernels(cli.eval.kernels);
             let report = run(&cli.eval.options()?)?;
             eprintln!("{}", report.stage.line());
+            if !report.kept.is_empty() {
+                // Nothing lost: say which datasets' results stayed from the earlier evaluation.
+                eprintln!(
+                    "eval: kept the results of {} from the earlier evaluation in {}",
+                    report.kept.join(", "),
+                    report.dir.display()
+                );
+            }
             print_rows(&report.summary, json);
             if !report.plots.is_empty() {
                 eprintln!("plots:");

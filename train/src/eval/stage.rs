@@ -19,9 +19,11 @@ use arrow::array::{
 use arrow::buffer::NullBuffer;
 use arrow::datatypes::{DataType, Field, SchemaRef};
 use burn::prelude::*;
+use rhp_schemas::enums::Dataset;
 use rhp_schemas::evaluation::{self as schema, HORIZONS_S};
 use rhp_schemas::features::{FUTURE_STEPS, HISTORY_STEPS};
 use rhp_schemas::features::{STEP_FEATURES, step_feature_index};
+use rhp_schemas::manifest::{FileRecord, Manifest};
 use rhp_schemas::parquet_io::{WriteOptions, write_batches, write_stream};
 use rhp_schemas::stage::{Output, StageOptions, Unit, run_units};
 use serde::Serialize;
@@ -97,6 +99,9 @@ pub struct EvalReport {
     pub stage: rhp_schemas::stage::Summary,
     /// The plots written by this call.
     pub plots: Vec<PathBuf>,
+    /// Datasets whose rows and plots this call kept from the earlier evaluation in the folder
+    /// rather than recomputing them (empty when it had no work or recomputed everything).
+    pub kept: Vec<String>,
 }
 
 /// One row of `summary.parquet`.
@@ -202,7 +207,28 @@ pub fn run(options: &EvalOptions) -> Result<EvalReport> {
             Some(which),
         )
     };
-    let datasets = options.datasets.as_ref().unwrap_or(&run_datasets);
+    let requested = canonical_datasets(options.datasets.as_ref().unwrap_or(&run_datasets));
+    let dir = eval_dir(&options.store, &options.run, &options.split);
+    // Nothing lost: the folder keeps every dataset evaluated so far, so this evaluation covers
+    // the earlier one's datasets too (their rows are kept where still current, see
+    // `kept_results`, else recomputed).
+    let mut all = requested.clone();
+    all.extend(
+        earlier_evaluation(&dir)?
+            .map(|e| e.datasets)
+            .unwrap_or_default(),
+    );
+    let datasets = canonical_datasets(&all);
+    for ds in datasets.iter().filter(|d| !requested.contains(d)) {
+        WindowFiles::discover(&options.store, std::slice::from_ref(ds)).map_err(|e| {
+            Error::Input(format!(
+                "{} holds {ds}'s results, which an evaluation keeps, but {e}: make {ds}'s windows again or remove {} to evaluate afresh",
+                dir.display(),
+                dir.display()
+            ))
+        })?;
+    }
+    let datasets = &datasets;
     let files = WindowFiles::discover(&options.store, datasets)?;
     let options = &EvalOptions {
         checkpoint: resolved,
@@ -252,16 +278,25 @@ pub fn run(options: &EvalOptions) -> Result<EvalReport> {
         }
         inputs.push((p.clone(), rel(&p)));
     }
-    let dir = eval_dir(&options.store, &options.run, &options.split);
     let plots_written = std::sync::Mutex::new(Vec::new());
+    let kept_datasets = std::sync::Mutex::new(Vec::new());
     let stage_summary = run_units(
         &stage,
         vec![Unit {
             name: unit_name,
             inputs,
         }],
-        |_unit| -> Result<Vec<Output>> {
-            let (outputs, plots) = evaluate(options, &files, &dir, &config_json)?;
+        |unit| -> Result<Vec<Output>> {
+            let not_requested: Vec<String> = datasets
+                .iter()
+                .filter(|d| !requested.contains(d))
+                .cloned()
+                .collect();
+            let kept = kept_results(&stage, &dir, unit, &not_requested)?;
+            let (outputs, plots) = evaluate(options, &files, datasets, &kept, &dir, &config_json)?;
+            if let Ok(mut k) = kept_datasets.lock() {
+                *k = kept.datasets;
+            }
             if let Ok(mut p) = plots_written.lock() {
                 *p = plots;
             }
@@ -279,7 +314,177 @@ pub fn run(options: &EvalOptions) -> Result<EvalReport> {
         summary,
         stage: stage_summary,
         plots: plots_written.into_inner().unwrap_or_default(),
+        kept: kept_datasets.into_inner().unwrap_or_default(),
     })
+}
+
+/// `datasets` without repeats, in the order of [`Dataset::ALL`] (others after, in their own
+/// order): the order a one-shot evaluation of them has, whatever order they were asked in.
+fn canonical_datasets(datasets: &[String]) -> Vec<String> {
+    let rank = |d: &String| {
+        Dataset::ALL
+            .iter()
+            .position(|k| k.as_str() == d)
+            .unwrap_or(Dataset::ALL.len())
+    };
+    let mut out: Vec<String> = Vec::new();
+    for d in datasets {
+        if !out.contains(d) {
+            out.push(d.clone());
+        }
+    }
+    // A stable sort keeps the given order among names of equal rank.
+    out.sort_by_key(rank);
+    out
+}
+
+/// What `metrics.parquet` of an earlier evaluation in a folder says about it.
+struct EarlierEvaluation {
+    /// Its configuration, as recorded in the file (`rhp.config`).
+    config_json: String,
+    /// The datasets it covers.
+    datasets: Vec<String>,
+}
+
+/// The evaluation already in `dir`, if any (its `metrics.parquet`'s recorded configuration).
+/// A file whose configuration cannot be read is an error rather than a fresh start: a fresh
+/// start would drop its datasets without a word.
+fn earlier_evaluation(dir: &Path) -> Result<Option<EarlierEvaluation>> {
+    let path = dir.join("metrics.parquet");
+    if !path.exists() {
+        return Ok(None);
+    }
+    let bad = |m: String| {
+        Error::Input(format!(
+            "{}: {m}: the earlier evaluation's datasets are unknown, so evaluating would lose them; remove {} to evaluate afresh",
+            path.display(),
+            dir.display()
+        ))
+    };
+    let file = std::fs::File::open(&path).map_err(|source| Error::io(path.clone(), source))?;
+    let reader = parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder::try_new(file)
+        .map_err(|e| bad(e.to_string()))?;
+    let config_json = rhp_schemas::parquet_io::key_value(
+        reader.metadata().file_metadata().key_value_metadata(),
+        rhp_schemas::artifact::CONFIG_KEY,
+    )
+    .ok_or_else(|| bad(format!("no `{}`", rhp_schemas::artifact::CONFIG_KEY)))?;
+    let value: serde_json::Value =
+        serde_json::from_str(&config_json).map_err(|e| bad(e.to_string()))?;
+    let datasets = value
+        .get("datasets")
+        .and_then(|d| d.as_array())
+        .and_then(|d| {
+            d.iter()
+                .map(|x| x.as_str().map(str::to_string))
+                .collect::<Option<Vec<_>>>()
+        })
+        .ok_or_else(|| bad("its configuration lists no `datasets`".into()))?;
+    Ok(Some(EarlierEvaluation {
+        config_json,
+        datasets,
+    }))
+}
+
+/// The rows and plots of an earlier evaluation that this one keeps instead of recomputing.
+#[derive(Debug, Default)]
+struct Kept {
+    /// Datasets whose rows and plots are copied from the earlier evaluation.
+    datasets: Vec<String>,
+    /// Their plot files.
+    plots: Vec<PathBuf>,
+}
+
+/// The dataset a plot file of an evaluation belongs to, from its name (`window-<dataset>_...`,
+/// `horizon-weights-<dataset>.png`, `ego-profile-<dataset>.svg`); `None` for any other file.
+fn plot_dataset(file_name: &str) -> Option<&'static str> {
+    Dataset::ALL.iter().map(|d| d.as_str()).find(|ds| {
+        file_name.starts_with(&format!("window-{ds}_"))
+            || file_name.starts_with(&format!("horizon-weights-{ds}."))
+            || file_name.starts_with(&format!("ego-profile-{ds}."))
+    })
+}
+
+/// Which of `candidates` (datasets of the earlier evaluation in `dir` that this one was not
+/// asked for) keep their rows: those whose results are still what this evaluation would
+/// compute. That needs the earlier evaluation recorded in the manifest by this code, with the
+/// same configuration apart from the datasets, the same model files and the same windows files
+/// of the dataset, and its `predictions` and `metrics` as recorded. Any other candidate is
+/// recomputed.
+fn kept_results(
+    stage: &StageOptions,
+    dir: &Path,
+    unit: &Unit,
+    candidates: &[String],
+) -> Result<Kept> {
+    if candidates.is_empty() {
+        return Ok(Kept::default());
+    }
+    let manifest = Manifest::load(&Manifest::path(&stage.store, &stage.stage), &stage.stage)?;
+    let Some(old) = manifest.units.get(&unit.name) else {
+        return Ok(Kept::default());
+    };
+    let Some(earlier) = earlier_evaluation(dir)? else {
+        return Ok(Kept::default());
+    };
+    let without_datasets = |json: &str| {
+        let mut v: serde_json::Value = serde_json::from_str(json).ok()?;
+        v.as_object_mut()?.remove("datasets");
+        Some(v)
+    };
+    let same_config = rhp_schemas::manifest::hash_str(&earlier.config_json) == old.config_hash
+        && without_datasets(&earlier.config_json).is_some()
+        && without_datasets(&earlier.config_json) == without_datasets(&stage.config_json);
+    if old.code_version != stage.code_version || !same_config {
+        return Ok(Kept::default());
+    }
+    // The inputs now (a hash is reused where size and modification time are unchanged).
+    let now = unit
+        .inputs
+        .iter()
+        .map(|(path, recorded)| {
+            let prev = old.inputs.iter().find(|i| &i.path == recorded);
+            FileRecord::of(path, recorded.clone(), prev).map_err(Error::Store)
+        })
+        .collect::<Result<Vec<_>>>()?;
+    let windows = format!("{}/", rhp_schemas::store::WINDOWS);
+    let same = |pick: &dyn Fn(&str) -> bool| {
+        let a: Vec<&FileRecord> = old.inputs.iter().filter(|f| pick(&f.path)).collect();
+        let b: Vec<&FileRecord> = now.iter().filter(|f| pick(&f.path)).collect();
+        a.len() == b.len()
+            && a.iter()
+                .zip(&b)
+                .all(|(x, y)| x.path == y.path && x.same_content(y))
+    };
+    if !same(&|p: &str| !p.starts_with(&windows)) {
+        return Ok(Kept::default()); // another model
+    }
+    for name in ["predictions.parquet", "metrics.parquet"] {
+        let verified = rhp_schemas::manifest::verify_recorded(&dir.join(name), None);
+        if !matches!(verified, Ok(rhp_schemas::manifest::Verification::Verified)) {
+            return Ok(Kept::default());
+        }
+    }
+    let datasets: Vec<String> = candidates
+        .iter()
+        .filter(|ds| {
+            let prefix = format!("{windows}{ds}/");
+            same(&|p: &str| p.starts_with(&prefix))
+        })
+        .cloned()
+        .collect();
+    let plots = old
+        .outputs
+        .iter()
+        .map(|o| stage.store.join(&o.path))
+        .filter(|p| p.parent() == Some(dir.join("plots").as_path()) && p.is_file())
+        .filter(|p| {
+            p.file_name()
+                .and_then(|n| plot_dataset(&n.to_string_lossy()))
+                .is_some_and(|ds| datasets.iter().any(|d| d == ds))
+        })
+        .collect();
+    Ok(Kept { datasets, plots })
 }
 
 /// The keys and labels of one windows row.
@@ -805,7 +1010,11 @@ fn model_predictions(out: Prediction, run: &str) -> Result<Vec<MethodPrediction>
 struct Accumulator {
     summary: Summary,
     records: Vec<ProfileRecord>,
-    sample: PlotSample,
+    /// The plot sample of each dataset (each dataset's plots are its own, so that a dataset
+    /// evaluated later adds its plots without touching the others').
+    samples: BTreeMap<String, PlotSample>,
+    plot_capacity: usize,
+    seed: u64,
     rs_idx: Option<usize>,
     ro_idx: Option<usize>,
 }
@@ -832,9 +1041,18 @@ impl Accumulator {
             self.summary.add(&p.method, &key.dataset, &g, &wm);
             if pi == 0 {
                 let collision = key.collision_in_10s;
-                if let Some(h) = self.sample.wants(&key.key(), collision) {
+                let sample =
+                    self.samples
+                        .entry(key.dataset.clone())
+                        .or_insert_with(|| PlotSample {
+                            capacity: self.plot_capacity,
+                            seed: self.seed,
+                            collision: BTreeMap::new(),
+                            other: BTreeMap::new(),
+                        });
+                if let Some(h) = sample.wants(&key.key(), collision) {
                     let plot = window_plot(key, chunk, r, n, p, &wm);
-                    self.sample.insert(h, collision, plot);
+                    sample.insert(h, collision, plot);
                 }
                 let last = &chunk.ego_hist(r)[(HISTORY_STEPS - 1) * f..HISTORY_STEPS * f];
                 self.records.push(ProfileRecord {
@@ -851,10 +1069,15 @@ impl Accumulator {
     }
 }
 
-/// The evaluation itself: returns the outputs (predictions first) and the plots written.
+/// The evaluation itself: every dataset of `datasets` in turn, copying the rows of those
+/// `kept` from the earlier evaluation and computing the others from `files`, so that the files
+/// equal a one-shot evaluation of them all. Returns the outputs (predictions first) and the
+/// plots written.
 fn evaluate(
     options: &EvalOptions,
     files: &WindowFiles,
+    datasets: &[String],
+    kept: &Kept,
     dir: &Path,
     config_json: &str,
 ) -> Result<(Vec<Output>, Vec<PathBuf>)> {
@@ -875,20 +1098,18 @@ fn evaluate(
     let mut acc = Accumulator {
         summary: Summary::default(),
         records: Vec::new(),
-        sample: PlotSample {
-            capacity: if options.plots {
-                options.plot_windows
-            } else {
-                0
-            },
-            seed: options.seed,
-            collision: BTreeMap::new(),
-            other: BTreeMap::new(),
+        samples: BTreeMap::new(),
+        plot_capacity: if options.plots {
+            options.plot_windows
+        } else {
+            0
         },
+        seed: options.seed,
         rs_idx: step_feature_index("rs_total"),
         ro_idx: step_feature_index("ro_total"),
     };
     let columns: Vec<&str> = KEY_COLUMNS.iter().chain(&LOADER_COLUMNS).copied().collect();
+    let store = rhp_schemas::store::Store::new(&options.store);
     let mut failure: Option<Error> = None;
     // Both files stream: a row group of windows at a time is in memory.
     let (pred_rows, metrics_rows) = write_stream(
@@ -904,49 +1125,82 @@ fn evaluate(
                 |p| p,
                 |metrics_sink| {
                     let mut step = || -> Result<()> {
-                        for path in &files.files {
-                            let read_err = |e: String| Error::Read {
-                                path: path.clone(),
-                                message: e,
-                            };
-                            let reader = read_columns(path, &columns, None, 4096)?;
-                            for batch in reader {
-                                let batch = batch.map_err(|e| read_err(e.to_string()))?;
-                                let keys = keys_of(&batch, &options.split).map_err(read_err)?;
-                                if keys.is_empty() {
-                                    continue;
-                                }
-                                let chunk = Chunk::from_batch(&batch, &options.split, n)
-                                    .map_err(read_err)?;
-                                let mut rows = Rows::default();
-                                for start in (0..chunk.rows).step_by(options.batch) {
-                                    let end = (start + options.batch).min(chunk.rows);
-                                    let model_preds = model.predict(
-                                        &chunk,
-                                        &keys[start..end],
-                                        start..end,
-                                        n,
-                                        &options.run,
-                                    )?;
-                                    for (i, model_pred) in model_preds.into_iter().enumerate() {
-                                        let r = start + i;
-                                        let mut preds = vec![model_pred];
-                                        preds.extend(options.baselines.iter().map(|bl| {
-                                            MethodPrediction {
-                                                method: bl.name().to_string(),
-                                                modes: vec![ModePrediction {
-                                                    mu: bl.predict(chunk.ego_hist(r)),
-                                                    probability: 1.0,
-                                                    spread: None,
-                                                }],
-                                                horizon_weights: None,
+                        for ds in datasets {
+                            if kept.datasets.contains(ds) {
+                                // Read before the rename: the earlier files are still in place.
+                                copy_rows(
+                                    &pred_path,
+                                    &schema::predictions(),
+                                    &pred_schema,
+                                    ds,
+                                    |b| pred_sink.write(b).map_err(Error::Store),
+                                )?;
+                                copy_rows(
+                                    &metrics_path,
+                                    &schema::metrics(),
+                                    &metrics_schema,
+                                    ds,
+                                    |b| {
+                                        add_metrics_rows(&mut acc.summary, b).map_err(|m| {
+                                            Error::Read {
+                                                path: metrics_path.clone(),
+                                                message: m,
                                             }
-                                        }));
-                                        acc.add_window(&keys[r], &chunk, r, n, &preds, &mut rows);
+                                        })?;
+                                        metrics_sink.write(b).map_err(Error::Store)
+                                    },
+                                )?;
+                                continue;
+                            }
+                            let ds_dir = store.windows_dir(ds);
+                            for path in files.files.iter().filter(|p| p.parent() == Some(&ds_dir)) {
+                                let read_err = |e: String| Error::Read {
+                                    path: path.clone(),
+                                    message: e,
+                                };
+                                let reader = read_columns(path, &columns, None, 4096)?;
+                                for batch in reader {
+                                    let batch = batch.map_err(|e| read_err(e.to_string()))?;
+                                    let keys = keys_of(&batch, &options.split).map_err(read_err)?;
+                                    if keys.is_empty() {
+                                        continue;
                                     }
+                                    let chunk = Chunk::from_batch(&batch, &options.split, n)
+                                        .map_err(read_err)?;
+                                    let mut rows = Rows::default();
+                                    for start in (0..chunk.rows).step_by(options.batch) {
+                                        let end = (start + options.batch).min(chunk.rows);
+                                        let model_preds = model.predict(
+                                            &chunk,
+                                            &keys[start..end],
+                                            start..end,
+                                            n,
+                                            &options.run,
+                                        )?;
+                                        for (i, model_pred) in model_preds.into_iter().enumerate() {
+                                            let r = start + i;
+                                            let mut preds = vec![model_pred];
+                                            preds.extend(options.baselines.iter().map(|bl| {
+                                                MethodPrediction {
+                                                    method: bl.name().to_string(),
+                                                    modes: vec![ModePrediction {
+                                                        mu: bl.predict(chunk.ego_hist(r)),
+                                                        probability: 1.0,
+                                                        spread: None,
+                                                    }],
+                                                    horizon_weights: None,
+                                                }
+                                            }));
+                                            acc.add_window(
+                                                &keys[r], &chunk, r, n, &preds, &mut rows,
+                                            );
+                                        }
+                                    }
+                                    pred_sink
+                                        .write(&rows.predictions_batch(&keys, &pred_schema)?)?;
+                                    metrics_sink
+                                        .write(&rows.metrics_batch(&keys, &metrics_schema)?)?;
                                 }
-                                pred_sink.write(&rows.predictions_batch(&keys, &pred_schema)?)?;
-                                metrics_sink.write(&rows.metrics_batch(&keys, &metrics_schema)?)?;
                             }
                         }
                         Ok(())
@@ -967,7 +1221,7 @@ fn evaluate(
     let Accumulator {
         summary,
         records,
-        sample,
+        samples,
         ..
     } = acc;
     if summary.cells.is_empty() {
@@ -998,15 +1252,90 @@ fn evaluate(
             rows: s_rows,
         },
     ];
-    let mut written = Vec::new();
-    if options.plots {
-        written = draw_plots(dir, &options.run, sample.take(), &records)?;
-        outputs.extend(written.iter().map(|p| Output {
-            path: p.clone(),
-            rows: 0,
-        }));
-    }
+    let windows: Vec<WindowPlot> = samples.into_values().flat_map(PlotSample::take).collect();
+    let written = if options.plots {
+        draw_plots(dir, &options.run, windows, &records, &kept.plots)?
+    } else {
+        Vec::new()
+    };
+    // The kept datasets' plots stay outputs of the unit (the runner removes unlisted ones).
+    outputs.extend(kept.plots.iter().chain(&written).map(|p| Output {
+        path: p.clone(),
+        rows: 0,
+    }));
     Ok((outputs, written))
+}
+
+/// Streams the rows of dataset `dataset` of an evaluation file `path` (checked against
+/// `artifact` and its manifest record) to `each`, as batches of `schema`.
+fn copy_rows(
+    path: &Path,
+    artifact: &rhp_schemas::artifact::Artifact,
+    schema: &SchemaRef,
+    dataset: &str,
+    mut each: impl FnMut(&RecordBatch) -> Result<()>,
+) -> Result<()> {
+    let read_err = |e: String| Error::Read {
+        path: path.to_path_buf(),
+        message: e,
+    };
+    rhp_schemas::parquet_io::guard_decode(path, || -> Result<()> {
+        let reader = rhp_schemas::parquet_io::open_checked(path, artifact)?
+            .with_batch_size(16 * 1024)
+            .build()
+            .map_err(|e| read_err(e.to_string()))?;
+        for batch in reader {
+            let batch = batch.map_err(|e| read_err(e.to_string()))?;
+            let ds = column::<StringArray>(&batch, "dataset").map_err(read_err)?;
+            let mask = BooleanArray::from_iter(
+                (0..batch.num_rows()).map(|r| Some(ds.value(r) == dataset)),
+            );
+            let rows = arrow::compute::filter_record_batch(&batch, &mask)
+                .map_err(|e| read_err(e.to_string()))?;
+            if rows.num_rows() == 0 {
+                continue;
+            }
+            // The writer's schema (with its field metadata), the file's columns.
+            let rows = RecordBatch::try_new(schema.clone(), rows.columns().to_vec())
+                .map_err(|e| read_err(e.to_string()))?;
+            each(&rows)?;
+        }
+        Ok(())
+    })
+}
+
+/// Adds the windows of a `metrics` batch to the summary, as the evaluation that wrote them did.
+fn add_metrics_rows(summary: &mut Summary, b: &RecordBatch) -> std::result::Result<(), String> {
+    let s = |name: &str| column::<StringArray>(b, name);
+    let f = |name: &str| column::<Float64Array>(b, name);
+    let flag = |name: &str| column::<BooleanArray>(b, name);
+    let i = |name: &str| column::<Int32Array>(b, name);
+    let five = |names: [&str; 5]| -> std::result::Result<Vec<&Float64Array>, String> {
+        names.iter().map(|n| f(n)).collect()
+    };
+    let (method, dataset, scenario) = (s("method")?, s("dataset")?, s("scenario")?);
+    let (c5, c10) = (flag("collision_in_5s")?, flag("collision_in_10s")?);
+    let (min_ade, min_fde) = (five(schema::MIN_ADE)?, five(schema::MIN_FDE)?);
+    let (best_ade, best_fde) = (five(schema::BEST_MODE_ADE)?, five(schema::BEST_MODE_FDE)?);
+    let top1 = five(schema::TOP1_ERROR)?;
+    let (best_mode, top1_mode) = (i("best_mode")?, i("top1_mode")?);
+    let at = |cols: &[&Float64Array], r: usize| -> [f64; 5] {
+        std::array::from_fn(|h| cols[h].value(r))
+    };
+    for r in 0..b.num_rows() {
+        let m = WindowMetrics {
+            min_ade: at(&min_ade, r),
+            min_fde: at(&min_fde, r),
+            best_mode_ade: at(&best_ade, r),
+            best_mode_fde: at(&best_fde, r),
+            top1_error: at(&top1, r),
+            best_mode: best_mode.value(r).max(0) as usize,
+            top1_mode: top1_mode.value(r).max(0) as usize,
+        };
+        let g = groups(c5.value(r), c10.value(r), scenario.value(r));
+        summary.add(method.value(r), dataset.value(r), &g, &m);
+    }
+    Ok(())
 }
 
 /// The summary cells as rows, sorted by method, dataset, group, horizon.
@@ -1127,11 +1456,22 @@ fn draw_plots(
     run: &str,
     windows: Vec<WindowPlot>,
     records: &[ProfileRecord],
+    kept: &[PathBuf],
 ) -> Result<Vec<PathBuf>> {
     let plots = dir.join("plots");
-    // A new evaluation replaces the previous one's plots (its window sample may differ).
-    if plots.exists() {
-        std::fs::remove_dir_all(&plots).map_err(|source| Error::io(plots.clone(), source))?;
+    // A new evaluation replaces the previous one's plots of the datasets it computed (its
+    // window sample may differ) and keeps those of the datasets it kept.
+    if plots.is_dir() {
+        let entries =
+            std::fs::read_dir(&plots).map_err(|source| Error::io(plots.clone(), source))?;
+        for entry in entries {
+            let path = entry
+                .map_err(|source| Error::io(plots.clone(), source))?
+                .path();
+            if path.is_file() && !kept.contains(&path) {
+                std::fs::remove_file(&path).map_err(|source| Error::io(path.clone(), source))?;
+            }
+        }
     }
     let mut written = Vec::new();
     for w in &windows {
@@ -1167,17 +1507,27 @@ fn draw_plots(
                 Figure::WeightBoxes(&title, &groups),
             )?);
         }
-        // Fig. 5: the ego with the most windows among those with a collision label (else any).
-        let mut egos: BTreeMap<&(String, String, i64), (usize, bool)> = BTreeMap::new();
+        // Fig. 5, one per dataset: the ego with the most windows among those with a collision
+        // label (else any).
+        // Per dataset: each ego's windows and whether one has a collision label.
+        type Egos<'a> = BTreeMap<&'a (String, String, i64), (usize, bool)>;
+        let mut egos: BTreeMap<&str, Egos> = BTreeMap::new();
         for r in records {
-            let e = egos.entry(&r.ego).or_default();
+            let e = egos
+                .entry(r.ego.0.as_str())
+                .or_default()
+                .entry(&r.ego)
+                .or_default();
             e.0 += 1;
             e.1 |= r.groups.iter().any(|g| g == "collision_in_10s");
         }
-        if let Some((ego, _)) = egos
-            .iter()
-            .max_by_key(|(_, (count, collision))| (*collision, *count))
-        {
+        for (ds, egos) in egos {
+            let Some((ego, _)) = egos
+                .iter()
+                .max_by_key(|(_, (count, collision))| (*collision, *count))
+            else {
+                continue;
+            };
             let mut points: Vec<ProfilePoint> = records
                 .iter()
                 .filter(|r| &&r.ego == ego)
@@ -1196,7 +1546,7 @@ fn draw_plots(
                 ego.0, ego.1, ego.2
             );
             written.extend(plots::save(
-                &plots.join("ego-profile"),
+                &plots.join(format!("ego-profile-{ds}")),
                 Figure::Profile(&title, &points),
             )?);
         }
