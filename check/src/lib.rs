@@ -160,12 +160,8 @@ fn walk(root: &Path, dir: &Path, out: &mut Vec<PathBuf>) -> Result<()> {
 /// Checks the store at `store`. Problems found are in the report; an error means the store
 /// could not be checked at all (not a folder, unreadable).
 pub fn check_store(store: &Path) -> Result<Report> {
-    if !store.is_dir() {
-        return Err(Error::usage(format!(
-            "{}: not a folder (give the store root, the folder holding tracks/, windows/, ...)",
-            store.display()
-        )));
-    }
+    // The same messages as every stage's for a missing store or a file in its place.
+    rhp_schemas::store::Store::new(store).require()?;
     let mut top: Vec<(String, PathBuf)> = Vec::new();
     let mut not_checked = Vec::new();
     let entries =
@@ -546,7 +542,7 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let err = check_store(&dir.path().join("nope")).unwrap_err();
         assert_eq!(rhp_schemas::stage::UnitError::exit_code(&err), 2);
-        assert!(err.to_string().contains("nope: not a folder"), "{err}");
+        assert!(err.to_string().contains("nope: no such store"), "{err}");
         std::fs::create_dir_all(dir.path().join("runs/r1")).unwrap();
         let report = check_store(dir.path()).unwrap();
         assert!(report.is_clean());

@@ -153,7 +153,7 @@ fn a_sound_store_checks_clean_and_each_damage_is_named() {
     // Bad usage.
     let (code, _, err) = cli(&["--store", dir.path().join("nope").to_str().unwrap()]);
     assert_eq!(code, Some(2));
-    assert!(err.contains("nope: not a folder"), "{err}");
+    assert!(err.contains("nope: no such store"), "{err}");
     assert_eq!(cli(&[]).0, Some(2));
 
     // A flipped byte.

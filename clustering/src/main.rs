@@ -19,7 +19,7 @@ struct Args {
     store: PathBuf,
     /// Datasets whose windows are clustered together (comma-separated).
     #[arg(long, value_delimiter = ',', default_value = "highD")]
-    datasets: Vec<Dataset>,
+    datasets: Vec<String>,
     /// Split whose windows are clustered.
     #[arg(long, default_value = "train")]
     split: Split,
@@ -71,7 +71,8 @@ fn cluster(args: Args) -> rhp_cluster::Result<i32> {
     let json = args.json;
     let options = ClusterOptions {
         store: args.store,
-        datasets: args.datasets,
+        // Names are checked by the schemas crate, as in every stage.
+        datasets: Dataset::parse_list(&args.datasets)?,
         split: args.split,
         kmeans: KMeansConfig {
             k: args.k,

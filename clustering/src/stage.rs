@@ -155,17 +155,17 @@ pub fn run(options: &ClusterOptions) -> Result<Summary> {
         .clone()
         .unwrap_or_else(|| default_name(&options.datasets, k.k));
     check_name(&name)?;
+    let store = rhp_schemas::store::Store::new(&options.store);
+    store.require()?;
     let mut files = Vec::new();
     for &d in &options.datasets {
-        files.extend(windows_files(&options.store, d)?);
-    }
-    if files.is_empty() {
-        let names: Vec<&str> = options.datasets.iter().map(|d| d.as_str()).collect();
-        return Err(Error::Input(format!(
-            "no windows files under {} for {} (run rhp-features first)",
-            options.store.join(rhp_schemas::store::WINDOWS).display(),
-            names.join(", ")
-        )));
+        let found = windows_files(&options.store, d)?;
+        // Every dataset asked for must have windows: clustering fewer than asked would give
+        // intentions named for datasets they do not describe.
+        if found.is_empty() {
+            return Err(store.no_windows(d.as_str()).into());
+        }
+        files.extend(found);
     }
     let hash = windows_hash(&options.store, &options.datasets)?;
     let config = StageConfig {

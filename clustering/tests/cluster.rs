@@ -298,7 +298,9 @@ fn bad_input_is_a_clear_error() {
     let none = tempfile::tempdir().unwrap();
     let e = run(&options(none.path(), 2, 0, Engine::Fast)).unwrap_err();
     assert!(
-        e.is_bad_input() && e.to_string().contains("no windows files"),
+        e.is_bad_input()
+            && e.to_string()
+                .contains("windows/highD: no windows of highD (rhp-features --store"),
         "{e}"
     );
     // Windows of another schema version.

@@ -21,7 +21,7 @@ struct Args {
     store: PathBuf,
     /// Datasets to process, comma-separated (default: every dataset with tracks).
     #[arg(long, value_delimiter = ',')]
-    datasets: Option<Vec<Dataset>>,
+    datasets: Option<Vec<String>>,
     /// Settings preset: `default`, or `paper` (anchors on every frame, the authors' slot
     /// neighbours, N = 30); the options below override it.
     #[arg(long)]
@@ -72,7 +72,8 @@ fn main() -> ExitCode {
 fn real_main(args: &Args) -> rhp_features::Result<i32> {
     let mut config = FeaturesConfig::new(&args.store);
     if let Some(d) = &args.datasets {
-        config.datasets = d.clone();
+        // Names are checked by the schemas crate, as in every stage.
+        config.datasets = Dataset::parse_list(d)?;
         config.datasets_explicit = true;
     }
     if let Some(p) = args.preset {

@@ -274,6 +274,19 @@ fn scenarios_from_events(path: &Path, table: &Table) -> Result<Vec<Scenario>> {
 /// Runs the stage. Bad configuration is an error before anything is read or written.
 pub fn run(config: &FeaturesConfig) -> Result<FeaturesSummary> {
     config.validate()?;
+    Store::new(&config.store).require()?;
+    // Nothing skipped silently: a store without tracks of any dataset (asked for or not) is an
+    // error naming the ingest that makes them, not a run that does nothing and succeeds.
+    let with_tracks = config.datasets.iter().any(|d| {
+        let dir = Store::new(&config.store).tracks_dir(d.as_str());
+        parquet_files(&dir).is_ok_and(|f| !f.is_empty())
+    });
+    if !with_tracks {
+        return Err(match config.datasets.as_slice() {
+            [d] if config.datasets_explicit => Store::new(&config.store).no_tracks(*d).into(),
+            _ => Store::new(&config.store).no_tracks_at_all().into(),
+        });
+    }
     let mut summary = FeaturesSummary {
         risk: Vec::new(),
         windows: Vec::new(),
@@ -295,10 +308,7 @@ pub fn run(config: &FeaturesConfig) -> Result<FeaturesSummary> {
         let tracks_files = if tracks_dir.is_dir() {
             parquet_files(&tracks_dir)?
         } else if config.datasets_explicit {
-            return Err(Error::usage(format!(
-                "{}: no tracks of {dataset} (run rhp-ingest first)",
-                tracks_dir.display()
-            )));
+            return Err(store.no_tracks(dataset).into());
         } else {
             continue;
         };

@@ -54,6 +54,61 @@ string_enum!(
     }
 );
 
+impl Dataset {
+    /// The datasets named on a command line (`--datasets highD,SHRP2`): each name trimmed,
+    /// empty names and repeats dropped, in the given order. The one check of dataset names
+    /// that every stage takes, so that an unknown name (`highd`) is refused the same way
+    /// everywhere, with the valid names (bad input, exit code 2).
+    ///
+    /// ```
+    /// use rhp_schemas::enums::Dataset;
+    /// let names = ["SHRP2".to_string(), " highD".to_string(), "SHRP2".to_string()];
+    /// assert_eq!(Dataset::parse_list(&names).unwrap(), [Dataset::Shrp2, Dataset::HighD]);
+    /// let err = Dataset::parse_list(&["highd".to_string()]).unwrap_err().to_string();
+    /// assert_eq!(err, "--datasets: unknown dataset `highd` (expected one of: highD, SHRP2; did you mean highD?)");
+    /// ```
+    pub fn parse_list(names: &[String]) -> crate::Result<Vec<Dataset>> {
+        let mut out = Vec::new();
+        for name in names.iter().map(|n| n.trim()).filter(|n| !n.is_empty()) {
+            let d: Dataset = name.parse().map_err(|e: String| {
+                let hint = Dataset::ALL
+                    .iter()
+                    .find(|d| d.as_str().eq_ignore_ascii_case(name))
+                    .map(|d| format!("; did you mean {d}?"))
+                    .unwrap_or_default();
+                let e = match e.strip_suffix(')') {
+                    Some(head) if !hint.is_empty() => format!("{head}{hint})"),
+                    _ => e,
+                };
+                crate::Error::usage(format!("--datasets: {e}"))
+            })?;
+            if !out.contains(&d) {
+                out.push(d);
+            }
+        }
+        if out.is_empty() {
+            return Err(crate::Error::usage(format!(
+                "--datasets names no dataset (expected one of: {})",
+                Dataset::names().join(", ")
+            )));
+        }
+        Ok(out)
+    }
+
+    /// [`Dataset::parse_list`] as the names' spellings (for the stages that keep names).
+    pub fn parse_names(names: &[String]) -> crate::Result<Vec<String>> {
+        Ok(Self::parse_list(names)?
+            .into_iter()
+            .map(|d| d.as_str().to_string())
+            .collect())
+    }
+
+    /// Every dataset's name.
+    pub fn names() -> Vec<&'static str> {
+        Dataset::ALL.iter().map(|d| d.as_str()).collect()
+    }
+}
+
 string_enum!(
     /// A data split (METHOD.md, Splits).
     Split {

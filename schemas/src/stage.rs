@@ -399,7 +399,12 @@ fn record_failure<E: UnitError>(
     unit: &str,
     error: &E,
 ) {
-    log_line(&format!("FAILED {unit}: {error}"));
+    // With --keep-going the other units go on, so the failure is shown as it happens (and
+    // again in the list at the end); otherwise the run stops here and the failure is printed
+    // once, by the caller's summary ([`finish`]).
+    if keep_going {
+        log_line(&format!("FAILED {unit}: {error}"));
+    }
     failures
         .lock()
         .unwrap_or_else(|p| p.into_inner())

@@ -164,6 +164,118 @@ impl Store {
     }
 }
 
+/// What makes the artifacts a stage reads when they are missing: one message per missing input,
+/// each naming the path and the command that makes it, shared by every stage so that the same
+/// cause reads the same (and exits 2, bad input) everywhere.
+impl Store {
+    /// Checks that the store exists as a folder, for the stages that read it: a missing store
+    /// names the command that starts one, a file in its place says so.
+    pub fn require(&self) -> crate::Result<()> {
+        self.require_not_file()?;
+        if !self.root.exists() {
+            return Err(crate::Error::usage(format!(
+                "{}: no such store (rhp-ingest highd --raw RAW --store {} makes one)",
+                self.root.display(),
+                self.root.display()
+            )));
+        }
+        Ok(())
+    }
+
+    /// Checks that the store is not a file, for the stage that creates it (rhp-ingest).
+    pub fn require_not_file(&self) -> crate::Result<()> {
+        match std::fs::metadata(&self.root) {
+            Ok(m) if !m.is_dir() => Err(crate::Error::usage(format!(
+                "{}: the store is a file, not a folder (--store names the store's folder)",
+                self.root.display()
+            ))),
+            _ => Ok(()),
+        }
+    }
+
+    /// The error for a dataset without tracks: `tracks/<dataset>/` and the ingest that makes it.
+    pub fn no_tracks(&self, dataset: crate::enums::Dataset) -> crate::Error {
+        crate::Error::usage(format!(
+            "{}: no tracks of {dataset} (rhp-ingest {} --raw RAW --store {} makes them)",
+            self.tracks_dir(dataset.as_str()).display(),
+            dataset.as_str().to_lowercase(),
+            self.root.display()
+        ))
+    }
+
+    /// The error for a store without tracks of any dataset.
+    pub fn no_tracks_at_all(&self) -> crate::Error {
+        crate::Error::usage(format!(
+            "{}: no tracks of any dataset (rhp-ingest highd --raw RAW --store {} makes them, or rhp-ingest shrp2)",
+            self.root.join(TRACKS).display(),
+            self.root.display()
+        ))
+    }
+
+    /// The error for a dataset without windows: `windows/<dataset>/` and the command that makes
+    /// them.
+    pub fn no_windows(&self, dataset: &str) -> crate::Error {
+        crate::Error::usage(format!(
+            "{}: no windows of {dataset} (rhp-features --store {} --datasets {dataset} makes them)",
+            self.windows_dir(dataset).display(),
+            self.root.display()
+        ))
+    }
+
+    /// The error for intentions `name` that do not exist, listing those that do.
+    pub fn no_intentions(&self, name: &str) -> crate::Error {
+        let have = names_in(&self.root.join(INTENTIONS), |p| {
+            p.extension().is_some_and(|e| e == "parquet")
+        });
+        crate::Error::usage(format!(
+            "{}: no such intentions ({}; rhp-cluster --store {} --datasets highD --k K makes them)",
+            self.intentions(name).display(),
+            existing(&have),
+            self.root.display()
+        ))
+    }
+
+    /// The error for run `name` that does not exist, listing the runs that do.
+    pub fn no_run(&self, name: &str) -> crate::Error {
+        let have = names_in(&self.runs_dir(), |p| p.is_dir());
+        crate::Error::usage(format!(
+            "{}: no such run ({}; rhp-train --store {} --run {name} trains it)",
+            self.run(name).display(),
+            existing(&have),
+            self.root.display()
+        ))
+    }
+
+    /// The names (file stems, hidden entries aside) of the entries of `dir` that `keep` takes,
+    /// sorted; empty where `dir` cannot be read.
+    pub fn names_in(dir: &Path, keep: impl Fn(&Path) -> bool) -> Vec<String> {
+        names_in(dir, keep)
+    }
+}
+
+fn names_in(dir: &Path, keep: impl Fn(&Path) -> bool) -> Vec<String> {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return Vec::new();
+    };
+    let mut names: Vec<String> = entries
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| keep(p))
+        .filter_map(|p| p.file_stem().map(|s| s.to_string_lossy().into_owned()))
+        .filter(|n| !n.starts_with('.') && !n.starts_with('_'))
+        .collect();
+    names.sort();
+    names
+}
+
+/// `these exist: a, b` or `none exist`.
+fn existing(names: &[String]) -> String {
+    if names.is_empty() {
+        "none exist".to_string()
+    } else {
+        format!("these exist: {}", names.join(", "))
+    }
+}
+
 fn parquet(stem: &str) -> String {
     format!("{stem}.parquet")
 }
@@ -204,5 +316,40 @@ mod tests {
             Path::new("/s/windows/highD/01.parquet")
         );
         assert!(Store::artifact_at(Path::new("runs/demo/config.json"), &w).is_none());
+    }
+
+    /// The errors for missing inputs name the path, list what exists and are bad input.
+    #[test]
+    fn missing_inputs_name_what_exists() {
+        let dir = tempfile::tempdir().unwrap();
+        let root = dir.path().join("s");
+        let store = Store::new(&root);
+        let err = store.require().unwrap_err();
+        assert!(err.is_bad_input());
+        assert!(err.to_string().contains("no such store"), "{err}");
+        std::fs::write(&root, b"x").unwrap();
+        let err = store.require().unwrap_err().to_string();
+        assert!(err.contains("the store is a file"), "{err}");
+        assert!(store.require_not_file().is_err());
+        std::fs::remove_file(&root).unwrap();
+        assert!(store.require_not_file().is_ok());
+        for name in ["b", "a"] {
+            let path = store.intentions(name);
+            std::fs::create_dir_all(path.parent().unwrap()).unwrap();
+            std::fs::write(&path, b"").unwrap();
+        }
+        std::fs::write(root.join(INTENTIONS).join("notes.txt"), b"").unwrap();
+        let err = store.no_intentions("c").to_string();
+        assert!(
+            err.contains("no such intentions (these exist: a, b;"),
+            "{err}"
+        );
+        let err = store.no_run("r").to_string();
+        assert!(err.contains("no such run (none exist;"), "{err}");
+        std::fs::create_dir_all(store.run("r1")).unwrap();
+        let err = store.no_run("r").to_string();
+        assert!(err.contains("(these exist: r1;"), "{err}");
+        let err = store.no_tracks(crate::enums::Dataset::Shrp2).to_string();
+        assert!(err.contains("rhp-ingest shrp2 --raw RAW"), "{err}");
     }
 }

@@ -281,20 +281,49 @@ pub fn plain_device(name: &str) -> Result<Device> {
             }
             Device::libtorch_cuda(0)
         }
-        other => {
-            return Err(Error::Input(format!(
-                "unknown or not compiled-in device `{other}` (cpu{}{}{})",
-                if cfg!(feature = "wgpu") { ", wgpu" } else { "" },
-                if cfg!(feature = "cuda") { ", cuda" } else { "" },
-                if cfg!(feature = "tch") {
-                    ", tch, tch-cuda"
-                } else {
-                    ""
-                },
-            )));
-        }
+        other => return Err(Error::Input(unknown_device(other))),
     };
     Ok(d)
+}
+
+/// The devices a build can have, each with the cargo feature that compiles it in (`None`:
+/// always there) and whether this build has it.
+const DEVICES: [(&str, Option<&str>, bool); 7] = [
+    ("cpu", None, true),
+    ("flex", None, true),
+    ("wgpu", Some("wgpu"), cfg!(feature = "wgpu")),
+    ("cuda", Some("cuda"), cfg!(feature = "cuda")),
+    ("tch", Some("tch"), cfg!(feature = "tch")),
+    ("tch-cuda", Some("tch"), cfg!(feature = "tch")),
+    ("ndarray", Some("ndarray"), cfg!(feature = "ndarray")),
+];
+
+/// The message for a `--device` name this build does not have: the cargo feature that
+/// compiles it in where it is a known backend, else the devices there are.
+fn unknown_device(name: &str) -> String {
+    let compiled: Vec<&str> = DEVICES.iter().filter(|d| d.2).map(|d| d.0).collect();
+    match DEVICES.iter().find(|d| d.0 == name) {
+        Some((_, Some(feature), false)) => format!(
+            "--device {name}: not compiled in; build with `cargo build --release --features {feature}` (this build has: {})",
+            compiled.join(", ")
+        ),
+        _ => {
+            let others: Vec<String> = DEVICES
+                .iter()
+                .filter(|d| !d.2)
+                .filter_map(|d| d.1.map(|f| format!("{} (--features {f})", d.0)))
+                .collect();
+            let others = if others.is_empty() {
+                String::new()
+            } else {
+                format!("; with cargo features: {}", others.join(", "))
+            };
+            format!(
+                "--device {name}: unknown device (this build has: {}{others})",
+                compiled.join(", ")
+            )
+        }
+    }
 }
 
 /// Reads the J x 5 x 4 intention endpoints of `store/intentions/<name>.parquet` (the
@@ -318,6 +347,12 @@ pub fn read_intentions(path: &Path) -> Result<Vec<f32>> {
 
 /// Runs `rhp-train`: a fresh run or, with `--resume`, the continuation of one.
 pub fn run(args: &TrainRequest) -> Result<TrainSummary> {
+    rhp_schemas::store::Store::new(&args.store).require()?;
+    // Dataset names are checked (and trimmed) by the schemas crate, as in every stage.
+    let args = &TrainRequest {
+        datasets: rhp_schemas::enums::Dataset::parse_names(&args.datasets)?,
+        ..args.clone()
+    };
     crate::allocator::keep_freed_memory();
     crate::fused::set_kernels(args.kernels);
     if let Some(t) = args.threads {
@@ -485,10 +520,13 @@ fn new_config(args: &TrainRequest, files: &WindowFiles) -> Result<(TrainConfig, 
     let needs = variant.risk_source() != crate::model::variant::RiskSource::None
         || authors.as_ref().is_some_and(|a| a.init_from.is_none());
     let (name, intentions) = match (&args.intentions, needs) {
-        (Some(n), _) => (
-            n.clone(),
-            read_intentions(&rhp_schemas::store::Store::new(&args.store).intentions(n))?,
-        ),
+        (Some(n), _) => {
+            let store = rhp_schemas::store::Store::new(&args.store);
+            if !store.intentions(n).exists() {
+                return Err(store.no_intentions(n).into());
+            }
+            (n.clone(), read_intentions(&store.intentions(n))?)
+        }
         (None, false) => (String::new(), Vec::new()),
         (None, true) if authors.is_some() => {
             return Err(Error::Input(

@@ -103,22 +103,24 @@ impl WindowFiles {
     /// schema (the `windows` artifact, the same N everywhere, x, y, vx, vy first).
     pub fn discover(store: &Path, datasets: &[String]) -> Result<Self> {
         let mut files = Vec::new();
-        for ds in datasets {
-            let dir = rhp_schemas::store::Store::new(store).windows_dir(ds);
-            let entries = std::fs::read_dir(&dir).map_err(|e| {
-                Error::Input(format!(
-                    "{}: {e} (run rhp-features for {ds} first)",
-                    dir.display()
-                ))
-            })?;
-            let mut found: Vec<PathBuf> = entries
-                .filter_map(|e| e.ok().map(|e| e.path()))
-                .filter(|p| p.extension().is_some_and(|x| x == "parquet"))
-                .collect();
-            found.sort();
+        let store = rhp_schemas::store::Store::new(store);
+        store.require()?;
+        // Names are checked by the schemas crate, as in every stage (an unknown name is not a
+        // missing windows folder).
+        for ds in rhp_schemas::enums::Dataset::parse_names(datasets)? {
+            let dir = store.windows_dir(&ds);
+            let mut found: Vec<PathBuf> = match std::fs::read_dir(&dir) {
+                Ok(entries) => entries
+                    .filter_map(|e| e.ok().map(|e| e.path()))
+                    .filter(|p| p.extension().is_some_and(|x| x == "parquet"))
+                    .collect(),
+                Err(e) if e.kind() == std::io::ErrorKind::NotFound => Vec::new(),
+                Err(e) => return Err(Error::io(dir, e)),
+            };
             if found.is_empty() {
-                return Err(Error::Input(format!("{}: no windows files", dir.display())));
+                return Err(store.no_windows(&ds).into());
             }
+            found.sort();
             files.extend(found);
         }
         Self::open(files)

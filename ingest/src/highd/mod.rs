@@ -64,7 +64,17 @@ pub fn run(args: &HighdOptions) -> Result<Summary> {
     }
     let bounds = args.stage.bounds;
     bounds.validate().map_err(Error::usage)?;
+    rhp_schemas::store::Store::new(&args.stage.store).require_not_file()?;
     let mut units = discover(&args.raw)?;
+    // Nothing skipped silently: a folder without highD recordings (another dataset's, a typo
+    // one level up) is an error, not a run that ingests nothing and succeeds.
+    if units.is_empty() {
+        return Err(Error::usage(format!(
+            "--raw {}: no highD recordings (NN_tracks.csv, NN_tracksMeta.csv, NN_recordingMeta.csv); rhp-ingest synth highd --out {} makes some",
+            args.raw.display(),
+            args.raw.display()
+        )));
+    }
     if let Some(wanted) = &args.recordings {
         let wanted: Vec<String> = wanted.iter().map(|w| normalise_id(w)).collect();
         for w in &wanted {

@@ -377,8 +377,17 @@ pub fn run(args: &Shrp2Options) -> Result<Summary> {
         default_object_length_m: DEFAULT_OBJECT_LENGTH_M,
         default_object_width_m: DEFAULT_OBJECT_WIDTH_M,
     };
+    rhp_schemas::store::Store::new(&args.stage.store).require_not_file()?;
     let meta_path = args.raw.join(METADATA_FILE);
     let mut files = discover(&args.raw)?;
+    // Nothing skipped silently: a folder without SHRP2 events (another dataset's) is an error.
+    if files.is_empty() {
+        return Err(Error::usage(format!(
+            "--raw {}: no SHRP2 events (category folders of Ego_birdseye .h5, .csv or .parquet files); rhp-ingest synth shrp2 --out {} makes some",
+            args.raw.display(),
+            args.raw.display()
+        )));
+    }
     if let Some(wanted) = &args.categories {
         for w in wanted {
             if scenario_of(w).is_none() {

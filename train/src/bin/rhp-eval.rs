@@ -185,6 +185,9 @@ fn run_command(cli: EvalCli) -> Result<i32, Error> {
             let json = cli.eval.json;
             rhp_train::fused::set_kernels(cli.eval.kernels);
             let report = run(&cli.eval.options()?)?;
+            for f in &report.stage.failed {
+                eprintln!("failed: {}: {}", f.unit, f.error);
+            }
             eprintln!("{}", report.stage.line());
             if !report.kept.is_empty() {
                 // Nothing lost: say which datasets' results stayed from the earlier evaluation.

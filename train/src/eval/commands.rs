@@ -40,11 +40,21 @@ pub struct CompareOptions {
 /// The summary rows of several runs: each run's own model rows, and the baselines once.
 pub fn compare(args: &CompareOptions) -> Result<Vec<SummaryRow>> {
     let mut rows: Vec<SummaryRow> = Vec::new();
-    for (k, run) in args.runs.iter().enumerate() {
+    // `--runs "a, b"` names a and b.
+    let runs: Vec<&str> = args
+        .runs
+        .iter()
+        .map(|r| r.trim())
+        .filter(|r| !r.is_empty())
+        .collect();
+    if runs.is_empty() {
+        return Err(Error::Input("--runs names no run".into()));
+    }
+    for (k, run) in runs.into_iter().enumerate() {
         rows.extend(
             read_run_summary(&args.store, run, &args.split)?
                 .into_iter()
-                .filter(|r| r.method == *run || (k == 0 && Baseline::parse(&r.method).is_some())),
+                .filter(|r| r.method == run || (k == 0 && Baseline::parse(&r.method).is_some())),
         );
     }
     Ok(rows)

@@ -132,7 +132,11 @@ pub fn seeds(args: &SeedsOptions) -> Result<Vec<SeedRow>> {
         let (label, runs) = set
             .rsplit_once('=')
             .ok_or_else(|| Error::Input(format!("--set `{set}`: expected LABEL=RUN,RUN,...")))?;
-        let runs: Vec<&str> = runs.split(',').filter(|r| !r.is_empty()).collect();
+        let runs: Vec<&str> = runs
+            .split(',')
+            .map(str::trim)
+            .filter(|r| !r.is_empty())
+            .collect();
         if label.is_empty() || runs.is_empty() {
             return Err(Error::Input(format!(
                 "--set `{set}`: expected LABEL=RUN,RUN,..."

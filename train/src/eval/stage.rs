@@ -174,15 +174,21 @@ pub fn run(options: &EvalOptions) -> Result<EvalReport> {
             options.split
         )));
     }
+    let store = rhp_schemas::store::Store::new(&options.store);
+    store.require()?;
+    // Dataset names are checked (and trimmed) by the schemas crate, as in every stage.
+    let named = match &options.datasets {
+        Some(d) => Some(Dataset::parse_names(d)?),
+        None => None,
+    };
+    // An unknown device is refused before any work (and before the unit, whose failures are
+    // reported as a failed unit).
+    crate::cli::plain_device(&options.device)?;
     let run_dir = RunDir::new(&options.store, &options.run);
     // An imported run of the authors' checkpoints (rhp-train import-authors) has its own files.
     let authors_run = crate::authors::run::is_authors_run(&run_dir.root);
     if !authors_run && !run_dir.config().exists() {
-        return Err(Error::Input(format!(
-            "{}: no such run (train it with rhp-train --run {})",
-            run_dir.root.display(),
-            options.run
-        )));
+        return Err(store.no_run(&options.run).into());
     }
     let (run_datasets, model_files, resolved) = if authors_run {
         let info = crate::authors::run::read_info(&run_dir.root)?;
@@ -207,7 +213,7 @@ pub fn run(options: &EvalOptions) -> Result<EvalReport> {
             Some(which),
         )
     };
-    let requested = canonical_datasets(options.datasets.as_ref().unwrap_or(&run_datasets));
+    let requested = canonical_datasets(named.as_ref().unwrap_or(&run_datasets));
     let dir = eval_dir(&options.store, &options.run, &options.split);
     // Nothing lost: the folder keeps every dataset evaluated so far, so this evaluation covers
     // the earlier one's datasets too (their rows are kept where still current, see
@@ -1401,6 +1407,11 @@ fn summary_batch(rows: &[SummaryRow]) -> Result<RecordBatch> {
 /// the command that makes it, where there is none).
 pub fn read_run_summary(store: &Path, run: &str, split: &str) -> Result<Vec<SummaryRow>> {
     let path = eval_dir(store, run, split).join("summary.parquet");
+    let layout = rhp_schemas::store::Store::new(store);
+    layout.require()?;
+    if !layout.run(run).exists() && !path.exists() {
+        return Err(layout.no_run(run).into());
+    }
     if !path.exists() {
         return Err(Error::Input(format!(
             "{}: no evaluation (run rhp-eval --run {run} --split {split})",
