@@ -389,6 +389,7 @@ pub fn run(args: &TrainRequest) -> Result<TrainSummary> {
         }
         let intentions = load_intentions(&run.intentions(), &device)?;
         let files = WindowFiles::discover(&args.store, &cfg.datasets)?;
+        eprintln!("{}", start_line("resuming", args, &cfg, &files)?);
         return train_run(&run, &cfg, &files, Some(&ckpt), intentions, &devices, &opts);
     }
     if run.latest().exists() {
@@ -420,7 +421,46 @@ pub fn run(args: &TrainRequest) -> Result<TrainSummary> {
     }
     let j = intentions.len() / rhp_schemas::intentions::ENDPOINT_LEN;
     let intentions = Tensor::<3>::from_data(TensorData::new(intentions, [j, 5, 4]), &device);
+    eprintln!("{}", start_line("training", args, &cfg, &files)?);
     train_run(&run, &cfg, &files, None, intentions, &devices, &opts)
+}
+
+/// The line a training starts with, before its first (possibly long) epoch: what trains
+/// (`verb` run, model, variant and form), on what (train and validation windows, steps per
+/// epoch) and where (device, threads).
+fn start_line(
+    verb: &str,
+    args: &TrainRequest,
+    cfg: &TrainConfig,
+    files: &WindowFiles,
+) -> Result<String> {
+    use crate::model::form::Preset;
+    let model = match cfg.kind {
+        ModelKind::Rhp => {
+            let form = &cfg.model.form;
+            let gated = cfg.model.gated_risk_memory;
+            let preset = [Preset::Project, Preset::Paper]
+                .into_iter()
+                .find(|p| p.form() == *form && p.gated_risk_memory() == gated)
+                .map_or("custom (--form)".to_string(), |p| p.to_string());
+            format!("model rhp, variant {}, preset {preset}", cfg.model.variant)
+        }
+        kind => format!("model {}", kind.name()),
+    };
+    let (train, val) = (files.split_rows("train")?, files.split_rows("val")?);
+    let device = match &args.devices {
+        Some(d) if !d.is_empty() => d.join(","),
+        _ => args.device.clone(),
+    };
+    Ok(format!(
+        "{verb} run {}: {model}; {train} train and {val} validation windows of {}; {} steps per epoch (batch {}), {} epochs; device {device}, {} threads",
+        args.run,
+        cfg.datasets.join(","),
+        train / cfg.batch.max(1),
+        cfg.batch,
+        cfg.epochs,
+        rayon::current_num_threads()
+    ))
 }
 
 /// A fresh model, optimiser and state for `cfg` (seeded). The initial weights are drawn on

@@ -197,6 +197,28 @@ impl WindowFiles {
     pub fn rows(&self) -> usize {
         self.row_groups.iter().map(|r| r.2).sum()
     }
+
+    /// Rows of `split` over all files (reads the `split` column only).
+    pub fn split_rows(&self, split: &str) -> Result<usize> {
+        let mut n = 0;
+        for path in &self.files {
+            for batch in read_columns(path, &["split"], None, 64 * 1024)? {
+                let batch = batch.map_err(|e| Error::Read {
+                    path: path.clone(),
+                    message: e.to_string(),
+                })?;
+                let splits = batch
+                    .column(0)
+                    .as_string_opt::<i32>()
+                    .ok_or_else(|| Error::Read {
+                        path: path.clone(),
+                        message: "column `split` is not a string column".into(),
+                    })?;
+                n += splits.iter().filter(|s| *s == Some(split)).count();
+            }
+        }
+        Ok(n)
+    }
 }
 
 fn check_features(path: &Path, schema: &arrow::datatypes::Schema) -> Result<()> {

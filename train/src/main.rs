@@ -245,14 +245,19 @@ fn main() -> ExitCode {
     let cli = TrainCli::parse();
     let json = cli.json;
     let result = run(&cli.request()).map(|summary| {
-        eprintln!(
-            "done: {} steps, {} epochs, best val loss {}, {:.1} windows/s, {:.1} s",
-            summary.steps,
-            summary.epochs,
-            summary.best_val.map_or("-".into(), |v| format!("{v:.4}")),
-            summary.samples_per_s,
-            summary.seconds
-        );
+        let best = summary.best_val.map_or("-".into(), |v| format!("{v:.4}"));
+        if summary.steps_this_call == 0 {
+            // A finished run resumed: no throughput to report (it trained nothing now).
+            eprintln!(
+                "done: nothing left to train: the run had finished its {} epochs ({} steps, best val loss {best}); --resume --epochs N with N above {} extends it",
+                summary.epochs, summary.steps, summary.epochs
+            );
+        } else {
+            eprintln!(
+                "done: {} steps, {} epochs, best val loss {best}, {:.1} windows/s, {:.1} s",
+                summary.steps, summary.epochs, summary.samples_per_s, summary.seconds
+            );
+        }
         if json {
             println!("{}", serde_json::to_string(&summary).unwrap_or_default());
         }

@@ -378,6 +378,13 @@ pub fn train_on<M: Trainable>(
     } else {
         Vec::new()
     };
+    // Constant velocity on the validation windows, for the warning on a model that does worse
+    // than extrapolating the history (measured once: the windows do not change).
+    let cv = if state.epoch < cfg.epochs {
+        crate::eval::baselines::constant_velocity_ade(files, "val")?
+    } else {
+        None
+    };
     let t0 = Instant::now();
     let mut steps_this_call = 0u64;
     let mut samples = 0usize;
@@ -541,6 +548,16 @@ pub fn train_on<M: Trainable>(
                     state.step
                 ),
             }
+        }
+        if let (Some(v), Some((cv_ade, cv_windows))) = (&val, cv)
+            && v.min_ade_m > cv_ade
+        {
+            eprintln!(
+                "warning: epoch {}/{}: validation minADE {:.3} m is above constant velocity's {cv_ade:.3} m on the same {cv_windows} windows: the model does worse than extrapolating the history",
+                epoch + 1,
+                cfg.epochs,
+                v.min_ade_m
+            );
         }
         state.epoch += 1;
         state.batch_in_epoch = 0;

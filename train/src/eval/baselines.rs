@@ -75,6 +75,44 @@ impl Baseline {
     }
 }
 
+/// Constant velocity's minADE over 5 s (its one mode's mean displacement over the 25 steps, m)
+/// on the windows of `split`, the quantity training validates its model on, and the windows it
+/// covers; `None` when the split has no window. The trainer warns when a model does worse
+/// than this extrapolation of the windows' own history.
+pub fn constant_velocity_ade(
+    files: &crate::data::WindowFiles,
+    split: &str,
+) -> crate::error::Result<Option<(f64, usize)>> {
+    let (mut sum, mut windows) = (0.0, 0usize);
+    for path in &files.files {
+        let read_err = |e: String| crate::error::Error::Read {
+            path: path.clone(),
+            message: e,
+        };
+        let reader = crate::data::read_columns(path, &crate::data::LOADER_COLUMNS, None, 4096)?;
+        for batch in reader {
+            let batch = batch.map_err(|e| read_err(e.to_string()))?;
+            let chunk = crate::data::Chunk::from_batch(&batch, split, files.neighbours)
+                .map_err(read_err)?;
+            for r in 0..chunk.rows {
+                let path = Baseline::ConstantVelocity.predict(chunk.ego_hist(r));
+                let future = chunk.ego_future(r);
+                let ade = path
+                    .iter()
+                    .enumerate()
+                    .map(|(s, p)| {
+                        (p[0] - f64::from(future[s * 4])).hypot(p[1] - f64::from(future[s * 4 + 1]))
+                    })
+                    .sum::<f64>()
+                    / FUTURE_STEPS as f64;
+                sum += ade;
+                windows += 1;
+            }
+        }
+    }
+    Ok((windows > 0).then(|| (sum / windows as f64, windows)))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
