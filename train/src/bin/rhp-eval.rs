@@ -81,7 +81,7 @@ struct RunCli {
     /// operations every other backend runs).
     #[arg(long, default_value = "fused", value_parser = clap::builder::PossibleValuesParser::new(Kernels::NAMES).try_map(|s| s.parse::<Kernels>()))]
     kernels: Kernels,
-    /// Windows drawn as prediction plots (a seeded sample, half with a collision label).
+    /// Windows drawn as prediction plots per dataset (a seeded sample, half with a collision label).
     #[arg(long, default_value_t = defaults().plot_windows)]
     plot_windows: usize,
     /// Write no plots.

@@ -56,7 +56,7 @@ pub struct EvalOptions {
     pub batch: usize,
     /// Burn device name (`cpu`, or a GPU with its cargo feature).
     pub device: String,
-    /// Prediction plots of sampled windows (0: none).
+    /// Prediction plots of sampled windows, per dataset (0: none).
     pub plot_windows: usize,
     /// Whether to draw the plots at all.
     pub plots: bool,
