@@ -81,7 +81,7 @@ struct RunCli {
     /// operations every other backend runs).
     #[arg(long, default_value = "fused", value_parser = clap::builder::PossibleValuesParser::new(Kernels::NAMES).try_map(|s| s.parse::<Kernels>()))]
     kernels: Kernels,
-    /// Windows drawn as prediction plots (a seeded sample, half with a collision label).
+    /// Windows drawn as prediction plots per dataset (a seeded sample, half with a collision label).
     #[arg(long, default_value_t = defaults().plot_windows)]
     plot_windows: usize,
     /// Write no plots.
@@ -185,7 +185,18 @@ fn run_command(cli: EvalCli) -> Result<i32, Error> {
             let json = cli.eval.json;
             rhp_train::fused::set_kernels(cli.eval.kernels);
             let report = run(&cli.eval.options()?)?;
+            for f in &report.stage.failed {
+                eprintln!("failed: {}: {}", f.unit, f.error);
+            }
             eprintln!("{}", report.stage.line());
+            if !report.kept.is_empty() {
+                // Nothing lost: say which datasets' results stayed from the earlier evaluation.
+                eprintln!(
+                    "eval: kept the results of {} from the earlier evaluation in {}",
+                    report.kept.join(", "),
+                    report.dir.display()
+                );
+            }
             print_rows(&report.summary, json);
             if !report.plots.is_empty() {
                 eprintln!("plots:");
