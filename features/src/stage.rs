@@ -276,12 +276,14 @@ pub fn run(config: &FeaturesConfig) -> Result<FeaturesSummary> {
     config.validate()?;
     Store::new(&config.store).require()?;
     // Nothing skipped silently: a store without tracks of any dataset (asked for or not) is an
-    // error naming the ingest that makes them, not a run that does nothing and succeeds.
+    // error naming the ingest that makes them, not a run that does nothing and succeeds. Not
+    // for a shard: shards run side by side on one store, and one whose ingest had no unit may
+    // start before any other shard has written tracks (pipelines/cluster/shard.sh).
     let with_tracks = config.datasets.iter().any(|d| {
         let dir = Store::new(&config.store).tracks_dir(d.as_str());
         parquet_files(&dir).is_ok_and(|f| !f.is_empty())
     });
-    if !with_tracks {
+    if !with_tracks && config.shard.is_none() {
         return Err(match config.datasets.as_slice() {
             [d] if config.datasets_explicit => Store::new(&config.store).no_tracks(*d).into(),
             _ => Store::new(&config.store).no_tracks_at_all().into(),
@@ -307,7 +309,7 @@ pub fn run(config: &FeaturesConfig) -> Result<FeaturesSummary> {
         let tracks_dir = store.tracks_dir(dataset.as_str());
         let tracks_files = if tracks_dir.is_dir() {
             parquet_files(&tracks_dir)?
-        } else if config.datasets_explicit {
+        } else if config.datasets_explicit && config.shard.is_none() {
             return Err(store.no_tracks(dataset).into());
         } else {
             continue;

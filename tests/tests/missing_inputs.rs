@@ -293,6 +293,19 @@ fn every_missing_input_exits_2_with_one_line_in_every_stage() {
 
     // Nothing was written into the stores the refusals named.
     assert_eq!(std::fs::read_dir(&empty).unwrap().count(), 0);
+    // A shard of an empty store is not a missing input: shards run side by side, and one with
+    // no unit may start before another has written tracks (pipelines/cluster/shard.sh).
+    for extra in [&[][..], &["--datasets", "highD"][..]] {
+        let args = [
+            on(&empty, "rhp-features"),
+            words(&["--shard", "2/4"]),
+            words(extra),
+        ]
+        .concat();
+        let refs: Vec<&str> = args.iter().map(String::as_str).collect();
+        let (code, _, err) = run("rhp-features", &refs);
+        assert_eq!(code, Some(0), "a shard of an empty store {extra:?}: {err}");
+    }
     assert!(!missing.exists());
     assert_eq!(std::fs::read(&file).unwrap(), b"not a store");
 }

@@ -64,8 +64,8 @@ struct TrainCli {
     /// loss_units=scales|metres, sigma=softplus|exp-clip, risk_residual=norm|plain,
     /// risk_gate=on|off, causal_decoder=on|off, endpoint_risk=totals|directional,
     /// detach_coarse=on|off, horizon_norm=on|off, position_mse=on|off,
-    /// risk_scale=linear|log, risk_bias=on|off, risk_entry=attention|context; --model
-    /// authors: sigma_reading=twice|once.
+    /// risk_scale=linear|log, risk_bias=on|off, risk_entry=attention|context,
+    /// mode_loss=best|relaxed; --model authors: sigma_reading=twice|once.
     #[arg(long, value_delimiter = ',')]
     form: Vec<String>,
     /// Initial parameters of the learnable risk field: `windows` (those the windows were made
