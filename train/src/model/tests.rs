@@ -1199,8 +1199,8 @@ fn the_relaxed_mode_loss_weighs_every_modes_nll() {
             / t as f64
     };
     let (mut want_best, mut want_relaxed) = (0.0, 0.0);
-    for w in 0..b {
-        let k_best = best[w] as usize;
+    for (w, k_best) in best.iter().enumerate() {
+        let k_best = *k_best as usize;
         want_best += nll(w, k_best) / b as f64;
         for k in 0..c {
             let weight = if k == k_best {
