@@ -113,7 +113,9 @@ class Store:
     """
 
     def __init__(self, root: PathLike):
-        self.root = Path(root)
+        # Absolute, so that the store's own paths (``self.root / ...``) and a path relative to
+        # the store given to ``read`` are never joined twice.
+        self.root = Path(root).absolute()
         if not self.root.exists():
             raise StoreError(
                 f"{self.root}: no such store (rhp-ingest highd --raw RAW --store {self.root} makes one)"

@@ -21,7 +21,8 @@ def _bin_dir():
 @pytest.fixture(scope="session")
 def store_root(tmp_path_factory):
     if os.environ.get("RHP_STORE"):
-        root = Path(os.environ["RHP_STORE"])
+        # As the Store holds it (absolute), so that listed paths compare equal.
+        root = Path(os.environ["RHP_STORE"]).absolute()
         assert root.is_dir(), f"RHP_STORE={root} is not a folder"
         return root
     bins = _bin_dir()
