@@ -7,37 +7,11 @@
 //! The binaries are the ones cargo built beside this test (`target/<profile>/`): `cargo test
 //! --workspace` builds them; after `cargo test -p rhp-tests` alone, build them first with
 //! `cargo build --workspace --bins`.
-use std::path::{Path, PathBuf};
-use std::process::Command;
+mod common;
 
-/// `target/<profile>/<binary>`, beside this test's `target/<profile>/deps/`.
-fn binary(name: &str) -> PathBuf {
-    let exe = std::env::current_exe().unwrap();
-    let dir = exe.parent().and_then(Path::parent).unwrap();
-    let path = dir.join(format!("{name}{}", std::env::consts::EXE_SUFFIX));
-    assert!(
-        path.is_file(),
-        "{} is not built: run `cargo build --workspace --bins` (`cargo test --workspace` builds it)",
-        path.display()
-    );
-    path
-}
+use std::path::Path;
 
-/// Runs `program args` and returns (exit code, stdout, stderr).
-fn run(program: &str, args: &[&str]) -> (Option<i32>, String, String) {
-    let out = Command::new(binary(program)).args(args).output().unwrap();
-    (
-        out.status.code(),
-        String::from_utf8_lossy(&out.stdout).into_owned(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
-}
-
-/// Runs a command that must succeed.
-fn ok(program: &str, args: &[&str]) {
-    let (code, _, err) = run(program, args);
-    assert_eq!(code, Some(0), "{program} {args:?}: {err}");
-}
+use common::run_binary as run;
 
 /// One cause: a command line and a part of the one line it must print.
 struct Cause<'a> {
@@ -103,39 +77,7 @@ fn every_missing_input_exits_2_with_one_line_in_every_stage() {
     // A tiny real store: tracks, windows and intentions `highD-k5` of one highD recording.
     let raw = root.join("raw");
     let store = root.join("store");
-    ok(
-        "rhp-ingest",
-        &[
-            "synth",
-            "highd",
-            "--out",
-            &s(&raw),
-            "--recordings",
-            "1",
-            "--minutes",
-            "1",
-            "--seed",
-            "3",
-        ],
-    );
-    ok(
-        "rhp-ingest",
-        &["highd", "--raw", &s(&raw), "--store", &s(&store)],
-    );
-    ok("rhp-features", &["--store", &s(&store), "--stride", "5"]);
-    ok(
-        "rhp-cluster",
-        &[
-            "--store",
-            &s(&store),
-            "--datasets",
-            "highD",
-            "--k",
-            "5",
-            "--seed",
-            "1",
-        ],
-    );
+    common::tiny_store_by_binaries(&raw, &store);
 
     let words = |w: &[&str]| w.iter().map(|x| x.to_string()).collect::<Vec<_>>();
     let on = |store: &Path, program: &str| -> Vec<String> {

@@ -11,31 +11,9 @@
 mod common;
 
 use arrow::array::{Array, FixedSizeListArray, Float32Array, Float64Array, StringArray};
-use std::path::{Path, PathBuf};
-use std::process::Command;
+use std::path::Path;
 
-fn binary(name: &str) -> PathBuf {
-    let exe = std::env::current_exe().unwrap();
-    let path = exe
-        .parent()
-        .and_then(Path::parent)
-        .unwrap()
-        .join(format!("{name}{}", std::env::consts::EXE_SUFFIX));
-    assert!(
-        path.is_file(),
-        "{} is not built: run `cargo build --workspace --bins`",
-        path.display()
-    );
-    path
-}
-
-/// Runs a binary that must succeed; its stderr.
-fn run(program: &str, args: &[&str]) -> String {
-    let out = Command::new(binary(program)).args(args).output().unwrap();
-    let err = String::from_utf8_lossy(&out.stderr).into_owned();
-    assert!(out.status.success(), "{program} {args:?}: {err}");
-    err
-}
+use common::run_ok as run;
 
 /// The number after `prefix` in `line` (up to the next space).
 fn number_after(line: &str, prefix: &str) -> f64 {
@@ -51,39 +29,7 @@ fn training_says_what_it_trains_and_flags_a_model_worse_than_constant_velocity()
     let dir = tempfile::tempdir().unwrap();
     let (raw, store) = (dir.path().join("raw"), dir.path().join("store"));
     let s = |p: &Path| p.to_string_lossy().into_owned();
-    run(
-        "rhp-ingest",
-        &[
-            "synth",
-            "highd",
-            "--out",
-            &s(&raw),
-            "--recordings",
-            "1",
-            "--minutes",
-            "1",
-            "--seed",
-            "3",
-        ],
-    );
-    run(
-        "rhp-ingest",
-        &["highd", "--raw", &s(&raw), "--store", &s(&store)],
-    );
-    run("rhp-features", &["--store", &s(&store), "--stride", "5"]);
-    run(
-        "rhp-cluster",
-        &[
-            "--store",
-            &s(&store),
-            "--datasets",
-            "highD",
-            "--k",
-            "5",
-            "--seed",
-            "1",
-        ],
-    );
+    common::tiny_store_by_binaries(&raw, &store);
 
     // What the start line must say, counted and computed from the windows files.
     let windows = common::parquet_rows(&store.join("windows/highD/01.parquet"), &[]);

@@ -245,3 +245,78 @@ pub fn train_args(store: &Path, intentions: &str, run: &str) -> rhp_train::cli::
 pub fn at(store: &Path, rel: &str) -> PathBuf {
     store.join(rel)
 }
+
+/// `target/<profile>/<binary>`, beside the running test's `target/<profile>/deps/`
+/// (`cargo test --workspace` builds the binaries; after `cargo test -p rhp-tests` alone, build
+/// them with `cargo build --workspace --bins`).
+pub fn binary(name: &str) -> PathBuf {
+    let exe = std::env::current_exe().unwrap();
+    let dir = exe.parent().and_then(Path::parent).unwrap();
+    let path = dir.join(format!("{name}{}", std::env::consts::EXE_SUFFIX));
+    assert!(
+        path.is_file(),
+        "{} is not built: run `cargo build --workspace --bins` (`cargo test --workspace` builds it)",
+        path.display()
+    );
+    path
+}
+
+/// Runs the built `program` with `args`: (exit code, stdout, stderr).
+pub fn run_binary(program: &str, args: &[&str]) -> (Option<i32>, String, String) {
+    let out = std::process::Command::new(binary(program))
+        .args(args)
+        .output()
+        .unwrap();
+    (
+        out.status.code(),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+/// Runs the built `program`, which must succeed; its stderr.
+pub fn run_ok(program: &str, args: &[&str]) -> String {
+    let (code, _, err) = run_binary(program, args);
+    assert_eq!(code, Some(0), "{program} {args:?}: {err}");
+    err
+}
+
+/// A tiny store made through the binaries as a user types them: one generated highD recording
+/// of 1 minute (seed 3) in `raw`, its tracks, windows (stride 5) and intentions `highD-k5`
+/// (seed 1) in `store`.
+pub fn tiny_store_by_binaries(raw: &Path, store: &Path) {
+    let s = |p: &Path| p.to_string_lossy().into_owned();
+    run_ok(
+        "rhp-ingest",
+        &[
+            "synth",
+            "highd",
+            "--out",
+            &s(raw),
+            "--recordings",
+            "1",
+            "--minutes",
+            "1",
+            "--seed",
+            "3",
+        ],
+    );
+    run_ok(
+        "rhp-ingest",
+        &["highd", "--raw", &s(raw), "--store", &s(store)],
+    );
+    run_ok("rhp-features", &["--store", &s(store), "--stride", "5"]);
+    run_ok(
+        "rhp-cluster",
+        &[
+            "--store",
+            &s(store),
+            "--datasets",
+            "highD",
+            "--k",
+            "5",
+            "--seed",
+            "1",
+        ],
+    );
+}
