@@ -3,11 +3,13 @@
 //! schemas, recomputes the metrics and the summary independently from the predictions and the
 //! windows, checks the constant-velocity baseline against its closed form, and that a second
 //! evaluation does no work.
+mod common;
+
 use arrow::array::{
     Array, BooleanArray, FixedSizeListArray, Float32Array, Float64Array, Int32Array, Int64Array,
     RecordBatch, StringArray,
 };
-use rhp_schemas::enums::{Dataset, Split};
+use rhp_schemas::enums::Dataset;
 use rhp_schemas::features::{STEP_FEATURES, step_feature_index, windows};
 use rhp_schemas::parquet_io::read_checked;
 use rhp_schemas::stage::UnitError;
@@ -53,32 +55,7 @@ fn build_store(store: &Path, raw: &Path) {
     features.datasets = vec![Dataset::HighD];
     features.stride = 5;
     rhp_features::stage::run(&features).unwrap();
-    let kmeans = rhp_cluster::kmeans::KMeansConfig {
-        k: 8,
-        seed: 1,
-        ..Default::default()
-    };
-    rhp_cluster::stage::run(&rhp_cluster::stage::ClusterOptions {
-        store: store.to_path_buf(),
-        datasets: vec![Dataset::HighD],
-        split: Split::Train,
-        kmeans,
-        max_windows: 100_000,
-        name: Some("i8".into()),
-        export: None,
-        wait_for_lock: true,
-    })
-    .unwrap();
-    let train = rhp_train::cli::TrainRequest {
-        intentions: Some("i8".into()),
-        epochs: Some(1),
-        batch: 32,
-        d_model: 16,
-        modes: 3,
-        seed: 5,
-        ..rhp_train::cli::TrainRequest::new(store, "r")
-    };
-    rhp_train::cli::run(&train).unwrap();
+    common::cluster_and_train_for_eval(store, 8);
 }
 
 /// Checks the evaluation of `run` on the test split against the documented schemas and an

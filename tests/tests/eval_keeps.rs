@@ -6,7 +6,7 @@ mod common;
 
 use arrow::array::StringArray;
 use common::*;
-use rhp_schemas::enums::{Dataset, Split};
+use rhp_schemas::enums::Dataset;
 use rhp_train::eval::baselines::Baseline;
 use rhp_train::eval::stage::{EvalOptions, SummaryRow, eval_dir, run};
 use std::collections::BTreeSet;
@@ -32,32 +32,7 @@ fn build_store(store: &Path, raw: &Path) {
     let mut features = features_config(store);
     features.datasets = vec![Dataset::HighD, Dataset::Shrp2];
     rhp_features::stage::run(&features).unwrap();
-    let kmeans = rhp_cluster::kmeans::KMeansConfig {
-        k: 6,
-        seed: 1,
-        ..Default::default()
-    };
-    rhp_cluster::stage::run(&rhp_cluster::stage::ClusterOptions {
-        store: store.to_path_buf(),
-        datasets: vec![Dataset::HighD],
-        split: Split::Train,
-        kmeans,
-        max_windows: 100_000,
-        name: Some("i6".into()),
-        export: None,
-        wait_for_lock: true,
-    })
-    .unwrap();
-    let train = rhp_train::cli::TrainRequest {
-        intentions: Some("i6".into()),
-        epochs: Some(1),
-        batch: 32,
-        d_model: 16,
-        modes: 3,
-        seed: 5,
-        ..rhp_train::cli::TrainRequest::new(store, "r")
-    };
-    rhp_train::cli::run(&train).unwrap();
+    common::cluster_and_train_for_eval(store, 6);
 }
 
 /// Evaluates run `r` of `store` on `datasets` (2 plotted windows per dataset).

@@ -320,3 +320,35 @@ pub fn tiny_store_by_binaries(raw: &Path, store: &Path) {
         ],
     );
 }
+
+/// The evaluation tests' model: intentions `i<k>` clustered from the store's highD training
+/// windows (k-means seed 1), then run `r` trained on them for one epoch (batch 32, D = 16,
+/// 3 modes, seed 5).
+pub fn cluster_and_train_for_eval(store: &Path, k: usize) {
+    let name = format!("i{k}");
+    rhp_cluster::stage::run(&rhp_cluster::stage::ClusterOptions {
+        store: store.to_path_buf(),
+        datasets: vec![rhp_schemas::enums::Dataset::HighD],
+        split: rhp_schemas::enums::Split::Train,
+        kmeans: rhp_cluster::kmeans::KMeansConfig {
+            k,
+            seed: 1,
+            ..Default::default()
+        },
+        max_windows: 100_000,
+        name: Some(name.clone()),
+        export: None,
+        wait_for_lock: true,
+    })
+    .unwrap();
+    let train = rhp_train::cli::TrainRequest {
+        intentions: Some(name),
+        epochs: Some(1),
+        batch: 32,
+        d_model: 16,
+        modes: 3,
+        seed: 5,
+        ..rhp_train::cli::TrainRequest::new(store, "r")
+    };
+    rhp_train::cli::run(&train).unwrap();
+}
