@@ -45,27 +45,6 @@ const FEATURES_ARGS: &str = "--stride 5";
 /// The run finish.sh names after its dataset (`rhp-<dataset>`).
 const RUN: &str = "rhp-highd";
 
-fn repo_root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .parent()
-        .expect("tests/ has a parent")
-        .to_path_buf()
-}
-
-/// The folder of the built binaries (`target/<profile>`, above this test's `deps/`).
-fn bin_dir() -> PathBuf {
-    let exe = std::env::current_exe().unwrap();
-    let dir = exe.parent().and_then(Path::parent).unwrap().to_path_buf();
-    for b in ["rhp-ingest", "rhp-features", "rhp-cluster", "rhp-train"] {
-        assert!(
-            dir.join(b).is_file(),
-            "{} is not built (cargo test --workspace builds it)",
-            dir.join(b).display()
-        );
-    }
-    dir
-}
-
 /// One engine at a time (a failed test's poisoned lock must not fail the others).
 fn one_at_a_time() -> MutexGuard<'static, ()> {
     static ENGINES: Mutex<()> = Mutex::new(());
@@ -153,7 +132,7 @@ fn reference() -> &'static Reference {
 
 /// The single-process run: ingest and features without `--shard`, then finish.sh.
 fn single_process(store: &Path, raw: &Path) {
-    let bin = bin_dir();
+    let bin = common::bin_dir(&["rhp-ingest", "rhp-features", "rhp-cluster", "rhp-train"]);
     let s = store.display().to_string();
     for (dataset, sub) in [("highD", "highd"), ("SHRP2", "shrp2")] {
         let r = raw.join(dataset).display().to_string();
@@ -164,7 +143,7 @@ fn single_process(store: &Path, raw: &Path) {
     let mut c = Command::new(bin.join("rhp-features"));
     c.args(["--store", &s, "--threads", "1", "--stride", "5"]);
     ok(&mut c, "features");
-    let mut c = Command::new(repo_root().join("pipelines/cluster/finish.sh"));
+    let mut c = Command::new(common::repo_root().join("pipelines/cluster/finish.sh"));
     recipe_env(&mut c, store, raw);
     ok(&mut c, "finish.sh");
 }
@@ -173,7 +152,10 @@ fn single_process(store: &Path, raw: &Path) {
 fn recipe_env(c: &mut Command, store: &Path, raw: &Path) {
     c.env("STORE", store)
         .env("RAW", raw)
-        .env("BIN", bin_dir())
+        .env(
+            "BIN",
+            common::bin_dir(&["rhp-ingest", "rhp-features", "rhp-cluster", "rhp-train"]),
+        )
         .env("SHARDS", SHARDS.to_string())
         .env("K", K)
         .env("FEATURES_ARGS", FEATURES_ARGS)
@@ -306,7 +288,7 @@ fn gnu_parallel_runs_the_recipe_as_written() {
     let dir = tempfile::tempdir().unwrap();
     let store = dir.path().join("store");
     let t = Instant::now();
-    let mut c = Command::new(repo_root().join("pipelines/cluster/parallel.sh"));
+    let mut c = Command::new(common::repo_root().join("pipelines/cluster/parallel.sh"));
     recipe_env(&mut c, &store, &r.raw);
     c.env("JOBS", "2");
     let out = run_for(&mut c, Duration::from_secs(300), dir.path(), "parallel");
@@ -504,8 +486,8 @@ fn ray_runs_the_recipe_and_retries_a_killed_worker() {
     let up = t.elapsed();
 
     let store = dir.path().join("store");
-    let script = repo_root().join("pipelines/cluster/ray_pipeline.py");
-    let shard_sh = repo_root().join("pipelines/cluster/shard.sh");
+    let script = common::repo_root().join("pipelines/cluster/ray_pipeline.py");
+    let shard_sh = common::repo_root().join("pipelines/cluster/shard.sh");
     let mut c = Command::new("python3");
     c.arg(&script)
         .arg("--store")
@@ -513,7 +495,12 @@ fn ray_runs_the_recipe_and_retries_a_killed_worker() {
         .arg("--raw")
         .arg(&r.raw)
         .arg("--bin")
-        .arg(bin_dir())
+        .arg(common::bin_dir(&[
+            "rhp-ingest",
+            "rhp-features",
+            "rhp-cluster",
+            "rhp-train",
+        ]))
         .args(["--shards", &SHARDS.to_string()])
         .args(["--address", &format!("127.0.0.1:{port}")])
         .args(["--train-args", TRAIN_ARGS])
@@ -549,7 +536,7 @@ struct Slurm(PathBuf);
 
 impl Drop for Slurm {
     fn drop(&mut self) {
-        let _ = Command::new(repo_root().join("tests/cluster/slurm-local.sh"))
+        let _ = Command::new(common::repo_root().join("tests/cluster/slurm-local.sh"))
             .arg("stop")
             .arg(&self.0)
             .status();
@@ -616,12 +603,12 @@ fn slurm_runs_the_array_and_its_dependent_finish_job_with_a_requeue() {
     // repository root, where slurm.sh changes to), which must not be this checkout.
     let submit = dir.path().join("repo");
     common::copy_tree(
-        &repo_root().join("pipelines/cluster"),
+        &common::repo_root().join("pipelines/cluster"),
         &submit.join("pipelines/cluster"),
     );
     let state = dir.path().join("slurm");
     let t = Instant::now();
-    let up = Command::new(repo_root().join("tests/cluster/slurm-local.sh"))
+    let up = Command::new(common::repo_root().join("tests/cluster/slurm-local.sh"))
         .arg("start")
         .arg(&state)
         .arg(free_port_pair().to_string())
@@ -750,7 +737,7 @@ fn kubernetes_manifests_validate_against_the_api_schema() {
     if !imports.is_ok_and(|s| s.success()) {
         return skip("Kubernetes", "python3 cannot import kubernetes_validate");
     }
-    let dir = repo_root().join("pipelines/cluster");
+    let dir = common::repo_root().join("pipelines/cluster");
     let files = [
         dir.join("k8s-indexed-job.yaml"),
         dir.join("k8s-finish-job.yaml"),

@@ -17,32 +17,10 @@
 mod common;
 
 use common::{Compare, assert_same_store, store_files};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Child, Command, Output, Stdio};
 
 const SHARDS: u32 = 4;
-
-fn repo_root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .parent()
-        .expect("tests/ has a parent")
-        .to_path_buf()
-}
-
-/// The folder of the built binaries (`target/<profile>`, above this test's `deps/`).
-fn bin_dir() -> PathBuf {
-    let exe = std::env::current_exe().unwrap();
-    let dir = exe.parent().and_then(Path::parent).unwrap().to_path_buf();
-    for b in ["rhp-ingest", "rhp-features"] {
-        assert!(
-            dir.join(b).is_file(),
-            "{} is not built: run `cargo build -p rhp-ingest -p rhp-features` (cargo test \
-             --workspace builds it)",
-            dir.join(b).display()
-        );
-    }
-    dir
-}
 
 /// Units done by the runs whose summary lines (`tracks: 3 done, ...`) are in `stderr`.
 fn units_done(stderr: &str) -> usize {
@@ -66,7 +44,7 @@ fn checked(out: Output, what: &str) -> usize {
 
 fn spawn_shard(i: u32, store: &Path, raw: &Path, bin: &Path) -> Child {
     Command::new("bash")
-        .arg(repo_root().join("pipelines/cluster/shard.sh"))
+        .arg(common::repo_root().join("pipelines/cluster/shard.sh"))
         .args([i.to_string(), SHARDS.to_string()])
         .env("STORE", store)
         .env("RAW", raw)
@@ -108,7 +86,7 @@ fn hashes(root: &Path) -> Vec<(String, String)> {
 
 #[test]
 fn four_concurrent_shards_leave_the_store_of_one_process() {
-    let bin = bin_dir();
+    let bin = common::bin_dir(&["rhp-ingest", "rhp-features"]);
     let dir = tempfile::tempdir().unwrap();
     let raw = dir.path().join("raw");
     rhp_ingest::synth::highd::generate(&rhp_ingest::synth::highd::SynthHighdOptions {
@@ -199,7 +177,7 @@ fn four_concurrent_shards_leave_the_store_of_one_process() {
 
 #[test]
 fn every_recipe_schedules_the_shards_then_the_single_process_steps() {
-    let dir = repo_root().join("pipelines/cluster");
+    let dir = common::repo_root().join("pipelines/cluster");
     let recipes = [
         "parallel.sh",
         "slurm.sh",

@@ -352,3 +352,21 @@ pub fn cluster_and_train_for_eval(store: &Path, k: usize) {
     };
     rhp_train::cli::run(&train).unwrap();
 }
+
+/// The repository's root (the folder above `tests/`).
+pub fn repo_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .expect("tests/ has a parent")
+        .to_path_buf()
+}
+
+/// The folder of the built binaries (`target/<profile>`), each of `needed` checked to be built.
+pub fn bin_dir(needed: &[&str]) -> PathBuf {
+    let exe = std::env::current_exe().unwrap();
+    let dir = exe.parent().and_then(Path::parent).unwrap().to_path_buf();
+    for b in needed {
+        binary(b);
+    }
+    dir
+}
