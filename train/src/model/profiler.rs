@@ -223,20 +223,18 @@ impl Profiler {
                 .reshape([1, 1, d])
                 .expand([(b * j) as i64, 1, d as i64]),
         };
-        if self.uniform_weights {
+        let (context, weights) = if self.uniform_weights {
             // Uniform weights: the value projection is linear, so the context is the
             // projection of the keys' mean.
+            let h = self.attn.n_heads;
             let context = dense(&self.attn.output, dense(&self.attn.value, keys.mean_dim(1)));
-            let p = layer_norm(context.reshape([b, j, d]), &self.norm, LAYER_NORM_EPS);
-            let w = Tensor::full([b, j, e], 1.0 / e as f64, &p.device());
-            return (p, Some(w));
-        }
-        let (context, weights) = match &self.risk_bias {
-            Some(factor) => {
-                let bias = risk.sum_dim(3).reshape([b * j, e]) * factor.val().reshape([1, 1]);
-                attend_one_biased(&self.attn, query, keys, bias)
-            }
-            None => attend_one(&self.attn, query, keys),
+            let weights = Tensor::full([b * j, e, h], 1.0 / e as f64, &context.device());
+            (context, weights)
+        } else if let Some(factor) = &self.risk_bias {
+            let bias = risk.sum_dim(3).reshape([b * j, e]) * factor.val().reshape([1, 1]);
+            attend_one_biased(&self.attn, query, keys, bias)
+        } else {
+            attend_one(&self.attn, query, keys)
         };
         let p = layer_norm(context.reshape([b, j, d]), &self.norm, LAYER_NORM_EPS);
         // weights [B*J, 5, H] -> mean over heads -> [B, J, 5].
