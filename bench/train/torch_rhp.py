@@ -1,5 +1,5 @@
 """PyTorch implementation of the same RHP architecture and sizes as rhp-train's Burn model
-(train/src/model/), for the training-throughput and batch-1 latency comparison of
+(model/src/rhp/), for the training-throughput and batch-1 latency comparison of
 bench/train/bench.sh. Generated inputs of the same shapes; prints one JSON line per measurement.
 
 usage: python torch_rhp.py --neighbours 8 --steps 20 --threads 2

@@ -94,7 +94,7 @@ macro_rules! store_error_constructors {
             }
 
             /// An Arrow error while building or reading `context`, as the store's error.
-            pub fn arrow(context: String, source: arrow::error::ArrowError) -> Self {
+            pub fn arrow(context: String, source: $crate::ArrowError) -> Self {
                 $error::Store($crate::Error::arrow(context, source))
             }
 

@@ -46,6 +46,9 @@ pub mod store;
 pub mod table;
 pub mod tracks;
 
+/// Arrow's error, which [`Error::arrow`] wraps (named here so that the stage errors'
+/// [`store_error_constructors`] need no Arrow dependency of their own).
+pub use arrow::error::ArrowError;
 pub use error::{Error, Result};
 
 /// Every artifact of the store that this crate defines (`windows` with the default N = 8), in

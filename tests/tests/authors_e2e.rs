@@ -6,9 +6,9 @@
 mod common;
 
 use common::*;
-use rhp_train::cli::{TrainRequest, run};
-use rhp_train::model_kind::ModelKind;
+use rhp_model::kind::ModelKind;
 use rhp_train::run::RunDir;
+use rhp_train::stage::{TrainRequest, run};
 
 fn request(store: &std::path::Path, run_name: &str, epochs: usize, resume: bool) -> TrainRequest {
     TrainRequest {
@@ -27,8 +27,8 @@ fn last_parameters(store: &std::path::Path, run_name: &str) -> Vec<Vec<f32>> {
     let dev = burn::prelude::Device::flex();
     let path = dir.latest_checkpoint().unwrap().unwrap().join("model.bpk");
     let (model, _) = rhp_train::authors::train::load_saved(&dir, &path, &dev).unwrap();
-    let values = rhp_train::params::values_by_id(&model);
-    rhp_train::params::param_ids(&model)
+    let values = rhp_model::params::values_by_id(&model);
+    rhp_model::params::param_ids(&model)
         .into_iter()
         .map(|id| values[&id].clone())
         .collect()

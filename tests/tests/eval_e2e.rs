@@ -323,7 +323,7 @@ fn an_imported_authors_run_is_evaluated_beside_a_trained_one() {
         Path::new(env!("CARGO_MANIFEST_DIR")).join("../train/tests/fixtures/authors/highd");
     let import = rhp_train::authors::run::ImportOptions::new(
         &store,
-        rhp_train::authors::AuthorsDataset::HighD,
+        rhp_model::authors::AuthorsDataset::HighD,
         &fixtures,
         &fixtures,
     );

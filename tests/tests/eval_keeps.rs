@@ -7,8 +7,8 @@ mod common;
 use arrow::array::StringArray;
 use common::*;
 use rhp_schemas::enums::Dataset;
-use rhp_train::eval::baselines::Baseline;
 use rhp_train::eval::stage::{EvalOptions, SummaryRow, eval_dir, run};
+use rhp_train::kinematic::Baseline;
 use std::collections::BTreeSet;
 use std::path::Path;
 

@@ -94,11 +94,11 @@ fn a_flipped_byte_in_windows_stops_cluster_and_train_naming_the_file() {
             .contains_key("highD-k4")
     );
 
-    let args = rhp_train::cli::TrainRequest {
+    let args = rhp_train::stage::TrainRequest {
         epochs: Some(1),
         ..train_args(&store, "sound", "r")
     };
-    let err = rhp_train::cli::run(&args).unwrap_err().to_string();
+    let err = rhp_train::stage::run(&args).unwrap_err().to_string();
     assert!(err.contains(&bad.display().to_string()), "{err}");
     assert!(err.contains("content differs from its record"), "{err}");
     assert!(!store.join("runs/r").exists());

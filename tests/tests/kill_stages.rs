@@ -34,8 +34,8 @@ const STORE: &str = "RHP_FAULT_STORE";
 const RAW: &str = "RHP_FAULT_RAW";
 const RUN: &str = "kill";
 
-fn train_args(store: &Path, resume: bool) -> rhp_train::cli::TrainRequest {
-    rhp_train::cli::TrainRequest {
+fn train_args(store: &Path, resume: bool) -> rhp_train::stage::TrainRequest {
+    rhp_train::stage::TrainRequest {
         checkpoint_every: 2,
         resume,
         ..common::train_args(store, "highD-k4", RUN)
@@ -90,7 +90,7 @@ fn child(stage: &str) -> i32 {
             // As a user would: resume once a checkpoint exists, otherwise start (again).
             let resume = rhp_train::run::RunDir::new(&store, RUN).latest().exists();
             code(
-                rhp_train::cli::run(&train_args(&store, resume))
+                rhp_train::stage::run(&train_args(&store, resume))
                     .map(|_| 0)
                     .map_err(|e| e.to_string()),
             )
@@ -185,7 +185,7 @@ fn same_final_parameters(reference: &Path, trial: &Path, context: &str) {
     let (_, b) = load_run(trial, RUN, Checkpoint::Last, &device).unwrap();
     let n = 8;
     let f = rhp_schemas::features::STEP_FEATURES.len();
-    let batch = rhp_train::synthetic::batch(4, n, f, 77, &device);
+    let batch = rhp_model::synthetic::batch(4, n, f, 77, &device);
     let (p, q) = (a.forward(&batch), b.forward(&batch));
     let diff: Vec<f32> = (p.mu - q.mu).abs().max().into_data().try_to_vec().unwrap();
     assert!(

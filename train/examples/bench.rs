@@ -6,10 +6,9 @@
 use burn::grad_clipping::GradientClippingConfig;
 use burn::optim::AdamConfig;
 use burn::prelude::*;
+use rhp_model::loss::LossConfig;
+use rhp_model::rhp::config::{OutputScales, RhpConfig};
 use rhp_schemas::risk::FieldParams;
-use rhp_train::loss::LossConfig;
-use rhp_train::model::config::{OutputScales, RhpConfig};
-use rhp_train::synthetic;
 use rhp_train::training::{Step, train_step};
 use std::time::Instant;
 
@@ -30,7 +29,7 @@ fn main() {
         .parse()
         .expect("--latency-runs R");
     let name = arg("--device", "cpu");
-    let device = rhp_train::cli::plain_device(&name).unwrap_or_else(|e| {
+    let device = rhp_train::device::plain_device(&name).unwrap_or_else(|e| {
         eprintln!("bench: {e}");
         std::process::exit(2)
     });
@@ -45,13 +44,13 @@ fn main() {
     // The same initial weights on every backend: initialised on Flex (seeded), then loaded.
     let flex = Device::flex().autodiff();
     flex.seed(0);
-    let init = cfg.init(synthetic::intentions(100, 0, &flex), &flex);
-    let intentions = synthetic::intentions(100, 0, &ad);
+    let init = cfg.init(rhp_model::synthetic::intentions(100, 0, &flex), &flex);
+    let intentions = rhp_model::synthetic::intentions(100, 0, &ad);
     let mut model = cfg
         .init(intentions.clone(), &ad)
         .try_load_record(init.into_record())
         .expect("the record of the same configuration loads");
-    let data = synthetic::full_batch(batch, n, f, 1, &ad);
+    let data = rhp_model::synthetic::full_batch(batch, n, f, 1, &ad);
     let loss = LossConfig::new();
     // Loss of the initial model on the fixed batch: equal across backends up to f32 rounding.
     let loss0 = loss.forward(&model, &model.forward(&data), &data).values()[0];
@@ -77,7 +76,7 @@ fn main() {
         (steps * batch) as f64 / secs
     );
     let model = model.valid();
-    let one = synthetic::full_batch(1, n, f, 2, &device);
+    let one = rhp_model::synthetic::full_batch(1, n, f, 2, &device);
     let mut times = Vec::new();
     for k in 0..runs + 5 {
         let t = Instant::now();

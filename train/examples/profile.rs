@@ -5,11 +5,11 @@
 //! `cargo run --release -p rhp-train --example profile -- [--neighbours 8] [--steps 5] [--only PART]`
 use burn::optim::AdamConfig;
 use burn::prelude::*;
+use rhp_model::loss::LossConfig;
+use rhp_model::rhp::config::{OutputScales, RhpConfig};
+use rhp_model::rhp::profiler::RiskFields;
 use rhp_schemas::features::{HISTORY_STEPS, HORIZONS};
 use rhp_schemas::risk::FieldParams;
-use rhp_train::loss::LossConfig;
-use rhp_train::model::config::{OutputScales, RhpConfig, RiskFields};
-use rhp_train::synthetic;
 use rhp_train::training::{Step, train_step};
 use std::time::Instant;
 
@@ -52,8 +52,8 @@ fn main() {
     );
     let device = Device::flex().autodiff();
     device.seed(0);
-    let model = cfg.init(synthetic::intentions(100, 0, &device), &device);
-    let data = synthetic::full_batch(b, n, f, 1, &device);
+    let model = cfg.init(rhp_model::synthetic::intentions(100, 0, &device), &device);
+    let data = rhp_model::synthetic::full_batch(b, n, f, 1, &device);
     let a = n + 1;
     let report = |part: &str, fwd: f64, both: f64| {
         println!(
@@ -100,7 +100,7 @@ fn main() {
             ends.clone(),
             ends_valid.clone(),
             RiskFields::Both,
-            rhp_train::model::form::EndpointRiskForm::Totals,
+            rhp_model::rhp::form::EndpointRiskForm::Totals,
         );
         if backward {
             let _ = r.sum().backward();
@@ -200,7 +200,7 @@ fn main() {
         );
     }
     let mut optim = AdamConfig::new().init();
-    let mut m = Some(cfg.init(synthetic::intentions(100, 0, &device), &device));
+    let mut m = Some(cfg.init(rhp_model::synthetic::intentions(100, 0, &device), &device));
     if want("train_step") {
         let step = time(steps, || {
             let cur = m.take().expect("model");

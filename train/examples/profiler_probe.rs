@@ -18,11 +18,11 @@
 //! model (the paper's: `--form risk_gate=off`) from the same seed.
 use burn::module::Module;
 use burn::prelude::*;
+use rhp_model::kind::Trainable;
+use rhp_model::rhp::variant::RiskSource;
+use rhp_model::{Batch, rhp::RhpModel};
 use rhp_train::data::{StreamOptions, WindowFiles};
-use rhp_train::model::variant::RiskSource;
-use rhp_train::model::{Batch, RhpModel};
 use rhp_train::run::{RunDir, load_intentions};
-use rhp_train::training::risk_gate;
 
 fn arg(name: &str) -> Option<String> {
     let args: Vec<String> = std::env::args().collect();
@@ -99,7 +99,7 @@ fn entropy(v: &[f32]) -> f64 {
         / rows.max(1) as f64
 }
 
-fn probe(model: &RhpModel, batch: &Batch, step: u64, cfg_loss: &rhp_train::loss::LossConfig) {
+fn probe(model: &RhpModel, batch: &Batch, step: u64, cfg_loss: &rhp_model::loss::LossConfig) {
     let pred = model.forward(batch);
     let grads = cfg_loss.forward(model, &pred, batch).total.backward();
     let Some(profiler) = &model.profiler else {
@@ -198,7 +198,9 @@ fn probe(model: &RhpModel, batch: &Batch, step: u64, cfg_loss: &rhp_train::loss:
         };
     println!(
         "{{\"step\": {step}, \"gate\": {}, \"grad\": {{\"queries\": {g_queries:.3e}, \"profiler\": {g_profiler:.3e}, \"profiler_embed_in\": {g_risk_in:.3e}, \"risk_field\": {g_field:.3e}, \"decoder_risk_attn\": {g_risk_attn:.3e}, \"gate\": {g_gate:.3e}}}, \"risk\": {{\"mean\": {mean_risk:.4e}, \"nonzero_share\": {nonzero:.4}, \"embed_intention_part\": {int_part:.4}, \"embed_risk_part\": {risk_part:.4}, \"embed_risk_part_spread_across_windows\": {risk_part_spread:.4e}}}, \"weights\": {{\"per_intention_spread_across_windows\": {spread_windows:.4e}, \"per_intention_spread_across_intentions\": {spread_intentions:.4e}, \"per_intention_entropy\": {entropy_intention:.5}, \"averaged_entropy\": {entropy_avg:.5}, \"averaged_spread_across_windows\": {spread_avg:.4e}}}}}",
-        risk_gate(model).map_or("null".to_string(), |g| format!("{g:.4e}")),
+        model
+            .risk_gate()
+            .map_or("null".to_string(), |g| format!("{g:.4e}")),
     );
 }
 

@@ -13,12 +13,14 @@
 //! `cargo run -p rhp-train --example risk_attribution -- --store S --run R [--split test] [--checkpoint best|last]`
 use burn::module::Param;
 use burn::prelude::*;
+use rhp_model::kind::AnyModel;
+use rhp_model::rhp::RhpModel;
+use rhp_model::rhp::risk_field::RiskField;
 use rhp_schemas::risk::FieldParams;
 use rhp_train::data::{StreamOptions, WindowFiles};
-use rhp_train::inference::{Checkpoint, min_ade_fde};
-use rhp_train::model::RhpModel;
-use rhp_train::model::risk_field::RiskField;
-use rhp_train::model_kind::{AnyModel, load_any_run};
+use rhp_train::inference::Checkpoint;
+use rhp_train::inference::load_any_run;
+use rhp_train::metrics::min_ade_fde;
 
 fn arg(name: &str) -> Option<String> {
     let args: Vec<String> = std::env::args().collect();

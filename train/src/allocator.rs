@@ -10,7 +10,7 @@
 
 /// Keeps freed memory in the process for the next step: no heap trimming, and buffers up to
 /// 32 MiB (glibc's largest mmap threshold) from the heap. A process that trains or evaluates
-/// calls this once at its start ([`crate::cli::run`] and `rhp-eval` do); it is a no-op where
+/// calls this once at its start ([`crate::stage::run`] and `rhp-eval` do); it is a no-op where
 /// the C library is not glibc. The cost: the process keeps its peak heap resident.
 pub fn keep_freed_memory() {
     #[cfg(all(target_os = "linux", target_env = "gnu"))]

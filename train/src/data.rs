@@ -9,7 +9,6 @@
 //! the dataset's size. The stream is a pure function of (files, split, seed, epoch), so a
 //! resumed run skips the batches it already trained on and continues exactly.
 use crate::error::{Error, Result};
-use crate::model::Batch;
 use arrow::array::{Array, AsArray, RecordBatch};
 use arrow::datatypes::{Float32Type, Float64Type};
 use parquet::arrow::ProjectionMask;
@@ -20,6 +19,7 @@ use parquet::arrow::arrow_reader::{
 use rand::seq::SliceRandom;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use rhp_model::Batch;
 use rhp_schemas::features::{FUTURE_STEPS, HISTORY_STEPS, HORIZON_INDEX, HORIZONS};
 use rhp_schemas::features::{STATE_FEATURES, STEP_FEATURES, windows, windows_neighbours};
 use rhp_schemas::parquet_io::open_checked;
@@ -29,10 +29,10 @@ use std::sync::Arc;
 use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
 use std::thread::JoinHandle;
 
-use crate::authors::AuthorsDataset;
-use crate::authors::batch::AuthorsBatch;
-use crate::authors::inputs::{TrackSource, TrainingWindow, training_window};
 use burn::prelude::*;
+use rhp_model::authors::AuthorsDataset;
+use rhp_model::authors::batch::AuthorsBatch;
+use rhp_model::authors::inputs::{TrackSource, TrainingWindow, training_window};
 
 /// Columns the loader reads (what [`Chunk::from_batch`] needs of a windows batch).
 pub const LOADER_COLUMNS: [&str; 8] = [

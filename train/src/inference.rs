@@ -1,28 +1,11 @@
-//! Predicting with a trained model, and the displacement metrics used by validation.
-use crate::model::{Batch, Prediction, RhpModel};
+//! Loading a trained run (any kind) and predicting with it.
+use crate::error::Result;
+use crate::run::{RunDir, TrainConfig, init_model};
 use burn::module::Module;
 use burn::prelude::*;
-
-/// minADE over the full 5 s and minFDE at 5 s of a prediction (mean over samples, metres).
-pub fn min_ade_fde(pred: &Prediction, ego_future: &Tensor<3>) -> (f64, f64) {
-    min_ade_fde_of(&pred.mu, ego_future)
-}
-
-/// minADE over 5 s and minFDE at 5 s of position means `mu` [B, c, 25, 2] (m, agent frame)
-/// against the ego future [B, 25, >= 2] (mean over samples, metres).
-pub fn min_ade_fde_of(mu: &Tensor<4>, ego_future: &Tensor<3>) -> (f64, f64) {
-    let [b, c, t, _] = mu.dims();
-    let u = ego_future.clone().narrow(2, 0, 2).unsqueeze_dim::<4>(1);
-    let err = (mu.clone() - u)
-        .square()
-        .sum_dim(3)
-        .sqrt()
-        .reshape([b, c, t]);
-    let ade = err.clone().mean_dim(2).reshape([b, c]).min_dim(1).mean();
-    let fde = err.narrow(2, t - 1, 1).reshape([b, c]).min_dim(1).mean();
-    let v = |x: Tensor<1>| x.into_scalar::<f32>() as f64;
-    (v(ade), v(fde))
-}
+use rhp_model::kind::AnyModel;
+use rhp_model::{Batch, Prediction, rhp::RhpModel};
+use std::path::Path;
 
 /// Predicts a batch without tracking gradients (the model's inference copy).
 pub fn predict(model: &RhpModel, batch: &Batch) -> Prediction {
@@ -93,4 +76,26 @@ pub fn model_file(
         )));
     }
     Ok(path)
+}
+
+/// Loads a run's configuration and saved network of any kind (for evaluation) on `device`.
+pub fn load_any_run(
+    store: &Path,
+    run: &str,
+    which: Checkpoint,
+    device: &Device,
+) -> Result<(TrainConfig, AnyModel)> {
+    let dir = RunDir::new(store, run);
+    let cfg = dir.read_config()?;
+    let intentions = crate::run::load_intentions(&dir.intentions(), device)?;
+    let path = model_file(&dir, which)?;
+    // The trainer saves the network itself (not this enum, whose records name the variant).
+    let built =
+        crate::run::build_from_config(&dir.config(), || init_model(&cfg, intentions, device))?;
+    let model = match built? {
+        AnyModel::Rhp(m) => AnyModel::Rhp(crate::run::load_model_record(m, &path)?),
+        AnyModel::CsLstm(m) => AnyModel::CsLstm(crate::run::load_model_record(m, &path)?),
+        AnyModel::SLstm(m) => AnyModel::SLstm(crate::run::load_model_record(m, &path)?),
+    };
+    Ok((cfg, model))
 }

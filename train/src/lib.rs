@@ -1,31 +1,28 @@
 #![deny(missing_docs)]
-//! `rhp-train`: the Risk Horizon Profiling (RHP) trajectory-prediction model in Burn, its
-//! losses, the streaming `windows` loader, and the training stage with checkpoints and resume.
+//! `rhp-train`: the training stage (`rhp-train`) and the evaluation stage (`rhp-eval`) of the
+//! RHP networks of `rhp-model`.
 //!
-//! Layout (Burn-examples style): [`model`] (the network, one module per part, with its
-//! learnable risk field, its variants and its forms), [`loss`], [`data`] (the streaming
-//! loader), [`training`] (the training loop), [`run`] (the run folder: config, checkpoints, intentions,
-//! log), [`inference`] (loading a run and
-//! predicting), [`eval`] (the evaluation stage: metrics, baselines, tables, plots),
-//! [`baselines`] (the learned baselines CS-LSTM and S-LSTM), [`model_kind`] (which network
-//! a run trains) and [`authors`] (the authors' released network, its checkpoint import and
-//! inputs).
+//! Rooms, bottom to top (no room uses one above it): [`device`] (the `--device` backends),
+//! [`allocator`]; [`data`] (the streaming `windows` loader); [`metrics`] and [`kinematic`]
+//! (displacement metrics, the constant-velocity and -acceleration baselines); [`run`] (the run
+//! folder: configuration, checkpoints, intentions, log); [`training`] (the training loop);
+//! [`authors`] (the authors' network as runs: imported, and trained their way);
+//! [`inference`] (loading a run of any kind and predicting); [`stage`] (the training stage,
+//! `rhp-train`'s top) and [`eval`] (the evaluation stage, `rhp-eval`'s top). [`synthetic`]
+//! writes generated `windows` and `intentions` files for tests and benchmarks.
 pub mod allocator;
 pub mod authors;
-pub mod baselines;
-pub mod cli;
-pub mod clip;
 pub mod data;
-pub mod error;
+pub mod device;
 pub mod eval;
-pub mod fused;
 pub mod inference;
-pub mod loss;
-pub mod model;
-pub mod model_kind;
-pub mod params;
+pub mod kinematic;
+pub mod metrics;
 pub mod run;
+pub mod stage;
 pub mod synthetic;
 pub mod training;
 
-pub use error::{Error, Result};
+/// The error type of the networks and both stages (`rhp_model::error`).
+pub use rhp_model::error;
+pub use rhp_model::{Error, Result};

@@ -4,13 +4,13 @@
 //! that a default has one home.
 use clap::builder::TypedValueParser;
 use clap::{Parser, Subcommand};
-use rhp_train::authors::AuthorsDataset;
+use rhp_kernels::Kernels;
+use rhp_model::authors::AuthorsDataset;
+use rhp_model::kind::ModelKind;
+use rhp_model::rhp::form::Preset;
+use rhp_model::rhp::variant::Variant;
 use rhp_train::authors::run::{ImportOptions, import};
-use rhp_train::cli::{RiskInit, TrainRequest, run};
-use rhp_train::fused::Kernels;
-use rhp_train::model::form::Preset;
-use rhp_train::model::variant::Variant;
-use rhp_train::model_kind::ModelKind;
+use rhp_train::stage::{RiskInit, TrainRequest, run};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
@@ -110,8 +110,8 @@ struct TrainCli {
     grad_clip: Option<f32>,
     /// What the clipping bound applies to: `global` (the whole gradient's norm, PyTorch's
     /// clip_grad_norm_) or `per-tensor` (Burn's, each tensor on its own).
-    #[arg(long, default_value = "global", value_parser = clap::builder::PossibleValuesParser::new(rhp_train::clip::ClipScope::NAMES).try_map(|s| s.parse::<rhp_train::clip::ClipScope>()))]
-    grad_clip_scope: rhp_train::clip::ClipScope,
+    #[arg(long, default_value = "global", value_parser = clap::builder::PossibleValuesParser::new(rhp_model::clip::ClipScope::NAMES).try_map(|s| s.parse::<rhp_model::clip::ClipScope>()))]
+    grad_clip_scope: rhp_model::clip::ClipScope,
     /// Shuffle-buffer capacity in windows.
     #[arg(long, default_value_t = defaults().shuffle_buffer)]
     shuffle_buffer: usize,

@@ -13,16 +13,16 @@ use crate::error::Error;
 
 /// The crate's result (named so that `#[derive(Config)]`, which says `Result`, keeps serde's).
 type Res<T> = crate::error::Result<T>;
-use crate::loss::LossConfig;
-use crate::model::RhpModel;
-use crate::model::config::RhpConfig;
-use crate::model_kind::ModelKind;
 use arrow::array::{ArrayRef, Float64Array, Int64Array, RecordBatch, StringArray};
 use burn::config::Config;
 use burn::grad_clipping::GradientClippingConfig;
 use burn::module::Module;
 use burn::optim::{AdamConfig, ModuleOptimizer};
 use burn::prelude::*;
+use rhp_model::kind::{AnyModel, ModelKind};
+use rhp_model::loss::LossConfig;
+use rhp_model::rhp::RhpModel;
+use rhp_model::rhp::config::RhpConfig;
 use rhp_schemas::atomic::write_bytes_atomic;
 use rhp_schemas::parquet_io::{WriteOptions, read_checked, write_batches};
 use serde::{Deserialize, Serialize};
@@ -59,8 +59,8 @@ pub struct TrainConfig {
     /// What the clipping bound applies to: the global norm (PyTorch's `clip_grad_norm_`; over
     /// each clipping group of the authors' network), or each tensor on its own (Burn's
     /// clipping; runs from before the field read as this).
-    #[config(default = "crate::clip::ClipScope::Global")]
-    pub grad_clip_scope: crate::clip::ClipScope,
+    #[config(default = "rhp_model::clip::ClipScope::Global")]
+    pub grad_clip_scope: rhp_model::clip::ClipScope,
     /// Adam epsilon.
     #[config(default = 1e-8)]
     pub adam_epsilon: f32,
@@ -81,9 +81,9 @@ pub struct TrainConfig {
     #[config(default = "ModelKind::Rhp")]
     pub kind: ModelKind,
     /// The learned baseline's sizes (kinds `cs-lstm` and `s-lstm`).
-    pub learned: Option<crate::baselines::LearnedConfig>,
+    pub learned: Option<rhp_model::baselines::LearnedConfig>,
     /// The authors' network's settings (kind `authors`).
-    pub authors: Option<crate::authors::train::AuthorsTrainConfig>,
+    pub authors: Option<rhp_model::authors::model::AuthorsTrainConfig>,
 }
 
 impl TrainConfig {
@@ -125,14 +125,14 @@ impl TrainConfig {
     /// The global clipping bound of a training step (None: no clipping, or per-tensor clipping
     /// inside the optimiser).
     pub fn global_clip(&self) -> Option<f64> {
-        (self.grad_clip > 0.0 && self.grad_clip_scope == crate::clip::ClipScope::Global)
+        (self.grad_clip > 0.0 && self.grad_clip_scope == rhp_model::clip::ClipScope::Global)
             .then_some(f64::from(self.grad_clip))
     }
 
     /// The optimiser (Adam; with Burn's per-tensor clipping for runs of that scope).
     pub fn optimizer(&self) -> ModuleOptimizer {
         let clip = (self.grad_clip > 0.0
-            && self.grad_clip_scope == crate::clip::ClipScope::PerTensor)
+            && self.grad_clip_scope == rhp_model::clip::ClipScope::PerTensor)
             .then_some(GradientClippingConfig::Norm(self.grad_clip));
         AdamConfig::new()
             .with_epsilon(self.adam_epsilon)
@@ -358,7 +358,7 @@ impl RunDir {
             // Runs from before the model's form existed have the project's form.
             if !model.contains_key("form") {
                 let form = serde_json::to_value(
-                    crate::model::form::ModelForm::new().with_horizon_norm(false),
+                    rhp_model::rhp::form::ModelForm::new().with_horizon_norm(false),
                 )
                 .map_err(|e| bad(e.to_string()))?;
                 model.insert("form".into(), form);
@@ -564,6 +564,32 @@ pub fn load_checkpoint_into<M: Module>(
     Ok((model, optim, state))
 }
 
+/// The baseline sizes of a run of `kind` (an error for RHP runs and for baselines without).
+fn learned(cfg: &TrainConfig) -> Res<&rhp_model::baselines::LearnedConfig> {
+    cfg.learned.as_ref().ok_or_else(|| {
+        Error::Input(format!(
+            "run of kind {} without its `learned` configuration",
+            cfg.kind
+        ))
+    })
+}
+
+/// A freshly initialised network of the run's kind (seeded by the caller); `intentions`
+/// [J, 5, 4] for the RHP model.
+pub fn init_model(cfg: &TrainConfig, intentions: Tensor<3>, device: &Device) -> Res<AnyModel> {
+    let stats = || rhp_model::baselines::RunStatistics::of(&cfg.model);
+    Ok(match cfg.kind {
+        ModelKind::Rhp => AnyModel::Rhp(cfg.model.init(intentions, device)),
+        ModelKind::CsLstm => AnyModel::CsLstm(learned(cfg)?.init_cs_lstm(&stats(), device)),
+        ModelKind::SLstm => AnyModel::SLstm(learned(cfg)?.init_s_lstm(&stats(), device)),
+        ModelKind::Authors => {
+            return Err(Error::Internal(
+                "the authors' network is built by rhp_train::authors::train, not init_model".into(),
+            ));
+        }
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -585,7 +611,7 @@ mod tests {
         );
         assert_eq!(guard_record(path, "x", || Ok(3)).unwrap(), 3);
     }
-    use crate::model::config::{OutputScales, RhpConfig};
+    use rhp_model::rhp::config::{OutputScales, RhpConfig};
     use rhp_schemas::risk::FieldParams;
 
     #[test]
@@ -653,16 +679,16 @@ mod tests {
         std::fs::write(run.config(), old.to_string()).unwrap();
         let read = run.read_config().unwrap();
         assert!(!read.model.gated_risk_memory);
-        let old_form = crate::model::form::ModelForm::new().with_horizon_norm(false);
+        let old_form = rhp_model::rhp::form::ModelForm::new().with_horizon_norm(false);
         assert_eq!(read.model.form, old_form);
         assert_eq!(read.kind, ModelKind::Rhp);
-        assert_eq!(read.grad_clip_scope, crate::clip::ClipScope::PerTensor);
+        assert_eq!(read.grad_clip_scope, rhp_model::clip::ClipScope::PerTensor);
         assert_eq!(read.loss.ce_offset, 0.0);
-        assert_eq!(cfg.grad_clip_scope, crate::clip::ClipScope::Global);
+        assert_eq!(cfg.grad_clip_scope, rhp_model::clip::ClipScope::Global);
         assert_eq!(read.epochs, cfg.epochs);
         // A form from before the horizon attention's LayerNorm: the rest kept, the norm off.
         let mut form =
-            serde_json::to_value(crate::model::form::ModelForm::new().with_causal_decoder(true))
+            serde_json::to_value(rhp_model::rhp::form::ModelForm::new().with_causal_decoder(true))
                 .unwrap();
         form.as_object_mut().unwrap().remove("horizon_norm");
         old["model"]["form"] = form;
@@ -670,7 +696,7 @@ mod tests {
         let read = run.read_config().unwrap();
         assert_eq!(
             read.model.form,
-            crate::model::form::ModelForm::new()
+            rhp_model::rhp::form::ModelForm::new()
                 .with_causal_decoder(true)
                 .with_horizon_norm(false)
         );

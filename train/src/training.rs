@@ -6,15 +6,15 @@ use crate::error::Error;
 
 /// The crate's result (named so that `#[derive(Config)]`, which says `Result`, keeps serde's).
 type Res<T> = crate::error::Result<T>;
-use crate::loss::LossConfig;
-use crate::model::{Batch, RhpModel};
-use crate::model_kind::{LossContext, Trainable};
 use crate::run::{
     LogRow, ProfilerStats, RunDir, TrainConfig, TrainState, io, read_log, record_err,
     save_checkpoint, write_log,
 };
 use burn::optim::{GradientsParams, ModuleOptimizer, MultiGradientsParams};
 use burn::prelude::*;
+use rhp_model::Batch;
+use rhp_model::kind::{LossContext, Trainable};
+use rhp_model::loss::LossConfig;
 use rhp_schemas::atomic::write_bytes_atomic;
 use serde::Serialize;
 use std::time::Instant;
@@ -72,7 +72,7 @@ pub fn train_step<M: Trainable>(
 ) -> (M, [f64; 5]) {
     // The whole step (forward, backward, optimiser) on a pool thread on Flex: see
     // `fused::in_pool`.
-    crate::model::layers::in_pool_on_flex(&batch.hist, move || {
+    rhp_model::rhp::layers::in_pool_on_flex(&batch.hist, move || {
         let out = model.predict(batch);
         let terms = model.loss(&out, batch, step.context());
         let values = terms.values();
@@ -84,7 +84,7 @@ pub fn train_step<M: Trainable>(
     })
 }
 
-/// Valid (agent, horizon) pairs of a batch: the count [`crate::loss::coarse_loss`] averages
+/// Valid (agent, horizon) pairs of a batch: the count [`rhp_model::loss::coarse_loss`] averages
 /// over (ego and neighbours present at t0, with a ground-truth endpoint).
 fn coarse_pairs(batch: &Batch) -> f64 {
     let valid = batch.endpoints_valid.clone().bool_and(
@@ -134,7 +134,7 @@ pub fn train_step_multi<M: Trainable>(
                 let w = shard.len() as f64 / windows as f64;
                 let c = if all_pairs > 0.0 { p / all_pairs } else { 0.0 };
                 scope.spawn(move || {
-                    crate::model::layers::in_pool_on_flex(&shard.hist, move || {
+                    rhp_model::rhp::layers::in_pool_on_flex(&shard.hist, move || {
                         let pred = replica.predict(shard);
                         let terms = replica.loss(&pred, shard, ctx);
                         let values = terms.values();
@@ -168,7 +168,7 @@ pub fn train_step_multi<M: Trainable>(
         Some(max) => {
             let parts = grads.grads.into_iter().map(|(g, _)| g).collect();
             let home = devices[0].clone().without_autodiff();
-            let mut sum = crate::clip::sum_on(parts, &model, &home);
+            let mut sum = rhp_model::clip::sum_on(parts, &model, &home);
             model.clip_gradients(&mut sum, max);
             optim.step(step.lr, model, sum)
         }
@@ -216,18 +216,6 @@ impl WeightSums {
             (self.entropy / n, spread)
         })
     }
-}
-
-/// The mean of `tanh(g)` over the decoder's risk gates (None without one).
-pub fn risk_gate(model: &RhpModel) -> Option<f64> {
-    let gates = &model.decoder.risk_gate;
-    (!gates.is_empty()).then(|| {
-        gates
-            .iter()
-            .map(|g| f64::from(g.val().tanh().into_scalar::<f32>()))
-            .sum::<f64>()
-            / gates.len() as f64
-    })
 }
 
 /// Validation of a model on a split: mean loss terms and minADE / minFDE over its windows.
@@ -286,7 +274,8 @@ pub fn validate<M: Trainable>(
             weights.add(&host);
         }
         let t = model.loss(&pred, &batch, ctx).values();
-        let (a, f) = model.displacement(&pred, &batch);
+        let (a, f) =
+            crate::metrics::min_ade_fde_of(&model.position_means(&pred, &batch), &batch.ego_future);
         for k in 0..5 {
             terms[k] += t[k] * b;
         }
@@ -381,7 +370,7 @@ pub fn train_on<M: Trainable>(
     // Constant velocity on the validation windows, for the warning on a model that does worse
     // than extrapolating the history (measured once: the windows do not change).
     let cv = if state.epoch < cfg.epochs {
-        crate::eval::baselines::constant_velocity_ade(files, "val")?
+        crate::kinematic::constant_velocity_ade(files, "val")?
     } else {
         None
     };

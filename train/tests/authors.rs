@@ -4,11 +4,11 @@
 //! go through the import and the Burn forward pass. And the import's failures: a missing key,
 //! a wrong shape, a truncated file exit 2 naming the file and the key, and write nothing.
 use burn::prelude::*;
+use rhp_model::authors::net::AuthorsInput;
+use rhp_model::authors::state_dict::{CheckpointFiles, StateDict};
+use rhp_model::authors::{AuthorsDataset, FT};
 use rhp_schemas::stage::UnitError;
-use rhp_train::authors::net::AuthorsInput;
 use rhp_train::authors::run::{ImportOptions, import, load_network, load_run, run_root};
-use rhp_train::authors::state_dict::{CheckpointFiles, StateDict};
-use rhp_train::authors::{AuthorsDataset, FT};
 use std::path::{Path, PathBuf};
 
 fn fixture(ds: AuthorsDataset) -> PathBuf {

@@ -6,15 +6,15 @@
 //! the learning-rate decay crossed once).
 use burn::optim::{AdamConfig, GradientsParams};
 use burn::prelude::*;
-use rhp_train::authors::batch::AuthorsBatch;
-use rhp_train::authors::net::{AuthorsInput, AuthorsNet, StateDictEntry};
-use rhp_train::authors::state_dict::StateDict;
-use rhp_train::authors::templates::Templates;
-use rhp_train::authors::train::{AuthorsModel, AuthorsTrainConfig, CLIP_NORM};
-use rhp_train::authors::{AuthorsDataset, FEATURES};
-use rhp_train::loss::LossConfig;
-use rhp_train::model::Batch;
-use rhp_train::model_kind::{LossContext, Trainable};
+use rhp_model::Batch;
+use rhp_model::authors::batch::AuthorsBatch;
+use rhp_model::authors::model::{AuthorsModel, AuthorsTrainConfig, CLIP_NORM};
+use rhp_model::authors::net::{AuthorsInput, AuthorsNet, StateDictEntry};
+use rhp_model::authors::state_dict::StateDict;
+use rhp_model::authors::templates::Templates;
+use rhp_model::authors::{AuthorsDataset, FEATURES};
+use rhp_model::kind::{LossContext, Trainable};
+use rhp_model::loss::LossConfig;
 use rhp_train::training::{Step, train_step};
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
@@ -127,7 +127,7 @@ impl Fixture {
             foe_future: foe,
             to_agent: Tensor::from_data(TensorData::new(identity, [b, 2, 2]), dev),
         };
-        let mut batch = rhp_train::synthetic::batch(b, 3, 6, s as u64, dev);
+        let mut batch = rhp_model::synthetic::batch(b, 3, 6, s as u64, dev);
         batch.authors = Some(authors);
         batch
     }
@@ -251,7 +251,7 @@ fn first_step_terms_and_gradients(ds: AuthorsDataset) {
         "a changed goal weight must show: {changed} vs {theirs}"
     );
     let grads = GradientsParams::from_grads(terms.total.backward(), &model);
-    let by_id = rhp_train::params::grads_by_id(&model, &grads);
+    let by_id = rhp_model::params::grads_by_id(&model, &grads);
     let (mut compared, mut worst) = (0, 0.0f64);
     for (module, entries) in MODULES.iter().zip(model.net.state_dict_layout()) {
         // The module's largest gradient: the scale of its round-off.
@@ -362,7 +362,7 @@ fn three_steps(ds: AuthorsDataset, per_tensor: bool) -> f64 {
         })
     };
     let (finals, inits) = (read("final"), read("init"));
-    let values = rhp_train::params::values_by_id(&model);
+    let values = rhp_model::params::values_by_id(&model);
     let (mut worst, mut worst_update) = (0.0f64, 0.0f64);
     let mut failed = Vec::new();
     for (k, (entries, module)) in model
@@ -483,8 +483,8 @@ fn init_from_an_imported_run_continues_from_its_network() {
         AuthorsModel::new(imported, &cfg),
     );
     let (va, vb) = (
-        rhp_train::params::values_by_id(&a),
-        rhp_train::params::values_by_id(&b),
+        rhp_model::params::values_by_id(&a),
+        rhp_model::params::values_by_id(&b),
     );
     for (ea, eb) in a
         .net

@@ -7,9 +7,9 @@ use burn::module::Module;
 use burn::prelude::*;
 use rhp_schemas::features::STEP_FEATURES;
 use rhp_schemas::stage::UnitError;
-use rhp_train::cli::{self, TrainRequest, fresh};
 use rhp_train::data::WindowFiles;
 use rhp_train::run::{RunDir, TrainConfig, load_checkpoint, load_intentions, read_log};
+use rhp_train::stage::{self, TrainRequest, fresh};
 use rhp_train::synthetic;
 use rhp_train::training::{TrainOptions, train_on};
 
@@ -55,11 +55,11 @@ fn max_rel(a: f64, b: f64) -> f64 {
 #[test]
 fn two_devices_train_as_one_and_resume_on_any_number() {
     let dir = store();
-    let one = cli::run(&args(dir.path(), "one", None)).unwrap();
+    let one = stage::run(&args(dir.path(), "one", None)).unwrap();
     // Batches of 9 split 5 + 4 (and 3 + 3 + 3): shards of unequal size, so that the weights
     // of the shards' losses matter.
-    let two = cli::run(&args(dir.path(), "two", Some(&["cpu", "cpu"]))).unwrap();
-    let three = cli::run(&args(dir.path(), "three", Some(&["cpu", "cpu:0", "flex"]))).unwrap();
+    let two = stage::run(&args(dir.path(), "two", Some(&["cpu", "cpu"]))).unwrap();
+    let three = stage::run(&args(dir.path(), "three", Some(&["cpu", "cpu:0", "flex"]))).unwrap();
     // 63 train windows, batches of 9: 7 steps per epoch.
     assert_eq!((one.steps, two.steps, three.steps), (14, 14, 14));
     let log = |run: &str| read_log(&RunDir::new(dir.path(), run).log()).unwrap();
@@ -124,7 +124,7 @@ fn two_devices_train_as_one_and_resume_on_any_number() {
     )
     .unwrap()
     .0;
-    let batch = synthetic::batch(5, N, STEP_FEATURES.len(), 77, &Device::flex());
+    let batch = rhp_model::synthetic::batch(5, N, STEP_FEATURES.len(), 77, &Device::flex());
     let diff = host(
         (full.valid().forward(&batch).mu - resumed.valid().forward(&batch).mu)
             .abs()
@@ -138,7 +138,7 @@ fn two_devices_train_as_one_and_resume_on_any_number() {
 fn device_lists_are_checked() {
     let dir = store();
     for bad in [&["cpu", "tpu"][..], &["cpu:x"], &["cpu:1"]] {
-        let e = cli::run(&args(dir.path(), "bad", Some(bad))).unwrap_err();
+        let e = stage::run(&args(dir.path(), "bad", Some(bad))).unwrap_err();
         assert_eq!(e.exit_code(), 2, "{bad:?}: {e}");
     }
 }

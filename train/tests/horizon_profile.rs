@@ -1,7 +1,7 @@
 //! The risk-horizon profile tested through the whole model (issue 28): generated scenes of two
 //! kinds whose histories are alike and whose decisive interaction sits at the 1 s horizon
 //! (the leader brakes at once) or at 4-5 s (it brakes after 3 s)
-//! ([`rhp_train::synthetic::horizon_scenes`]). Variant III reads the neighbours' true states
+//! ([`rhp_model::synthetic::horizon_scenes`]). Variant III reads the neighbours' true states
 //! at the horizons through the endpoint risk; variant I has no risk. Trained with one fixed
 //! budget from the same seed:
 //! - III's minFDE at 5 s is at least 30 % below I's (the risk path carries what the history
@@ -24,14 +24,14 @@
 //! any form measured so far does (docs/deviations.md, "A profile that responds").
 use burn::optim::AdamConfig;
 use burn::prelude::*;
+use rhp_model::loss::LossConfig;
+use rhp_model::rhp::config::{InputNorm, OutputScales, RhpConfig};
+use rhp_model::rhp::form::ModelForm;
+use rhp_model::rhp::variant::Variant;
+use rhp_model::synthetic::{SceneKind, ego_horizon_states, horizon_scenes};
 use rhp_schemas::features::{FUTURE_STEPS, HORIZONS, STEP_S};
 use rhp_schemas::risk::FieldParams;
-use rhp_train::inference::min_ade_fde;
-use rhp_train::loss::LossConfig;
-use rhp_train::model::config::{InputNorm, OutputScales, RhpConfig};
-use rhp_train::model::form::ModelForm;
-use rhp_train::model::variant::Variant;
-use rhp_train::synthetic::{SceneKind, ego_horizon_states, horizon_scenes};
+use rhp_train::metrics::min_ade_fde;
 use rhp_train::training::{Step, train_step};
 
 const F: usize = 6;

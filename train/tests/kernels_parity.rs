@@ -8,13 +8,12 @@
 use burn::module::{ModuleVisitor, Param, ParamId};
 use burn::prelude::*;
 use burn::tensor::Gradients;
+use rhp_kernels::{Kernels, set_kernels};
+use rhp_model::Batch;
+use rhp_model::kind::{LossContext, Trainable};
+use rhp_model::loss::LossConfig;
+use rhp_model::rhp::config::{InputNorm, OutputScales, RhpConfig};
 use rhp_schemas::risk::FieldParams;
-use rhp_train::fused::{Kernels, set_kernels};
-use rhp_train::loss::LossConfig;
-use rhp_train::model::Batch;
-use rhp_train::model::config::{InputNorm, OutputScales, RhpConfig};
-use rhp_train::model_kind::{LossContext, Trainable};
-use rhp_train::synthetic;
 use std::collections::BTreeMap;
 
 const F: usize = 6;
@@ -125,9 +124,9 @@ fn assert_same_on_both_paths<M: Trainable>(name: &str, model: &M, batch: &Batch)
 
 #[test]
 fn the_fused_kernels_and_burns_operations_give_the_same_loss_and_gradients() {
-    use rhp_train::model::form::Preset;
+    use rhp_model::rhp::form::Preset;
     let device = Device::flex().autodiff();
-    let batch = synthetic::batch(6, 4, F, 31, &device);
+    let batch = rhp_model::synthetic::batch(6, 4, F, 31, &device);
     for preset in [Preset::Project, Preset::Paper] {
         device.seed(7);
         let model = RhpConfig::new(
@@ -146,7 +145,7 @@ fn the_fused_kernels_and_burns_operations_give_the_same_loss_and_gradients() {
             vec![0.0; F],
             vec![20.0, 2.0, 30.0, 0.3, 1.0, 1.0],
         ))
-        .init(synthetic::intentions(8, 1, &device), &device);
+        .init(rhp_model::synthetic::intentions(8, 1, &device), &device);
         // The gate starts closed, which would leave P's part of the model without gradients
         // to compare: open it.
         let mut model = model;
@@ -158,12 +157,12 @@ fn the_fused_kernels_and_burns_operations_give_the_same_loss_and_gradients() {
             .collect();
         assert_same_on_both_paths(&format!("rhp ({preset})"), &model, &batch);
     }
-    let stats = rhp_train::baselines::RunStatistics {
+    let stats = rhp_model::baselines::RunStatistics {
         xy_mean: [0.0, 0.0],
         xy_std: [20.0, 2.0],
         scales: OutputScales::ones(),
     };
-    let cfg = rhp_train::baselines::LearnedConfig::new();
+    let cfg = rhp_model::baselines::LearnedConfig::new();
     device.seed(8);
     assert_same_on_both_paths("cs-lstm", &cfg.init_cs_lstm(&stats, &device), &batch);
     device.seed(9);

@@ -2,12 +2,11 @@
 //! model and for variant A. Tiny sizes so the test stays fast in a debug build.
 use burn::optim::AdamConfig;
 use burn::prelude::*;
+use rhp_model::loss::LossConfig;
+use rhp_model::rhp::config::{InputNorm, OutputScales, RhpConfig};
+use rhp_model::rhp::variant::Variant;
 use rhp_schemas::risk::FieldParams;
-use rhp_train::inference::min_ade_fde;
-use rhp_train::loss::LossConfig;
-use rhp_train::model::config::{InputNorm, OutputScales, RhpConfig};
-use rhp_train::model::variant::Variant;
-use rhp_train::synthetic;
+use rhp_train::metrics::min_ade_fde;
 use rhp_train::training::{Step, train_step};
 
 const F: usize = 6;
@@ -17,7 +16,7 @@ const F: usize = 6;
 static SEEDED: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
 fn overfit(variant: Variant) {
-    use rhp_train::model::form::Preset;
+    use rhp_model::rhp::form::Preset;
     overfit_with(
         variant,
         Preset::Project.form(),
@@ -25,13 +24,13 @@ fn overfit(variant: Variant) {
     );
 }
 
-fn overfit_with(variant: Variant, form: rhp_train::model::form::ModelForm, gated: bool) {
+fn overfit_with(variant: Variant, form: rhp_model::rhp::form::ModelForm, gated: bool) {
     overfit_steps(variant, form, gated, 700, 5e-3)
 }
 
 fn overfit_steps(
     variant: Variant,
-    form: rhp_train::model::form::ModelForm,
+    form: rhp_model::rhp::form::ModelForm,
     gated: bool,
     steps: usize,
     lr: f64,
@@ -57,8 +56,8 @@ fn overfit_steps(
         vec![0.0; F],
         vec![20.0, 2.0, 30.0, 0.3, 1.0, 1.0],
     ));
-    let mut model = cfg.init(synthetic::intentions(8, 1, &device), &device);
-    let batch = synthetic::batch(6, 3, F, 3, &device);
+    let mut model = cfg.init(rhp_model::synthetic::intentions(8, 1, &device), &device);
+    let batch = rhp_model::synthetic::batch(6, 3, F, 3, &device);
     let loss = LossConfig::new();
     let mut optim = AdamConfig::new().init();
     let (ade0, _) = min_ade_fde(&model.valid().forward(&batch), &batch.ego_future);
@@ -120,16 +119,16 @@ fn overfits_one_batch_variant_a() {
 /// here; every other switch of the preset is on.
 #[test]
 fn overfits_one_batch_rhp_paper_preset_with_residual_outputs() {
-    use rhp_train::model::form::{OutputForm, Preset};
+    use rhp_model::rhp::form::{OutputForm, Preset};
     let form = Preset::Paper.form().with_output(OutputForm::Residual);
     overfit_with(Variant::Rhp, form, Preset::Paper.gated_risk_memory());
 }
 
 /// The learned baselines overfit the same kind of batch: the loss falls by an order of
 /// magnitude (an NLL: it may end below zero) and the displacement error at least halves.
-fn overfit_baseline(kind: rhp_train::model_kind::ModelKind) {
-    use rhp_train::baselines::{LearnedConfig, RunStatistics};
-    use rhp_train::model_kind::{ModelKind, Trainable};
+fn overfit_baseline(kind: rhp_model::kind::ModelKind) {
+    use rhp_model::baselines::{LearnedConfig, RunStatistics};
+    use rhp_model::kind::{ModelKind, Trainable};
     let _turn = SEEDED.lock().unwrap_or_else(|e| e.into_inner());
     let device = Device::flex().autodiff();
     device.seed(42);
@@ -146,11 +145,11 @@ fn overfit_baseline(kind: rhp_train::model_kind::ModelKind) {
         xy_std: [20.0, 2.0],
         scales: OutputScales::ones(),
     };
-    let batch = synthetic::batch(6, 3, F, 3, &device);
+    let batch = rhp_model::synthetic::batch(6, 3, F, 3, &device);
     let loss = LossConfig::new();
-    fn run<M: Trainable<Output = rhp_train::model::Prediction>>(
+    fn run<M: Trainable<Output = rhp_model::Prediction>>(
         mut model: M,
-        batch: &rhp_train::model::Batch,
+        batch: &rhp_model::Batch,
         loss: &LossConfig,
         steps: usize,
     ) -> ([f64; 5], [f64; 5], f64, f64) {
@@ -197,12 +196,12 @@ fn overfit_baseline(kind: rhp_train::model_kind::ModelKind) {
 
 #[test]
 fn overfits_one_batch_cs_lstm() {
-    overfit_baseline(rhp_train::model_kind::ModelKind::CsLstm);
+    overfit_baseline(rhp_model::kind::ModelKind::CsLstm);
 }
 
 #[test]
 fn overfits_one_batch_s_lstm() {
-    overfit_baseline(rhp_train::model_kind::ModelKind::SLstm);
+    overfit_baseline(rhp_model::kind::ModelKind::SLstm);
 }
 
 /// The whole paper preset, direct outputs included, at a longer budget: its positions are
@@ -212,7 +211,7 @@ fn overfits_one_batch_s_lstm() {
 /// in 3000 at 1e-2).
 #[test]
 fn overfits_one_batch_rhp_paper_preset() {
-    use rhp_train::model::form::Preset;
+    use rhp_model::rhp::form::Preset;
     overfit_steps(
         Variant::Rhp,
         Preset::Paper.form(),

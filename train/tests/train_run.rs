@@ -6,11 +6,11 @@ use burn::prelude::*;
 use rhp_schemas::features::FUTURE_STEPS;
 use rhp_schemas::features::STEP_FEATURES;
 use rhp_schemas::stage::UnitError;
-use rhp_train::cli::{self, TrainRequest, fresh};
 use rhp_train::data::{StreamOptions, WindowFiles};
 use rhp_train::run::{
     RunDir, TrainConfig, load_checkpoint, load_intentions, read_log, save_checkpoint,
 };
+use rhp_train::stage::{self, TrainRequest, fresh};
 use rhp_train::synthetic;
 use rhp_train::training::{TrainOptions, train};
 use std::path::Path;
@@ -130,7 +130,7 @@ fn loader_streams_each_split_window_once_per_epoch() {
 fn a_run_writes_its_folder_and_resumes_exactly() {
     let dir = store();
     let a = args(dir.path(), "full");
-    let summary = cli::run(&a).unwrap();
+    let summary = stage::run(&a).unwrap();
     // 63 train windows, batch 8, last partial batch dropped: 7 steps per epoch.
     assert_eq!(summary.steps, 14);
     assert_eq!(summary.epochs, 2);
@@ -165,10 +165,10 @@ fn a_run_writes_its_folder_and_resumes_exactly() {
         "per-epoch decay"
     );
     // The same run again without --resume is refused; resuming a finished run does nothing.
-    assert!(matches!(cli::run(&a), Err(rhp_train::Error::Input(_))));
+    assert!(matches!(stage::run(&a), Err(rhp_train::Error::Input(_))));
     let mut again = a.clone();
     again.resume = true;
-    let s = cli::run(&again).unwrap();
+    let s = stage::run(&again).unwrap();
     assert_eq!(
         (s.steps, s.steps_this_call),
         (14, 0),
@@ -222,7 +222,7 @@ fn a_run_writes_its_folder_and_resumes_exactly() {
     )
     .unwrap()
     .0;
-    let batch = synthetic::batch(5, N, F, 77, &device.clone().without_autodiff());
+    let batch = rhp_model::synthetic::batch(5, N, F, 77, &device.clone().without_autodiff());
     let p = full.valid().forward(&batch);
     let q = resumed.valid().forward(&batch);
     let diff = host((p.mu - q.mu).abs().max())[0];
@@ -247,7 +247,7 @@ fn a_run_writes_its_folder_and_resumes_exactly() {
     let q = resumed.valid().forward(&batch);
     assert_eq!(host(r.mu), host(q.mu));
     assert_eq!(host(r.log_probs), host(q.log_probs));
-    let _ = save_checkpoint::<rhp_train::model::RhpModel>; // (checkpoints are exercised through `train`)
+    let _ = save_checkpoint::<rhp_model::rhp::RhpModel>; // (checkpoints are exercised through `train`)
 
     // The run's best model loads for evaluation.
     let plain = Device::flex();
@@ -259,7 +259,7 @@ fn a_run_writes_its_folder_and_resumes_exactly() {
     )
     .unwrap();
     assert_eq!(cfg2.epochs, 2);
-    let p = best.forward(&synthetic::batch(2, N, F, 5, &plain));
+    let p = best.forward(&rhp_model::synthetic::batch(2, N, F, 5, &plain));
     assert_eq!(p.mu.dims(), [2, 3, FUTURE_STEPS, 2]);
 }
 
@@ -278,25 +278,25 @@ fn the_risk_field_starts_from_the_windows_parameters() {
     };
     write_windows_with(&w.join("01.parquet"), 40, 1, &params);
     write_intentions(&dir.path().join("intentions").join("highD-k6.parquet"), 6);
-    let one_epoch = |run: &str, init: cli::RiskInit| {
+    let one_epoch = |run: &str, init: stage::RiskInit| {
         let a = TrainRequest {
             epochs: Some(1),
             risk_init: init,
             ..args(dir.path(), run)
         };
-        cli::run(&a).unwrap();
+        stage::run(&a).unwrap();
         TrainConfig::load(RunDir::new(dir.path(), run).config()).unwrap()
     };
-    let from_windows = one_epoch("w", cli::RiskInit::Windows).model.risk;
+    let from_windows = one_epoch("w", stage::RiskInit::Windows).model.risk;
     assert_eq!((from_windows.gy, from_windows.t_star), (2.5, 4.0));
-    let defaults = one_epoch("d", cli::RiskInit::Default).model.risk;
+    let defaults = one_epoch("d", stage::RiskInit::Default).model.risk;
     assert_eq!((defaults.gy, defaults.t_star), (1.4310, 7.5));
     // Everything else resolves the same way: gx, bx at the same speed.
     assert_eq!(
         (from_windows.gx, from_windows.bx),
         (defaults.gx, defaults.bx)
     );
-    let authors = one_epoch("au", cli::RiskInit::Authors).model.risk;
+    let authors = one_epoch("au", stage::RiskInit::Authors).model.risk;
     assert_eq!(
         (
             authors.by,
@@ -309,7 +309,7 @@ fn the_risk_field_starts_from_the_windows_parameters() {
     );
 
     write_windows(&w.join("02.parquet"), 40, 2);
-    let err = cli::run(&args(dir.path(), "mixed")).unwrap_err();
+    let err = stage::run(&args(dir.path(), "mixed")).unwrap_err();
     assert!(
         matches!(&err, rhp_train::Error::Input(m) if m.contains("different risk parameters")),
         "{err}"
@@ -321,14 +321,14 @@ fn the_risk_field_starts_from_the_windows_parameters() {
 fn the_paper_preset_trains_and_resumes_exactly() {
     let dir = store();
     let paper = |run: &str| TrainRequest {
-        preset: rhp_train::model::form::Preset::Paper,
+        preset: rhp_model::rhp::form::Preset::Paper,
         ..args(dir.path(), run)
     };
     let full = paper("paper-full");
-    cli::run(&full).unwrap();
+    stage::run(&full).unwrap();
     let run = RunDir::new(dir.path(), "paper-full");
     let cfg = TrainConfig::load(run.config()).unwrap();
-    assert_eq!(cfg.model.form, rhp_train::model::form::Preset::Paper.form());
+    assert_eq!(cfg.model.form, rhp_model::rhp::form::Preset::Paper.form());
     assert!(!cfg.model.gated_risk_memory);
     let device = Device::flex().autodiff();
     let files = WindowFiles::discover(dir.path(), &["highD".into()]).unwrap();
@@ -373,7 +373,7 @@ fn the_paper_preset_trains_and_resumes_exactly() {
     )
     .unwrap()
     .0;
-    let batch = synthetic::batch(5, N, F, 78, &device.clone().without_autodiff());
+    let batch = rhp_model::synthetic::batch(5, N, F, 78, &device.clone().without_autodiff());
     let diff = host(
         (done.valid().forward(&batch).mu - resumed.valid().forward(&batch).mu)
             .abs()
@@ -398,26 +398,26 @@ fn bad_input_is_an_input_error() {
     let dir = store();
     let mut a = args(dir.path(), "x");
     a.resume = true;
-    let e = cli::run(&a).unwrap_err();
+    let e = stage::run(&a).unwrap_err();
     assert_eq!(e.exit_code(), 2, "{e}");
     let mut a = args(dir.path(), "x");
     a.intentions = None;
-    let e = cli::run(&a).unwrap_err();
+    let e = stage::run(&a).unwrap_err();
     assert!(e.to_string().contains("--intentions"), "{e}");
     let mut a = args(dir.path(), "x");
     a.datasets = vec!["SHRP2".into()];
-    assert_eq!(cli::run(&a).unwrap_err().exit_code(), 2);
+    assert_eq!(stage::run(&a).unwrap_err().exit_code(), 2);
     let mut a = args(dir.path(), "x");
     a.device = "tpu".into();
-    assert_eq!(cli::run(&a).unwrap_err().exit_code(), 2);
+    assert_eq!(stage::run(&a).unwrap_err().exit_code(), 2);
     let mut a = args(dir.path(), "x");
     a.lr = -1.0;
-    assert_eq!(cli::run(&a).unwrap_err().exit_code(), 2);
+    assert_eq!(stage::run(&a).unwrap_err().exit_code(), 2);
     // A windows file of another schema version.
     let bad = dir.path().join("windows").join("highD").join("03.parquet");
     std::fs::write(&bad, b"not parquet").unwrap();
     let a = args(dir.path(), "y");
-    assert_eq!(cli::run(&a).unwrap_err().exit_code(), 2);
+    assert_eq!(stage::run(&a).unwrap_err().exit_code(), 2);
 }
 
 /// CS-LSTM and S-LSTM runs: the same folder, the kind in `config.json`, a killed run resumed
@@ -425,15 +425,18 @@ fn bad_input_is_an_input_error() {
 /// kinematic baselines (CS-LSTM with its six manoeuvre modes, S-LSTM with one).
 #[test]
 fn learned_baseline_runs_train_resume_and_evaluate() {
+    use rhp_model::kind::ModelKind;
     use rhp_train::inference::Checkpoint;
-    use rhp_train::model_kind::{ModelKind, init_model, load_any_run, train_run};
+    use rhp_train::inference::load_any_run;
+    use rhp_train::run::init_model;
+    use rhp_train::stage::train_run;
     let dir = store();
     for (kind, modes) in [(ModelKind::CsLstm, 6), (ModelKind::SLstm, 1)] {
         let name = kind.name();
         let mut a = args(dir.path(), name);
         a.model = kind;
         a.intentions = None;
-        let summary = cli::run(&a).unwrap();
+        let summary = stage::run(&a).unwrap();
         assert_eq!((summary.steps, summary.epochs), (14, 2), "{name}");
         let run = RunDir::new(dir.path(), name);
         let cfg = run.read_config().unwrap();
@@ -480,7 +483,7 @@ fn learned_baseline_runs_train_resume_and_evaluate() {
         .unwrap();
         assert_eq!((s.steps, s.steps_this_call), (14, 4), "{name}");
         let plain = Device::flex();
-        let batch = synthetic::batch(5, N, F, 77, &plain);
+        let batch = rhp_model::synthetic::batch(5, N, F, 77, &plain);
         let (_, full) = load_any_run(dir.path(), name, Checkpoint::Last, &plain).unwrap();
         let (_, resumed) =
             load_any_run(dir.path(), &killed_name, Checkpoint::Last, &plain).unwrap();
@@ -509,7 +512,7 @@ fn learned_baseline_runs_train_resume_and_evaluate() {
             split: "test".into(),
             datasets: None,
             checkpoint: Some(Checkpoint::Best),
-            baselines: vec![rhp_train::eval::baselines::Baseline::ConstantVelocity],
+            baselines: vec![rhp_train::kinematic::Baseline::ConstantVelocity],
             batch: 4,
             device: "cpu".into(),
             plot_windows: 0,

@@ -4,15 +4,15 @@
 //! `mesa-vulkan-drivers`, installed by `pipelines/setup.sh`). Every GPU backend runs the
 //! model's composed operations (the fused kernels are Flex's alone), so this is the path the
 //! CUDA build takes too. The run starts from the same weights as the same run on Flex
-//! (`cli::fresh` draws them on Flex), sees the same batches, and its losses must agree with
+//! (`stage::fresh` draws them on Flex), sees the same batches, and its losses must agree with
 //! Flex's; `rhp-eval` then evaluates it on wgpu, against the Flex run's evaluation on the CPU.
 //!
 //! `cargo test -p rhp-train --features wgpu --test wgpu_lavapipe` (run by `.ci/run`).
 #![cfg(feature = "wgpu")]
-use rhp_train::cli::{self, TrainRequest};
-use rhp_train::eval::baselines::Baseline;
 use rhp_train::eval::stage::EvalOptions;
+use rhp_train::kinematic::Baseline;
 use rhp_train::run::{RunDir, read_log};
+use rhp_train::stage::{self, TrainRequest};
 use rhp_train::synthetic;
 
 /// Relative difference of the losses allowed at each step: the composed f32 operations on
@@ -61,10 +61,10 @@ fn a_wgpu_run_trains_and_evaluates_like_the_flex_run() {
     synthetic::write_intentions(&store.join("intentions").join("highD-k100.parquet"), 100).unwrap();
 
     let t = std::time::Instant::now();
-    let flex = cli::run(&args(store, "flex", "cpu")).unwrap();
+    let flex = stage::run(&args(store, "flex", "cpu")).unwrap();
     let flex_s = t.elapsed().as_secs_f64();
     let t = std::time::Instant::now();
-    let gpu = cli::run(&args(store, "gpu", "wgpu")).unwrap();
+    let gpu = stage::run(&args(store, "gpu", "wgpu")).unwrap();
     let gpu_s = t.elapsed().as_secs_f64();
     eprintln!("Flex run {flex_s:.1} s, wgpu (lavapipe) run {gpu_s:.1} s");
     assert_eq!((flex.steps, gpu.steps), (3, 3));

@@ -8,10 +8,10 @@ use crate::mutate::{corrupt_binary, mutate_json};
 use crate::{Outcome, Target, Verdict};
 use rand::RngExt;
 use rand_chacha::ChaCha8Rng;
-use rhp_train::cli::TrainRequest;
 use rhp_train::inference::Checkpoint;
-use rhp_train::model_kind::load_any_run;
+use rhp_train::inference::load_any_run;
 use rhp_train::run::{RunDir, load_checkpoint, load_intentions};
+use rhp_train::stage::TrainRequest;
 use std::path::{Path, PathBuf};
 
 /// The checkpoints target.
@@ -58,7 +58,7 @@ impl CheckpointsTarget {
             threads: Some(1),
             ..TrainRequest::new(&store, "r")
         };
-        rhp_train::cli::run(&args).map_err(|e| e.to_string())?;
+        rhp_train::stage::run(&args).map_err(|e| e.to_string())?;
         let mut files = Vec::new();
         walk(&store, &store.join("runs/r"), &mut files)?;
         // The training log is not read by either loader.

@@ -38,7 +38,7 @@ impl Target for IntentionsTarget {
         put(&path, &bytes);
         let read = rhp_schemas::intentions::read_intentions(&path)
             .map_err(|e| e.to_string())
-            .and_then(|_| rhp_train::cli::read_intentions(&path).map_err(|e| e.to_string()));
+            .and_then(|_| rhp_train::stage::read_intentions(&path).map_err(|e| e.to_string()));
         let verdict = match read {
             Err(m) => Verdict::Rejected(m),
             Ok(v) if v.iter().any(|x| !x.is_finite()) => {

@@ -32,7 +32,7 @@ impl WindowsTarget {
 /// Opens `path` as the loader does and streams every split to the end.
 fn load(path: &Path) -> Result<usize, String> {
     let files = WindowFiles::open(vec![path.to_path_buf()]).map_err(|e| e.to_string())?;
-    rhp_train::cli::windows_risk_params(&files).map_err(|e| e.to_string())?;
+    rhp_train::stage::windows_risk_params(&files).map_err(|e| e.to_string())?;
     let mut rows = 0;
     for split in ["train", "val", "test"] {
         let mut stream = files.stream(StreamOptions {

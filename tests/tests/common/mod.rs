@@ -226,8 +226,8 @@ pub fn cluster_options(store: &Path, wait: bool) -> rhp_cluster::stage::ClusterO
 
 /// The training arguments of the fault tests: a tiny RHP model (D = 16, 3 modes) on the highD
 /// windows of `store` with `intentions`, one thread, 2 epochs at batch 16, no step checkpoints.
-pub fn train_args(store: &Path, intentions: &str, run: &str) -> rhp_train::cli::TrainRequest {
-    rhp_train::cli::TrainRequest {
+pub fn train_args(store: &Path, intentions: &str, run: &str) -> rhp_train::stage::TrainRequest {
+    rhp_train::stage::TrainRequest {
         intentions: Some(intentions.into()),
         epochs: Some(2),
         batch: 16,
@@ -237,7 +237,7 @@ pub fn train_args(store: &Path, intentions: &str, run: &str) -> rhp_train::cli::
         seed: 3,
         shuffle_buffer: 64,
         threads: Some(1),
-        ..rhp_train::cli::TrainRequest::new(store, run)
+        ..rhp_train::stage::TrainRequest::new(store, run)
     }
 }
 
@@ -341,16 +341,16 @@ pub fn cluster_and_train_for_eval(store: &Path, k: usize) {
         wait_for_lock: true,
     })
     .unwrap();
-    let train = rhp_train::cli::TrainRequest {
+    let train = rhp_train::stage::TrainRequest {
         intentions: Some(name),
         epochs: Some(1),
         batch: 32,
         d_model: 16,
         modes: 3,
         seed: 5,
-        ..rhp_train::cli::TrainRequest::new(store, "r")
+        ..rhp_train::stage::TrainRequest::new(store, "r")
     };
-    rhp_train::cli::run(&train).unwrap();
+    rhp_train::stage::run(&train).unwrap();
 }
 
 /// The repository's root (the folder above `tests/`).

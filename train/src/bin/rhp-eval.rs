@@ -5,14 +5,14 @@
 //! home.
 use clap::builder::TypedValueParser;
 use clap::{Args, Parser, Subcommand};
+use rhp_kernels::Kernels;
 use rhp_train::error::Error;
-use rhp_train::eval::baselines::Baseline;
 use rhp_train::eval::commands::{CompareOptions, PlotOptions, compare, plot_window};
 use rhp_train::eval::seeds::{SeedsOptions, format_seed_tables, seeds};
 use rhp_train::eval::stage::{EvalOptions, SummaryRow, run};
 use rhp_train::eval::tables::format_tables;
-use rhp_train::fused::Kernels;
 use rhp_train::inference::Checkpoint;
+use rhp_train::kinematic::Baseline;
 use std::path::PathBuf;
 
 /// The defaults of an evaluation.
@@ -183,7 +183,7 @@ fn run_command(cli: EvalCli) -> Result<i32, Error> {
     match cli.command {
         None => {
             let json = cli.eval.json;
-            rhp_train::fused::set_kernels(cli.eval.kernels);
+            rhp_kernels::set_kernels(cli.eval.kernels);
             let report = run(&cli.eval.options()?)?;
             for f in &report.stage.failed {
                 eprintln!("failed: {}: {}", f.unit, f.error);

@@ -2,11 +2,11 @@
 //! one window ([`plot_window`]) and put the tables of several runs side by side ([`compare`],
 //! the ablation table); `seeds` is [`crate::eval::seeds::seeds`].
 use crate::error::{Error, Result};
-use crate::eval::baselines::Baseline;
 use crate::eval::column;
-use crate::eval::metrics::window_metrics;
 use crate::eval::plots::{self, Figure, WindowPlot};
 use crate::eval::stage::{SummaryRow, WindowParts, eval_dir, read_run_summary, window_parts};
+use crate::kinematic::Baseline;
+use crate::metrics::window_metrics;
 use arrow::array::{
     AsArray, FixedSizeListArray, Float64Array, Int32Array, Int64Array, StringArray,
 };

@@ -7,9 +7,7 @@
 //! method, dataset, group, convention and horizon) and `plots/` (SVG and PNG); `rhp-eval seeds`
 //! writes `seed_summary` (the spread over seeds of several runs) where it is told. The
 //! artifacts' schemas are `rhp_schemas::evaluation`.
-pub mod baselines;
 pub mod commands;
-pub mod metrics;
 pub mod plots;
 pub mod seeds;
 pub mod stage;

@@ -3,9 +3,9 @@
 //! its mean and sample standard deviation over the set, printed as Table I and Tables III/IV
 //! with `mean +- std`, and written as the `seed_summary` artifact.
 use crate::error::{Error, Result};
-use crate::eval::baselines::Baseline;
-use crate::eval::metrics::Convention;
 use crate::eval::stage::{SummaryRow, read_run_summary};
+use crate::kinematic::Baseline;
+use crate::metrics::Convention;
 use arrow::array::{ArrayRef, Float64Array, Int32Array, Int64Array, RecordBatch, StringArray};
 use serde::Serialize;
 use std::collections::BTreeMap;

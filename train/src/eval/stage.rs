@@ -5,12 +5,11 @@
 //! configuration mean no work.
 use crate::data::{Chunk, HostBatch, LOADER_COLUMNS, WindowFiles, read_columns};
 use crate::error::{Error, Result};
-use crate::eval::baselines::Baseline;
 use crate::eval::column;
-use crate::eval::metrics::{Convention, Summary, WindowMetrics, groups, window_metrics};
 use crate::eval::plots::{self, Figure, ProfilePoint, WeightGroup, WindowPlot};
 use crate::inference::Checkpoint;
-use crate::model::Prediction;
+use crate::kinematic::Baseline;
+use crate::metrics::{Convention, Summary, WindowMetrics, groups, window_metrics};
 use crate::run::RunDir;
 use arrow::array::{
     ArrayRef, BooleanArray, FixedSizeListArray, Float32Array, Float64Array, Int32Array, Int64Array,
@@ -19,6 +18,7 @@ use arrow::array::{
 use arrow::buffer::NullBuffer;
 use arrow::datatypes::{DataType, Field, SchemaRef};
 use burn::prelude::*;
+use rhp_model::Prediction;
 use rhp_schemas::enums::Dataset;
 use rhp_schemas::evaluation::{self as schema, HORIZONS_S};
 use rhp_schemas::features::{FUTURE_STEPS, HISTORY_STEPS};
@@ -183,7 +183,7 @@ pub fn run(options: &EvalOptions) -> Result<EvalReport> {
     };
     // An unknown device is refused before any work (and before the unit, whose failures are
     // reported as a failed unit).
-    crate::cli::plain_device(&options.device)?;
+    crate::device::plain_device(&options.device)?;
     let run_dir = RunDir::new(&options.store, &options.run);
     // An imported run of the authors' checkpoints (rhp-train import-authors) has its own files.
     let authors_run = crate::authors::run::is_authors_run(&run_dir.root);
@@ -869,7 +869,7 @@ fn window_plot(
 /// default ([`EvalOptions::checkpoint`]).
 fn checkpoint_of(options: &EvalOptions, cfg: &crate::run::TrainConfig) -> Checkpoint {
     options.checkpoint.unwrap_or(match cfg.kind {
-        crate::model_kind::ModelKind::Authors => Checkpoint::Last,
+        rhp_model::kind::ModelKind::Authors => Checkpoint::Last,
         _ => Checkpoint::Best,
     })
 }
@@ -879,7 +879,7 @@ fn checkpoint_of(options: &EvalOptions, cfg: &crate::run::TrainConfig) -> Checkp
 // One per evaluation, moved once: the size of the trained model's variant does not matter.
 #[allow(clippy::large_enum_variant)]
 enum EvalModel {
-    Trained(crate::model_kind::AnyModel, Device),
+    Trained(rhp_model::kind::AnyModel, Device),
     Authors(Box<crate::authors::run::AuthorsPredictor>),
 }
 
@@ -906,7 +906,7 @@ impl EvalModel {
         }
         // A run of any kind, labelled by the run's name.
         let (_cfg, model) =
-            crate::model_kind::load_any_run(&options.store, &options.run, which, device)?;
+            crate::inference::load_any_run(&options.store, &options.run, which, device)?;
         use burn::module::Module;
         Ok(Self::Trained(model.valid(), plain.clone()))
     }
@@ -1087,7 +1087,7 @@ fn evaluate(
     dir: &Path,
     config_json: &str,
 ) -> Result<(Vec<Output>, Vec<PathBuf>)> {
-    let device = crate::cli::device(&options.device)?;
+    let device = crate::device::device(&options.device)?;
     let plain = device.clone().without_autodiff();
     let mut model = EvalModel::load(options, &device, &plain)?;
     let n = files.neighbours;

@@ -3,8 +3,8 @@
 //! crash / near-crash / safe. Every table is in the paper's convention
 //! ([`Convention::Paper`]); Table I is printed again in the per-horizon-minimum convention,
 //! each labelled.
-use crate::eval::metrics::Convention;
 use crate::eval::stage::SummaryRow;
+use crate::metrics::Convention;
 use std::fmt::Write;
 
 /// Group columns of the second table, in order (those without windows are left out).
@@ -67,7 +67,7 @@ fn table_one_title(convention: Convention) -> &'static str {
 /// Both tables for `rows` (methods in their order of appearance), as text.
 ///
 /// ```
-/// use rhp_train::eval::metrics::Convention;
+/// use rhp_train::metrics::Convention;
 /// use rhp_train::eval::stage::SummaryRow;
 /// use rhp_train::eval::tables::format_tables;
 /// let rows: Vec<SummaryRow> = (1..=5)
@@ -85,7 +85,7 @@ fn table_one_title(convention: Convention) -> &'static str {
 pub fn format_tables(rows: &[SummaryRow]) -> String {
     // Models first (in their order of appearance), then the baselines.
     let mut methods = ordered(rows.iter().map(|r| r.method.clone()));
-    methods.sort_by_key(|m| crate::eval::baselines::Baseline::parse(m).is_some());
+    methods.sort_by_key(|m| crate::kinematic::Baseline::parse(m).is_some());
     let mut datasets = ordered(rows.iter().map(|r| r.dataset.clone()));
     // `all` last, and only when it adds something (several datasets).
     datasets.retain(|d| d != "all");
