@@ -62,6 +62,15 @@ fn args(store: &Path, run: &str) -> TrainRequest {
     }
 }
 
+/// Held by every test here that trains: the device's random generator is one per process and a
+/// baseline draws its lazily initialised parameters at its first forward pass, so two runs
+/// training at once in one test binary draw from each other's seed, and their exact-resume
+/// comparisons fail under load. One run at a time keeps each run's draws its own.
+fn one_run_at_a_time() -> std::sync::MutexGuard<'static, ()> {
+    static RUNS: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    RUNS.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
+}
+
 #[test]
 fn loader_streams_each_split_window_once_per_epoch() {
     let dir = store();
@@ -128,6 +137,7 @@ fn loader_streams_each_split_window_once_per_epoch() {
 
 #[test]
 fn a_run_writes_its_folder_and_resumes_exactly() {
+    let _one = one_run_at_a_time();
     let dir = store();
     let a = args(dir.path(), "full");
     let summary = stage::run(&a).unwrap();
@@ -268,6 +278,7 @@ fn a_run_writes_its_folder_and_resumes_exactly() {
 /// parameter sets are refused.
 #[test]
 fn the_risk_field_starts_from_the_windows_parameters() {
+    let _one = one_run_at_a_time();
     let dir = tempfile::tempdir().unwrap();
     let w = dir.path().join("windows").join("highD");
     std::fs::create_dir_all(&w).unwrap();
@@ -319,6 +330,7 @@ fn the_risk_field_starts_from_the_windows_parameters() {
 /// `--preset paper` trains, checkpoints and resumes like the default.
 #[test]
 fn the_paper_preset_trains_and_resumes_exactly() {
+    let _one = one_run_at_a_time();
     let dir = store();
     let paper = |run: &str| TrainRequest {
         preset: rhp_model::rhp::form::Preset::Paper,
@@ -395,6 +407,7 @@ fn the_paper_preset_trains_and_resumes_exactly() {
 
 #[test]
 fn bad_input_is_an_input_error() {
+    let _one = one_run_at_a_time();
     let dir = store();
     let mut a = args(dir.path(), "x");
     a.resume = true;
@@ -425,6 +438,7 @@ fn bad_input_is_an_input_error() {
 /// kinematic baselines (CS-LSTM with its six manoeuvre modes, S-LSTM with one).
 #[test]
 fn learned_baseline_runs_train_resume_and_evaluate() {
+    let _one = one_run_at_a_time();
     use rhp_model::kind::ModelKind;
     use rhp_train::inference::Checkpoint;
     use rhp_train::inference::load_any_run;
