@@ -414,7 +414,7 @@ fn check_parquet(store: &Path, rel: &Path, recorded_rows: Option<u64>, report: &
         probe.metadata().file_metadata().key_value_metadata(),
         SCHEMA_KEY,
     );
-    let Some(artifact) = rhp_schemas::store::Store::artifact_at(rel, probe.schema()) else {
+    let Some(artifact) = rhp_schemas::catalog::artifact_at(rel, probe.schema()) else {
         report.problem(format!(
             "no artifact lives here (schema tag {})",
             tag.as_deref().unwrap_or("none")
@@ -505,7 +505,7 @@ mod tests {
     fn artifacts_follow_from_the_place_in_the_store() {
         let empty = Schema::empty();
         let tag =
-            |p: &str| rhp_schemas::store::Store::artifact_at(Path::new(p), &empty).map(|a| a.tag());
+            |p: &str| rhp_schemas::catalog::artifact_at(Path::new(p), &empty).map(|a| a.tag());
         assert_eq!(tag("tracks/highD/01.parquet").as_deref(), Some("tracks/1"));
         assert_eq!(
             tag("tracks/highD/recordings/01.parquet").as_deref(),
@@ -530,7 +530,7 @@ mod tests {
         assert_eq!(tag("windows/highD/01.parquet"), None);
         let w = rhp_schemas::features::windows_schema(3);
         assert_eq!(
-            rhp_schemas::store::Store::artifact_at(Path::new("windows/highD/01.parquet"), &w)
+            rhp_schemas::catalog::artifact_at(Path::new("windows/highD/01.parquet"), &w)
                 .map(|a| a.columns.len()),
             Some(rhp_schemas::features::windows(3).columns.len())
         );

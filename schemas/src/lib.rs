@@ -8,7 +8,8 @@
 //! - [`features`]: the `risk` and `windows` artifacts written by `rhp-features`;
 //! - [`runs`]: the `train_log` of a training run;
 //! - [`evaluation`]: the `predictions`, `metrics` and `summary` artifacts written by `rhp-eval`;
-//! - [`store`]: the store's layout, the path of every artifact and the way back;
+//! - [`store`]: the store's layout, the path of every artifact, and [`catalog`]: the way back
+//!   (from a file's place to the artifact it must be);
 //! - [`risk`]: the risk field's parameters (one type, one set of defaults);
 //! - [`enums`]: dataset, split, scenario and agent class;
 //! - [`manifest`] and [`stage`]: incremental runs (what each output was made from, which units to
@@ -27,6 +28,7 @@
 #![deny(missing_docs)]
 
 pub mod artifact;
+pub mod catalog;
 pub mod atomic;
 pub mod cli;
 pub mod enums;

@@ -1,5 +1,7 @@
-//! The store's layout, in one place: where every artifact of every stage lives, and the way
-//! back from a file's place to the artifact it must be (what `rhp-check` validates).
+//! The store's layout, in one place: where every artifact of every stage lives. The way back,
+//! from a file's place to the artifact it must be (what `rhp-check` validates), is
+//! [`crate::catalog`]: it names every artifact module, which this module, below them (their
+//! readers and the runtime take their folders from here), must not.
 //!
 //! ```text
 //! store/
@@ -20,12 +22,7 @@
 //! let store = Store::new("store");
 //! let path = store.windows("highD", "01");
 //! assert_eq!(path, std::path::Path::new("store/windows/highD/01.parquet"));
-//! let rel = path.strip_prefix(store.root()).unwrap();
-//! let artifact = Store::artifact_at(rel, &rhp_schemas::features::windows_schema(8)).unwrap();
-//! assert_eq!(artifact.tag(), "windows/1");
 //! ```
-use crate::artifact::Artifact;
-use crate::{evaluation, events, features, intentions, runs, tracks};
 use std::path::{Path, PathBuf};
 
 /// Folder of the `tracks` artifacts (and of the ingest's manifest).
@@ -136,31 +133,6 @@ impl Store {
     /// `<stage>/`: where a stage keeps its manifest and lock.
     pub fn stage_dir(&self, stage: &str) -> PathBuf {
         self.root.join(stage)
-    }
-
-    /// The artifact a Parquet file at `relative` (a path inside the store) must be, from its
-    /// place; windows take their neighbour count from the file's own `schema`. `None` for a
-    /// place no artifact lives at.
-    pub fn artifact_at(relative: &Path, schema: &arrow::datatypes::Schema) -> Option<Artifact> {
-        let parts: Vec<String> = relative
-            .components()
-            .map(|c| c.as_os_str().to_string_lossy().into_owned())
-            .collect();
-        let parts: Vec<&str> = parts.iter().map(String::as_str).collect();
-        match parts.as_slice() {
-            [TRACKS, _, _] => Some(tracks::tracks()),
-            [TRACKS, "highD", RECORDINGS, _] => Some(tracks::recordings()),
-            [TRACKS, "SHRP2", EVENTS, _] => Some(events::events()),
-            [RISK, _, _] => Some(features::risk()),
-            [WINDOWS, _, _] => features::windows_neighbours(schema).map(features::windows),
-            [INTENTIONS, _] => Some(intentions::intentions()),
-            [RUNS, _, "train_log.parquet"] => Some(runs::train_log()),
-            [EVAL, _, _, "predictions.parquet"] => Some(evaluation::predictions()),
-            [EVAL, _, _, "metrics.parquet"] => Some(evaluation::metrics()),
-            [EVAL, _, _, "summary.parquet"] => Some(evaluation::summary()),
-            [ABLATION, _] => Some(evaluation::seed_summary()),
-            _ => None,
-        }
     }
 }
 
@@ -283,40 +255,6 @@ fn parquet(stem: &str) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    /// Every path the store names is where `artifact_at` finds the artifact it holds.
-    #[test]
-    fn every_named_path_decodes_to_its_artifact() {
-        let store = Store::new("/s");
-        let w = features::windows_schema(3);
-        let cases = [
-            (store.tracks("highD", "01"), tracks::tracks()),
-            (store.recordings("01"), tracks::recordings()),
-            (store.events("Crash"), events::events()),
-            (store.risk("SHRP2", "Crash"), features::risk()),
-            (store.windows("highD", "01"), features::windows(3)),
-            (store.intentions("highD-k100"), intentions::intentions()),
-            (
-                store.run("demo").join("train_log.parquet"),
-                runs::train_log(),
-            ),
-            (
-                store.eval("demo", "test").join("summary.parquet"),
-                evaluation::summary(),
-            ),
-            (store.ablation("highD"), evaluation::seed_summary()),
-        ];
-        for (path, artifact) in cases {
-            let rel = path.strip_prefix(store.root()).unwrap();
-            let got = Store::artifact_at(rel, &w).map(|a| a.tag());
-            assert_eq!(got, Some(artifact.tag()), "{}", path.display());
-        }
-        assert_eq!(
-            store.windows("highD", "01"),
-            Path::new("/s/windows/highD/01.parquet")
-        );
-        assert!(Store::artifact_at(Path::new("runs/demo/config.json"), &w).is_none());
-    }
 
     /// The errors for missing inputs name the path, list what exists and are bad input.
     #[test]
