@@ -30,9 +30,9 @@ pub use rhp_schemas::{Error, Result};
 
 use arrow::array::RecordBatch;
 use rhp_schemas::artifact::SCHEMA_KEY;
-use rhp_schemas::atomic::TEMP_MARKER;
-use rhp_schemas::manifest::{FileRecord, MANIFEST_FILE, Manifest, hash_file};
-use rhp_schemas::parquet_io::{key_value, open_unverified};
+use rhp_schemas::runtime::atomic::TEMP_MARKER;
+use rhp_schemas::runtime::manifest::{FileRecord, MANIFEST_FILE, Manifest, hash_file};
+use rhp_schemas::runtime::parquet_io::{key_value, open_unverified};
 use serde::Serialize;
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
@@ -541,7 +541,7 @@ mod tests {
     fn a_missing_store_is_bad_usage_and_an_empty_one_is_clean() {
         let dir = tempfile::tempdir().unwrap();
         let err = check_store(&dir.path().join("nope")).unwrap_err();
-        assert_eq!(rhp_schemas::stage::UnitError::exit_code(&err), 2);
+        assert_eq!(rhp_schemas::runtime::stage::UnitError::exit_code(&err), 2);
         assert!(err.to_string().contains("nope: no such store"), "{err}");
         std::fs::create_dir_all(dir.path().join("runs/r1")).unwrap();
         let report = check_store(dir.path()).unwrap();
@@ -585,7 +585,7 @@ mod tests {
         let mut m = Manifest::new("tracks");
         m.units.insert(
             "highD/02".into(),
-            rhp_schemas::manifest::UnitRecord {
+            rhp_schemas::runtime::manifest::UnitRecord {
                 code_version: "v".into(),
                 config_hash: "c".into(),
                 inputs: vec![],

@@ -40,5 +40,5 @@ fn run(args: &Args) -> Result<i32, rhp_check::Error> {
 
 fn main() -> ExitCode {
     let args = Args::parse();
-    rhp_schemas::cli::exit("rhp-check", run(&args))
+    rhp_schemas::runtime::cli::exit("rhp-check", run(&args))
 }

@@ -7,7 +7,7 @@ use arrow::datatypes::{DataType, Field, Float32Type, Int32Type};
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 use rhp_check::check_store;
 use rhp_schemas::enums::{Dataset, Split};
-use rhp_schemas::manifest::{FileRecord, Manifest};
+use rhp_schemas::runtime::manifest::{FileRecord, Manifest};
 use std::path::Path;
 use std::process::Command;
 use std::sync::Arc;
@@ -203,7 +203,7 @@ fn a_sound_store_checks_clean_and_each_damage_is_named() {
     let target = store.join("windows/highD/01.parquet");
     let builder =
         ParquetRecordBatchReaderBuilder::try_new(std::fs::File::open(&target).unwrap()).unwrap();
-    let config = rhp_schemas::parquet_io::key_value(
+    let config = rhp_schemas::runtime::parquet_io::key_value(
         builder.metadata().file_metadata().key_value_metadata(),
         rhp_schemas::artifact::CONFIG_KEY,
     )
@@ -243,11 +243,11 @@ fn a_sound_store_checks_clean_and_each_damage_is_named() {
     let mut columns = all.columns().to_vec();
     columns[idx] = list;
     let broken = RecordBatch::try_new(schema.clone(), columns).unwrap();
-    rhp_schemas::parquet_io::write_batches(
+    rhp_schemas::runtime::parquet_io::write_batches(
         &target,
         &schema,
         &[broken],
-        &rhp_schemas::parquet_io::WriteOptions {
+        &rhp_schemas::runtime::parquet_io::WriteOptions {
             config_json: config,
             ..Default::default()
         },
@@ -276,7 +276,7 @@ fn a_sound_store_checks_clean_and_each_damage_is_named() {
     copy(&clean, &store);
     let temp = format!(
         "risk/highD/.01.parquet{}4242-0",
-        rhp_schemas::atomic::TEMP_MARKER
+        rhp_schemas::runtime::atomic::TEMP_MARKER
     );
     std::fs::write(store.join(&temp), b"partial").unwrap();
     assert!(problems_of(&store, &temp).contains("temporary file"));

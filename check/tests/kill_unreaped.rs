@@ -1,7 +1,7 @@
 //! A writer killed and left unreaped (a zombie: its parent has not waited on it, as under a
 //! container without an init) must not keep its temporary files alive: the next run of the
 //! stage removes them and `rhp-check` finds the store clean (issue 27). The liveness of a
-//! writer is the lock it holds on its temporary file (`rhp_schemas::atomic`), which the kernel
+//! writer is the lock it holds on its temporary file (`rhp_schemas::runtime::atomic`), which the kernel
 //! releases when the process dies; the PID in the file's name stays in use while the zombie
 //! lasts and must not count.
 //!
@@ -10,7 +10,7 @@
 //! soon as a temporary file of a write appears in the store, and not waited on; the test checks
 //! that the child is a zombie with its temporary file still there, re-runs the stage (in this
 //! process, the zombie's parent) and requires `rhp_check::check_store` to find no problem.
-use rhp_schemas::atomic::TEMP_MARKER;
+use rhp_schemas::runtime::atomic::TEMP_MARKER;
 use rhp_schemas::enums::{Dataset, Split};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};

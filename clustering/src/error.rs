@@ -38,7 +38,7 @@ impl Error {
     }
 }
 
-impl rhp_schemas::stage::UnitError for Error {
+impl rhp_schemas::runtime::stage::UnitError for Error {
     fn is_bad_input(&self) -> bool {
         Error::is_bad_input(self)
     }

@@ -63,11 +63,11 @@ struct Args {
 
 fn main() -> std::process::ExitCode {
     let args = Args::parse();
-    rhp_schemas::cli::exit("rhp-cluster", cluster(args))
+    rhp_schemas::runtime::cli::exit("rhp-cluster", cluster(args))
 }
 
 fn cluster(args: Args) -> rhp_cluster::Result<i32> {
-    rhp_schemas::cli::init_threads(args.threads)?;
+    rhp_schemas::runtime::cli::init_threads(args.threads)?;
     let json = args.json;
     let options = ClusterOptions {
         store: args.store,
@@ -87,5 +87,5 @@ fn cluster(args: Args) -> rhp_cluster::Result<i32> {
         export: args.export,
         wait_for_lock: !args.no_wait,
     };
-    Ok(rhp_schemas::stage::finish(&run(&options)?, json))
+    Ok(rhp_schemas::runtime::stage::finish(&run(&options)?, json))
 }

@@ -10,7 +10,7 @@ use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rhp_schemas::enums::Split;
 use rhp_schemas::features::{FUTURE_STEPS, HORIZON_STEPS, windows, windows_neighbours};
-use rhp_schemas::parquet_io::open_checked;
+use rhp_schemas::runtime::parquet_io::open_checked;
 use std::fs::File;
 use std::path::{Path, PathBuf};
 
@@ -103,7 +103,7 @@ pub fn sample_windows(files: &[PathBuf], split: Split, max: usize, seed: u64) ->
     let mut row = vec![0.0f32; ROW];
     for path in files {
         // A panic of the Parquet decoder on corrupt pages is an error naming the file.
-        rhp_schemas::parquet_io::guard_decode(path, || {
+        rhp_schemas::runtime::parquet_io::guard_decode(path, || {
             sample_file(path, split, &mut reservoir, &mut row)
         })?;
     }
@@ -236,7 +236,7 @@ pub fn write_npy(path: &Path, rows: &[f32], width: usize) -> Result<()> {
     for v in rows {
         bytes.extend_from_slice(&v.to_le_bytes());
     }
-    rhp_schemas::atomic::write_bytes_atomic(path, &bytes)?;
+    rhp_schemas::runtime::atomic::write_bytes_atomic(path, &bytes)?;
     Ok(())
 }
 

@@ -1,5 +1,5 @@
 //! The `rhp-cluster` stage: one unit per intentions name, run through the shared incremental
-//! runner (`rhp_schemas::stage::run_units`), chained to the windows through the windows files'
+//! runner (`rhp_schemas::runtime::stage::run_units`), chained to the windows through the windows files'
 //! content and the windows manifest's hash.
 use crate::kmeans::{Clustering, KMeansConfig, kmeans};
 use crate::sample::{POSITIONS, ROW, Sample, sample_windows, write_npy};
@@ -14,9 +14,9 @@ use rhp_schemas::intentions::{
     ENDPOINT_LEN, INTENTIONS_STAGE, INTENTIONS_VERSION, IntentionsMeta, IntentionsResult, PATH_LEN,
     intentions_schema,
 };
-use rhp_schemas::manifest::Manifest;
-use rhp_schemas::parquet_io::{WriteOptions, write_batches};
-use rhp_schemas::stage::{Output, StageOptions, Summary, Unit, run_units};
+use rhp_schemas::runtime::manifest::Manifest;
+use rhp_schemas::runtime::parquet_io::{WriteOptions, write_batches};
+use rhp_schemas::runtime::stage::{Output, StageOptions, Summary, Unit, run_units};
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -107,7 +107,7 @@ pub fn windows_hash(store: &Path, datasets: &[Dataset]) -> Result<String> {
         return Ok("none".into());
     }
     let parts: Vec<String> = prefixes.iter().map(|p| manifest.hash_of(p)).collect();
-    Ok(rhp_schemas::manifest::hash_str(&parts.join(",")))
+    Ok(rhp_schemas::runtime::manifest::hash_str(&parts.join(",")))
 }
 
 fn check_name(name: &str) -> Result<()> {

@@ -11,7 +11,7 @@ use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rhp_schemas::enums::Split;
 use rhp_schemas::features::{FUTURE_STEPS, WINDOW_HZ, windows_schema};
-use rhp_schemas::parquet_io::{WriteOptions, write_batches};
+use rhp_schemas::runtime::parquet_io::{WriteOptions, write_batches};
 use std::path::Path;
 use std::sync::Arc;
 

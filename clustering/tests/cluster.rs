@@ -153,7 +153,7 @@ fn same_seed_same_intentions_and_output_reads_back() {
         run(&options(dir.path(), 8, 42, Engine::Fast)).unwrap();
         let path = intentions_path(dir.path(), "highD-k8");
         // The documented schema: tag, columns, types, tensor shapes.
-        let builder = rhp_schemas::parquet_io::open_checked(&path, &intentions()).unwrap();
+        let builder = rhp_schemas::runtime::parquet_io::open_checked(&path, &intentions()).unwrap();
         let expected = intentions_schema();
         for f in expected.fields() {
             let got = builder.schema().field_with_name(f.name()).unwrap();

@@ -18,7 +18,7 @@ fn main() {
     let assembler = Assembler::new(&source, n).expect("assembler");
     let open_s = t.elapsed().as_secs_f64();
     let batches =
-        rhp_schemas::parquet_io::read_checked(&path, &rhp_schemas::features::windows_keys(n))
+        rhp_schemas::runtime::parquet_io::read_checked(&path, &rhp_schemas::features::windows_keys(n))
             .expect("keys file");
     let t = Instant::now();
     let mut rows = 0;

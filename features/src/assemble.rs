@@ -10,7 +10,7 @@
 //! let keys_file = std::path::Path::new("store/windows/highD/01.parquet");
 //! let source = RiskSource::for_keys_file(keys_file).unwrap();
 //! let assembler = Assembler::new(&source, 30).unwrap();
-//! for batch in rhp_schemas::parquet_io::read_checked(
+//! for batch in rhp_schemas::runtime::parquet_io::read_checked(
 //!     keys_file,
 //!     &rhp_schemas::features::windows_keys(30),
 //! )

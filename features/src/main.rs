@@ -3,7 +3,7 @@ use clap::Parser;
 use rhp_features::stage::{FeaturesConfig, Preset, run};
 use rhp_schemas::enums::{Anchors, Dataset, NeighbourSelection, WindowsLayout};
 use rhp_schemas::risk::RiskParams;
-use rhp_schemas::stage::Shard;
+use rhp_schemas::runtime::stage::Shard;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -66,7 +66,7 @@ struct Args {
 
 fn main() -> ExitCode {
     let args = Args::parse();
-    rhp_schemas::cli::exit("rhp-features", real_main(&args))
+    rhp_schemas::runtime::cli::exit("rhp-features", real_main(&args))
 }
 
 fn real_main(args: &Args) -> rhp_features::Result<i32> {
@@ -97,7 +97,7 @@ fn real_main(args: &Args) -> rhp_features::Result<i32> {
         config.params = RiskParams::load(p)?;
     }
     config.validate()?;
-    rhp_schemas::cli::init_threads(args.threads)?;
+    rhp_schemas::runtime::cli::init_threads(args.threads)?;
     let summary = run(&config)?;
     for line in summary.lines() {
         eprintln!("{line}");

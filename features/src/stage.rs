@@ -12,9 +12,9 @@ use rhp_schemas::enums::{Dataset, Scenario};
 use rhp_schemas::events::events;
 use rhp_schemas::features::{PAPER_NEIGHBOURS, Sampling};
 use rhp_schemas::features::{risk, windows, windows_keys, windows_keys_schema};
-use rhp_schemas::parquet_io::{WriteOptions, write_batches};
+use rhp_schemas::runtime::parquet_io::{WriteOptions, write_batches};
 use rhp_schemas::risk::RiskParams;
-use rhp_schemas::stage::{Output, Shard, StageOptions, Summary, Unit, run_units};
+use rhp_schemas::runtime::stage::{Output, Shard, StageOptions, Summary, Unit, run_units};
 use rhp_schemas::store::Store;
 use rhp_schemas::table::Table;
 use rhp_schemas::tracks::tracks;
@@ -229,7 +229,7 @@ fn check_dataset(table: &Table, dataset: Dataset) -> Result<()> {
 
 /// The scenario label of each recording of `table` from the `events` table of its file.
 fn scenarios_from_events(path: &Path, table: &Table) -> Result<Vec<Scenario>> {
-    let batches = rhp_schemas::parquet_io::read_checked(path, &events())?;
+    let batches = rhp_schemas::runtime::parquet_io::read_checked(path, &events())?;
     let mut by_recording: HashMap<String, Scenario> = HashMap::new();
     for b in &batches {
         let strings = |name: &str| -> Result<StringArray> {

@@ -357,7 +357,7 @@ impl<'a> Windower<'a> {
         // write_atomic speaks the store's error type: a features error is kept aside and
         // returned as itself.
         let mut inner: Option<Error> = None;
-        let written = rhp_schemas::atomic::write_atomic(path, |w| {
+        let written = rhp_schemas::runtime::atomic::write_atomic(path, |w| {
             let run = || -> Result<u64> {
                 let writer =
                     ArrowWriter::try_new(w, self.schema.clone(), Some(props)).map_err(pq)?;

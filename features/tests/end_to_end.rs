@@ -11,7 +11,7 @@ use rhp_features::risk::{AgentState, perceived};
 use rhp_features::stage::{FeaturesConfig, run};
 use rhp_schemas::enums::Dataset;
 use rhp_schemas::features::{STEP_FEATURES, risk, step_feature_index, windows};
-use rhp_schemas::parquet_io::read_checked;
+use rhp_schemas::runtime::parquet_io::read_checked;
 use rhp_schemas::risk::RiskParams;
 use std::collections::HashMap;
 use std::path::Path;

@@ -9,7 +9,7 @@ use common::{Row, constant_velocity, write_tracks};
 use rhp_features::stage::{FeaturesConfig, Preset, run};
 use rhp_schemas::enums::{Anchors, NeighbourSelection};
 use rhp_schemas::features::{Sampling, windows};
-use rhp_schemas::parquet_io::read_checked;
+use rhp_schemas::runtime::parquet_io::read_checked;
 use std::path::Path;
 
 /// A vehicle weaving about its lane at 25 Hz on the highD clock (frame 1 + k at t = 0.04 k) for
@@ -279,8 +279,8 @@ fn the_paper_preset_through_the_cli() {
     let json: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(json["windows"][0]["rows"], 5 * 201 + 59 + 142);
     let path = dir.path().join("windows/highD/01.parquet");
-    let builder = rhp_schemas::parquet_io::open_checked(&path, &windows(30)).unwrap();
-    let config = rhp_schemas::parquet_io::key_value(
+    let builder = rhp_schemas::runtime::parquet_io::open_checked(&path, &windows(30)).unwrap();
+    let config = rhp_schemas::runtime::parquet_io::key_value(
         builder.metadata().file_metadata().key_value_metadata(),
         rhp_schemas::artifact::CONFIG_KEY,
     )

@@ -39,7 +39,7 @@ fn written_windows_read_back_as_built() {
     let step = rhp_features::perstep::step_risk(&table, &RiskParams::default(), 60.0);
     let risk_path = dir.path().join("risk.parquet");
     let batch = rhp_features::perstep::risk_batch(&table, &step).unwrap();
-    rhp_schemas::parquet_io::write_batches(
+    rhp_schemas::runtime::parquet_io::write_batches(
         &risk_path,
         &batch.schema(),
         &[batch],

@@ -108,7 +108,7 @@ pub struct Report {
     /// Panics that escaped the readers (findings).
     pub panics: u64,
     /// Panics of a third-party decoder that the reader's own guard
-    /// ([`rhp_schemas::guard::catch_panic`]) turned into an error naming the file: not
+    /// ([`rhp_schemas::runtime::guard::catch_panic`]) turned into an error naming the file: not
     /// findings (those cases count as rejected), counted to show where the guards are needed.
     pub guarded_panics: u64,
     /// The first cases during which a guarded panic happened, to replay and keep as regression
@@ -184,7 +184,7 @@ thread_local! {
 /// without the panic reaching the case's `catch_unwind`. Panics inside a reader's guard are
 /// counted apart ([`GUARDED_PANICS`]).
 static PANICS_ANYWHERE: AtomicU64 = AtomicU64::new(0);
-/// Panics inside [`rhp_schemas::guard::catch_panic`] since the process started, on any thread:
+/// Panics inside [`rhp_schemas::runtime::guard::catch_panic`] since the process started, on any thread:
 /// the guard turns each into an error, so the case sees a rejection, not a panic.
 static GUARDED_PANICS: AtomicU64 = AtomicU64::new(0);
 static PANIC_MESSAGES: Mutex<Vec<String>> = Mutex::new(Vec::new());
@@ -196,11 +196,11 @@ fn install_panic_hook() {
     static ONCE: std::sync::Once = std::sync::Once::new();
     ONCE.call_once(|| {
         std::panic::set_hook(Box::new(|info| {
-            if rhp_schemas::guard::inside_guard() {
+            if rhp_schemas::runtime::guard::inside_guard() {
                 GUARDED_PANICS.fetch_add(1, Ordering::SeqCst);
                 return;
             }
-            let payload = rhp_schemas::guard::panic_message(info.payload())
+            let payload = rhp_schemas::runtime::guard::panic_message(info.payload())
                 .unwrap_or_else(|| "(non-text panic payload)".into());
             let at = info
                 .location()
@@ -485,7 +485,7 @@ mod tests {
             let kind = Self::kind(rng);
             let shown = file.display().to_string();
             let verdict = std::thread::spawn(move || match kind {
-                0 => rhp_schemas::guard::catch_panic(|| -> u8 { panic!("bad page") }).map_or_else(
+                0 => rhp_schemas::runtime::guard::catch_panic(|| -> u8 { panic!("bad page") }).map_or_else(
                     |m| Verdict::Rejected(format!("{shown}: {m}")),
                     |_| Verdict::Accepted,
                 ),

@@ -1,7 +1,7 @@
 //! Options shared by every ingest run (the library's types; `rhp-ingest`'s command line maps
 //! its flags onto them).
 use crate::bounds::Bounds;
-use rhp_schemas::stage::Shard;
+use rhp_schemas::runtime::stage::Shard;
 use std::path::PathBuf;
 
 /// Options of a stage run over a store.

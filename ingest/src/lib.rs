@@ -14,7 +14,7 @@
 //! - [`bounds`]: the physical bounds every raw value is checked against, on every row read, by
 //!   both datasets' readers (docs/raw-input.md).
 //!
-//! Every reader runs through [`rhp_schemas::stage::run_units`], so re-runs are incremental. The
+//! Every reader runs through [`rhp_schemas::runtime::stage::run_units`], so re-runs are incremental. The
 //! inputs are matched on file name, size and BLAKE3, not on their folder: a raw folder moved or
 //! copied elsewhere does no work.
 #![deny(missing_docs)]

@@ -10,7 +10,7 @@ use rhp_ingest::shrp2::Shrp2Options;
 use rhp_ingest::synth::highd::SynthHighdOptions;
 use rhp_ingest::synth::shrp2::SynthShrp2Options;
 use rhp_ingest::{highd, shrp2, synth};
-use rhp_schemas::stage::Shard;
+use rhp_schemas::runtime::stage::Shard;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -248,11 +248,11 @@ fn run() -> Result<i32, rhp_ingest::Error> {
             return Ok(0);
         }
     };
-    Ok(rhp_schemas::stage::finish(&summary, json))
+    Ok(rhp_schemas::runtime::stage::finish(&summary, json))
 }
 
 fn main() -> ExitCode {
-    rhp_schemas::cli::exit("rhp-ingest", run())
+    rhp_schemas::runtime::cli::exit("rhp-ingest", run())
 }
 
 #[cfg(test)]

@@ -2,7 +2,7 @@
 //! column; nothing partial is written; `--keep-going` finishes the other units and exits 2.
 mod shrp2_common;
 use rhp_ingest::shrp2;
-use rhp_schemas::stage::UnitError;
+use rhp_schemas::runtime::stage::UnitError;
 use shrp2_common::*;
 use std::path::Path;
 

@@ -181,8 +181,8 @@ impl Intentions {
 
 /// Reads an intentions file (schema checked; errors name the file).
 pub fn read_intentions(path: &Path) -> Result<Intentions> {
-    let builder = crate::parquet_io::open_checked(path, &intentions())?;
-    let config = crate::parquet_io::key_value(
+    let builder = crate::runtime::parquet_io::open_checked(path, &intentions())?;
+    let config = crate::runtime::parquet_io::key_value(
         builder.metadata().file_metadata().key_value_metadata(),
         CONFIG_KEY,
     );
@@ -196,7 +196,7 @@ pub fn read_intentions(path: &Path) -> Result<Intentions> {
                 "`{CONFIG_KEY}` metadata is not an intentions record: {e}"
             ))
         })?;
-    let batches = crate::parquet_io::read_checked(path, &intentions())?;
+    let batches = crate::runtime::parquet_io::read_checked(path, &intentions())?;
     let mut out = Intentions {
         members: Vec::new(),
         sse_m2: Vec::new(),

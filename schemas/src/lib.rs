@@ -12,12 +12,10 @@
 //!   (from a file's place to the artifact it must be);
 //! - [`risk`]: the risk field's parameters (one type, one set of defaults);
 //! - [`enums`]: dataset, split, scenario and agent class;
-//! - [`manifest`] and [`stage`]: incremental runs (what each output was made from, which units to
-//!   redo, skip or remove) with a per-stage lock;
-//! - [`cli`]: one way for every binary to start and fail (exit codes, threads), and [`guard`]:
-//!   one way to turn a third-party reader's panic into an error;
-//! - [`atomic`] and [`parquet_io`]: crash-safe writes (temporary file, fsync, rename) of Parquet
-//!   files carrying the schema name and the stage's configuration in their key-value metadata.
+//! - [`runtime`]: what every stage binary shares apart from the schemas: incremental runs
+//!   (`runtime::manifest`, `runtime::stage`) under a per-stage lock (`runtime::lock`),
+//!   crash-safe writes (`runtime::atomic`, `runtime::parquet_io`), one way to start and fail
+//!   (`runtime::cli`) and to turn a reader's panic into an error (`runtime::guard`).
 //!
 //! ```
 //! use rhp_schemas::tracks;
@@ -29,26 +27,24 @@
 
 pub mod artifact;
 pub mod catalog;
-pub mod atomic;
-pub mod cli;
 pub mod enums;
 mod error;
 pub mod evaluation;
 pub mod events;
 pub mod features;
-pub mod guard;
 pub mod intentions;
-pub mod lock;
-pub mod manifest;
-pub mod parquet_io;
 pub mod risk;
 pub mod runs;
-pub mod stage;
+pub mod runtime;
 pub mod store;
 pub mod table;
 pub mod tracks;
 
 pub use error::{Error, Result};
+
+// Transitional: rhp-train's old paths; removed when train moves
+#[doc(hidden)]
+pub use runtime::{atomic, cli, guard, lock, manifest, parquet_io, stage};
 
 /// Every artifact of the store that this crate defines (`windows` with the default N = 8), in
 /// pipeline order: the column reference (docs/artifacts.md) is generated from these.

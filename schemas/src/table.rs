@@ -70,7 +70,7 @@ fn no_nulls(a: &dyn Array, name: &str, path: &Path) -> Result<()> {
 impl Table {
     /// Reads `path`, checked against `artifact` (`tracks` or `risk`).
     pub fn read(path: &Path, artifact: &Artifact) -> Result<Self> {
-        let batches = crate::parquet_io::read_checked(path, artifact)?;
+        let batches = crate::runtime::parquet_io::read_checked(path, artifact)?;
         let schema = std::sync::Arc::new(artifact.schema());
         let arrow_err = |source| Error::Arrow {
             context: path.display().to_string(),

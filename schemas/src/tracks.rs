@@ -6,7 +6,7 @@
 //! `agent_id`, then `frame`.
 use crate::artifact::{Artifact, col};
 use crate::enums::{AgentClass, Dataset};
-use crate::parquet_io::{WriteOptions, write_batches};
+use crate::runtime::parquet_io::{WriteOptions, write_batches};
 use crate::{Error, Result};
 use arrow::array::{
     Array, ArrayRef, BooleanArray, Float64Array, Int32Array, Int64Array, RecordBatch, StringArray,

@@ -11,8 +11,8 @@ use arrow::array::{
 };
 use rhp_schemas::enums::Dataset;
 use rhp_schemas::features::{STEP_FEATURES, step_feature_index, windows};
-use rhp_schemas::parquet_io::read_checked;
-use rhp_schemas::stage::UnitError;
+use rhp_schemas::runtime::parquet_io::read_checked;
+use rhp_schemas::runtime::stage::UnitError;
 use rhp_train::eval::commands::{CompareOptions, PlotOptions, compare, plot_window};
 use rhp_train::eval::stage::eval_dir;
 use rhp_train::eval::stage::{EvalOptions, run};

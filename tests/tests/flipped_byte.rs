@@ -22,9 +22,9 @@ fn flip(path: &Path) {
         .unwrap();
 }
 
-fn manifest(store: &Path, stage: &str) -> rhp_schemas::manifest::Manifest {
-    rhp_schemas::manifest::Manifest::load(
-        &rhp_schemas::manifest::Manifest::path(store, stage),
+fn manifest(store: &Path, stage: &str) -> rhp_schemas::runtime::manifest::Manifest {
+    rhp_schemas::runtime::manifest::Manifest::load(
+        &rhp_schemas::runtime::manifest::Manifest::path(store, stage),
         stage,
     )
     .unwrap()
@@ -59,7 +59,7 @@ fn a_flipped_byte_in_tracks_stops_features_naming_the_file() {
     assert!(!manifest(&store, "risk").units.contains_key("highD/01"));
     assert!(!manifest(&store, "windows").units.contains_key("highD/01"));
     // A schema-checked read of the file names it too.
-    let err = rhp_schemas::parquet_io::read_checked(&bad, &rhp_schemas::tracks::tracks())
+    let err = rhp_schemas::runtime::parquet_io::read_checked(&bad, &rhp_schemas::tracks::tracks())
         .unwrap_err()
         .to_string();
     assert!(err.starts_with(&bad.display().to_string()), "{err}");

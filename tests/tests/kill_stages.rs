@@ -67,7 +67,7 @@ fn child(stage: &str) -> i32 {
             let raw = PathBuf::from(std::env::var_os(RAW).expect("RHP_FAULT_RAW"));
             code(
                 rhp_ingest::highd::run(&rhp_ingest::highd::HighdOptions::new(raw, &store))
-                    .map(|s| rhp_schemas::stage::finish(&s, false))
+                    .map(|s| rhp_schemas::runtime::stage::finish(&s, false))
                     .map_err(|e| e.to_string()),
             )
         }
@@ -83,7 +83,7 @@ fn child(stage: &str) -> i32 {
         ),
         "cluster" | "cluster-nowait" => code(
             rhp_cluster::run(&cluster_options(&store, stage == "cluster"))
-                .map(|s| rhp_schemas::stage::finish(&s, false))
+                .map(|s| rhp_schemas::runtime::stage::finish(&s, false))
                 .map_err(|e| e.to_string()),
         ),
         "train" => {
@@ -97,7 +97,7 @@ fn child(stage: &str) -> i32 {
         }
         "eval" => code(
             rhp_train::eval::stage::run(&eval_options(&store))
-                .map(|r| rhp_schemas::stage::finish(&r.stage, false))
+                .map(|r| rhp_schemas::runtime::stage::finish(&r.stage, false))
                 .map_err(|e| e.to_string()),
         ),
         other => {
@@ -168,7 +168,7 @@ fn how(name: &str) -> Compare {
     } else if name.starts_with("runs/") && (name.ends_with(".bpk") || name.ends_with("state.json"))
     {
         Compare::Exists
-    } else if name.ends_with(rhp_schemas::manifest::MANIFEST_FILE) {
+    } else if name.ends_with(rhp_schemas::runtime::manifest::MANIFEST_FILE) {
         Compare::Manifest
     } else {
         Compare::Bytes
@@ -348,7 +348,7 @@ fn side_by_side(dir: &Path, tracks: &Path, features: &Path) {
     let store = dir.join("locks-features");
     copy_tree(tracks, &store);
     let lock = store.join("risk/.lock-highD");
-    let held = rhp_schemas::lock::StageLock::acquire(&lock, false).unwrap();
+    let held = rhp_schemas::runtime::lock::StageLock::acquire(&lock, false).unwrap();
     let waiting = spawn("features", &store, true);
     std::thread::sleep(Duration::from_millis(1500));
     assert!(
@@ -387,7 +387,7 @@ fn side_by_side(dir: &Path, tracks: &Path, features: &Path) {
     let store = dir.join("locks-cluster");
     copy_tree(features, &store);
     let lock = store.join("intentions/.lock-highD-k4");
-    let held = rhp_schemas::lock::StageLock::acquire(&lock, false).unwrap();
+    let held = rhp_schemas::runtime::lock::StageLock::acquire(&lock, false).unwrap();
     let out = spawn("cluster-nowait", &store, true)
         .wait_with_output()
         .unwrap();

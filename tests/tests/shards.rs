@@ -80,7 +80,7 @@ fn single_run(store: &Path, raw: &Path, bin: &Path) -> usize {
 fn hashes(root: &Path) -> Vec<(String, String)> {
     store_files(root)
         .into_iter()
-        .map(|(name, p)| (name, rhp_schemas::manifest::hash_file(&p).unwrap()))
+        .map(|(name, p)| (name, rhp_schemas::runtime::manifest::hash_file(&p).unwrap()))
         .collect()
 }
 

@@ -1,7 +1,7 @@
 //! Helpers of the end-to-end tests: tracks files built row by row.
 #![allow(dead_code)]
 use arrow::array::{ArrayRef, Float64Array, Int64Array, RecordBatch, StringArray};
-use rhp_schemas::parquet_io::{WriteOptions, write_batches};
+use rhp_schemas::runtime::parquet_io::{WriteOptions, write_batches};
 use rhp_schemas::tracks::TrackRows;
 use std::path::Path;
 use std::sync::Arc;

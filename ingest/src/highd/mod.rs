@@ -15,10 +15,10 @@ use arrow::array::{
     StringArray,
 };
 use format::{NEIGHBOUR_COLUMNS, RECORDING_META, TRACKS, TRACKS_META, file_names};
-use rhp_schemas::cli::init_threads;
+use rhp_schemas::runtime::cli::init_threads;
 use rhp_schemas::enums::{AgentClass, Dataset};
-use rhp_schemas::parquet_io::{WriteOptions, write_batches};
-use rhp_schemas::stage::{Output, StageOptions, Summary, Unit, run_units};
+use rhp_schemas::runtime::parquet_io::{WriteOptions, write_batches};
+use rhp_schemas::runtime::stage::{Output, StageOptions, Summary, Unit, run_units};
 use rhp_schemas::tracks::TrackRows;
 use rhp_schemas::tracks::recordings_schema;
 use std::collections::{BTreeMap, HashMap};

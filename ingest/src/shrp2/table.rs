@@ -366,7 +366,7 @@ pub fn read_csv(path: &Path) -> Result<Frame> {
 /// Reads a Parquet export (any writer: pandas / pyarrow / polars); a panic of the Parquet
 /// decoder on corrupt pages is an error naming the file.
 pub fn read_parquet(path: &Path) -> Result<Frame> {
-    rhp_schemas::parquet_io::guard_decode(path, || read_parquet_unguarded(path))
+    rhp_schemas::runtime::parquet_io::guard_decode(path, || read_parquet_unguarded(path))
 }
 
 fn read_parquet_unguarded(path: &Path) -> Result<Frame> {

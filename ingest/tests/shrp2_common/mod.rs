@@ -4,7 +4,7 @@ use arrow::array::{Array, AsArray, RecordBatch};
 use arrow::datatypes::{Float64Type, Int64Type};
 use rhp_ingest::args::IngestOptions;
 use rhp_ingest::shrp2::{self, Shrp2Options};
-use rhp_schemas::stage::Summary;
+use rhp_schemas::runtime::stage::Summary;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
@@ -66,7 +66,7 @@ pub struct Row {
 /// Reads a `tracks` file (schema-checked) into rows by (recording, agent, frame).
 pub fn read_tracks(path: &Path) -> BTreeMap<(String, i64, i64), Row> {
     let batches =
-        rhp_schemas::parquet_io::read_checked(path, &rhp_schemas::tracks::tracks()).unwrap();
+        rhp_schemas::runtime::parquet_io::read_checked(path, &rhp_schemas::tracks::tracks()).unwrap();
     let mut out = BTreeMap::new();
     for b in &batches {
         let s = |n: &str| b.column_by_name(n).unwrap().as_string::<i32>().clone();
@@ -140,7 +140,7 @@ pub fn read_tracks(path: &Path) -> BTreeMap<(String, i64, i64), Row> {
 
 /// Reads an `events` file (schema-checked).
 pub fn read_events(path: &Path) -> Vec<RecordBatch> {
-    rhp_schemas::parquet_io::read_checked(path, &rhp_schemas::events::events()).unwrap()
+    rhp_schemas::runtime::parquet_io::read_checked(path, &rhp_schemas::events::events()).unwrap()
 }
 
 /// Writes `frame` as a Parquet export at `path`, as an analyst's `DataFrame.to_parquet` of the

@@ -59,7 +59,7 @@ pub fn copy_tree(from: &Path, to: &Path) {
 pub fn temps(root: &Path) -> Vec<String> {
     store_files(root)
         .into_keys()
-        .filter(|k| k.contains(rhp_schemas::atomic::TEMP_MARKER))
+        .filter(|k| k.contains(rhp_schemas::runtime::atomic::TEMP_MARKER))
         .collect()
 }
 

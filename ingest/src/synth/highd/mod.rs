@@ -15,7 +15,7 @@ use crate::{Error, Result};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
-use rhp_schemas::atomic::write_atomic;
+use rhp_schemas::runtime::atomic::write_atomic;
 use rhp_schemas::enums::AgentClass;
 use sim::{FRAME_RATE, Simulation, simulate};
 use std::io::Write;
@@ -58,7 +58,7 @@ impl SynthHighdOptions {
 
 /// Runs the generator; returns a one-line summary.
 pub fn run(args: &SynthHighdOptions) -> Result<String> {
-    rhp_schemas::cli::init_threads(args.threads)?;
+    rhp_schemas::runtime::cli::init_threads(args.threads)?;
     let start = std::time::Instant::now();
     let written = generate(args)?;
     let rows: u64 = written.iter().map(|w| w.rows).sum();
@@ -302,7 +302,7 @@ fn write_recording(
         "{}\n{record}",
         crate::highd::format::RECORDING_META.header()
     );
-    rhp_schemas::atomic::write_bytes_atomic(&rec_path, text.as_bytes())?;
+    rhp_schemas::runtime::atomic::write_bytes_atomic(&rec_path, text.as_bytes())?;
 
     if truth {
         let truth_path = out.join(format!("{id}_truth.csv"));

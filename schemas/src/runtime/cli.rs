@@ -3,12 +3,12 @@
 //! `<program>: <error>` on stderr, and `--threads` sizes rayon's pool the same way everywhere.
 //!
 //! ```
-//! use rhp_schemas::cli::exit_code_of;
+//! use rhp_schemas::runtime::cli::exit_code_of;
 //! let bad: Result<i32, rhp_schemas::Error> = Err(rhp_schemas::Error::Usage("--k 0".into()));
 //! assert_eq!(exit_code_of("rhp-cluster", bad), 2);
 //! assert_eq!(exit_code_of::<rhp_schemas::Error>("rhp-cluster", Ok(0)), 0);
 //! ```
-use crate::stage::UnitError;
+use crate::runtime::stage::UnitError;
 use std::process::ExitCode;
 
 /// The exit code of a stage's `run`: its own code on success; on an error, the error printed

@@ -1,9 +1,9 @@
 //! The incremental unit runner every stage uses: a lock per stage and shard, skip / redo /
 //! remove decisions from the manifest, rayon across units, the manifest updated after every
 //! unit (so a kill loses at most the units in flight), `--keep-going`, and the summary.
-use crate::atomic::{remove_file, remove_stale_temps};
-use crate::lock::StageLock;
-use crate::manifest::{FileRecord, Manifest, UnitRecord, verify_recorded};
+use crate::runtime::atomic::{remove_file, remove_stale_temps};
+use crate::runtime::lock::StageLock;
+use crate::runtime::manifest::{FileRecord, Manifest, UnitRecord, verify_recorded};
 use crate::{Error, Result};
 use rayon::prelude::*;
 use serde::Serialize;
@@ -67,7 +67,7 @@ pub struct Output {
 }
 
 /// The classification every stage's error gives, for exit codes (one mapping:
-/// [`crate::cli::exit_code_of`]).
+/// [`crate::runtime::cli::exit_code_of`]).
 pub trait UnitError: std::fmt::Display + Send {
     /// Bad input (exit code 2) rather than an internal or machine failure (exit code 1).
     fn is_bad_input(&self) -> bool;
@@ -186,7 +186,7 @@ where
     let manifest_path = Manifest::path(&options.store, &options.stage);
     let manifest_lock_path = stage_dir.join(".lock-manifest");
     let previous = Manifest::load(&manifest_path, &options.stage)?;
-    let config_hash = crate::manifest::hash_str(&options.config_json);
+    let config_hash = crate::runtime::manifest::hash_str(&options.config_json);
     let in_shard = |name: &str| options.shard.is_none_or(|s| s.contains(name));
 
     let units: Vec<Unit> = units.into_iter().filter(|u| in_shard(&u.name)).collect();
@@ -486,7 +486,7 @@ pub fn finish(summary: &Summary, json: bool) -> i32 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::atomic::write_bytes_atomic;
+    use crate::runtime::atomic::write_bytes_atomic;
     use std::sync::atomic::AtomicUsize;
 
     fn options(store: &Path) -> StageOptions {

@@ -1,6 +1,6 @@
 //! The manifest of a stage: for every unit (a recording, an event file) what it was made from
 //! and what it wrote, so re-runs redo only what changed.
-use crate::atomic::write_bytes_atomic;
+use crate::runtime::atomic::write_bytes_atomic;
 use crate::{Error, Result};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;

@@ -1,7 +1,7 @@
 //! Parquet files of the store: zstd, schema tag and configuration in the key-value metadata,
 //! written atomically; read back with the schema checked.
 use crate::artifact::{Artifact, CONFIG_KEY, SCHEMA_KEY};
-use crate::atomic::write_atomic;
+use crate::runtime::atomic::write_atomic;
 use crate::{Error, Result};
 use arrow::array::RecordBatch;
 use arrow::datatypes::SchemaRef;
@@ -126,13 +126,13 @@ pub fn write_stream<T>(
 
 /// Opens `path` as a reader builder after checking it against `artifact` (schema tag and
 /// columns) and, where the file lies in a store whose manifest records it, its size and BLAKE3
-/// hash against that record ([`crate::manifest::verify_recorded`]: a flipped byte is caught
+/// hash against that record ([`crate::runtime::manifest::verify_recorded`]: a flipped byte is caught
 /// before any value is used); errors name the file.
 pub fn open_checked(
     path: &Path,
     artifact: &Artifact,
 ) -> Result<ParquetRecordBatchReaderBuilder<File>> {
-    crate::manifest::verify_recorded(path, None)?;
+    crate::runtime::manifest::verify_recorded(path, None)?;
     open_unverified(path, artifact)
 }
 
@@ -166,7 +166,7 @@ pub fn guard_decode<T, E: From<Error>>(
     path: &Path,
     decode: impl FnOnce() -> std::result::Result<T, E>,
 ) -> std::result::Result<T, E> {
-    crate::guard::catch_panic(decode).unwrap_or_else(|message| {
+    crate::runtime::guard::catch_panic(decode).unwrap_or_else(|message| {
         Err(Error::Schema {
             path: path.to_path_buf(),
             message: format!("corrupt Parquet data: the decoder failed ({message})"),
