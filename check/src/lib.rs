@@ -33,6 +33,7 @@ use rhp_schemas::artifact::SCHEMA_KEY;
 use rhp_schemas::runtime::atomic::TEMP_MARKER;
 use rhp_schemas::runtime::manifest::{FileRecord, MANIFEST_FILE, Manifest, hash_file};
 use rhp_schemas::runtime::parquet_io::{key_value, open_unverified};
+use rhp_schemas::store::RunPaths;
 use serde::Serialize;
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
@@ -332,14 +333,15 @@ fn check_runs(store: &Path, files: &mut BTreeMap<String, FileReport>) -> Result<
         }
     };
     for dir in dirs {
+        let run = RunPaths::at(dir);
         // A folder without `config.json` is a run killed before it began: nothing to check.
-        let config = dir.join("config.json");
+        let config = run.config();
         if config.exists() {
             let mut report = FileReport::new(rel(&config));
             json(&config, &mut report);
             files.insert(rel(&config), report);
         }
-        let latest = dir.join("checkpoints").join("latest.json");
+        let latest = run.latest();
         if latest.exists() {
             let mut report = FileReport::new(rel(&latest));
             if let Some(v) = json(&latest, &mut report) {
@@ -355,7 +357,7 @@ fn check_runs(store: &Path, files: &mut BTreeMap<String, FileReport>) -> Result<
             }
             files.insert(rel(&latest), report);
         }
-        let log = dir.join("train_log.parquet");
+        let log = run.log();
         if log.exists() {
             let log_rel = rel(&log);
             let mut report = FileReport::new(log_rel.clone());

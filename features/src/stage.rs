@@ -18,6 +18,7 @@ use rhp_schemas::runtime::stage::{Output, Shard, StageOptions, Summary, Unit, ru
 use rhp_schemas::store::Store;
 use rhp_schemas::table::Table;
 use rhp_schemas::tracks::tracks;
+use rhp_schemas::windows_config::WindowsConfig;
 use serde::Serialize;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -134,22 +135,15 @@ impl FeaturesConfig {
     }
 
     fn windows_config_json(&self) -> String {
-        serde_json::json!({
-            "stage": "windows",
-            "params": self.params,
-            "radius_m": self.radius_m,
-            "neighbours": self.neighbours,
-            "stride": self.stride,
-            "anchors": self.sampling.anchors,
-            "neighbour_selection": self.sampling.neighbours,
-            "layout": self.layout,
-            "history_steps": rhp_schemas::features::HISTORY_STEPS,
-            "future_steps": rhp_schemas::features::FUTURE_STEPS,
-            "hz": rhp_schemas::features::WINDOW_HZ,
-            "tca_cap_s": rhp_schemas::features::TCA_CAP_S,
-            "dca_cap_m": rhp_schemas::features::DCA_CAP_M,
-        })
-        .to_string()
+        WindowsConfig::new(
+            self.params.clone(),
+            self.radius_m,
+            self.neighbours,
+            self.stride,
+            self.sampling,
+            self.layout,
+        )
+        .to_json()
     }
 }
 

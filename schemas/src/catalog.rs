@@ -12,7 +12,9 @@
 //! assert_eq!(artifact.tag(), "windows/1");
 //! ```
 use crate::artifact::Artifact;
-use crate::store::{ABLATION, EVAL, EVENTS, INTENTIONS, RECORDINGS, RISK, RUNS, TRACKS, WINDOWS};
+use crate::store::{
+    ABLATION, EVAL, EVENTS, INTENTIONS, RECORDINGS, RISK, RUN_LOG, RUNS, TRACKS, WINDOWS,
+};
 use crate::{evaluation, events, features, intentions, runs, tracks};
 use std::path::Path;
 
@@ -32,7 +34,7 @@ pub fn artifact_at(relative: &Path, schema: &arrow::datatypes::Schema) -> Option
         [RISK, _, _] => Some(features::risk()),
         [WINDOWS, _, _] => features::windows_neighbours(schema).map(features::windows),
         [INTENTIONS, _] => Some(intentions::intentions()),
-        [RUNS, _, "train_log.parquet"] => Some(runs::train_log()),
+        [RUNS, _, RUN_LOG] => Some(runs::train_log()),
         [EVAL, _, _, "predictions.parquet"] => Some(evaluation::predictions()),
         [EVAL, _, _, "metrics.parquet"] => Some(evaluation::metrics()),
         [EVAL, _, _, "summary.parquet"] => Some(evaluation::summary()),

@@ -5,7 +5,8 @@
 //! - [`tracks`]: the `tracks` and `recordings` artifacts written by `rhp-ingest`, and [`table`]:
 //!   a `tracks` file read as column vectors;
 //! - [`events`]: the per-event table of SHRP2 (scenario, event window, impact time);
-//! - [`features`]: the `risk` and `windows` artifacts written by `rhp-features`;
+//! - [`features`]: the `risk` and `windows` artifacts written by `rhp-features`, and
+//!   [`windows_config`]: the configuration a windows file records (`rhp.config`);
 //! - [`runs`]: the `train_log` of a training run;
 //! - [`evaluation`]: the `predictions`, `metrics` and `summary` artifacts written by `rhp-eval`;
 //! - [`store`]: the store's layout, the path of every artifact, and [`catalog`]: the way back
@@ -39,6 +40,7 @@ pub mod runtime;
 pub mod store;
 pub mod table;
 pub mod tracks;
+pub mod windows_config;
 
 pub use error::{Error, Result};
 

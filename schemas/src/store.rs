@@ -44,6 +44,21 @@ pub const RECORDINGS: &str = "recordings";
 /// SHRP2's per-event tables, below `tracks/SHRP2/`.
 pub const EVENTS: &str = "events";
 
+/// A run's training configuration, in `runs/<run>/`.
+pub const RUN_CONFIG: &str = "config.json";
+/// A run's intention endpoints (JSON), in `runs/<run>/`.
+pub const RUN_INTENTIONS: &str = "intentions.json";
+/// A run's `train_log` artifact, in `runs/<run>/`.
+pub const RUN_LOG: &str = "train_log.parquet";
+/// A run's checkpoint folders, in `runs/<run>/`.
+pub const RUN_CHECKPOINTS: &str = "checkpoints";
+/// The pointer to a run's newest complete checkpoint, in `runs/<run>/checkpoints/`.
+pub const RUN_LATEST: &str = "latest.json";
+/// A run's best model (by validation), in `runs/<run>/`.
+pub const RUN_BEST: &str = "best";
+/// The lock a trainer of the run holds, in `runs/<run>/`.
+pub const RUN_LOCK: &str = ".lock";
+
 /// A store root and the path of every artifact below it.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Store {
@@ -120,6 +135,11 @@ impl Store {
         self.runs_dir().join(run)
     }
 
+    /// The files of `runs/<run>/` ([`RunPaths`]).
+    pub fn run_files(&self, run: &str) -> RunPaths {
+        RunPaths::at(self.run(run))
+    }
+
     /// `eval/<run>/<split>/`: one evaluation's folder.
     pub fn eval(&self, run: &str, split: &str) -> PathBuf {
         self.root.join(EVAL).join(run).join(split)
@@ -133,6 +153,67 @@ impl Store {
     /// `<stage>/`: where a stage keeps its manifest and lock.
     pub fn stage_dir(&self, stage: &str) -> PathBuf {
         self.root.join(stage)
+    }
+}
+
+/// The names inside one training run's folder (`runs/<run>/`), in one place for the trainer
+/// that writes them, the evaluation that reads them and `rhp-check` that validates them.
+///
+/// ```
+/// use rhp_schemas::store::Store;
+/// let run = Store::new("store").run_files("demo");
+/// assert_eq!(run.latest(), std::path::Path::new("store/runs/demo/checkpoints/latest.json"));
+/// ```
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct RunPaths {
+    root: PathBuf,
+}
+
+impl RunPaths {
+    /// The run whose folder is `root` (nothing is read or created), for callers that found the
+    /// folder themselves (walking `runs/`); [`Store::run_files`] otherwise.
+    pub fn at(root: impl Into<PathBuf>) -> Self {
+        RunPaths { root: root.into() }
+    }
+
+    /// The run's folder, `runs/<run>/`.
+    pub fn root(&self) -> &Path {
+        &self.root
+    }
+
+    /// `config.json`: the training configuration.
+    pub fn config(&self) -> PathBuf {
+        self.root.join(RUN_CONFIG)
+    }
+
+    /// `intentions.json`: the intention endpoints the run trained with.
+    pub fn intentions(&self) -> PathBuf {
+        self.root.join(RUN_INTENTIONS)
+    }
+
+    /// `train_log.parquet`: the `train_log` artifact.
+    pub fn log(&self) -> PathBuf {
+        self.root.join(RUN_LOG)
+    }
+
+    /// `checkpoints/`: one folder per checkpoint.
+    pub fn checkpoints(&self) -> PathBuf {
+        self.root.join(RUN_CHECKPOINTS)
+    }
+
+    /// `checkpoints/latest.json`: which checkpoint folder is the newest complete one.
+    pub fn latest(&self) -> PathBuf {
+        self.checkpoints().join(RUN_LATEST)
+    }
+
+    /// `best/`: the best model by validation.
+    pub fn best(&self) -> PathBuf {
+        self.root.join(RUN_BEST)
+    }
+
+    /// `.lock`: held by the run's trainer.
+    pub fn lock(&self) -> PathBuf {
+        self.root.join(RUN_LOCK)
     }
 }
 
