@@ -24,6 +24,7 @@
 //! - `in_event`: the ego's `event` flag at that step (null for an object step the ego lacks);
 //! - `class` `vehicle`, `road` 0, lane and neighbour ids null.
 pub mod h5;
+mod read;
 pub mod synth;
 pub mod table;
 

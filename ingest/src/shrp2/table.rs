@@ -2,6 +2,10 @@
 //! as named columns, whichever format it came in: a pandas fixed-format `.h5` store (see
 //! [`super::h5`]), a `.csv` export or a `.parquet` export. Typed access checks the column's
 //! presence and dtype and names the file, the row (CSV: the 1-based line) and the column.
+//!
+//! The CSV and Parquet readers are here; [`Frame::read`], which picks the reader from the
+//! extension, is in `super::read`, above this module and the HDF5 one, which builds its frames
+//! from the types here.
 use crate::{Error, Result};
 use std::path::{Path, PathBuf};
 
@@ -94,21 +98,6 @@ pub struct Frame {
 }
 
 impl Frame {
-    /// Reads `path` in the format its extension says.
-    pub fn read(path: &Path) -> Result<Frame> {
-        match Format::of(path) {
-            Some(Format::H5) => super::h5::read_frame(path),
-            Some(Format::Csv) => read_csv(path),
-            Some(Format::Parquet) => read_parquet(path),
-            None => Err(Error::input(
-                path,
-                None,
-                None,
-                "unknown extension (expected .h5, .csv or .parquet)",
-            )),
-        }
-    }
-
     /// The position of row `row` (0-based) as the error's line: the 1-based line for CSV (the
     /// header is line 1), the 1-based row otherwise.
     pub fn line(&self, row: usize) -> u64 {
