@@ -42,7 +42,7 @@ fn build(dir: &Path) -> std::path::PathBuf {
     let s = rhp_ingest::highd::run(&rhp_ingest::highd::HighdOptions {
         raw,
         recordings: None,
-        stage: rhp_ingest::args::IngestOptions::new(store.clone()),
+        stage: rhp_ingest::options::IngestOptions::new(store.clone()),
     })
     .unwrap();
     assert_eq!(s.done, 2);

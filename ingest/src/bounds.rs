@@ -17,7 +17,7 @@
 //! - SHRP2 headings `|psi|` at most [`MAX_HEADING_RAD`] and yaw rates at most
 //!   [`MAX_YAW_RATE_RAD_S`] (fixed: far beyond any vehicle's).
 //!
-//! The bounds a real recording may exceed are options ([`crate::args::IngestOptions::bounds`],
+//! The bounds a real recording may exceed are options ([`crate::options::IngestOptions::bounds`],
 //! `rhp-ingest --max-speed`, `--max-accel`, `--max-length`, `--max-width`,
 //! `--position-margin`), never a silent clamp: a value outside them fails its unit, naming the
 //! file, the line (CSV) or row, the column and the bound. Columns the pipeline does not convert

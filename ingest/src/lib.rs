@@ -13,17 +13,19 @@
 //!
 //! - [`bounds`]: the physical bounds every raw value is checked against, on every row read, by
 //!   both datasets' readers (docs/raw-input.md).
+//! - [`options`]: [`options::IngestOptions`], the options every ingest run shares (store, rate,
+//!   shard, threads, bounds), which `rhp-ingest`'s command line fills.
 //!
 //! Every reader runs through [`rhp_schemas::runtime::stage::run_units`], so re-runs are incremental. The
 //! inputs are matched on file name, size and BLAKE3, not on their folder: a raw folder moved or
 //! copied elsewhere does no work.
 #![deny(missing_docs)]
 
-pub mod args;
 pub mod bounds;
 pub mod csv;
 mod error;
 pub mod highd;
+pub mod options;
 pub mod shrp2;
 pub mod synth;
 

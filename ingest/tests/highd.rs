@@ -2,7 +2,7 @@
 //! simulator's own state, every bad input, and the incremental behaviours.
 use arrow::array::{Array, AsArray};
 use arrow::datatypes::{Float64Type, Int32Type, Int64Type};
-use rhp_ingest::args::IngestOptions;
+use rhp_ingest::options::IngestOptions;
 use rhp_ingest::highd::{self, HighdOptions};
 use rhp_ingest::synth::highd::{SynthHighdOptions, generate};
 use rhp_schemas::runtime::parquet_io::read_checked;

@@ -4,7 +4,7 @@
 mod shrp2_common;
 use arrow::array::{Array, AsArray};
 use arrow::datatypes::{Float64Type, Int64Type};
-use rhp_ingest::shrp2::synth::{self, SynthShrp2Options};
+use rhp_ingest::synth::shrp2::{self as synth, SynthShrp2Options};
 use rhp_ingest::shrp2::{DEFAULT_OBJECT_LENGTH_M, DEFAULT_OBJECT_WIDTH_M};
 use shrp2_common::*;
 use std::collections::{BTreeMap, HashMap};

@@ -2,7 +2,7 @@
 //! exactly as the code defines it, and the store reads back in polars' lazy engine with the
 //! documented column types.
 use polars::prelude::*;
-use rhp_ingest::args::IngestOptions;
+use rhp_ingest::options::IngestOptions;
 use rhp_schemas::artifact::Artifact;
 use std::path::Path;
 

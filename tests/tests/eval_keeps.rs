@@ -25,7 +25,7 @@ fn build_store(store: &Path, raw: &Path) {
     let shrp2 = rhp_ingest::shrp2::run(&rhp_ingest::shrp2::Shrp2Options {
         raw: raw.join("SHRP2"),
         categories: None,
-        stage: rhp_ingest::args::IngestOptions::new(store.to_path_buf()),
+        stage: rhp_ingest::options::IngestOptions::new(store.to_path_buf()),
     })
     .unwrap();
     assert!(shrp2.failed.is_empty() && shrp2.done >= 1, "{shrp2:?}");

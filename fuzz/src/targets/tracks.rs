@@ -11,7 +11,7 @@ use parquet::file::metadata::KeyValue;
 use rand_chacha::ChaCha8Rng;
 use rhp_features::perstep::{risk_batch, step_risk};
 use rhp_features::windows::{RiskFeatures, WindowConfig, Windower};
-use rhp_ingest::args::IngestOptions;
+use rhp_ingest::options::IngestOptions;
 use rhp_ingest::highd::HighdOptions;
 use rhp_ingest::synth::highd::{SynthHighdOptions, generate};
 use rhp_schemas::enums::{Dataset, Scenario};

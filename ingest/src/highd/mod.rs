@@ -6,7 +6,7 @@
 //! and accelerations alike.
 pub mod format;
 
-use crate::args::IngestOptions;
+use crate::options::IngestOptions;
 use crate::bounds::{Bounds, Extent, Quantity};
 use crate::csv::{Csv, floats, ints, read_csv, texts};
 use crate::{Error, Result};

@@ -25,7 +25,6 @@
 //! - `class` `vehicle`, `road` 0, lane and neighbour ids null.
 pub mod h5;
 mod read;
-pub mod synth;
 pub mod table;
 
 use crate::bounds::{Bounds, Extent, Quantity};
@@ -103,17 +102,17 @@ pub struct Shrp2Options {
     /// others are kept.
     pub categories: Option<Vec<String>>,
     /// Store and run options.
-    pub stage: crate::args::IngestOptions,
+    pub stage: crate::options::IngestOptions,
 }
 
 impl Shrp2Options {
     /// Every category of the release folder `raw` into `store`, the other options at their
-    /// defaults ([`crate::args::IngestOptions::new`]).
+    /// defaults ([`crate::options::IngestOptions::new`]).
     pub fn new(raw: impl Into<PathBuf>, store: impl Into<PathBuf>) -> Self {
         Shrp2Options {
             raw: raw.into(),
             categories: None,
-            stage: crate::args::IngestOptions::new(store),
+            stage: crate::options::IngestOptions::new(store),
         }
     }
 }

@@ -2,7 +2,7 @@
 #![allow(dead_code)]
 use arrow::array::{Array, AsArray, RecordBatch};
 use arrow::datatypes::{Float64Type, Int64Type};
-use rhp_ingest::args::IngestOptions;
+use rhp_ingest::options::IngestOptions;
 use rhp_ingest::shrp2::{self, Shrp2Options};
 use rhp_schemas::runtime::stage::Summary;
 use std::collections::BTreeMap;

@@ -190,7 +190,7 @@ pub fn highd_store(raw: &Path, store: &Path, recordings: u32, minutes: f64, seed
     let args = rhp_ingest::highd::HighdOptions {
         raw: raw.to_path_buf(),
         recordings: None,
-        stage: rhp_ingest::args::IngestOptions::new(store.to_path_buf()),
+        stage: rhp_ingest::options::IngestOptions::new(store.to_path_buf()),
     };
     let summary = rhp_ingest::highd::run(&args).unwrap();
     assert_eq!(summary.done, recordings as usize);

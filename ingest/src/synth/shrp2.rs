@@ -1,5 +1,5 @@
 //! The SHRP2-format event generator: urban scenes simulated at 10 Hz and written as a release
-//! folder in the exact layout [`super::run`] reads (pandas fixed-format `.h5` stores, the
+//! folder in the exact layout [`crate::shrp2::run`] reads (pandas fixed-format `.h5` stores, the
 //! metadata CSV, `event_counts.csv`, `ekf_parameters.csv`).
 //!
 //! Each event lasts 20 to 30 s; the ego starts at (0, 0) heading +x. Scenes: a lead that brakes,
@@ -18,7 +18,7 @@
 //! With `--truth`, `ground_truth/agents.csv` (every written sample's centre state) and
 //! `ground_truth/events.csv` (scene, label, minimum TTC, hardest braking, impact and window)
 //! are written beside the release for round-trip tests.
-use super::h5::{Data, write_frame};
+use crate::shrp2::h5::{Data, write_frame};
 use crate::{Error, Result};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -850,7 +850,7 @@ pub fn write_release(out: &Path, events: &[Event], truth: bool) -> Result<(usize
             let _ = writeln!(meta, "{},{},{},{impact}", t.target_id, t.length, t.width);
         }
     }
-    std::fs::write(out.join(super::METADATA_FILE), meta).map_err(io(out))?;
+    std::fs::write(out.join(crate::shrp2::METADATA_FILE), meta).map_err(io(out))?;
     let mut counts = String::from("event_category,count\n");
     for c in ["Crash", "NearCrash", "SafeBaseline"] {
         let _ = writeln!(
