@@ -3,7 +3,7 @@ use clap::Parser;
 use rhp_features::stage::{FeaturesConfig, Preset, run};
 use rhp_schemas::enums::{Anchors, Dataset, NeighbourSelection, WindowsLayout};
 use rhp_schemas::risk::RiskParams;
-use rhp_schemas::runtime::stage::Shard;
+use rhp_schemas::runtime::cli::RunFlags;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -50,18 +50,8 @@ struct Args {
     /// Risk field parameters (JSON, or TOML with a .toml extension); defaults otherwise.
     #[arg(long)]
     risk_params: Option<PathBuf>,
-    /// Only shard I of N (1-based), e.g. 2/8.
-    #[arg(long)]
-    shard: Option<Shard>,
-    /// Go on after a failed unit and report every failure at the end.
-    #[arg(long)]
-    keep_going: bool,
-    /// Threads of the rayon pool (default: all cores).
-    #[arg(long)]
-    threads: Option<usize>,
-    /// Print the summary as JSON on stdout.
-    #[arg(long)]
-    json: bool,
+    #[command(flatten)]
+    run: RunFlags,
 }
 
 fn main() -> ExitCode {
@@ -91,13 +81,13 @@ fn real_main(args: &Args) -> rhp_features::Result<i32> {
     config.radius_m = args.radius;
     config.stride = args.stride;
     config.layout = args.layout;
-    config.shard = args.shard;
-    config.keep_going = args.keep_going;
+    config.shard = args.run.shard;
+    config.keep_going = args.run.keep_going;
     if let Some(p) = &args.risk_params {
         config.params = RiskParams::load(p)?;
     }
     config.validate()?;
-    rhp_schemas::runtime::cli::init_threads(args.threads)?;
+    rhp_schemas::runtime::cli::init_threads(args.run.threads)?;
     let summary = run(&config)?;
     for line in summary.lines() {
         eprintln!("{line}");
@@ -110,7 +100,7 @@ fn real_main(args: &Args) -> rhp_features::Result<i32> {
     {
         eprintln!("failed: {}: {}", f.unit, f.error);
     }
-    if args.json {
+    if args.run.json {
         println!(
             "{}",
             serde_json::to_string(&summary)

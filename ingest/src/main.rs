@@ -10,7 +10,7 @@ use rhp_ingest::shrp2::Shrp2Options;
 use rhp_ingest::synth::highd::SynthHighdOptions;
 use rhp_ingest::synth::shrp2::SynthShrp2Options;
 use rhp_ingest::{highd, shrp2, synth};
-use rhp_schemas::runtime::stage::Shard;
+use rhp_schemas::runtime::cli::RunFlags;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -59,18 +59,8 @@ struct StageCli {
     /// Output rate in Hz; must divide the source rate (25 Hz highD, 10 Hz SHRP2).
     #[arg(long, default_value_t = ingest_defaults().hz)]
     hz: u32,
-    /// Only the units of shard I of N (1-based), by a stable hash of the unit name.
-    #[arg(long, value_name = "I/N")]
-    shard: Option<Shard>,
-    /// Go on after a failed unit; exit 2 at the end with the list of failures.
-    #[arg(long)]
-    keep_going: bool,
-    /// Worker threads (default: one per core).
-    #[arg(long)]
-    threads: Option<usize>,
-    /// Print the summary as JSON on stdout.
-    #[arg(long)]
-    json: bool,
+    #[command(flatten)]
+    run: RunFlags,
     /// Refuse at once, instead of waiting, when another run of this stage holds the lock.
     #[arg(long)]
     no_wait: bool,
@@ -98,9 +88,9 @@ impl StageCli {
         IngestOptions {
             store: self.store,
             hz: self.hz,
-            shard: self.shard,
-            keep_going: self.keep_going,
-            threads: self.threads,
+            shard: self.run.shard,
+            keep_going: self.run.keep_going,
+            threads: self.run.threads,
             no_wait: self.no_wait,
             bounds: Bounds {
                 max_speed_m_s: self.max_speed,
@@ -207,7 +197,7 @@ fn run() -> Result<i32, rhp_ingest::Error> {
     let cli = Cli::parse();
     let (summary, json) = match cli.command {
         Command::Highd(a) => {
-            let json = a.stage.json;
+            let json = a.stage.run.json;
             let options = HighdOptions {
                 raw: a.raw,
                 recordings: a.recordings,
@@ -216,7 +206,7 @@ fn run() -> Result<i32, rhp_ingest::Error> {
             (highd::run(&options)?, json)
         }
         Command::Shrp2(a) => {
-            let json = a.stage.json;
+            let json = a.stage.run.json;
             let options = Shrp2Options {
                 raw: a.raw,
                 categories: a.categories,
@@ -266,7 +256,7 @@ mod tests {
         else {
             panic!("not highd")
         };
-        assert!(!h.stage.json);
+        assert!(!h.stage.run.json);
         let options = h.stage.options();
         assert_eq!(
             format!("{options:?}"),

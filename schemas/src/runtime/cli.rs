@@ -1,6 +1,7 @@
 //! One way for every stage binary to start and fail: the exit codes (0 success, 1 an internal
 //! error or problems found, 2 bad input or usage) come from one mapping, errors are printed as
-//! `<program>: <error>` on stderr, and `--threads` sizes rayon's pool the same way everywhere.
+//! `<program>: <error>` on stderr, and `--threads` sizes rayon's pool the same way everywhere;
+//! the flags of a unit-running stage ([`RunFlags`]) are declared once, here.
 //!
 //! ```
 //! use rhp_schemas::runtime::cli::exit_code_of;
@@ -8,8 +9,27 @@
 //! assert_eq!(exit_code_of("rhp-cluster", bad), 2);
 //! assert_eq!(exit_code_of::<rhp_schemas::Error>("rhp-cluster", Ok(0)), 0);
 //! ```
-use crate::runtime::stage::UnitError;
+use crate::runtime::stage::{Shard, UnitError};
 use std::process::ExitCode;
+
+/// The run flags of every stage binary that runs units through [`crate::runtime::stage`]
+/// (`rhp-ingest highd` and `shrp2`, `rhp-features`), declared once and flattened into each
+/// command line (`#[command(flatten)]`), so that they read and behave the same in every stage.
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct RunFlags {
+    /// Only the units of shard I of N (1-based), by a stable hash of the unit name.
+    #[arg(long, value_name = "I/N")]
+    pub shard: Option<Shard>,
+    /// Go on after a failed unit; exit 2 at the end with the list of failures.
+    #[arg(long)]
+    pub keep_going: bool,
+    /// Worker threads (default: one per core).
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Print the summary as JSON on stdout.
+    #[arg(long)]
+    pub json: bool,
+}
 
 /// The exit code of a stage's `run`: its own code on success; on an error, the error printed
 /// as `<program>: <error>` on stderr and its [`UnitError::exit_code`].
