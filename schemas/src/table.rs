@@ -2,69 +2,33 @@
 //! readers need: by agent (runs of one agent's steps) and by step (every agent on one road at
 //! one frame). Read by the features stage and by the authors' input builder of `rhp-train`.
 use crate::artifact::Artifact;
-use crate::tracks::TrackRows;
+use crate::tracks::{TrackRows, no_nulls, with_state_columns};
 use crate::{Error, Result};
 use arrow::array::{Array, ArrayRef, RecordBatch};
 use arrow::compute::{cast, concat_batches};
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
-/// The columns of a tracks file the features stage uses, one entry per row (file order).
-#[derive(Debug, Clone, Default)]
-pub struct Table {
-    /// The file read.
-    pub path: PathBuf,
-    /// All rows as one batch, cast to the artifact's documented types (for pass-through).
-    pub batch: Option<RecordBatch>,
-    /// The dataset of each row (`highD`, `SHRP2`), as written.
-    pub dataset: Vec<String>,
-    /// Distinct recording ids, in order of first appearance.
-    pub recordings: Vec<String>,
-    /// Index into `recordings` of each row.
-    pub rec: Vec<u32>,
-    /// Agent id.
-    pub agent_id: Vec<i64>,
-    /// Whether the row is the instrumented ego (SHRP2).
-    pub is_ego: Vec<bool>,
-    /// Source frame number.
-    pub frame: Vec<i64>,
-    /// Time (s).
-    pub t: Vec<f64>,
-    /// Road.
-    pub road: Vec<i32>,
-    /// Position x (m).
-    pub x: Vec<f64>,
-    /// Position y (m).
-    pub y: Vec<f64>,
-    /// Velocity x (m/s).
-    pub vx: Vec<f64>,
-    /// Velocity y (m/s).
-    pub vy: Vec<f64>,
-    /// Acceleration x (m/s^2).
-    pub ax: Vec<f64>,
-    /// Acceleration y (m/s^2).
-    pub ay: Vec<f64>,
-    /// Heading (rad).
-    pub heading: Vec<f64>,
-    /// Length (m).
-    pub length: Vec<f64>,
-    /// Width (m).
-    pub width: Vec<f64>,
-    /// Class code ([`crate::enums::AgentClass::code`]).
-    pub class: Vec<f32>,
-    /// Lane id, where known.
-    pub lane_id: Vec<Option<i32>>,
-}
-
-fn no_nulls(a: &dyn Array, name: &str, path: &Path) -> Result<()> {
-    if a.null_count() > 0 {
-        let row = (0..a.len()).find(|&i| a.is_null(i)).unwrap_or(0);
-        return Err(Error::Schema {
-            path: path.to_path_buf(),
-            message: format!("row {row}: column `{name}` is null"),
-        });
+with_state_columns! {
+    /// The columns of a tracks file the features stage uses, one entry per row (file order).
+    #[derive(Debug, Clone, Default)]
+    pub struct Table {
+        /// The file read.
+        pub path: PathBuf,
+        /// All rows as one batch, cast to the artifact's documented types (for pass-through).
+        pub batch: Option<RecordBatch>,
+        /// The dataset of each row (`highD`, `SHRP2`), as written.
+        pub dataset: Vec<String>,
+        /// Distinct recording ids, in order of first appearance.
+        pub recordings: Vec<String>,
+        /// Index into `recordings` of each row.
+        pub rec: Vec<u32>,
+        ..
+        /// Class code ([`crate::enums::AgentClass::code`]).
+        pub class: Vec<f32>,
+        /// Lane id, where known.
+        pub lane_id: Vec<Option<i32>>,
     }
-    Ok(())
 }
 
 impl Table {

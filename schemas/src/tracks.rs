@@ -175,54 +175,81 @@ pub fn tracks_schema() -> Arc<Schema> {
     Arc::new(tracks().schema())
 }
 
-/// Rows of one `tracks` file as columns, one vector per column of [`tracks`] in schema order
-/// (see there for the meaning and unit of each): the one place that spells the columns out for
-/// the writers (the dataset readers, generators, tests) and for readers ([`TrackRows::from_batch`]).
-/// `dataset` and `recording` per row allow SHRP2 files holding many events.
-#[derive(Debug, Default, Clone, PartialEq)]
-pub struct TrackRows {
-    /// Source dataset.
-    pub dataset: Vec<Dataset>,
-    /// Recording (highD) or event (SHRP2) id.
-    pub recording: Vec<String>,
-    /// Agent id within the recording.
-    pub agent_id: Vec<i64>,
-    /// Whether the row is the instrumented vehicle (SHRP2).
-    pub is_ego: Vec<bool>,
-    /// Source frame number.
-    pub frame: Vec<i64>,
-    /// Time since the recording's first frame (s).
-    pub t: Vec<f64>,
-    /// Road (highD driving direction; SHRP2 0).
-    pub road: Vec<i32>,
-    /// Centre x, road frame (m).
-    pub x: Vec<f64>,
-    /// Centre y, road frame (m).
-    pub y: Vec<f64>,
-    /// Velocity along x (m/s).
-    pub vx: Vec<f64>,
-    /// Velocity along y (m/s).
-    pub vy: Vec<f64>,
-    /// Acceleration along x (m/s^2).
-    pub ax: Vec<f64>,
-    /// Acceleration along y (m/s^2).
-    pub ay: Vec<f64>,
-    /// Heading from +x (rad).
-    pub heading: Vec<f64>,
-    /// Vehicle length (m).
-    pub length: Vec<f64>,
-    /// Vehicle width (m).
-    pub width: Vec<f64>,
-    /// Agent class.
-    pub class: Vec<AgentClass>,
-    /// highD lane id; `None` for SHRP2.
-    pub lane_id: Vec<Option<i32>>,
-    /// The eight neighbour ids in [`NEIGHBOUR_ID_COLUMNS`] order.
-    pub neighbours: [Vec<Option<i64>>; 8],
-    /// SHRP2 event flag; `None` for highD.
-    pub in_event: Vec<Option<bool>>,
-    /// Whether the length is a documented default.
-    pub length_is_default: Vec<bool>,
+/// Declares a struct of per-row column vectors of a `tracks` file: the fields listed before
+/// `..`, then the agent's state columns that every in-memory form of the file shares
+/// ([`TrackRows`] for the writers, [`crate::table::Table`] for the features stage), then the
+/// fields listed after. Those columns' names, types and docs have this one home; the two forms
+/// differ only in how they hold the keys and the class.
+macro_rules! with_state_columns {
+    (
+        $(#[$meta:meta])*
+        pub struct $name:ident {
+            $($(#[$bmeta:meta])* pub $before:ident: $bty:ty,)*
+            ..
+            $($(#[$ameta:meta])* pub $after:ident: $aty:ty,)*
+        }
+    ) => {
+        $(#[$meta])*
+        pub struct $name {
+            $($(#[$bmeta])* pub $before: $bty,)*
+            /// Agent id within the recording.
+            pub agent_id: Vec<i64>,
+            /// Whether the row is the instrumented vehicle (SHRP2).
+            pub is_ego: Vec<bool>,
+            /// Source frame number.
+            pub frame: Vec<i64>,
+            /// Time since the recording's first frame (s).
+            pub t: Vec<f64>,
+            /// Road (highD driving direction; SHRP2 0).
+            pub road: Vec<i32>,
+            /// Centre x, road frame (m).
+            pub x: Vec<f64>,
+            /// Centre y, road frame (m).
+            pub y: Vec<f64>,
+            /// Velocity along x (m/s).
+            pub vx: Vec<f64>,
+            /// Velocity along y (m/s).
+            pub vy: Vec<f64>,
+            /// Acceleration along x (m/s^2).
+            pub ax: Vec<f64>,
+            /// Acceleration along y (m/s^2).
+            pub ay: Vec<f64>,
+            /// Heading from +x (rad).
+            pub heading: Vec<f64>,
+            /// Vehicle length (m).
+            pub length: Vec<f64>,
+            /// Vehicle width (m).
+            pub width: Vec<f64>,
+            $($(#[$ameta])* pub $after: $aty,)*
+        }
+    };
+}
+pub(crate) use with_state_columns;
+
+with_state_columns! {
+    /// Rows of one `tracks` file as columns, one vector per column of [`tracks`] in schema
+    /// order (see there for the meaning and unit of each): the one place that spells the
+    /// columns out for the writers (the dataset readers, generators, tests) and for readers
+    /// ([`TrackRows::from_batch`]). `dataset` and `recording` per row allow SHRP2 files holding
+    /// many events.
+    #[derive(Debug, Default, Clone, PartialEq)]
+    pub struct TrackRows {
+        /// Source dataset.
+        pub dataset: Vec<Dataset>,
+        /// Recording (highD) or event (SHRP2) id.
+        pub recording: Vec<String>,
+        ..
+        /// Agent class.
+        pub class: Vec<AgentClass>,
+        /// highD lane id; `None` for SHRP2.
+        pub lane_id: Vec<Option<i32>>,
+        /// The eight neighbour ids in [`NEIGHBOUR_ID_COLUMNS`] order.
+        pub neighbours: [Vec<Option<i64>>; 8],
+        /// SHRP2 event flag; `None` for highD.
+        pub in_event: Vec<Option<bool>>,
+        /// Whether the length is a documented default.
+        pub length_is_default: Vec<bool>,
+    }
 }
 
 /// The column `name` of `batch` as an array of type `A`, or a schema error naming it.
@@ -241,7 +268,7 @@ fn typed<'a, A: 'static>(batch: &'a RecordBatch, name: &str, path: &Path) -> Res
 }
 
 /// An error unless `a` (the non-nullable column `name`) has no nulls.
-fn no_nulls(a: &dyn Array, name: &str, path: &Path) -> Result<()> {
+pub(crate) fn no_nulls(a: &dyn Array, name: &str, path: &Path) -> Result<()> {
     match (0..a.len()).find(|&i| a.is_null(i)) {
         Some(row) if a.null_count() > 0 => Err(Error::Schema {
             path: path.to_path_buf(),
