@@ -23,6 +23,7 @@
 //! ```
 use crate::{Error, Result};
 use rayon::prelude::*;
+use rhp_schemas::geometry::AgentFrame;
 use rhp_schemas::risk::{FieldParams, MIN_REL_SPEED_SQ, RiskParams};
 
 /// What the field needs of one vehicle at one step (road frame, SI units).
@@ -167,10 +168,8 @@ pub fn pair_risk(i: &AgentState, j: &AgentState, params: &RiskParams) -> PairRis
 pub fn pair_risk_with(i: &AgentState, j: &AgentState, p: &FieldParams) -> PairRisk {
     let d = [i.x - j.x, i.y - j.y];
     let w = [i.vx - j.vx, i.vy - j.vy];
-    let (s, c) = i.heading.sin_cos();
     // d in i's frame
-    let dx = c * d[0] + s * d[1];
-    let dy = -s * d[0] + c * d[1];
+    let (dx, dy) = AgentFrame::heading(i.heading).vector(d[0], d[1]);
     let approach = closest_approach(d, w);
     let objective_log = match approach {
         Some((t_m, d_m)) if t_m >= 0.0 => Some(objective_log(t_m, d_m, p)),

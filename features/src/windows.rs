@@ -25,6 +25,7 @@ use rhp_schemas::features::{
     DCA_CAP_M, FUTURE_STEPS, HISTORY_STEPS, HORIZON_STEPS, MISSING_ID, STEP_FEATURES, Sampling,
     TCA_CAP_S, WINDOW_HZ, window_tensors,
 };
+use rhp_schemas::geometry::AgentFrame;
 use rhp_schemas::table::Table;
 use std::ops::Range;
 use std::path::Path;
@@ -131,12 +132,6 @@ pub struct Windower<'a> {
     max_id: Vec<i64>,
     candidates: Vec<Candidate>,
     schema: SchemaRef,
-}
-
-/// Rotation of a road-frame vector into the agent-centric frame of heading `h` (cos, sin).
-#[inline]
-fn rot(c: f64, s: f64, x: f64, y: f64) -> (f64, f64) {
-    (c * x + s * y, -s * x + c * y)
 }
 
 impl<'a> Windower<'a> {
@@ -470,13 +465,12 @@ impl<'a> Windower<'a> {
             .map(|p| rows[p] as usize)
     }
 
-    /// Writes the per-step features of `row` into `out` (agent frame of origin `o`, cos/sin `cs`).
-    fn features(&self, row: usize, o: (f64, f64), cs: (f64, f64), out: &mut [f32]) {
+    /// Writes the per-step features of `row` into `out`, in the window's agent frame `frame`.
+    fn features(&self, row: usize, frame: &AgentFrame, out: &mut [f32]) {
         let t = self.table;
-        let (c, s) = cs;
-        let (x, y) = rot(c, s, t.x[row] - o.0, t.y[row] - o.1);
-        let (vx, vy) = rot(c, s, t.vx[row], t.vy[row]);
-        let (ax, ay) = rot(c, s, t.ax[row], t.ay[row]);
+        let (x, y) = frame.point(t.x[row], t.y[row]);
+        let (vx, vy) = frame.vector(t.vx[row], t.vy[row]);
+        let (ax, ay) = frame.vector(t.ax[row], t.ay[row]);
         out[0] = x as f32;
         out[1] = y as f32;
         out[2] = vx as f32;
@@ -493,11 +487,11 @@ impl<'a> Windower<'a> {
         out[20] = 1.0;
     }
 
-    fn state(&self, row: usize, o: (f64, f64), cs: (f64, f64), out: &mut [f32]) {
+    /// Writes the state (x, y, vx, vy) of `row` into `out`, in the window's agent frame `frame`.
+    fn state(&self, row: usize, frame: &AgentFrame, out: &mut [f32]) {
         let t = self.table;
-        let (c, s) = cs;
-        let (x, y) = rot(c, s, t.x[row] - o.0, t.y[row] - o.1);
-        let (vx, vy) = rot(c, s, t.vx[row], t.vy[row]);
+        let (x, y) = frame.point(t.x[row], t.y[row]);
+        let (vx, vy) = frame.vector(t.vx[row], t.vy[row]);
         out[0] = x as f32;
         out[1] = y as f32;
         out[2] = vx as f32;
@@ -518,11 +512,10 @@ impl<'a> Windower<'a> {
     fn paper_slots(&self, r0: usize) -> Vec<usize> {
         let t = self.table;
         let g = &self.groups[self.group_of_row[r0] as usize];
-        let hd = t.heading[r0];
-        let (c, s) = (hd.cos(), hd.sin());
+        let frame = AgentFrame::new(t.x[r0], t.y[r0], t.heading[r0]);
         let state = |r: usize| {
-            let (x, y) = rot(c, s, t.x[r] - t.x[r0], t.y[r] - t.y[r0]);
-            let (vx, vy) = rot(c, s, t.vx[r], t.vy[r]);
+            let (x, y) = frame.point(t.x[r], t.y[r]);
+            let (vx, vy) = frame.vector(t.vx[r], t.vy[r]);
             FrameState {
                 x,
                 y,
@@ -669,21 +662,19 @@ impl<'a> Windower<'a> {
             let run = &self.runs[cand.run];
             let rows = &self.order[run.clone()];
             let r0 = rows[cand.k] as usize;
-            let o = (t.x[r0], t.y[r0]);
-            let hd = t.heading[r0];
-            let cs = (hd.cos(), hd.sin());
+            let frame = AgentFrame::new(t.x[r0], t.y[r0], t.heading[r0]);
             let f0 = t.frame[r0];
             let q = self.ratio;
             for s in 0..h {
                 let row = rows[cand.k - (h - 1 - s) * q] as usize;
                 let at = &mut ego_hist[s * nf..(s + 1) * nf];
-                self.features(row, o, cs, at);
+                self.features(row, &frame, at);
                 self.finite(r0, row, "ego_hist", &STEP_FEATURES, at)?;
             }
             for s in 0..fut {
                 let row = rows[cand.k + (1 + s) * q] as usize;
                 let at = &mut ego_future[s * 4..(s + 1) * 4];
-                self.state(row, o, cs, at);
+                self.state(row, &frame, at);
                 self.finite(r0, row, "ego_future", &STATE, at)?;
             }
             classes[0] = t.class[r0];
@@ -712,7 +703,7 @@ impl<'a> Windower<'a> {
                         self.row_at(jrun, p0 - back * q as i64, f0 - back * self.window_step)
                     {
                         let at = &mut nbr_hist[(slot * h + s) * nf..(slot * h + s + 1) * nf];
-                        self.features(row, o, cs, at);
+                        self.features(row, &frame, at);
                         self.finite(r0, row, "nbr_hist", &STEP_FEATURES, at)?;
                         nbr_hist_mask[slot * h + s] = 1.0;
                     }
@@ -723,7 +714,7 @@ impl<'a> Windower<'a> {
                         self.row_at(jrun, p0 + ahead * q as i64, f0 + ahead * self.window_step)
                     {
                         let at = &mut nbr_end[(slot * e + q) * 4..(slot * e + q + 1) * 4];
-                        self.state(row, o, cs, at);
+                        self.state(row, &frame, at);
                         self.finite(r0, row, "nbr_end", &STATE, at)?;
                         nbr_end_mask[slot * e + q] = 1.0;
                     }

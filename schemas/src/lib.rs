@@ -11,7 +11,8 @@
 //! - [`evaluation`]: the `predictions`, `metrics` and `summary` artifacts written by `rhp-eval`;
 //! - [`store`]: the store's layout, the path of every artifact, and [`catalog`]: the way back
 //!   (from a file's place to the artifact it must be);
-//! - [`risk`]: the risk field's parameters (one type, one set of defaults);
+//! - [`risk`]: the risk field's parameters (one type, one set of defaults), and [`geometry`]:
+//!   the road frame to an agent's frame (nalgebra's `Isometry2`);
 //! - [`enums`]: dataset, split, scenario and agent class;
 //! - [`runtime`]: what every stage binary shares apart from the schemas: incremental runs
 //!   (`runtime::manifest`, `runtime::stage`) under a per-stage lock (`runtime::lock`),
@@ -33,6 +34,7 @@ mod error;
 pub mod evaluation;
 pub mod events;
 pub mod features;
+pub mod geometry;
 pub mod intentions;
 pub mod risk;
 pub mod runs;
