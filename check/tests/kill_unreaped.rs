@@ -10,8 +10,8 @@
 //! soon as a temporary file of a write appears in the store, and not waited on; the test checks
 //! that the child is a zombie with its temporary file still there, re-runs the stage (in this
 //! process, the zombie's parent) and requires `rhp_check::check_store` to find no problem.
-use rhp_schemas::runtime::atomic::TEMP_MARKER;
 use rhp_schemas::enums::{Dataset, Split};
+use rhp_schemas::runtime::atomic::TEMP_MARKER;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};

@@ -17,9 +17,11 @@ fn main() {
     let source = RiskSource::for_keys_file(&path).expect("risk file");
     let assembler = Assembler::new(&source, n).expect("assembler");
     let open_s = t.elapsed().as_secs_f64();
-    let batches =
-        rhp_schemas::runtime::parquet_io::read_checked(&path, &rhp_schemas::features::windows_keys(n))
-            .expect("keys file");
+    let batches = rhp_schemas::runtime::parquet_io::read_checked(
+        &path,
+        &rhp_schemas::features::windows_keys(n),
+    )
+    .expect("keys file");
     let t = Instant::now();
     let mut rows = 0;
     for b in batches.iter().flat_map(|b| {

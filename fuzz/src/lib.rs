@@ -485,10 +485,11 @@ mod tests {
             let kind = Self::kind(rng);
             let shown = file.display().to_string();
             let verdict = std::thread::spawn(move || match kind {
-                0 => rhp_schemas::runtime::guard::catch_panic(|| -> u8 { panic!("bad page") }).map_or_else(
-                    |m| Verdict::Rejected(format!("{shown}: {m}")),
-                    |_| Verdict::Accepted,
-                ),
+                0 => rhp_schemas::runtime::guard::catch_panic(|| -> u8 { panic!("bad page") })
+                    .map_or_else(
+                        |m| Verdict::Rejected(format!("{shown}: {m}")),
+                        |_| Verdict::Accepted,
+                    ),
                 1 => panic!("loose"),
                 _ => Verdict::Accepted,
             })

@@ -3,9 +3,9 @@
 //! The flags' defaults are the library constructors' (`HighdOptions::new` and the others), so
 //! that a default has one home.
 use clap::{Args, Parser, Subcommand};
-use rhp_ingest::options::IngestOptions;
 use rhp_ingest::bounds::Bounds;
 use rhp_ingest::highd::HighdOptions;
+use rhp_ingest::options::IngestOptions;
 use rhp_ingest::shrp2::Shrp2Options;
 use rhp_ingest::synth::highd::SynthHighdOptions;
 use rhp_ingest::synth::shrp2::SynthShrp2Options;

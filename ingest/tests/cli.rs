@@ -136,7 +136,8 @@ fn a_second_run_refuses_while_the_lock_is_held() {
     let (raw, store) = (dir.path().join("raw"), dir.path().join("store"));
     synth(&raw);
     let _held =
-        rhp_schemas::runtime::lock::StageLock::acquire(&store.join("tracks/.lock-highD"), false).unwrap();
+        rhp_schemas::runtime::lock::StageLock::acquire(&store.join("tracks/.lock-highD"), false)
+            .unwrap();
     let out = ingest(&[
         "highd",
         "--raw",

@@ -2,8 +2,8 @@
 //! simulator's own state, every bad input, and the incremental behaviours.
 use arrow::array::{Array, AsArray};
 use arrow::datatypes::{Float64Type, Int32Type, Int64Type};
-use rhp_ingest::options::IngestOptions;
 use rhp_ingest::highd::{self, HighdOptions};
+use rhp_ingest::options::IngestOptions;
 use rhp_ingest::synth::highd::{SynthHighdOptions, generate};
 use rhp_schemas::runtime::parquet_io::read_checked;
 use rhp_schemas::tracks::tracks;
@@ -415,7 +415,8 @@ fn incremental_runs_redo_only_what_changed() {
     let (raw, store) = (dir.path().join("raw"), dir.path().join("store"));
     synth(&raw, 2, 1, 0.2, 3);
     let run = |hz| highd::run(&args(&raw, &store, hz)).unwrap();
-    let counts = |s: &rhp_schemas::runtime::stage::Summary| (s.done, s.skipped, s.removed, s.failed.len());
+    let counts =
+        |s: &rhp_schemas::runtime::stage::Summary| (s.done, s.skipped, s.removed, s.failed.len());
     assert_eq!(counts(&run(5)), (2, 0, 0, 0));
     let first_bytes = fs::read(store.join("tracks/highD/01.parquet")).unwrap();
     assert_eq!(counts(&run(5)), (0, 2, 0, 0));

@@ -3,8 +3,8 @@
 //! ingest then writes exactly what it writes for the file without them. Lines that are not
 //! blank but hold nothing valid (spaces, commas only) are refused with their line number, and
 //! line numbers count the blank lines.
-use rhp_ingest::options::IngestOptions;
 use rhp_ingest::highd::{self, HighdOptions};
+use rhp_ingest::options::IngestOptions;
 use rhp_ingest::synth::highd::{SynthHighdOptions, generate};
 use std::fs;
 use std::path::Path;

@@ -3,9 +3,9 @@
 //! mark and has CRLF endings, and the error must name the line `sed -n Np` shows. The raw-value
 //! bounds are among those checks, on rows that the 5 Hz decimation drops as on the rows it
 //! keeps; and a bound raised by its option lets the row through.
-use rhp_ingest::options::IngestOptions;
 use rhp_ingest::bounds::Bounds;
 use rhp_ingest::highd::{self, HighdOptions};
+use rhp_ingest::options::IngestOptions;
 use rhp_ingest::synth::highd::{SynthHighdOptions, generate};
 use std::fs;
 use std::path::Path;

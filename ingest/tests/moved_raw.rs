@@ -2,8 +2,8 @@
 //! no work (each input matched on file name, size and BLAKE3, not on its path), while a changed
 //! file in it is still redone.
 mod shrp2_common;
-use rhp_ingest::options::IngestOptions;
 use rhp_ingest::highd::{self, HighdOptions};
+use rhp_ingest::options::IngestOptions;
 use rhp_ingest::synth::highd::{SynthHighdOptions, generate};
 use rhp_schemas::runtime::manifest::Manifest;
 use rhp_schemas::runtime::stage::Summary;

@@ -4,8 +4,8 @@
 mod shrp2_common;
 use arrow::array::{Array, AsArray};
 use arrow::datatypes::{Float64Type, Int64Type};
-use rhp_ingest::synth::shrp2::{self as synth, SynthShrp2Options};
 use rhp_ingest::shrp2::{DEFAULT_OBJECT_LENGTH_M, DEFAULT_OBJECT_WIDTH_M};
+use rhp_ingest::synth::shrp2::{self as synth, SynthShrp2Options};
 use shrp2_common::*;
 use std::collections::{BTreeMap, HashMap};
 use std::path::Path;

@@ -109,13 +109,20 @@ mod tests {
         for (h, o, x, y) in cases {
             let frame = AgentFrame::new(o.0, o.1, h);
             let bits = |p: (f64, f64)| (p.0.to_bits(), p.1.to_bits());
-            assert_eq!(bits(frame.point(x, y)), bits(scalar(o, h, x, y)), "{h} {x} {y}");
+            assert_eq!(
+                bits(frame.point(x, y)),
+                bits(scalar(o, h, x, y)),
+                "{h} {x} {y}"
+            );
             assert_eq!(
                 bits(frame.vector(x, y)),
                 bits(scalar((0.0, 0.0), h, x, y)),
                 "{h} {x} {y}"
             );
-            assert_eq!(bits(AgentFrame::heading(h).vector(x, y)), bits(frame.vector(x, y)));
+            assert_eq!(
+                bits(AgentFrame::heading(h).vector(x, y)),
+                bits(frame.vector(x, y))
+            );
             let m = frame.to_agent();
             let (c, s) = (h.cos(), h.sin());
             let entries = [m[(0, 0)], m[(0, 1)], m[(1, 0)], m[(1, 1)]].map(f64::to_bits);

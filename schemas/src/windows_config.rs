@@ -260,8 +260,8 @@ mod tests {
         let schema = Arc::new(arrow::datatypes::Schema::new(vec![
             arrow::datatypes::Field::new("id", arrow::datatypes::DataType::Int64, false),
         ]));
-        let batch =
-            RecordBatch::try_new(schema.clone(), vec![Arc::new(Int64Array::from(vec![1]))]).unwrap();
+        let batch = RecordBatch::try_new(schema.clone(), vec![Arc::new(Int64Array::from(vec![1]))])
+            .unwrap();
         let dir = tempfile::tempdir().unwrap();
         let write = |name: &str, config_json: Option<String>| {
             let path = dir.path().join(name);
@@ -293,7 +293,12 @@ mod tests {
         let err = WindowsConfig::from_file(&partial).unwrap_err().to_string();
         assert!(err.contains("partial.parquet: "), "{err}");
         let none = write("none.parquet", Some("{}".into()));
-        let err = WindowsConfig::params_from_file(&none).unwrap_err().to_string();
-        assert!(err.contains("none.parquet: rhp.config has no `params`"), "{err}");
+        let err = WindowsConfig::params_from_file(&none)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("none.parquet: rhp.config has no `params`"),
+            "{err}"
+        );
     }
 }

@@ -239,7 +239,9 @@ fn how(name: &str) -> Compare {
     } else if name.starts_with("runs/") && (name.ends_with(".bpk") || name.ends_with("state.json"))
     {
         Compare::Exists
-    } else if name.ends_with(rhp_schemas::runtime::manifest::MANIFEST_FILE) && !name.starts_with("tracks/") {
+    } else if name.ends_with(rhp_schemas::runtime::manifest::MANIFEST_FILE)
+        && !name.starts_with("tracks/")
+    {
         Compare::Manifest
     } else {
         Compare::Bytes

@@ -6,17 +6,17 @@
 //! and accelerations alike.
 pub mod format;
 
-use crate::options::IngestOptions;
 use crate::bounds::{Bounds, Extent, Quantity};
 use crate::csv::{Csv, floats, ints, read_csv, texts};
+use crate::options::IngestOptions;
 use crate::{Error, Result};
 use arrow::array::{
     ArrayRef, Float64Array, Float64Builder, Int32Array, Int64Array, ListBuilder, RecordBatch,
     StringArray,
 };
 use format::{NEIGHBOUR_COLUMNS, RECORDING_META, TRACKS, TRACKS_META, file_names};
-use rhp_schemas::runtime::cli::init_threads;
 use rhp_schemas::enums::{AgentClass, Dataset};
+use rhp_schemas::runtime::cli::init_threads;
 use rhp_schemas::runtime::parquet_io::{WriteOptions, write_batches};
 use rhp_schemas::runtime::stage::{Output, StageOptions, Summary, Unit, run_units};
 use rhp_schemas::tracks::TrackRows;

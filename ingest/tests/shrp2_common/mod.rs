@@ -66,7 +66,8 @@ pub struct Row {
 /// Reads a `tracks` file (schema-checked) into rows by (recording, agent, frame).
 pub fn read_tracks(path: &Path) -> BTreeMap<(String, i64, i64), Row> {
     let batches =
-        rhp_schemas::runtime::parquet_io::read_checked(path, &rhp_schemas::tracks::tracks()).unwrap();
+        rhp_schemas::runtime::parquet_io::read_checked(path, &rhp_schemas::tracks::tracks())
+            .unwrap();
     let mut out = BTreeMap::new();
     for b in &batches {
         let s = |n: &str| b.column_by_name(n).unwrap().as_string::<i32>().clone();
