@@ -20,7 +20,8 @@ pub struct RunFlags {
     /// Only the units of shard I of N (1-based), by a stable hash of the unit name.
     #[arg(long, value_name = "I/N")]
     pub shard: Option<Shard>,
-    /// Go on after a failed unit; exit 2 at the end with the list of failures.
+    /// Go on after a failed unit and list every failure at the end (exit 2 where all were bad
+    /// input, 1 otherwise).
     #[arg(long)]
     pub keep_going: bool,
     /// Worker threads (default: one per core).
