@@ -2,11 +2,12 @@
 //! damage (a flipped byte, a deleted file, a wrong row count in the manifest, a broken windows
 //! invariant with a consistent hash, a leftover temporary file) is reported naming the file,
 //! and the binary's exit codes follow (0 clean, 1 problems, 2 bad usage).
+mod common;
+
 use arrow::array::{ArrayRef, AsArray, FixedSizeListArray, Float32Array, RecordBatch};
 use arrow::datatypes::{DataType, Field, Float32Type, Int32Type};
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 use rhp_check::check_store;
-use rhp_schemas::enums::{Dataset, Split};
 use rhp_schemas::runtime::manifest::{FileRecord, Manifest};
 use std::path::Path;
 use std::process::Command;
@@ -46,25 +47,13 @@ fn build(dir: &Path) -> std::path::PathBuf {
     })
     .unwrap();
     assert_eq!(s.done, 2);
-    let mut f = rhp_features::stage::FeaturesConfig::new(&store);
-    f.datasets = vec![Dataset::HighD];
-    f.stride = 5;
-    assert_eq!(rhp_features::stage::run(&f).unwrap().exit_code(), 0);
-    let c = rhp_cluster::ClusterOptions {
-        store: store.clone(),
-        datasets: vec![Dataset::HighD],
-        split: Split::Train,
-        kmeans: rhp_cluster::kmeans::KMeansConfig {
-            k: 4,
-            inits: 1,
-            seed: 1,
-            ..Default::default()
-        },
-        max_windows: 100_000,
-        name: None,
-        export: None,
-        wait_for_lock: true,
-    };
+    assert_eq!(
+        rhp_features::stage::run(&common::features_config(&store))
+            .unwrap()
+            .exit_code(),
+        0
+    );
+    let c = common::cluster_options(&store);
     assert_eq!(rhp_cluster::run(&c).unwrap().exit_code(), 0);
     store
 }

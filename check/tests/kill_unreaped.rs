@@ -10,7 +10,9 @@
 //! soon as a temporary file of a write appears in the store, and not waited on; the test checks
 //! that the child is a zombie with its temporary file still there, re-runs the stage (in this
 //! process, the zombie's parent) and requires `rhp_check::check_store` to find no problem.
-use rhp_schemas::enums::{Dataset, Split};
+mod common;
+
+use common::{cluster_options, features_config};
 use rhp_schemas::runtime::atomic::TEMP_MARKER;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -22,31 +24,6 @@ const CHILD: &str = "RHP_KILL_CHILD";
 const STORE: &str = "RHP_KILL_STORE";
 /// Set in a child: the raw highD folder (ingest).
 const RAW: &str = "RHP_KILL_RAW";
-
-fn cluster_options(store: &Path) -> rhp_cluster::ClusterOptions {
-    rhp_cluster::ClusterOptions {
-        store: store.to_path_buf(),
-        datasets: vec![Dataset::HighD],
-        split: Split::Train,
-        kmeans: rhp_cluster::kmeans::KMeansConfig {
-            k: 4,
-            inits: 1,
-            seed: 1,
-            ..Default::default()
-        },
-        max_windows: 100_000,
-        name: None,
-        export: None,
-        wait_for_lock: true,
-    }
-}
-
-fn features_config(store: &Path) -> rhp_features::stage::FeaturesConfig {
-    let mut f = rhp_features::stage::FeaturesConfig::new(store);
-    f.datasets = vec![Dataset::HighD];
-    f.stride = 5;
-    f
-}
 
 /// One run of `stage` on `store` (raw highD input in `raw`), in this process.
 fn run_stage(stage: &str, store: &Path, raw: &Path) {
