@@ -30,9 +30,10 @@ pub use rhp_schemas::{Error, Result};
 
 use arrow::array::RecordBatch;
 use rhp_schemas::artifact::SCHEMA_KEY;
-use rhp_schemas::atomic::TEMP_MARKER;
-use rhp_schemas::manifest::{FileRecord, MANIFEST_FILE, Manifest, hash_file};
-use rhp_schemas::parquet_io::{key_value, open_unverified};
+use rhp_schemas::runtime::atomic::TEMP_MARKER;
+use rhp_schemas::runtime::manifest::{FileRecord, MANIFEST_FILE, Manifest, hash_file};
+use rhp_schemas::runtime::parquet_io::{key_value, open_unverified};
+use rhp_schemas::store::RunPaths;
 use serde::Serialize;
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
@@ -332,14 +333,15 @@ fn check_runs(store: &Path, files: &mut BTreeMap<String, FileReport>) -> Result<
         }
     };
     for dir in dirs {
+        let run = RunPaths::at(dir);
         // A folder without `config.json` is a run killed before it began: nothing to check.
-        let config = dir.join("config.json");
+        let config = run.config();
         if config.exists() {
             let mut report = FileReport::new(rel(&config));
             json(&config, &mut report);
             files.insert(rel(&config), report);
         }
-        let latest = dir.join("checkpoints").join("latest.json");
+        let latest = run.latest();
         if latest.exists() {
             let mut report = FileReport::new(rel(&latest));
             if let Some(v) = json(&latest, &mut report) {
@@ -355,7 +357,7 @@ fn check_runs(store: &Path, files: &mut BTreeMap<String, FileReport>) -> Result<
             }
             files.insert(rel(&latest), report);
         }
-        let log = dir.join("train_log.parquet");
+        let log = run.log();
         if log.exists() {
             let log_rel = rel(&log);
             let mut report = FileReport::new(log_rel.clone());
@@ -414,7 +416,7 @@ fn check_parquet(store: &Path, rel: &Path, recorded_rows: Option<u64>, report: &
         probe.metadata().file_metadata().key_value_metadata(),
         SCHEMA_KEY,
     );
-    let Some(artifact) = rhp_schemas::store::Store::artifact_at(rel, probe.schema()) else {
+    let Some(artifact) = rhp_schemas::catalog::artifact_at(rel, probe.schema()) else {
         report.problem(format!(
             "no artifact lives here (schema tag {})",
             tag.as_deref().unwrap_or("none")
@@ -505,7 +507,7 @@ mod tests {
     fn artifacts_follow_from_the_place_in_the_store() {
         let empty = Schema::empty();
         let tag =
-            |p: &str| rhp_schemas::store::Store::artifact_at(Path::new(p), &empty).map(|a| a.tag());
+            |p: &str| rhp_schemas::catalog::artifact_at(Path::new(p), &empty).map(|a| a.tag());
         assert_eq!(tag("tracks/highD/01.parquet").as_deref(), Some("tracks/1"));
         assert_eq!(
             tag("tracks/highD/recordings/01.parquet").as_deref(),
@@ -530,7 +532,7 @@ mod tests {
         assert_eq!(tag("windows/highD/01.parquet"), None);
         let w = rhp_schemas::features::windows_schema(3);
         assert_eq!(
-            rhp_schemas::store::Store::artifact_at(Path::new("windows/highD/01.parquet"), &w)
+            rhp_schemas::catalog::artifact_at(Path::new("windows/highD/01.parquet"), &w)
                 .map(|a| a.columns.len()),
             Some(rhp_schemas::features::windows(3).columns.len())
         );
@@ -541,7 +543,7 @@ mod tests {
     fn a_missing_store_is_bad_usage_and_an_empty_one_is_clean() {
         let dir = tempfile::tempdir().unwrap();
         let err = check_store(&dir.path().join("nope")).unwrap_err();
-        assert_eq!(rhp_schemas::stage::UnitError::exit_code(&err), 2);
+        assert_eq!(rhp_schemas::runtime::stage::UnitError::exit_code(&err), 2);
         assert!(err.to_string().contains("nope: no such store"), "{err}");
         std::fs::create_dir_all(dir.path().join("runs/r1")).unwrap();
         let report = check_store(dir.path()).unwrap();
@@ -585,7 +587,7 @@ mod tests {
         let mut m = Manifest::new("tracks");
         m.units.insert(
             "highD/02".into(),
-            rhp_schemas::manifest::UnitRecord {
+            rhp_schemas::runtime::manifest::UnitRecord {
                 code_version: "v".into(),
                 config_hash: "c".into(),
                 inputs: vec![],

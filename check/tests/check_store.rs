@@ -2,12 +2,13 @@
 //! damage (a flipped byte, a deleted file, a wrong row count in the manifest, a broken windows
 //! invariant with a consistent hash, a leftover temporary file) is reported naming the file,
 //! and the binary's exit codes follow (0 clean, 1 problems, 2 bad usage).
+mod common;
+
 use arrow::array::{ArrayRef, AsArray, FixedSizeListArray, Float32Array, RecordBatch};
 use arrow::datatypes::{DataType, Field, Float32Type, Int32Type};
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 use rhp_check::check_store;
-use rhp_schemas::enums::{Dataset, Split};
-use rhp_schemas::manifest::{FileRecord, Manifest};
+use rhp_schemas::runtime::manifest::{FileRecord, Manifest};
 use std::path::Path;
 use std::process::Command;
 use std::sync::Arc;
@@ -42,29 +43,17 @@ fn build(dir: &Path) -> std::path::PathBuf {
     let s = rhp_ingest::highd::run(&rhp_ingest::highd::HighdOptions {
         raw,
         recordings: None,
-        stage: rhp_ingest::args::IngestOptions::new(store.clone()),
+        stage: rhp_ingest::options::IngestOptions::new(store.clone()),
     })
     .unwrap();
     assert_eq!(s.done, 2);
-    let mut f = rhp_features::stage::FeaturesConfig::new(&store);
-    f.datasets = vec![Dataset::HighD];
-    f.stride = 5;
-    assert_eq!(rhp_features::stage::run(&f).unwrap().exit_code(), 0);
-    let c = rhp_cluster::ClusterOptions {
-        store: store.clone(),
-        datasets: vec![Dataset::HighD],
-        split: Split::Train,
-        kmeans: rhp_cluster::kmeans::KMeansConfig {
-            k: 4,
-            inits: 1,
-            seed: 1,
-            ..Default::default()
-        },
-        max_windows: 100_000,
-        name: None,
-        export: None,
-        wait_for_lock: true,
-    };
+    assert_eq!(
+        rhp_features::stage::run(&common::features_config(&store))
+            .unwrap()
+            .exit_code(),
+        0
+    );
+    let c = common::cluster_options(&store);
     assert_eq!(rhp_cluster::run(&c).unwrap().exit_code(), 0);
     store
 }
@@ -203,7 +192,7 @@ fn a_sound_store_checks_clean_and_each_damage_is_named() {
     let target = store.join("windows/highD/01.parquet");
     let builder =
         ParquetRecordBatchReaderBuilder::try_new(std::fs::File::open(&target).unwrap()).unwrap();
-    let config = rhp_schemas::parquet_io::key_value(
+    let config = rhp_schemas::runtime::parquet_io::key_value(
         builder.metadata().file_metadata().key_value_metadata(),
         rhp_schemas::artifact::CONFIG_KEY,
     )
@@ -243,11 +232,11 @@ fn a_sound_store_checks_clean_and_each_damage_is_named() {
     let mut columns = all.columns().to_vec();
     columns[idx] = list;
     let broken = RecordBatch::try_new(schema.clone(), columns).unwrap();
-    rhp_schemas::parquet_io::write_batches(
+    rhp_schemas::runtime::parquet_io::write_batches(
         &target,
         &schema,
         &[broken],
-        &rhp_schemas::parquet_io::WriteOptions {
+        &rhp_schemas::runtime::parquet_io::WriteOptions {
             config_json: config,
             ..Default::default()
         },
@@ -276,7 +265,7 @@ fn a_sound_store_checks_clean_and_each_damage_is_named() {
     copy(&clean, &store);
     let temp = format!(
         "risk/highD/.01.parquet{}4242-0",
-        rhp_schemas::atomic::TEMP_MARKER
+        rhp_schemas::runtime::atomic::TEMP_MARKER
     );
     std::fs::write(store.join(&temp), b"partial").unwrap();
     assert!(problems_of(&store, &temp).contains("temporary file"));

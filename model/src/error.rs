@@ -34,7 +34,7 @@ pub enum Error {
 
 rhp_schemas::store_error_constructors!(Error);
 
-impl rhp_schemas::stage::UnitError for Error {
+impl rhp_schemas::runtime::stage::UnitError for Error {
     fn is_bad_input(&self) -> bool {
         match self {
             Error::Input(_) | Error::Read { .. } => true,

@@ -5,18 +5,19 @@
 //! - [`tracks`]: the `tracks` and `recordings` artifacts written by `rhp-ingest`, and [`table`]:
 //!   a `tracks` file read as column vectors;
 //! - [`events`]: the per-event table of SHRP2 (scenario, event window, impact time);
-//! - [`features`]: the `risk` and `windows` artifacts written by `rhp-features`;
+//! - [`features`]: the `risk` and `windows` artifacts written by `rhp-features`, and
+//!   [`windows_config`]: the configuration a windows file records (`rhp.config`);
 //! - [`runs`]: the `train_log` of a training run;
 //! - [`evaluation`]: the `predictions`, `metrics` and `summary` artifacts written by `rhp-eval`;
-//! - [`store`]: the store's layout, the path of every artifact and the way back;
-//! - [`risk`]: the risk field's parameters (one type, one set of defaults);
+//! - [`store`]: the store's layout, the path of every artifact, and [`catalog`]: the way back
+//!   (from a file's place to the artifact it must be);
+//! - [`risk`]: the risk field's parameters (one type, one set of defaults), and [`geometry`]:
+//!   the road frame to an agent's frame (nalgebra's `Isometry2`);
 //! - [`enums`]: dataset, split, scenario and agent class;
-//! - [`manifest`] and [`stage`]: incremental runs (what each output was made from, which units to
-//!   redo, skip or remove) with a per-stage lock;
-//! - [`cli`]: one way for every binary to start and fail (exit codes, threads), and [`guard`]:
-//!   one way to turn a third-party reader's panic into an error;
-//! - [`atomic`] and [`parquet_io`]: crash-safe writes (temporary file, fsync, rename) of Parquet
-//!   files carrying the schema name and the stage's configuration in their key-value metadata.
+//! - [`runtime`]: what every stage binary shares apart from the schemas: incremental runs
+//!   (`runtime::manifest`, `runtime::stage`) under a per-stage lock (`runtime::lock`),
+//!   crash-safe writes (`runtime::atomic`, `runtime::parquet_io`), one way to start and fail
+//!   (`runtime::cli`) and to turn a reader's panic into an error (`runtime::guard`).
 //!
 //! ```
 //! use rhp_schemas::tracks;
@@ -27,24 +28,21 @@
 #![deny(missing_docs)]
 
 pub mod artifact;
-pub mod atomic;
-pub mod cli;
+pub mod catalog;
 pub mod enums;
 mod error;
 pub mod evaluation;
 pub mod events;
 pub mod features;
-pub mod guard;
+pub mod geometry;
 pub mod intentions;
-pub mod lock;
-pub mod manifest;
-pub mod parquet_io;
 pub mod risk;
 pub mod runs;
-pub mod stage;
+pub mod runtime;
 pub mod store;
 pub mod table;
 pub mod tracks;
+pub mod windows_config;
 
 /// Arrow's error, which [`Error::arrow`] wraps (named here so that the stage errors'
 /// [`store_error_constructors`] need no Arrow dependency of their own).

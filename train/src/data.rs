@@ -22,7 +22,7 @@ use rand_chacha::ChaCha8Rng;
 use rhp_model::Batch;
 use rhp_schemas::features::{FUTURE_STEPS, HISTORY_STEPS, HORIZON_INDEX, HORIZONS};
 use rhp_schemas::features::{STATE_FEATURES, STEP_FEATURES, windows, windows_neighbours};
-use rhp_schemas::parquet_io::open_checked;
+use rhp_schemas::runtime::parquet_io::open_checked;
 use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -316,7 +316,7 @@ fn read_chunk(
     n: usize,
     authors: Option<(&AuthorsSource, &mut TrackCache)>,
 ) -> Result<Vec<Chunk>> {
-    let chunks = rhp_schemas::parquet_io::guard_decode(path, || {
+    let chunks = rhp_schemas::runtime::parquet_io::guard_decode(path, || {
         read_chunk_unguarded(path, meta, row_group, split, n, authors.is_some())
     })?;
     match authors {

@@ -242,7 +242,7 @@ fn main() -> ExitCode {
             );
             0
         });
-        return rhp_schemas::cli::exit("rhp-train import-authors", result);
+        return rhp_schemas::runtime::cli::exit("rhp-train import-authors", result);
     }
     let cli = TrainCli::parse();
     let json = cli.json;
@@ -265,7 +265,7 @@ fn main() -> ExitCode {
         }
         0
     });
-    rhp_schemas::cli::exit("rhp-train", result)
+    rhp_schemas::runtime::cli::exit("rhp-train", result)
 }
 
 #[cfg(test)]

@@ -23,8 +23,8 @@ use rhp_model::kind::{AnyModel, ModelKind};
 use rhp_model::loss::LossConfig;
 use rhp_model::rhp::RhpModel;
 use rhp_model::rhp::config::RhpConfig;
-use rhp_schemas::atomic::write_bytes_atomic;
-use rhp_schemas::parquet_io::{WriteOptions, read_checked, write_batches};
+use rhp_schemas::runtime::atomic::write_bytes_atomic;
+use rhp_schemas::runtime::parquet_io::{WriteOptions, read_checked, write_batches};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -505,7 +505,7 @@ pub fn save_checkpoint<M: Module>(
 /// optimiser record whose tensors lost their parameter ids), found by the checkpoint fuzz
 /// driver. `what` says what was being done.
 pub fn guard_record<T>(path: &Path, what: &str, f: impl FnOnce() -> Res<T>) -> Res<T> {
-    rhp_schemas::guard::catch_panic(f).unwrap_or_else(|message| {
+    rhp_schemas::runtime::guard::catch_panic(f).unwrap_or_else(|message| {
         Err(Error::Checkpoint {
             path: path.to_path_buf(),
             message: format!("{what}: {message}"),

@@ -181,7 +181,7 @@ pub fn windows_risk_params(files: &WindowFiles) -> Result<rhp_schemas::risk::Ris
         let file = std::fs::File::open(path).map_err(|source| Error::io(path.clone(), source))?;
         let reader = parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder::try_new(file)
             .map_err(|e| bad(e.to_string()))?;
-        let config = rhp_schemas::parquet_io::key_value(
+        let config = rhp_schemas::runtime::parquet_io::key_value(
             reader.metadata().file_metadata().key_value_metadata(),
             rhp_schemas::artifact::CONFIG_KEY,
         )
@@ -218,9 +218,9 @@ pub fn windows_risk_params(files: &WindowFiles) -> Result<rhp_schemas::risk::Ris
 
 /// Takes the run's lock (`store/runs/RUN/.lock`; a second trainer of the same run refuses at
 /// once, naming the holder) and removes the temporary files a killed trainer left behind.
-fn lock_run(run: &RunDir) -> Result<rhp_schemas::lock::StageLock> {
-    let lock = rhp_schemas::lock::StageLock::acquire(&run.root.join(".lock"), false)?;
-    rhp_schemas::atomic::remove_stale_temps(&run.root)?;
+fn lock_run(run: &RunDir) -> Result<rhp_schemas::runtime::lock::StageLock> {
+    let lock = rhp_schemas::runtime::lock::StageLock::acquire(&run.root.join(".lock"), false)?;
+    rhp_schemas::runtime::atomic::remove_stale_temps(&run.root)?;
     Ok(lock)
 }
 

@@ -11,7 +11,7 @@ use rhp_model::synthetic::{batch, host, intentions};
 use rhp_schemas::features::{FUTURE_STEPS, HISTORY_STEPS, HORIZONS};
 use rhp_schemas::features::{STEP_FEATURES, windows_schema};
 use rhp_schemas::intentions::intentions_schema;
-use rhp_schemas::parquet_io::{WriteOptions, write_batches};
+use rhp_schemas::runtime::parquet_io::{WriteOptions, write_batches};
 use std::path::Path;
 use std::sync::Arc;
 

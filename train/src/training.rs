@@ -15,7 +15,7 @@ use burn::prelude::*;
 use rhp_model::Batch;
 use rhp_model::kind::{LossContext, Trainable};
 use rhp_model::loss::LossConfig;
-use rhp_schemas::atomic::write_bytes_atomic;
+use rhp_schemas::runtime::atomic::write_bytes_atomic;
 use serde::Serialize;
 use std::time::Instant;
 

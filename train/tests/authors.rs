@@ -7,7 +7,7 @@ use burn::prelude::*;
 use rhp_model::authors::net::AuthorsInput;
 use rhp_model::authors::state_dict::{CheckpointFiles, StateDict};
 use rhp_model::authors::{AuthorsDataset, FT};
-use rhp_schemas::stage::UnitError;
+use rhp_schemas::runtime::stage::UnitError;
 use rhp_train::authors::run::{ImportOptions, import, load_network, load_run, run_root};
 use std::path::{Path, PathBuf};
 

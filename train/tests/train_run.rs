@@ -5,7 +5,7 @@ use burn::module::Module;
 use burn::prelude::*;
 use rhp_schemas::features::FUTURE_STEPS;
 use rhp_schemas::features::STEP_FEATURES;
-use rhp_schemas::stage::UnitError;
+use rhp_schemas::runtime::stage::UnitError;
 use rhp_train::data::{StreamOptions, WindowFiles};
 use rhp_train::run::{
     RunDir, TrainConfig, load_checkpoint, load_intentions, read_log, save_checkpoint,
@@ -538,7 +538,7 @@ fn learned_baseline_runs_train_resume_and_evaluate() {
         let methods: std::collections::BTreeSet<&str> =
             report.summary.iter().map(|r| r.method.as_str()).collect();
         assert_eq!(methods, [name, "cv"].into_iter().collect(), "{name}");
-        let preds = rhp_schemas::parquet_io::read_checked(
+        let preds = rhp_schemas::runtime::parquet_io::read_checked(
             &report.dir.join("predictions.parquet"),
             &rhp_schemas::evaluation::predictions(),
         )

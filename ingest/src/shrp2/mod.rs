@@ -24,17 +24,17 @@
 //! - `in_event`: the ego's `event` flag at that step (null for an object step the ego lacks);
 //! - `class` `vehicle`, `road` 0, lane and neighbour ids null.
 pub mod h5;
-pub mod synth;
+mod read;
 pub mod table;
 
 use crate::bounds::{Bounds, Extent, Quantity};
 use crate::{Error, Result};
 use arrow::array::{ArrayRef, Float64Array, Int64Array, RecordBatch, StringArray};
-use rhp_schemas::cli::init_threads;
 use rhp_schemas::enums::{AgentClass, Dataset, Scenario};
 use rhp_schemas::events::events_schema;
-use rhp_schemas::parquet_io::{WriteOptions, write_batches};
-use rhp_schemas::stage::{Output, StageOptions, Summary, Unit, run_units};
+use rhp_schemas::runtime::cli::init_threads;
+use rhp_schemas::runtime::parquet_io::{WriteOptions, write_batches};
+use rhp_schemas::runtime::stage::{Output, StageOptions, Summary, Unit, run_units};
 use rhp_schemas::tracks::TrackRows;
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
@@ -102,17 +102,17 @@ pub struct Shrp2Options {
     /// others are kept.
     pub categories: Option<Vec<String>>,
     /// Store and run options.
-    pub stage: crate::args::IngestOptions,
+    pub stage: crate::options::IngestOptions,
 }
 
 impl Shrp2Options {
     /// Every category of the release folder `raw` into `store`, the other options at their
-    /// defaults ([`crate::args::IngestOptions::new`]).
+    /// defaults ([`crate::options::IngestOptions::new`]).
     pub fn new(raw: impl Into<PathBuf>, store: impl Into<PathBuf>) -> Self {
         Shrp2Options {
             raw: raw.into(),
             categories: None,
-            stage: crate::args::IngestOptions::new(store),
+            stage: crate::options::IngestOptions::new(store),
         }
     }
 }

@@ -30,7 +30,7 @@ pub fn templates_path(run: &RunDir) -> PathBuf {
 /// Saves the templates an authors run was built with.
 pub fn save_templates(run: &RunDir, templates: &Templates) -> Result<()> {
     let json = serde_json::to_vec(templates).map_err(|e| Error::Internal(e.to_string()))?;
-    Ok(rhp_schemas::atomic::write_bytes_atomic(
+    Ok(rhp_schemas::runtime::atomic::write_bytes_atomic(
         &templates_path(run),
         &json,
     )?)

@@ -254,7 +254,7 @@ fn print_rows(rows: &[SummaryRow], json: bool) {
 
 fn main() -> std::process::ExitCode {
     rhp_train::allocator::keep_freed_memory();
-    rhp_schemas::cli::exit("rhp-eval", run_command(EvalCli::parse()))
+    rhp_schemas::runtime::cli::exit("rhp-eval", run_command(EvalCli::parse()))
 }
 
 #[cfg(test)]

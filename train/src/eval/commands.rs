@@ -141,7 +141,10 @@ fn read_modes(path: &Path, method: &str, key: &Key) -> Result<Vec<(Path2, f64)>>
         message: m,
     };
     let mut modes: Vec<(i32, Path2, f64)> = Vec::new();
-    for b in rhp_schemas::parquet_io::read_checked(path, &rhp_schemas::evaluation::predictions())? {
+    for b in rhp_schemas::runtime::parquet_io::read_checked(
+        path,
+        &rhp_schemas::evaluation::predictions(),
+    )? {
         let s = |n: &str| column::<StringArray>(&b, n).map_err(bad);
         let i = |n: &str| column::<Int64Array>(&b, n).map_err(bad);
         let list = |n: &str| column::<FixedSizeListArray>(&b, n).map_err(bad);
@@ -183,7 +186,10 @@ fn read_window(store: &Path, split: &str, key: &Key) -> Result<Option<WindowPart
     let files = crate::data::WindowFiles::discover(store, &[key.dataset.to_string()])?;
     let n = files.neighbours;
     for path in &files.files {
-        for b in rhp_schemas::parquet_io::read_checked(path, &rhp_schemas::features::windows(n))? {
+        for b in rhp_schemas::runtime::parquet_io::read_checked(
+            path,
+            &rhp_schemas::features::windows(n),
+        )? {
             let bad = |m: String| Error::Read {
                 path: path.clone(),
                 message: m,

@@ -203,11 +203,11 @@ fn write_seed_rows(path: &std::path::Path, rows: &[SeedRow]) -> Result<()> {
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).map_err(|source| Error::io(dir.to_path_buf(), source))?;
     }
-    rhp_schemas::parquet_io::write_batches(
+    rhp_schemas::runtime::parquet_io::write_batches(
         path,
         &schema,
         &[batch],
-        &rhp_schemas::parquet_io::WriteOptions::default(),
+        &rhp_schemas::runtime::parquet_io::WriteOptions::default(),
     )?;
     Ok(())
 }

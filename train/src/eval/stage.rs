@@ -23,9 +23,9 @@ use rhp_schemas::enums::Dataset;
 use rhp_schemas::evaluation::{self as schema, HORIZONS_S};
 use rhp_schemas::features::{FUTURE_STEPS, HISTORY_STEPS};
 use rhp_schemas::features::{STEP_FEATURES, step_feature_index};
-use rhp_schemas::manifest::{FileRecord, Manifest};
-use rhp_schemas::parquet_io::{WriteOptions, write_batches, write_stream};
-use rhp_schemas::stage::{Output, StageOptions, Unit, run_units};
+use rhp_schemas::runtime::manifest::{FileRecord, Manifest};
+use rhp_schemas::runtime::parquet_io::{WriteOptions, write_batches, write_stream};
+use rhp_schemas::runtime::stage::{Output, StageOptions, Unit, run_units};
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -96,7 +96,7 @@ pub struct EvalReport {
     /// The summary rows (read back from `summary.parquet` when the stage had no work).
     pub summary: Vec<SummaryRow>,
     /// The runner's summary (done / skipped units, failures).
-    pub stage: rhp_schemas::stage::Summary,
+    pub stage: rhp_schemas::runtime::stage::Summary,
     /// The plots written by this call.
     pub plots: Vec<PathBuf>,
     /// Datasets whose rows and plots this call kept from the earlier evaluation in the folder
@@ -370,7 +370,7 @@ fn earlier_evaluation(dir: &Path) -> Result<Option<EarlierEvaluation>> {
     let file = std::fs::File::open(&path).map_err(|source| Error::io(path.clone(), source))?;
     let reader = parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder::try_new(file)
         .map_err(|e| bad(e.to_string()))?;
-    let config_json = rhp_schemas::parquet_io::key_value(
+    let config_json = rhp_schemas::runtime::parquet_io::key_value(
         reader.metadata().file_metadata().key_value_metadata(),
         rhp_schemas::artifact::CONFIG_KEY,
     )
@@ -438,7 +438,8 @@ fn kept_results(
         v.as_object_mut()?.remove("datasets");
         Some(v)
     };
-    let same_config = rhp_schemas::manifest::hash_str(&earlier.config_json) == old.config_hash
+    let same_config = rhp_schemas::runtime::manifest::hash_str(&earlier.config_json)
+        == old.config_hash
         && without_datasets(&earlier.config_json).is_some()
         && without_datasets(&earlier.config_json) == without_datasets(&stage.config_json);
     if old.code_version != stage.code_version || !same_config {
@@ -466,8 +467,11 @@ fn kept_results(
         return Ok(Kept::default()); // another model
     }
     for name in ["predictions.parquet", "metrics.parquet"] {
-        let verified = rhp_schemas::manifest::verify_recorded(&dir.join(name), None);
-        if !matches!(verified, Ok(rhp_schemas::manifest::Verification::Verified)) {
+        let verified = rhp_schemas::runtime::manifest::verify_recorded(&dir.join(name), None);
+        if !matches!(
+            verified,
+            Ok(rhp_schemas::runtime::manifest::Verification::Verified)
+        ) {
             return Ok(Kept::default());
         }
     }
@@ -1285,8 +1289,8 @@ fn copy_rows(
         path: path.to_path_buf(),
         message: e,
     };
-    rhp_schemas::parquet_io::guard_decode(path, || -> Result<()> {
-        let reader = rhp_schemas::parquet_io::open_checked(path, artifact)?
+    rhp_schemas::runtime::parquet_io::guard_decode(path, || -> Result<()> {
+        let reader = rhp_schemas::runtime::parquet_io::open_checked(path, artifact)?
             .with_batch_size(16 * 1024)
             .build()
             .map_err(|e| read_err(e.to_string()))?;
@@ -1428,7 +1432,7 @@ pub fn read_summary(path: &Path) -> Result<Vec<SummaryRow>> {
         path: path.to_path_buf(),
         message: m,
     };
-    for b in rhp_schemas::parquet_io::read_checked(path, &schema::summary())? {
+    for b in rhp_schemas::runtime::parquet_io::read_checked(path, &schema::summary())? {
         let s = |name: &str| column::<StringArray>(&b, name).map_err(bad);
         let f = |name: &str| column::<Float64Array>(&b, name).map_err(bad);
         let (method, dataset, group) = (s("method")?, s("dataset")?, s("group")?);
