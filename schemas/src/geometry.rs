@@ -57,6 +57,13 @@ impl AgentFrame {
         (v.x, v.y)
     }
 
+    /// An agent-frame position `(x, y)` (m) in the road frame (the inverse of [`Self::point`]).
+    #[inline]
+    pub fn road_point(&self, x: f64, y: f64) -> (f64, f64) {
+        let p = self.pose.transform_point(&Point2::new(x, y));
+        (p.x, p.y)
+    }
+
     /// The rotation from road-frame vectors to agent-frame ones, `R(-heading)`, as a matrix
     /// (for callers that apply it to many vectors at once or compose it with other maps).
     pub fn to_agent(&self) -> Rotation2<f64> {
@@ -127,6 +134,25 @@ mod tests {
             let (c, s) = (h.cos(), h.sin());
             let entries = [m[(0, 0)], m[(0, 1)], m[(1, 0)], m[(1, 1)]].map(f64::to_bits);
             assert_eq!(entries, [c, s, -s, c].map(f64::to_bits), "{h}");
+        }
+    }
+
+    /// `road_point` is the inverse of `point`, and it is the rotation by the heading plus the
+    /// origin computed independently.
+    #[test]
+    fn road_point_inverts_point() {
+        for (k, h) in [0.0, 0.3, -1.2, 2.9, std::f64::consts::FRAC_PI_2]
+            .iter()
+            .enumerate()
+        {
+            let f = AgentFrame::new(12.5, -3.25, *h);
+            let (px, py) = (4.0 + k as f64, -1.5);
+            let (rx, ry) = f.road_point(px, py);
+            let (c, s) = (h.cos(), h.sin());
+            assert!((rx - (12.5 + c * px - s * py)).abs() < 1e-12);
+            assert!((ry - (-3.25 + s * px + c * py)).abs() < 1e-12);
+            let (bx, by) = f.point(rx, ry);
+            assert!((bx - px).abs() < 1e-12 && (by - py).abs() < 1e-12);
         }
     }
 }

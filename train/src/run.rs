@@ -25,6 +25,7 @@ use rhp_model::rhp::RhpModel;
 use rhp_model::rhp::config::RhpConfig;
 use rhp_schemas::runtime::atomic::write_bytes_atomic;
 use rhp_schemas::runtime::parquet_io::{WriteOptions, read_checked, write_batches};
+use rhp_schemas::store::RunPaths;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -333,12 +334,21 @@ impl RunDir {
     /// `store/runs/<run>`.
     pub fn new(store: &Path, run: &str) -> Self {
         Self {
-            root: rhp_schemas::store::Store::new(store).run(run),
+            root: rhp_schemas::store::Store::new(store)
+                .run_files(run)
+                .root()
+                .to_path_buf(),
         }
     }
+    /// The run folder's file names, the contract's (`rhp_schemas::store::RunPaths`, which
+    /// rhp-check reads too).
+    fn files(&self) -> RunPaths {
+        RunPaths::at(self.root.clone())
+    }
+
     /// `config.json`.
     pub fn config(&self) -> PathBuf {
-        self.root.join("config.json")
+        self.files().config()
     }
 
     /// Reads `config.json`. Model options added after a run was trained read with the value
@@ -394,23 +404,27 @@ impl RunDir {
     }
     /// `intentions.json`.
     pub fn intentions(&self) -> PathBuf {
-        self.root.join("intentions.json")
+        self.files().intentions()
     }
     /// `train_log.parquet`.
     pub fn log(&self) -> PathBuf {
-        self.root.join("train_log.parquet")
+        self.files().log()
     }
     /// `checkpoints/`.
     pub fn checkpoints(&self) -> PathBuf {
-        self.root.join("checkpoints")
+        self.files().checkpoints()
     }
     /// `checkpoints/latest.json`.
     pub fn latest(&self) -> PathBuf {
-        self.checkpoints().join("latest.json")
+        self.files().latest()
     }
     /// `best/`.
     pub fn best(&self) -> PathBuf {
-        self.root.join("best")
+        self.files().best()
+    }
+    /// `.lock`, the run's lock file.
+    pub fn lock(&self) -> PathBuf {
+        self.files().lock()
     }
 
     /// The newest complete checkpoint's folder, if any.
@@ -537,10 +551,10 @@ pub fn load_checkpoint(
     intentions: Tensor<3>,
     device: &Device,
 ) -> Res<(RhpModel, ModuleOptimizer, TrainState)> {
-    let config = dir
-        .parent()
-        .and_then(Path::parent)
-        .map_or_else(|| dir.join("config.json"), |run| run.join("config.json"));
+    let config = dir.parent().and_then(Path::parent).map_or_else(
+        || dir.join(rhp_schemas::store::RUN_CONFIG),
+        |run| RunPaths::at(run).config(),
+    );
     let model = build_from_config(&config, || cfg.model.init(intentions, device))?;
     load_checkpoint_into(dir, cfg, model)
 }

@@ -174,31 +174,7 @@ impl std::str::FromStr for RiskInit {
 pub fn windows_risk_params(files: &WindowFiles) -> Result<rhp_schemas::risk::RiskParams> {
     let mut found: Option<(PathBuf, rhp_schemas::risk::RiskParams)> = None;
     for path in &files.files {
-        let bad = |message: String| Error::Read {
-            path: path.clone(),
-            message,
-        };
-        let file = std::fs::File::open(path).map_err(|source| Error::io(path.clone(), source))?;
-        let reader = parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder::try_new(file)
-            .map_err(|e| bad(e.to_string()))?;
-        let config = rhp_schemas::runtime::parquet_io::key_value(
-            reader.metadata().file_metadata().key_value_metadata(),
-            rhp_schemas::artifact::CONFIG_KEY,
-        )
-        .ok_or_else(|| {
-            bad(format!(
-                "no `{}` metadata",
-                rhp_schemas::artifact::CONFIG_KEY
-            ))
-        })?;
-        let json: serde_json::Value =
-            serde_json::from_str(&config).map_err(|e| bad(format!("rhp.config: {e}")))?;
-        let params: rhp_schemas::risk::RiskParams = serde_json::from_value(
-            json.get("params")
-                .cloned()
-                .ok_or_else(|| bad("rhp.config has no `params`".into()))?,
-        )
-        .map_err(|e| bad(format!("rhp.config params: {e}")))?;
+        let params = rhp_schemas::windows_config::WindowsConfig::params_from_file(path)?;
         match &found {
             None => found = Some((path.clone(), params)),
             Some((first, p)) if *p != params => {
@@ -219,7 +195,7 @@ pub fn windows_risk_params(files: &WindowFiles) -> Result<rhp_schemas::risk::Ris
 /// Takes the run's lock (`store/runs/RUN/.lock`; a second trainer of the same run refuses at
 /// once, naming the holder) and removes the temporary files a killed trainer left behind.
 fn lock_run(run: &RunDir) -> Result<rhp_schemas::runtime::lock::StageLock> {
-    let lock = rhp_schemas::runtime::lock::StageLock::acquire(&run.root.join(".lock"), false)?;
+    let lock = rhp_schemas::runtime::lock::StageLock::acquire(&run.lock(), false)?;
     rhp_schemas::runtime::atomic::remove_stale_temps(&run.root)?;
     Ok(lock)
 }

@@ -3,6 +3,7 @@
 use super::inputs::AxisSigns;
 use super::{FT, MODES};
 use rhp_schemas::features::FUTURE_STEPS;
+use rhp_schemas::geometry::AgentFrame;
 
 /// One window's prediction in this project's conventions: agent frame (origin at the ego's
 /// t0 position, x along its t0 heading), metres.
@@ -30,9 +31,12 @@ pub fn to_agent_frame(
     signs: AxisSigns,
     heading: f64,
 ) -> FramePrediction {
-    let (s, c) = heading.sin_cos();
     // M = R(-heading) * diag(sx, sy).
-    let m = [[c * signs.sx, s * signs.sy], [-s * signs.sx, c * signs.sy]];
+    let r = AgentFrame::heading(heading).to_agent();
+    let m = [
+        [r[(0, 0)] * signs.sx, r[(0, 1)] * signs.sy],
+        [r[(1, 0)] * signs.sx, r[(1, 1)] * signs.sy],
+    ];
     let mut out = FramePrediction {
         mu: Vec::with_capacity(MODES),
         spread: Vec::with_capacity(MODES),

@@ -14,6 +14,7 @@
 use super::{AuthorsDataset, FEATURES, FT};
 use crate::error::{Error, Result};
 use rhp_schemas::features::{FUTURE_STEPS, HISTORY_STEPS, HORIZONS};
+use rhp_schemas::geometry::AgentFrame;
 use rhp_schemas::table::Table;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -537,13 +538,13 @@ impl TrainingWindow {
     /// The 2 x 2 map (row-major) from their raw-axis offsets (x, y) to the agent frame of
     /// the window: `R(-heading) diag(sx, sy)` (as [`super::frame::to_agent_frame`]).
     pub fn to_agent(&self) -> [f32; 4] {
-        let (s, c) = self.heading.sin_cos();
+        let r = AgentFrame::heading(self.heading).to_agent();
         let (sx, sy) = (self.input.signs.sx, self.input.signs.sy);
         [
-            (c * sx) as f32,
-            (s * sy) as f32,
-            (-s * sx) as f32,
-            (c * sy) as f32,
+            (r[(0, 0)] * sx) as f32,
+            (r[(0, 1)] * sy) as f32,
+            (r[(1, 0)] * sx) as f32,
+            (r[(1, 1)] * sy) as f32,
         ]
     }
 }

@@ -23,6 +23,7 @@ use rhp_schemas::enums::Dataset;
 use rhp_schemas::evaluation::{self as schema, HORIZONS_S};
 use rhp_schemas::features::{FUTURE_STEPS, HISTORY_STEPS};
 use rhp_schemas::features::{STEP_FEATURES, step_feature_index};
+use rhp_schemas::geometry::AgentFrame;
 use rhp_schemas::runtime::manifest::{FileRecord, Manifest};
 use rhp_schemas::runtime::parquet_io::{WriteOptions, write_batches, write_stream};
 use rhp_schemas::runtime::stage::{Output, StageOptions, Unit, run_units};
@@ -522,11 +523,9 @@ impl WindowKey {
 
     /// Road-frame position of an agent-frame point: origin + R(heading) * p.
     fn to_road(&self, p: [f64; 2]) -> [f64; 2] {
-        let (s, c) = self.heading.sin_cos();
-        [
-            self.origin[0] + c * p[0] - s * p[1],
-            self.origin[1] + s * p[0] + c * p[1],
-        ]
+        let (x, y) =
+            AgentFrame::new(self.origin[0], self.origin[1], self.heading).road_point(p[0], p[1]);
+        [x, y]
     }
 }
 
