@@ -388,6 +388,12 @@ impl RunDir {
                     .or_insert(serde_json::Value::from("Attention"));
                 form.entry("mode_loss")
                     .or_insert(serde_json::Value::from("Best"));
+                form.entry("padding_mask")
+                    .or_insert(serde_json::Value::Bool(true));
+                form.entry("input_scale")
+                    .or_insert(serde_json::Value::from("ZScore"));
+                form.entry("model_kept")
+                    .or_insert(serde_json::Value::from("Best"));
             }
         }
         if let Some(loss) = value.get_mut("loss").and_then(|l| l.as_object_mut()) {
@@ -705,6 +711,11 @@ mod tests {
             serde_json::to_value(rhp_model::rhp::form::ModelForm::new().with_causal_decoder(true))
                 .unwrap();
         form.as_object_mut().unwrap().remove("horizon_norm");
+        // Nor the padding mask, input scale and kept model switches: those runs had the
+        // project's side of each.
+        for key in ["padding_mask", "input_scale", "model_kept"] {
+            assert!(form.as_object_mut().unwrap().remove(key).is_some(), "{key}");
+        }
         old["model"]["form"] = form;
         std::fs::write(run.config(), old.to_string()).unwrap();
         let read = run.read_config().unwrap();

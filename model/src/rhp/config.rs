@@ -5,7 +5,7 @@ use super::decoder::DecoderConfig;
 use super::encoder::EncoderConfig;
 use super::heads::CoarseHeadConfig;
 use super::profiler::{ProfilerConfig, RiskFields};
-use crate::rhp::form::{ModelForm, RiskEntry};
+use crate::rhp::form::{InputScale, ModelForm, RiskEntry};
 use crate::rhp::risk_field::RiskField;
 use crate::rhp::variant::{RiskSource, Variant};
 use burn::config::Config;
@@ -152,6 +152,7 @@ impl RhpConfig {
         let d = self.d_model;
         let encoder = EncoderConfig::new(self.n_features, d, self.n_heads, self.encoder_layers)
             .with_dropout(self.dropout)
+            .with_padding_mask(self.form.padding_mask)
             .init(device);
         let coarse = self
             .variant
@@ -185,7 +186,9 @@ impl RhpConfig {
         let steps: Vec<f32> = (1..=FUTURE_STEPS)
             .map(|k| (k as f64 * STEP_S) as f32)
             .collect();
-        let (mean, std) = if self.input_norm.mean.is_empty() {
+        // Raw inputs (the authors'): the statistics stay in the configuration, unread.
+        let raw = self.form.input_scale == InputScale::Raw;
+        let (mean, std) = if self.input_norm.mean.is_empty() || raw {
             (vec![0.0; self.n_features], vec![1.0; self.n_features])
         } else {
             (self.input_norm.mean.clone(), self.input_norm.std.clone())

@@ -23,6 +23,9 @@ pub struct EncoderConfig {
     /// Attention dropout.
     #[config(default = 0.0)]
     pub dropout: f64,
+    /// Mask empty slots and missing steps (`ModelForm::padding_mask`).
+    #[config(default = true)]
+    pub padding_mask: bool,
 }
 
 impl EncoderConfig {
@@ -37,6 +40,7 @@ impl EncoderConfig {
             pos: PositionalEncodingConfig::new(self.d_model)
                 .with_max_sequence_size(HISTORY_STEPS)
                 .init(device),
+            padding_mask: self.padding_mask,
         }
     }
 }
@@ -55,6 +59,10 @@ pub struct Encoder {
     pub temporal: Vec<AttnGlu>,
     /// Sinusoidal positional encoding of the history steps.
     pub pos: PositionalEncoding,
+    /// Whether empty slots and missing steps are masked out of the attentions and their
+    /// states zeroed; without, their zero inputs are rows like any other (the authors').
+    #[module(skip)]
+    pub padding_mask: bool,
 }
 
 impl Encoder {
@@ -71,9 +79,21 @@ impl Encoder {
         let hist = hist.mask_fill(missing, 0.0);
         let x = lstm_over_embedding(&self.embed, &self.lstm, hist.reshape([b * a, t, f]));
         let d = x.dims()[2];
-        // Missing steps carry no information forward.
-        let mut x = x.reshape([b, a, t, d]) * mask.clone();
-        let pad = valid.bool_not(); // [B, A, T]
+        // Missing steps carry no information forward (without the padding mask they are rows
+        // like any other: nothing is zeroed and nothing masked).
+        let keep = |x: Tensor<4>| {
+            if self.padding_mask {
+                x * mask.clone()
+            } else {
+                x
+            }
+        };
+        let mut x = keep(x.reshape([b, a, t, d]));
+        let pad = if self.padding_mask {
+            valid.bool_not() // [B, A, T]
+        } else {
+            valid.clone().bool_and(valid.bool_not())
+        };
         let pad_spatial = pad.clone().swap_dims(1, 2).reshape([b * t, a]);
         let pad_temporal = pad.reshape([b * a, t]);
         for (sp, tp) in self.spatial.iter().zip(&self.temporal) {
@@ -84,7 +104,7 @@ impl Encoder {
                 .swap_dims(1, 2)
                 .reshape([b * a, t, d]);
             let s = tp.forward(self.pos.forward(s), pad_temporal.clone());
-            x = s.reshape([b, a, t, d]) * mask.clone();
+            x = keep(s.reshape([b, a, t, d]));
         }
         x
     }

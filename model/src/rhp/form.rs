@@ -14,9 +14,14 @@
 //! | `detach_coarse` | `off` | `on`: no gradient from the risk path into the coarse head | authors (the paper is silent) |
 //! | `horizon_norm` | `on`: LayerNorm over the horizon attention's keys and query | `off` | paper and authors: the embeddings as they are |
 //! | `position_mse` | `off` | `off` | paper: only the velocity MSE (the authors add the positions' MSE: `on`) |
+//! | `padding_mask` | `on`: empty slots and missing steps masked in the encoder | `off` | authors (the paper is silent): no padding mask |
+//! | `input_scale` | `zscore`: features over the training split's statistics | `raw` | authors (the paper is silent): raw features |
+//! | `model_kept` | `best`: `rhp-eval` scores the best network by validation loss | `last` | authors (the paper is silent): the last epoch's network released |
 //!
-//! The paper preset also takes the authors' loss weights where the paper leaves them open
-//! ([`Preset::loss`]): gamma_0 = 100 on the mode cross-entropy (less their offset 1.2) and
+//! (`risk_scale`, `risk_bias`, `risk_entry` and `mode_loss` are changes of this project's
+//! aimed at the risk path; both presets leave them off.) The paper preset also takes the
+//! authors' loss weights where the paper leaves them open
+//! (`rhp_model::loss::LossConfig::of_preset`): gamma_0 = 100 on the mode cross-entropy (less their offset 1.2) and
 //! gamma_1 = 1/5 (1/2 on SHRP2) on the coarse endpoints.
 use burn::config::Config;
 use std::fmt;
@@ -109,6 +114,25 @@ pub enum RiskScale {
     Log,
 }
 
+/// What the network reads of the per-step input features.
+#[derive(Config, Debug, Copy, PartialEq, Eq)]
+pub enum InputScale {
+    /// `(x - mean) / std` with the training split's statistics, saved in the run.
+    ZScore,
+    /// The features as the windows hold them (m, m/s, m/s^2; the authors feed their raw
+    /// feet).
+    Raw,
+}
+
+/// Which saved network of a run `rhp-eval` scores unless `--checkpoint` says otherwise.
+#[derive(Config, Debug, Copy, PartialEq, Eq)]
+pub enum ModelKept {
+    /// The network of the lowest validation loss (`best/`).
+    Best,
+    /// The last epoch's network (the authors release theirs).
+    Last,
+}
+
 /// The risk below which [`RiskScale::Log`] is nearly linear.
 pub const RISK_LOG_FLOOR: f64 = 1e-4;
 
@@ -163,6 +187,19 @@ pub struct ModelForm {
     /// Which modes the NLL trains. Runs trained before it existed read as `best`.
     #[config(default = "ModeLoss::Best")]
     pub mode_loss: ModeLoss,
+    /// Mask the empty neighbour slots and missing steps out of the encoder's attentions and
+    /// its recurrent state (the authors' encoder has no padding mask: an empty slot's zeros
+    /// are keys like any other row). Runs trained before it existed read as `on`.
+    #[config(default = true)]
+    pub padding_mask: bool,
+    /// What the network reads of the input features. Runs trained before it existed read as
+    /// `zscore`.
+    #[config(default = "InputScale::ZScore")]
+    pub input_scale: InputScale,
+    /// Which saved network the evaluation scores by default. Runs trained before it existed
+    /// read as `best`.
+    #[config(default = "ModelKept::Best")]
+    pub model_kept: ModelKept,
 }
 
 /// A set of choices picked together.
@@ -210,7 +247,10 @@ impl Preset {
                 .with_causal_decoder(true)
                 .with_endpoint_risk(EndpointRiskForm::Directional)
                 .with_detach_coarse(true)
-                .with_horizon_norm(false),
+                .with_horizon_norm(false)
+                .with_padding_mask(false)
+                .with_input_scale(InputScale::Raw)
+                .with_model_kept(ModelKept::Last),
         }
     }
 
@@ -222,7 +262,7 @@ impl Preset {
 }
 
 /// The keys of [`ModelForm::set`] with their values (`--help` and errors).
-pub const FORM_KEYS: &str = "output=residual|direct, loss_units=scales|metres, sigma=softplus|exp-clip, risk_residual=norm|plain, risk_gate=on|off, causal_decoder=on|off, endpoint_risk=totals|directional, detach_coarse=on|off, horizon_norm=on|off, position_mse=on|off, risk_scale=linear|log, risk_bias=on|off, risk_entry=attention|context, mode_loss=best|relaxed";
+pub const FORM_KEYS: &str = "output=residual|direct, loss_units=scales|metres, sigma=softplus|exp-clip, risk_residual=norm|plain, risk_gate=on|off, causal_decoder=on|off, endpoint_risk=totals|directional, detach_coarse=on|off, horizon_norm=on|off, position_mse=on|off, risk_scale=linear|log, risk_bias=on|off, risk_entry=attention|context, mode_loss=best|relaxed, padding_mask=on|off, input_scale=zscore|raw, model_kept=best|last";
 
 fn on_off(key: &str, value: &str) -> Result<bool, String> {
     match value {
@@ -291,6 +331,21 @@ impl ModelForm {
                 self.risk_entry = match value {
                     "attention" => RiskEntry::Attention,
                     "context" => RiskEntry::Context,
+                    _ => return Err(bad()),
+                }
+            }
+            "padding_mask" => self.padding_mask = on_off(key, value)?,
+            "input_scale" => {
+                self.input_scale = match value {
+                    "zscore" => InputScale::ZScore,
+                    "raw" => InputScale::Raw,
+                    _ => return Err(bad()),
+                }
+            }
+            "model_kept" => {
+                self.model_kept = match value {
+                    "best" => ModelKept::Best,
+                    "last" => ModelKept::Last,
                     _ => return Err(bad()),
                 }
             }

@@ -5,7 +5,7 @@ use super::layers::*;
 use super::profiler::*;
 use super::*;
 use crate::loss::LossConfig;
-use crate::rhp::form::ModelForm;
+use crate::rhp::form::{InputScale, ModelForm, ModelKept, Preset};
 use crate::rhp::risk_field::RiskField;
 use crate::rhp::variant::{RiskQuery, RiskSource, Variant};
 use crate::synthetic;
@@ -1222,5 +1222,138 @@ fn the_relaxed_mode_loss_weighs_every_modes_nll() {
     assert!(
         (nll_relaxed - nll_best).abs() > 1e-3,
         "the other modes count"
+    );
+}
+
+/// The ego's encoding of `batch` by `model`'s encoder (its t0 step, [B, D]).
+fn ego_encoding(model: &RhpModel, batch: &Batch) -> Tensor<2> {
+    let [b, _, t, f] = batch.hist.dims();
+    let hist = (batch.hist.clone() - model.feature_mean.clone().reshape([1, 1, 1, f]))
+        / model.feature_std.clone().reshape([1, 1, 1, f]);
+    let ctx = model.encoder.forward(hist, batch.hist_valid.clone());
+    let d = ctx.dims()[3];
+    ctx.slice([0..b, 0..1, t - 1..t, 0..d]).reshape([b, d])
+}
+
+/// `batch` with one more neighbour slot, empty (no step present, zero features).
+fn with_empty_slot(batch: &Batch) -> Batch {
+    let [b, _, t, f] = batch.hist.dims();
+    let device = batch.hist.device();
+    let cat4 = |x: Tensor<4>, extra: Tensor<4>| Tensor::cat(vec![x, extra], 1);
+    Batch {
+        hist: cat4(batch.hist.clone(), Tensor::zeros([b, 1, t, f], &device)),
+        hist_valid: Tensor::cat(
+            vec![
+                batch.hist_valid.clone(),
+                Tensor::<3>::zeros([b, 1, t], &device).greater_elem(0.5),
+            ],
+            1,
+        ),
+        last_state: Tensor::cat(
+            vec![batch.last_state.clone(), Tensor::zeros([b, 1, 4], &device)],
+            1,
+        ),
+        ego_future: batch.ego_future.clone(),
+        endpoints: cat4(
+            batch.endpoints.clone(),
+            Tensor::zeros([b, 1, HORIZONS, 4], &device),
+        ),
+        endpoints_valid: Tensor::cat(
+            vec![
+                batch.endpoints_valid.clone(),
+                Tensor::<3>::zeros([b, 1, HORIZONS], &device).greater_elem(0.5),
+            ],
+            1,
+        ),
+        authors: None,
+    }
+}
+
+/// `padding_mask`: with the mask (the default) an empty slot changes nothing in the ego's
+/// encoding; without it (the authors' encoder) the slot's zeros are keys of the spatial
+/// attention like any row, and the encoding moves.
+#[test]
+fn without_the_padding_mask_an_empty_slot_is_a_row_like_any_other() {
+    let device = Device::flex();
+    let batch = synthetic::full_batch(3, 2, F, 31, &device);
+    let padded = with_empty_slot(&batch);
+    let masked = with_form(Variant::A, ModelForm::new(), true, &device);
+    // The same weights without the mask (as `RhpConfig::init` builds it for the form).
+    let mut unmasked = masked.clone();
+    unmasked.encoder.padding_mask = false;
+    assert!(masked.encoder.padding_mask);
+    let built = config(Variant::A, 4)
+        .with_form(ModelForm::new().with_padding_mask(false))
+        .init(synthetic::intentions(4, 5, &device), &device);
+    assert!(!built.encoder.padding_mask, "the form reaches the encoder");
+    let same = max_diff(
+        ego_encoding(&masked, &batch),
+        ego_encoding(&masked, &padded),
+    );
+    assert!(
+        same < 1e-5,
+        "with the mask an empty slot moved the ego by {same}"
+    );
+    let moved = max_diff(
+        ego_encoding(&unmasked, &batch),
+        ego_encoding(&unmasked, &padded),
+    );
+    assert!(
+        moved > 1e-3,
+        "without the mask an empty slot moved the ego by {moved} only"
+    );
+    // With every slot and step present there is nothing to mask: both encode alike.
+    let mut whole = batch.clone();
+    whole.hist_valid = whole
+        .hist_valid
+        .clone()
+        .bool_or(whole.hist_valid.bool_not());
+    let full = max_diff(
+        ego_encoding(&masked, &whole),
+        ego_encoding(&unmasked, &whole),
+    );
+    assert!(full < 1e-5, "every row present: {full}");
+}
+
+/// `input_scale=raw`: the network reads the features as they are (mean 0, std 1), whatever
+/// statistics the configuration holds; `zscore` reads them over the statistics.
+#[test]
+fn raw_inputs_ignore_the_saved_statistics() {
+    let device = Device::flex();
+    let mean: Vec<f32> = (0..F).map(|i| i as f32 + 0.5).collect();
+    let std: Vec<f32> = (0..F).map(|i| 2.0 + i as f32).collect();
+    let build = |form: ModelForm| {
+        config(Variant::A, 4)
+            .with_input_norm(InputNorm::new(mean.clone(), std.clone()))
+            .with_form(form)
+            .init(synthetic::intentions(4, 5, &device), &device)
+    };
+    let z = build(ModelForm::new());
+    assert_eq!(values(z.feature_mean.clone()), mean);
+    assert_eq!(values(z.feature_std.clone()), std);
+    let raw = build(ModelForm::new().with_input_scale(InputScale::Raw));
+    assert_eq!(values(raw.feature_mean.clone()), vec![0.0; F]);
+    assert_eq!(values(raw.feature_std.clone()), vec![1.0; F]);
+}
+
+/// The three switches parse, and the paper preset takes the authors' side of each.
+#[test]
+fn the_padding_input_and_kept_model_switches_parse_and_the_preset_takes_the_authors_side() {
+    let mut form = ModelForm::new();
+    assert!(form.padding_mask);
+    assert_eq!(form.input_scale, InputScale::ZScore);
+    assert_eq!(form.model_kept, ModelKept::Best);
+    form.set("padding_mask=off").unwrap();
+    form.set("input_scale=raw").unwrap();
+    form.set("model_kept=last").unwrap();
+    assert!(!form.padding_mask);
+    assert_eq!(form.input_scale, InputScale::Raw);
+    assert_eq!(form.model_kept, ModelKept::Last);
+    assert!(form.set("input_scale=feet").is_err());
+    assert!(form.set("model_kept=first").is_err());
+    let paper = Preset::Paper.form();
+    assert_eq!(
+        (paper.padding_mask, paper.input_scale, paper.model_kept),
+        (false, InputScale::Raw, ModelKept::Last)
     );
 }

@@ -48,8 +48,9 @@ pub struct EvalOptions {
     /// measure how the model carries over).
     pub datasets: Option<Vec<String>>,
     /// Which saved model of the run (`None`: the run's default, the last epoch's for the
-    /// authors' model trained here (their released files are their last epoch's), the best by
-    /// validation loss otherwise).
+    /// authors' model trained here (their released files are their last epoch's) and for RHP
+    /// runs of `--form model_kept=last` (the paper preset), the best by validation loss
+    /// otherwise).
     pub checkpoint: Option<Checkpoint>,
     /// Baselines evaluated beside the model.
     pub baselines: Vec<Baseline>,
@@ -871,8 +872,12 @@ fn window_plot(
 /// The saved model of a run that `options` evaluate: the one asked for, else the run's
 /// default ([`EvalOptions::checkpoint`]).
 fn checkpoint_of(options: &EvalOptions, cfg: &crate::run::TrainConfig) -> Checkpoint {
+    use rhp_model::rhp::form::ModelKept;
     options.checkpoint.unwrap_or(match cfg.kind {
         rhp_model::kind::ModelKind::Authors => Checkpoint::Last,
+        rhp_model::kind::ModelKind::Rhp if cfg.model.form.model_kept == ModelKept::Last => {
+            Checkpoint::Last
+        }
         _ => Checkpoint::Best,
     })
 }
@@ -1566,4 +1571,44 @@ fn draw_plots(
         }
     }
     Ok(written)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rhp_model::rhp::config::{OutputScales, RhpConfig};
+    use rhp_model::rhp::form::{ModelForm, ModelKept};
+    use rhp_schemas::risk::FieldParams;
+
+    fn run_of(form: ModelForm) -> crate::run::TrainConfig {
+        let model = RhpConfig::new(
+            6,
+            4,
+            FieldParams::defaults_at(30.0, 1.9),
+            OutputScales::ones(),
+        )
+        .with_form(form);
+        crate::run::TrainConfig::new(
+            model,
+            rhp_model::loss::LossConfig::new(),
+            vec!["highD".into()],
+            "k".into(),
+        )
+    }
+
+    /// An RHP run scores its best network unless its form keeps the last (the paper preset);
+    /// `--checkpoint` overrides either.
+    #[test]
+    fn the_kept_model_of_the_form_is_the_default_checkpoint() {
+        let options = EvalOptions::new(Path::new("store"), "r");
+        let best = run_of(ModelForm::new());
+        let last = run_of(ModelForm::new().with_model_kept(ModelKept::Last));
+        assert_eq!(checkpoint_of(&options, &best), Checkpoint::Best);
+        assert_eq!(checkpoint_of(&options, &last), Checkpoint::Last);
+        let asked = EvalOptions {
+            checkpoint: Some(Checkpoint::Best),
+            ..options
+        };
+        assert_eq!(checkpoint_of(&asked, &last), Checkpoint::Best);
+    }
 }
