@@ -65,7 +65,8 @@ struct RunCli {
     #[arg(long, value_delimiter = ',')]
     datasets: Option<Vec<String>>,
     /// Which model of the run: `best` (lowest validation loss) or `last` [default: last for
-    /// --model authors runs, as the authors release their last epoch; best otherwise].
+    /// --model authors runs, as the authors release their last epoch, and for runs trained
+    /// with `--form model_kept=last` (the paper preset); best otherwise].
     #[arg(long, value_parser = clap::builder::PossibleValuesParser::new(Checkpoint::NAMES).try_map(|s| s.parse::<Checkpoint>()))]
     checkpoint: Option<Checkpoint>,
     /// Comma-separated baselines evaluated beside the model (`cv`, `ca`; empty for none).
