@@ -29,7 +29,7 @@ pub enum ModelKind {
     CsLstm,
     /// S-LSTM, social pooling, one mode.
     SLstm,
-    /// The authors' own network, trained their way ([`crate::authors::train`]).
+    /// The authors' own network, trained their way ([`crate::authors::model`]; trained by `rhp_train::authors::train`).
     Authors,
 }
 

@@ -531,7 +531,7 @@ fn new_config(args: &TrainRequest, files: &WindowFiles) -> Result<(TrainConfig, 
 }
 
 /// Trains the run from a fresh network (`checkpoint` `None`, the optimiser and state fresh) or
-/// from a checkpoint folder, whatever its kind: the one training loop, [`train`].
+/// from a checkpoint folder, whatever its kind: the one training loop, [`train_on`].
 pub fn train_run(
     run: &RunDir,
     cfg: &TrainConfig,

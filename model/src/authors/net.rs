@@ -1,7 +1,7 @@
 //! The authors' network in Burn (inference): encoder (`_gda.tar`), coarse endpoint predictor
 //! (`_f.tar`), risk profiler and decoder (`_g.tar`), with their parameters in PyTorch's own
 //! layouts (Linear weights `[out, in]`, packed attention projections) so a state dict maps
-//! one to one. Only Burn's composed tensor operations are used (none of [`crate::fused`]).
+//! one to one. Only Burn's composed tensor operations are used (none of `rhp_kernels`).
 //!
 //! Units and orders are theirs: grid features in feet with positions as (y, x); coarse
 //! endpoints in metres as (x, y, vx, vy); templates in feet as (x, y, vx, vy[, psi]); outputs

@@ -1,6 +1,6 @@
 //! The learned baselines of the paper's Table I, trained and evaluated on the same windows by
 //! the same trainer and evaluation as the RHP model (the kinematic baselines, constant velocity
-//! and acceleration, are in [`crate::eval::baselines`]):
+//! and acceleration, are in `rhp_train::kinematic`):
 //! - [`cs_lstm`]: CS-LSTM (Deo and Trivedi 2018), convolutional social pooling over a 13 x 3
 //!   grid around the ego, an LSTM encoder of 64 and a decoder of 128, six manoeuvre classes
 //!   ([`manoeuvre`]), a bivariate Gaussian per future step and manoeuvre;

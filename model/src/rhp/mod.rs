@@ -6,7 +6,7 @@
 //! - All positions and velocities are in the window's agent-centric frame (m, m/s).
 //! - By default trajectory outputs and coarse endpoints are residuals over the constant-velocity
 //!   extrapolation of each agent's state at t0, scaled by per-step scales measured on the
-//!   training split ([`OutputScales`]); this keeps the network's outputs of order one. The
+//!   training split ([`config::OutputScales`]); this keeps the network's outputs of order one. The
 //!   paper's direct outputs, and every other deviation, are chosen by [`ModelForm`].
 //!
 //! Rooms: [`config`] (sizes, scales, [`RhpConfig::init`](config::RhpConfig::init)),

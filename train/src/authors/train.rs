@@ -1,7 +1,7 @@
 //! Training the authors' network here (`rhp-train --model authors`), the way their
 //! `train_highD.py` / `train_shrp2.py` train it (AUTHORS-CODE.md sections 3 and 4): their
 //! inputs built from `tracks` for every window by the loader ([`crate::data::AuthorsSource`]),
-//! their loss ([`super::loss`]), dropout 0.3 on the risk cross-attention, Adam at 5e-4 with
+//! their loss (`rhp_model::authors::loss`), dropout 0.3 on the risk cross-attention, Adam at 5e-4 with
 //! each of their three modules clipped to a global norm of 10 on its own, the learning rate
 //! times 0.4 (highD) or 0.6 (SHRP2) after each epoch, batches of 128; the last epoch's
 //! network is what `rhp-eval` scores by default, the best by validation loss is kept beside it.
