@@ -1,6 +1,8 @@
 //! Loading a trained run (any kind) and predicting with it.
 use crate::error::Result;
-use crate::run::{RunDir, TrainConfig, init_model};
+use crate::run::{
+    RunDir, TrainConfig, build_from_config, init_model, load_intentions, load_model_record,
+};
 use burn::module::Module;
 use burn::prelude::*;
 use rhp_model::kind::AnyModel;
@@ -38,29 +40,25 @@ impl std::str::FromStr for Checkpoint {
     }
 }
 
-/// Loads a run's configuration and model (for evaluation) on `device` (without autodiff).
+/// Loads an RHP run's configuration and model (for evaluation) on `device` (without
+/// autodiff): [`load_any_run`], for a run known to be of the RHP model.
 pub fn load_run(
-    store: &std::path::Path,
+    store: &Path,
     run: &str,
     which: Checkpoint,
     device: &Device,
-) -> crate::Result<(crate::run::TrainConfig, RhpModel)> {
-    use crate::run::{RunDir, load_intentions};
-    let dir = RunDir::new(store, run);
-    let cfg = dir.read_config()?;
-    let intentions = load_intentions(&dir.intentions(), device)?;
-    let path = model_file(&dir, which)?;
-    let model =
-        crate::run::build_from_config(&dir.config(), || cfg.model.init(intentions, device))?;
-    let model = crate::run::load_model_record(model, &path)?;
-    Ok((cfg, model))
+) -> Result<(TrainConfig, RhpModel)> {
+    match load_any_run(store, run, which, device)? {
+        (cfg, AnyModel::Rhp(model)) => Ok((cfg, model)),
+        (_, other) => Err(crate::Error::Input(format!(
+            "run {run} is a {} run, not one of the RHP model",
+            other.kind().name()
+        ))),
+    }
 }
 
 /// The model file of a run's saved model `which` (an input error where there is none).
-pub fn model_file(
-    dir: &crate::run::RunDir,
-    which: Checkpoint,
-) -> crate::Result<std::path::PathBuf> {
+pub fn model_file(dir: &RunDir, which: Checkpoint) -> Result<std::path::PathBuf> {
     use crate::Error;
     let path = match which {
         Checkpoint::Best => dir.best().join("model.bpk"),
@@ -87,15 +85,14 @@ pub fn load_any_run(
 ) -> Result<(TrainConfig, AnyModel)> {
     let dir = RunDir::new(store, run);
     let cfg = dir.read_config()?;
-    let intentions = crate::run::load_intentions(&dir.intentions(), device)?;
+    let intentions = load_intentions(&dir.intentions(), device)?;
     let path = model_file(&dir, which)?;
     // The trainer saves the network itself (not this enum, whose records name the variant).
-    let built =
-        crate::run::build_from_config(&dir.config(), || init_model(&cfg, intentions, device))?;
+    let built = build_from_config(&dir.config(), || init_model(&cfg, intentions, device))?;
     let model = match built? {
-        AnyModel::Rhp(m) => AnyModel::Rhp(crate::run::load_model_record(m, &path)?),
-        AnyModel::CsLstm(m) => AnyModel::CsLstm(crate::run::load_model_record(m, &path)?),
-        AnyModel::SLstm(m) => AnyModel::SLstm(crate::run::load_model_record(m, &path)?),
+        AnyModel::Rhp(m) => AnyModel::Rhp(load_model_record(m, &path)?),
+        AnyModel::CsLstm(m) => AnyModel::CsLstm(load_model_record(m, &path)?),
+        AnyModel::SLstm(m) => AnyModel::SLstm(load_model_record(m, &path)?),
     };
     Ok((cfg, model))
 }
