@@ -23,10 +23,10 @@ cd "$ROOT"
 mkdir -p "$WORK"
 if [ "$PROFILE" = release ]; then
   export CARGO_TARGET_DIR=${CARGO_TARGET_DIR:-/work/target-release}
-  cargo build --release -q -p rhp-cluster --bins --examples
+  cargo build --release -q --workspace --bin rhp-cluster --example synth_windows
   OUTDIR=$CARGO_TARGET_DIR/release
 else
-  cargo build -q -p rhp-cluster --bins --examples
+  cargo build -q --workspace --bin rhp-cluster --example synth_windows
   OUTDIR=${CARGO_TARGET_DIR:-$ROOT/target}/debug
 fi
 BIN=$OUTDIR/rhp-cluster

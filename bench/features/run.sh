@@ -28,7 +28,7 @@ TARGET=${CARGO_TARGET_DIR:-target}
 INGEST=${INGEST_BIN:-$TARGET/release/rhp-ingest}        # INGEST_BIN / FEATURES_BIN: prebuilt
 FEATURES=${FEATURES_BIN:-$TARGET/release/rhp-features}  # binaries (then nothing is built)
 if [ -z "${INGEST_BIN:-}" ] || [ -z "${FEATURES_BIN:-}" ]; then
-  cargo build --release -q -p rhp-ingest --bin rhp-ingest -p rhp-features --bin rhp-features
+  cargo build --release -q --workspace --bin rhp-ingest --bin rhp-features
 fi
 python3 -c "import numpy, pandas, pyarrow" 2>/dev/null || python3 -m pip install --quiet numpy pandas pyarrow
 

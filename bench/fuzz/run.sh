@@ -21,7 +21,7 @@ TIME_LIMIT_S=${TIME_LIMIT_S:-10}
 target=${CARGO_TARGET_DIR:-target}
 OUT=${OUT:-$target/fuzz}
 mkdir -p "$OUT"
-cargo build --release -p rhp-fuzz --quiet
+cargo build --release --workspace --bin rhp-fuzz --quiet
 json=$OUT/report-$CASES.jsonl
 log=$OUT/fuzz-$CASES.log
 rm -f "$json"

@@ -109,7 +109,7 @@ TORCH_LIB=$("$VENV/bin/python" -c 'import os, torch; print(os.path.join(os.path.
 echo "== build (release, --features cuda,tch,wgpu) [$(elapsed)]" >&2
 TARGET=${CARGO_TARGET_DIR:-target}
 LIBTORCH_USE_PYTORCH=1 PATH="$VENV/bin:$PATH" \
-  cargo build --release -p rhp-train --example bench --features cuda,tch,wgpu >&2
+  cargo build --release --workspace --example bench --features rhp-train/cuda,rhp-train/tch,rhp-train/wgpu >&2
 BENCH="$TARGET/release/examples/bench"
 
 echo "== measure [$(elapsed)]" >&2

@@ -15,7 +15,7 @@ RUNS=${RUNS:-3}
 OUT=${OUT:-bench/out/ingest-${RECORDINGS}x${MINUTES}}
 RAW=$OUT/raw
 
-cargo build --release -p rhp-ingest --bin rhp-ingest --example read_floor
+cargo build --release --workspace --bin rhp-ingest --example read_floor
 TARGET=${CARGO_TARGET_DIR:-target}
 BIN=$TARGET/release/rhp-ingest
 FLOOR=$TARGET/release/examples/read_floor

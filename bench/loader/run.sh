@@ -30,13 +30,13 @@ done
 OUT=bench/out/loader; mkdir -p "$OUT"
 TARGET=${CARGO_TARGET_DIR:-target}
 case "${BUILD:-release}" in
-  release) cargo build --quiet --release -p rhp-train --example loader; BIN=$TARGET/release/examples/loader;;
+  release) cargo build --quiet --release --workspace --example loader; BIN=$TARGET/release/examples/loader;;
   dev-opt)
     OPT=()
     for p in parquet arrow-array arrow-buffer arrow-data arrow-schema arrow-select zstd zstd-safe zstd-sys; do
       OPT+=(--config "profile.dev.package.$p.opt-level=3")
     done
-    cargo build --quiet "${OPT[@]}" -p rhp-train --example loader; BIN=$TARGET/debug/examples/loader;;
+    cargo build --quiet "${OPT[@]}" --workspace --example loader; BIN=$TARGET/debug/examples/loader;;
   *) echo "bench/loader/run.sh: BUILD is release or dev-opt" >&2; exit 2;;
 esac
 RESULTS=$OUT/results.jsonl; : > "$RESULTS"

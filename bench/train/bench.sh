@@ -61,7 +61,7 @@ else
   BUILD_ENV=(); RUN_ENV=()
 fi
 TARGET=${CARGO_TARGET_DIR:-target}
-env "${BUILD_ENV[@]}" cargo build --release -p rhp-train --example bench ${FEATURES:+--features "$FEATURES"} >&2
+env "${BUILD_ENV[@]}" cargo build --release --workspace --example bench ${FEATURES:+--features "$(echo "$FEATURES" | sed 's/[^,]*/rhp-train\/&/g')"} >&2
 export RAYON_NUM_THREADS=$THREADS OMP_NUM_THREADS=$THREADS
 TORCH_DEV=cpu; case "$DEVICE" in cuda|tch-cuda) TORCH_DEV=cuda;; esac
 RESULTS="$OUT/results-$DEVICE.jsonl"; : > "$RESULTS"
