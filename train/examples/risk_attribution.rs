@@ -4,7 +4,18 @@
 //! - `no risk`: the endpoint risks are 0 (a risk field of no reach: its four scales at the
 //!   initialiser's smallest margin);
 //! - `uniform weights`: the horizon attention's weights fixed at 1/5;
-//! - `gate 0` / `gate 1`: `tanh(g)` of the decoder's risk gate forced to 0 / 1 (gated models).
+//! - `gate 0` / `gate 1`: `tanh(g)` of the decoder's risk gate forced to 0 / 1 (gated models);
+//! - `ground-truth endpoints` / `constant-velocity endpoints` (runs whose risk comes from the
+//!   coarse head): the same network with the endpoint risks computed from the neighbours'
+//!   ground-truth futures (variant III's source) or their constant-velocity extrapolation
+//!   (variant II's) instead of its own coarse endpoints. If the prediction improves with the
+//!   ground truth, the endpoints hold the risk path back; if it does not, the profile does.
+//!
+//! For those runs a last line, `endpoints`, compares the coarse endpoints with the neighbours'
+//! ground-truth states at the horizon ends (mean position error per horizon over the present
+//! neighbours, m) and the endpoint risks they give with the ground truth's (Pearson
+//! correlation over every window, intention, horizon and field, per horizon and in all; the
+//! share of pairs where either is above 1e-6).
 //!
 //! One JSON line per probe on stdout: minADE and minFDE at 5 s (mean over windows of the best
 //! of the c modes by ADE, as `train_log` reports them), the change against the model as it is,
@@ -16,6 +27,7 @@ use burn::prelude::*;
 use rhp_model::kind::AnyModel;
 use rhp_model::rhp::RhpModel;
 use rhp_model::rhp::risk_field::RiskField;
+use rhp_model::rhp::variant::{RiskSource, Variant};
 use rhp_schemas::risk::FieldParams;
 use rhp_train::data::{StreamOptions, WindowFiles};
 use rhp_train::inference::Checkpoint;
@@ -90,6 +102,19 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         // tanh(20) is 1 in f32.
         probes.push(("gate 1", with_gate(&model, 20.0)));
     }
+    let predicted = model.variant.risk_source() == RiskSource::Predicted;
+    let truth_probe = probes.len();
+    if predicted {
+        for (name, variant) in [
+            ("ground-truth endpoints", Variant::III),
+            ("constant-velocity endpoints", Variant::II),
+        ] {
+            let mut m = model.clone();
+            m.variant = variant;
+            probes.push((name, m));
+        }
+    }
+    let mut agreement = Agreement::default();
     let files = WindowFiles::discover(&store, &cfg.datasets)?;
     let mut sums = vec![(0.0f64, 0.0f64); probes.len()];
     let mut weights: Vec<Vec<Vec<f32>>> = vec![Vec::new(); probes.len()];
@@ -106,8 +131,16 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     });
     while let Some(batch) = stream.next_batch(&device)? {
         let b = batch.len();
+        let mut risks: Vec<Option<Tensor<4>>> = Vec::new();
+        let mut coarse = None;
         for (k, (_, m)) in probes.iter().enumerate() {
             let pred = m.forward(&batch);
+            if predicted && (k == 0 || k == truth_probe) {
+                risks.push(pred.endpoint_risk.clone());
+                if k == 0 {
+                    coarse = pred.coarse.clone();
+                }
+            }
             let (ade, fde) = min_ade_fde(&pred, &batch.ego_future);
             sums[k].0 += ade * b as f64;
             sums[k].1 += fde * b as f64;
@@ -115,6 +148,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 let v = w.into_data().convert::<f32>().try_to_vec::<f32>()?;
                 weights[k].extend(v.chunks(5).map(<[f32]>::to_vec));
             }
+        }
+        if let (Some(coarse), [Some(own), Some(truth)]) = (coarse, risks.as_slice()) {
+            agreement.add(&batch, coarse, own.clone(), truth.clone())?;
         }
         windows += b;
     }
@@ -145,5 +181,120 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             })
         );
     }
+    if predicted {
+        println!(
+            "{}",
+            serde_json::json!({
+                "run": run, "split": split, "windows": windows, "probe": "endpoints",
+                "coarse_error_m": agreement.errors(),
+                "risk_correlation": agreement.correlations(),
+                "risk_correlation_all": agreement.all.correlation(),
+                "share_nonzero_own": agreement.nonzero[0] as f64 / agreement.pairs.max(1) as f64,
+                "share_nonzero_truth": agreement.nonzero[1] as f64 / agreement.pairs.max(1) as f64,
+            })
+        );
+    }
     Ok(())
+}
+
+/// Running sums of a Pearson correlation.
+#[derive(Default, Clone, Copy)]
+struct Pearson {
+    n: f64,
+    x: f64,
+    y: f64,
+    xx: f64,
+    yy: f64,
+    xy: f64,
+}
+
+impl Pearson {
+    fn add(&mut self, x: f64, y: f64) {
+        self.n += 1.0;
+        self.x += x;
+        self.y += y;
+        self.xx += x * x;
+        self.yy += y * y;
+        self.xy += x * y;
+    }
+
+    /// The correlation, or null where either side does not vary.
+    fn correlation(&self) -> Option<f64> {
+        let cov = self.xy - self.x * self.y / self.n;
+        let vx = self.xx - self.x * self.x / self.n;
+        let vy = self.yy - self.y * self.y / self.n;
+        (vx > 0.0 && vy > 0.0).then(|| cov / (vx * vy).sqrt())
+    }
+}
+
+/// The coarse endpoints against the ground truth, and the risks they give against the
+/// ground truth's.
+#[derive(Default)]
+struct Agreement {
+    /// Summed position error and count per horizon.
+    error: [(f64, f64); 5],
+    per_horizon: [Pearson; 5],
+    all: Pearson,
+    pairs: u64,
+    nonzero: [u64; 2],
+}
+
+impl Agreement {
+    /// One batch: `coarse` [B, A, 5, 4], both risks [B, J, 5, R].
+    fn add(
+        &mut self,
+        batch: &rhp_model::Batch,
+        coarse: Tensor<4>,
+        own: Tensor<4>,
+        truth: Tensor<4>,
+    ) -> Result<(), Box<dyn std::error::Error>> {
+        let [b, a, e, _] = coarse.dims();
+        let valid = batch.endpoints_valid.clone().bool_and(
+            batch
+                .agent_valid()
+                .unsqueeze_dim::<3>(2)
+                .expand([b as i64, a as i64, e as i64]),
+        );
+        let err = (coarse.narrow(3, 0, 2) - batch.endpoints.clone().narrow(3, 0, 2))
+            .square()
+            .sum_dim(3)
+            .sqrt()
+            .reshape([b, a, e]);
+        let err = err.into_data().convert::<f32>().try_to_vec::<f32>()?;
+        let valid = valid.into_data().convert::<bool>().try_to_vec::<bool>()?;
+        // Neighbours only: slot 0 is the ego.
+        for i in 0..b {
+            for s in 1..a {
+                for h in 0..e {
+                    let k = (i * a + s) * e + h;
+                    if valid[k] {
+                        self.error[h].0 += f64::from(err[k]);
+                        self.error[h].1 += 1.0;
+                    }
+                }
+            }
+        }
+        let [_, j, _, r] = own.dims();
+        let own = own.into_data().convert::<f32>().try_to_vec::<f32>()?;
+        let truth = truth.into_data().convert::<f32>().try_to_vec::<f32>()?;
+        for (k, (&x, &y)) in own.iter().zip(&truth).enumerate() {
+            let h = (k / r) % e;
+            let (x, y) = (f64::from(x), f64::from(y));
+            self.per_horizon[h].add(x, y);
+            self.all.add(x, y);
+            self.pairs += 1;
+            self.nonzero[0] += u64::from(x > 1e-6);
+            self.nonzero[1] += u64::from(y > 1e-6);
+        }
+        debug_assert_eq!(own.len(), b * j * e * r);
+        Ok(())
+    }
+
+    fn errors(&self) -> Vec<f64> {
+        self.error.iter().map(|(s, n)| s / n.max(1.0)).collect()
+    }
+
+    fn correlations(&self) -> Vec<Option<f64>> {
+        self.per_horizon.iter().map(Pearson::correlation).collect()
+    }
 }
