@@ -64,7 +64,159 @@ fn table_one_title(convention: Convention) -> &'static str {
     }
 }
 
-/// Both tables for `rows` (methods in their order of appearance), as text.
+/// How a column's cells are aligned.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Align {
+    /// Left (names).
+    Left,
+    /// Right (figures).
+    Right,
+}
+
+/// One grid of a table: a header row and body rows of cells, each column with its alignment
+/// and the least width its text cells are padded to.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Grid {
+    /// Each column's alignment and least width (characters).
+    pub columns: Vec<(Align, usize)>,
+    /// The header's cells.
+    pub header: Vec<String>,
+    /// The body's rows of cells.
+    pub rows: Vec<Vec<String>>,
+}
+
+/// One of the paper's tables: its title (what it shows, in which convention) and its grids
+/// (Table I has one; Tables III/IV one per dataset). The one home of the tables' content:
+/// [`Table::text`] prints it, the report (`crate::eval::report`) writes it as HTML.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Table {
+    /// The title line.
+    pub title: String,
+    /// The grids, in order.
+    pub grids: Vec<Grid>,
+}
+
+impl Grid {
+    fn line(&self, cells: &[String], out: &mut String) {
+        for (k, cell) in cells.iter().enumerate() {
+            let (align, width) = self.columns.get(k).copied().unwrap_or((Align::Left, 0));
+            if k > 0 {
+                out.push(' ');
+            }
+            let _ = match align {
+                Align::Left => write!(out, "{cell:<width$}"),
+                Align::Right => write!(out, "{cell:>width$}"),
+            };
+        }
+        out.push('\n');
+    }
+}
+
+impl Table {
+    /// The table as the terminal shows it: the title, then each grid's header and rows, cells
+    /// padded to their columns' widths.
+    pub fn text(&self) -> String {
+        let mut out = format!("{}\n", self.title);
+        for grid in &self.grids {
+            grid.line(&grid.header, &mut out);
+            for row in &grid.rows {
+                grid.line(row, &mut out);
+            }
+        }
+        out
+    }
+}
+
+/// The paper's tables for `rows` (methods in their order of appearance, the baselines last):
+/// Table I in each convention, then Tables III/IV (the paper's convention).
+pub fn paper_tables(rows: &[SummaryRow]) -> Vec<Table> {
+    // Models first (in their order of appearance), then the baselines.
+    let mut methods = ordered(rows.iter().map(|r| r.method.clone()));
+    methods.sort_by_key(|m| crate::kinematic::Baseline::parse(m).is_some());
+    let mut datasets = ordered(rows.iter().map(|r| r.dataset.clone()));
+    // `all` last, and only when it adds something (several datasets).
+    datasets.retain(|d| d != "all");
+    if datasets.len() > 1 {
+        datasets.push("all".into());
+    }
+    let width = methods.iter().map(|m| m.len()).max().unwrap_or(6).max(6);
+    let mut tables = Vec::new();
+    for convention in Convention::ALL {
+        let table = Rows { rows, convention };
+        let mut grid = Grid {
+            columns: vec![(Align::Left, 8), (Align::Left, width), (Align::Right, 7)],
+            header: vec!["dataset".into(), "method".into(), "windows".into()],
+            rows: Vec::new(),
+        };
+        for t in 1..=5 {
+            grid.columns.push((Align::Right, 17));
+            grid.header.push(format!("{t} s"));
+        }
+        for ds in &datasets {
+            for m in &methods {
+                let Some(first) = table.find(m, ds, "all", 1) else {
+                    continue;
+                };
+                let mut row = vec![ds.clone(), m.clone(), first.windows.to_string()];
+                for t in 1..=5 {
+                    row.push(table.find(m, ds, "all", t).map_or("-".to_string(), |r| {
+                        format!("{:.2}/{:.2}/{:.2}", r.min_ade_m, r.min_fde_m, r.rmse_m)
+                    }));
+                }
+                grid.rows.push(row);
+            }
+        }
+        tables.push(Table {
+            title: table_one_title(convention).to_string(),
+            grids: vec![grid],
+        });
+    }
+    let table = Rows {
+        rows,
+        convention: Convention::Paper,
+    };
+    let mut groups_table = Table {
+        title: "Tables III/IV (the paper's convention): minADE / minFDE at 5 s (m) per group (windows in brackets)".into(),
+        grids: Vec::new(),
+    };
+    for ds in &datasets {
+        let groups: Vec<&str> = GROUPS
+            .iter()
+            .copied()
+            .filter(|g| methods.iter().any(|m| table.find(m, ds, g, 5).is_some()))
+            .collect();
+        let mut grid = Grid {
+            columns: vec![(Align::Left, 8), (Align::Left, width)],
+            header: vec![ds.clone(), "method".into()],
+            rows: Vec::new(),
+        };
+        for g in &groups {
+            let n = methods
+                .iter()
+                .find_map(|m| table.find(m, ds, g, 5))
+                .map_or(0, |r| r.windows);
+            grid.columns.push((Align::Right, 22));
+            grid.header.push(format!("{g} [{n}]"));
+        }
+        for m in &methods {
+            if table.find(m, ds, "all", 5).is_none() {
+                continue;
+            }
+            let mut row = vec![String::new(), m.clone()];
+            for g in &groups {
+                row.push(table.find(m, ds, g, 5).map_or("-".to_string(), |r| {
+                    format!("{:.2}/{:.2}", r.min_ade_m, r.min_fde_m)
+                }));
+            }
+            grid.rows.push(row);
+        }
+        groups_table.grids.push(grid);
+    }
+    tables.push(groups_table);
+    tables
+}
+
+/// The paper's tables for `rows` ([`paper_tables`]) as text, a blank line between tables.
 ///
 /// ```
 /// use rhp_train::metrics::Convention;
@@ -83,86 +235,11 @@ fn table_one_title(convention: Convention) -> &'static str {
 /// assert!(text.contains("the paper's convention"));
 /// ```
 pub fn format_tables(rows: &[SummaryRow]) -> String {
-    // Models first (in their order of appearance), then the baselines.
-    let mut methods = ordered(rows.iter().map(|r| r.method.clone()));
-    methods.sort_by_key(|m| crate::kinematic::Baseline::parse(m).is_some());
-    let mut datasets = ordered(rows.iter().map(|r| r.dataset.clone()));
-    // `all` last, and only when it adds something (several datasets).
-    datasets.retain(|d| d != "all");
-    if datasets.len() > 1 {
-        datasets.push("all".into());
-    }
-    let width = methods.iter().map(|m| m.len()).max().unwrap_or(6).max(6);
-    let mut out = String::new();
-    for convention in Convention::ALL {
-        let table = Rows { rows, convention };
-        if !out.is_empty() {
-            out.push('\n');
-        }
-        let _ = writeln!(out, "{}", table_one_title(convention));
-        let _ = write!(
-            out,
-            "{:<8} {:<width$} {:>7}",
-            "dataset", "method", "windows"
-        );
-        for t in 1..=5 {
-            let _ = write!(out, " {:>17}", format!("{t} s"));
-        }
-        out.push('\n');
-        for ds in &datasets {
-            for m in &methods {
-                let Some(first) = table.find(m, ds, "all", 1) else {
-                    continue;
-                };
-                let _ = write!(out, "{ds:<8} {m:<width$} {:>7}", first.windows);
-                for t in 1..=5 {
-                    let cell = table.find(m, ds, "all", t).map_or("-".to_string(), |r| {
-                        format!("{:.2}/{:.2}/{:.2}", r.min_ade_m, r.min_fde_m, r.rmse_m)
-                    });
-                    let _ = write!(out, " {cell:>17}");
-                }
-                out.push('\n');
-            }
-        }
-    }
-    let table = Rows {
-        rows,
-        convention: Convention::Paper,
-    };
-    let _ = writeln!(
-        out,
-        "\nTables III/IV (the paper's convention): minADE / minFDE at 5 s (m) per group (windows in brackets)"
-    );
-    for ds in &datasets {
-        let groups: Vec<&str> = GROUPS
-            .iter()
-            .copied()
-            .filter(|g| methods.iter().any(|m| table.find(m, ds, g, 5).is_some()))
-            .collect();
-        let _ = write!(out, "{:<8} {:<width$}", ds, "method");
-        for g in &groups {
-            let n = methods
-                .iter()
-                .find_map(|m| table.find(m, ds, g, 5))
-                .map_or(0, |r| r.windows);
-            let _ = write!(out, " {:>22}", format!("{g} [{n}]"));
-        }
-        out.push('\n');
-        for m in &methods {
-            if table.find(m, ds, "all", 5).is_none() {
-                continue;
-            }
-            let _ = write!(out, "{:<8} {m:<width$}", "");
-            for g in &groups {
-                let cell = table.find(m, ds, g, 5).map_or("-".to_string(), |r| {
-                    format!("{:.2}/{:.2}", r.min_ade_m, r.min_fde_m)
-                });
-                let _ = write!(out, " {cell:>22}");
-            }
-            out.push('\n');
-        }
-    }
-    out
+    paper_tables(rows)
+        .iter()
+        .map(Table::text)
+        .collect::<Vec<_>>()
+        .join("\n")
 }
 
 #[cfg(test)]
