@@ -119,12 +119,14 @@ pub fn plot_window(args: &PlotOptions) -> Result<Vec<PathBuf>> {
     let probs: Vec<f64> = modes.iter().map(|m| m.1).collect();
     let m = window_metrics(&paths, &probs, &truth);
     let plot = WindowPlot {
+        run: args.run.clone(),
         key: args.window.clone(),
         ego_history: hist,
         neighbour_histories: nbrs,
         truth,
         modes,
-        min_ade_fde_5s: (m.min_ade[4], m.min_fde[4]),
+        paper_5s: (m.best_mode_ade[4], m.best_mode_fde[4]),
+        per_horizon_5s: (m.min_ade[4], m.min_fde[4]),
     };
     let stem = dir
         .join("plots")

@@ -856,6 +856,7 @@ fn window_plot(
 ) -> WindowPlot {
     let (ego_history, neighbour_histories, truth) = window_parts(chunk, r, n);
     WindowPlot {
+        run: pred.method.clone(),
         key: key.key(),
         ego_history,
         neighbour_histories,
@@ -865,7 +866,8 @@ fn window_plot(
             .iter()
             .map(|m| (m.mu.clone(), m.probability))
             .collect(),
-        min_ade_fde_5s: (metrics.min_ade[4], metrics.min_fde[4]),
+        paper_5s: (metrics.best_mode_ade[4], metrics.best_mode_fde[4]),
+        per_horizon_5s: (metrics.min_ade[4], metrics.min_fde[4]),
     }
 }
 
