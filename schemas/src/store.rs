@@ -14,6 +14,7 @@
 //!   runs/<run>/train_log.parquet, config.json, ...  a training run    (rhp-train)
 //!   eval/<run>/<split>/{predictions,metrics,summary}.parquet          (rhp-eval)
 //!   ablation/<name>.parquet                         seed summaries    (rhp-eval seeds)
+//!   reports/<name>.html                             a report page     (rhp-eval report)
 //!   <stage>/manifest.json                           incremental runs  (every stage)
 //! ```
 //!
@@ -37,6 +38,8 @@ pub const INTENTIONS: &str = "intentions";
 pub const RUNS: &str = "runs";
 /// Folder of the evaluations.
 pub const EVAL: &str = "eval";
+/// Folder of the report pages (`rhp-eval report`).
+pub const REPORTS: &str = "reports";
 /// Folder of the seed summaries.
 pub const ABLATION: &str = "ablation";
 /// highD's per-recording metadata, below `tracks/highD/`.
@@ -148,6 +151,11 @@ impl Store {
     /// `ablation/<name>.parquet`: a seed summary.
     pub fn ablation(&self, name: &str) -> PathBuf {
         self.root.join(ABLATION).join(parquet(name))
+    }
+
+    /// `reports/<name>.html`: a report page of several runs (`rhp-eval report`).
+    pub fn report(&self, name: &str) -> PathBuf {
+        self.root.join(REPORTS).join(format!("{name}.html"))
     }
 
     /// `<stage>/`: where a stage keeps its manifest and lock.

@@ -8,6 +8,7 @@ use clap::{Args, Parser, Subcommand};
 use rhp_kernels::Kernels;
 use rhp_train::error::Error;
 use rhp_train::eval::commands::{CompareOptions, PlotOptions, compare, plot_window};
+use rhp_train::eval::report::{ReportOptions, report};
 use rhp_train::eval::seeds::{SeedsOptions, format_seed_tables, seeds};
 use rhp_train::eval::stage::{EvalOptions, SummaryRow, run};
 use rhp_train::eval::tables::format_tables;
@@ -27,10 +28,10 @@ fn defaults() -> EvalOptions {
     about = "Evaluate a trained RHP run and the kinematic baselines on a split: predictions, metrics, summary tables and plots",
     subcommand_negates_reqs = true,
     args_conflicts_with_subcommands = true,
-    after_help = "Examples:\n  rhp-eval --store store --run rhp-highd                      # test split, best model, cv + ca\n  rhp-eval plot --store store --run rhp-highd --window highD/01/123/450\n  rhp-eval compare --store store --runs rhp-highd,a-highd     # the ablation table\n  rhp-eval seeds --store store --set rhp=rhp-s0,rhp-s1,rhp-s2 --set a=a-s0,a-s1,a-s2   # mean +- std over seeds"
+    after_help = "Examples:\n  rhp-eval --store store --run rhp-highd                      # test split, best model, cv + ca\n  rhp-eval plot --store store --run rhp-highd --window highD/01/123/450\n  rhp-eval compare --store store --runs rhp-highd,a-highd     # the ablation table\n  rhp-eval report --store store --runs rhp-highd,a-highd      # one HTML page: tables, curves, configs, plots\n  rhp-eval seeds --store store --set rhp=rhp-s0,rhp-s1,rhp-s2 --set a=a-s0,a-s1,a-s2   # mean +- std over seeds"
 )]
 struct EvalCli {
-    /// `plot`, `compare` or `seeds` (without one: evaluate).
+    /// `plot`, `compare`, `report` or `seeds` (without one: evaluate).
     #[command(subcommand)]
     command: Option<EvalCommand>,
     /// The evaluation's arguments.
@@ -45,6 +46,9 @@ enum EvalCommand {
     Plot(PlotCli),
     /// Print the tables of several evaluated runs side by side.
     Compare(CompareCli),
+    /// Write one self-contained HTML page of several evaluated runs (`store/reports/<NAME>.html`):
+    /// the tables, training curves, configurations and the keys in which they differ, the plots.
+    Report(ReportCli),
     /// Mean and spread over seeds: each method a set of runs that differ only in `--seed`.
     Seeds(SeedsCli),
 }
@@ -97,6 +101,10 @@ struct RunCli {
     /// Print the summary rows as JSON on stdout.
     #[arg(long)]
     json: bool,
+    /// Print no tables (the summary line and the plots' list stay on stderr): for scripts that
+    /// print them once, with `rhp-eval compare`.
+    #[arg(long, conflicts_with = "json")]
+    quiet: bool,
 }
 
 impl RunCli {
@@ -158,6 +166,23 @@ struct CompareCli {
     json: bool,
 }
 
+/// Arguments of `rhp-eval report` ([`ReportOptions`]).
+#[derive(Debug, Clone, Args)]
+struct ReportCli {
+    /// The store folder.
+    #[arg(long, default_value = "store")]
+    store: PathBuf,
+    /// Comma-separated evaluated runs (their baselines are shown once, from the first run).
+    #[arg(long, value_delimiter = ',', required = true)]
+    runs: Vec<String>,
+    /// Split.
+    #[arg(long, default_value = "test")]
+    split: String,
+    /// The page's name: `store/reports/<NAME>.html` [default: the runs joined by `+`].
+    #[arg(long)]
+    name: Option<String>,
+}
+
 /// Arguments of `rhp-eval seeds` ([`SeedsOptions`]).
 #[derive(Debug, Clone, Args)]
 struct SeedsCli {
@@ -183,7 +208,7 @@ struct SeedsCli {
 fn run_command(cli: EvalCli) -> Result<i32, Error> {
     match cli.command {
         None => {
-            let json = cli.eval.json;
+            let (json, quiet) = (cli.eval.json, cli.eval.quiet);
             rhp_kernels::set_kernels(cli.eval.kernels);
             let report = run(&cli.eval.options()?)?;
             for f in &report.stage.failed {
@@ -198,7 +223,9 @@ fn run_command(cli: EvalCli) -> Result<i32, Error> {
                     report.dir.display()
                 );
             }
-            print_rows(&report.summary, json);
+            if !quiet {
+                print_rows(&report.summary, json);
+            }
             if !report.plots.is_empty() {
                 eprintln!("plots:");
                 for p in &report.plots {
@@ -226,6 +253,16 @@ fn run_command(cli: EvalCli) -> Result<i32, Error> {
                 split: c.split,
             })?;
             print_rows(&rows, c.json);
+            Ok(0)
+        }
+        Some(EvalCommand::Report(r)) => {
+            let outcome = report(&ReportOptions {
+                store: r.store,
+                runs: r.runs,
+                split: r.split,
+                name: r.name,
+            })?;
+            println!("{}", outcome.line());
             Ok(0)
         }
         Some(EvalCommand::Seeds(s)) => {

@@ -5,10 +5,12 @@
 //! `store/eval/<run>/<split>/` holds `predictions.parquet` (one row per window, method and
 //! mode), `metrics.parquet` (one row per window and method), `summary.parquet` (one row per
 //! method, dataset, group, convention and horizon) and `plots/` (SVG and PNG); `rhp-eval seeds`
-//! writes `seed_summary` (the spread over seeds of several runs) where it is told. The
-//! artifacts' schemas are `rhp_schemas::evaluation`.
+//! writes `seed_summary` (the spread over seeds of several runs) where it is told, and
+//! `rhp-eval report` one HTML page of several runs (`store/reports/<name>.html`, [`report`]).
+//! The artifacts' schemas are `rhp_schemas::evaluation`.
 pub mod commands;
 pub mod plots;
+pub mod report;
 pub mod seeds;
 pub mod stage;
 pub mod tables;
