@@ -1,6 +1,8 @@
 //! Training you can watch, through the `rhp-train` binary: the start line names the run, the
 //! model, its variant and preset, the train and validation windows (counted here from the
-//! files), the steps per epoch, the device and the threads; a run that cannot learn (the
+//! files), the steps per epoch, the device and the threads; with stderr not a terminal, a
+//! progress line every tenth of an epoch gives the step of the epoch's total, windows/s and the
+//! ETA; a run that cannot learn (the
 //! paper preset's direct outputs at a learning rate of 1e-12) is warned about, with its
 //! validation minADE (the train log's) and constant velocity's on the same windows (computed
 //! here from the windows' history and future); resuming a finished run says it had finished
@@ -110,6 +112,48 @@ fn training_says_what_it_trains_and_flags_a_model_worse_than_constant_velocity()
     );
     let first = err.lines().next().unwrap_or_default();
     assert_eq!(first, start, "{err}");
+
+    // Not a terminal: a progress line every tenth of the epoch, each with the step of the
+    // epoch's total (the start line's steps per epoch), windows/s and the ETA.
+    let total = train / 16;
+    let steps: Vec<usize> = err
+        .lines()
+        .filter_map(|l| l.strip_prefix("train: epoch 1/1 step "))
+        .map(|rest| {
+            let (step, rest) = rest.split_once('/').unwrap();
+            let (of, rest) = rest.split_once(", ").unwrap();
+            assert_eq!(of.parse::<usize>().unwrap(), total, "{rest}");
+            let (rate, eta) = rest.split_once(" windows/s, ETA ").unwrap();
+            assert!(rate.parse::<f64>().unwrap() > 0.0, "{rest}");
+            let (epoch_eta, run_eta) = eta.split_once(" (epoch), ").unwrap();
+            assert_eq!(run_eta, format!("{epoch_eta} (run)"), "one epoch: {rest}");
+            assert_eq!(epoch_eta.split(':').count(), 3, "H:MM:SS: {rest}");
+            step.parse().unwrap()
+        })
+        .collect();
+    let tenth = total.div_ceil(10);
+    let expected: Vec<usize> = (1..=total)
+        .filter(|s| s % tenth == 0 || *s == total)
+        .collect();
+    // Every tenth is there (a line every 30 s may come between them on a slow machine).
+    for s in &expected {
+        assert!(
+            steps.contains(s),
+            "no progress line at step {s}/{total}:\n{err}"
+        );
+    }
+    assert!(steps.windows(2).all(|w| w[0] < w[1]), "{steps:?}");
+    // Each line comes before the epoch's line.
+    let lines: Vec<&str> = err.lines().collect();
+    let epoch_line = lines
+        .iter()
+        .position(|l| l.starts_with("epoch 1/1:"))
+        .unwrap();
+    let last_progress = lines
+        .iter()
+        .rposition(|l| l.starts_with("train: epoch"))
+        .unwrap();
+    assert!(last_progress < epoch_line, "{err}");
 
     let warning = err
         .lines()

@@ -7,7 +7,7 @@ use crate::run::{
     RunDir, TrainConfig, TrainState, init_model, load_checkpoint_into, load_intentions,
     save_intentions,
 };
-use crate::training::{TrainOptions, TrainSummary, train_on};
+use crate::training::{Progress, TrainOptions, TrainSummary, train_on};
 use burn::config::Config;
 use burn::prelude::*;
 use rhp_model::kind::{AnyModel, ModelKind, Trainable};
@@ -244,7 +244,12 @@ pub fn run(args: &TrainRequest) -> Result<TrainSummary> {
     };
     let device = devices[0].clone();
     let run = RunDir::new(&args.store, &args.run);
-    let progress = std::io::IsTerminal::is_terminal(&std::io::stderr());
+    // A bar on a terminal, lines in a log or a pipe.
+    let progress = if std::io::IsTerminal::is_terminal(&std::io::stderr()) {
+        Progress::Bar
+    } else {
+        Progress::Lines
+    };
     let opts = TrainOptions {
         max_steps: None,
         progress,

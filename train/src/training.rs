@@ -322,13 +322,105 @@ pub struct TrainSummary {
     pub seconds: f64,
 }
 
+/// How training shows its progress on stderr, beside the line after each epoch.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub enum Progress {
+    /// Nothing between the epochs' lines (library use, tests).
+    #[default]
+    Off,
+    /// A progress bar with the epoch's steps, its total and an ETA (for a terminal).
+    Bar,
+    /// A line every tenth of an epoch or every [`PROGRESS_EVERY_S`] seconds, whichever comes
+    /// first, with the step, the total, windows/s and the ETA (for a log file or a pipe).
+    Lines,
+}
+
+/// The longest wait between two progress lines ([`Progress::Lines`]), in seconds.
+pub const PROGRESS_EVERY_S: f64 = 30.0;
+
 /// Options of [`train`] that are not part of the saved configuration.
 #[derive(Debug, Clone, Default)]
 pub struct TrainOptions {
     /// Stop after this many steps of this call (a test's stand-in for a killed run).
     pub max_steps: Option<u64>,
-    /// Progress bars on stderr.
-    pub progress: bool,
+    /// How progress shows on stderr.
+    pub progress: Progress,
+}
+
+/// `seconds` as `H:MM:SS` (one width for any duration below 10 hours, so that lines align).
+///
+/// ```
+/// use rhp_train::training::clock;
+/// assert_eq!(clock(0.4), "0:00:00");
+/// assert_eq!(clock(3725.6), "1:02:06");
+/// ```
+pub fn clock(seconds: f64) -> String {
+    let s = if seconds.is_finite() {
+        seconds.max(0.0).round() as u64
+    } else {
+        0
+    };
+    format!("{}:{:02}:{:02}", s / 3600, s / 60 % 60, s % 60)
+}
+
+/// Where an epoch stands, for its progress line.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EpochProgress {
+    /// The epoch (0-based).
+    pub epoch: usize,
+    /// The run's epochs.
+    pub epochs: usize,
+    /// Steps done in this epoch (a resumed epoch's earlier steps included).
+    pub step: u64,
+    /// Steps of an epoch.
+    pub total: u64,
+    /// Steps of this epoch done by this call (those timed).
+    pub steps_timed: u64,
+    /// Windows of the timed steps.
+    pub windows_timed: usize,
+    /// Wall seconds of the timed steps (data loading included).
+    pub seconds: f64,
+}
+
+impl EpochProgress {
+    /// Whether a progress line is due after this step: at every tenth of the epoch (and its
+    /// end), or when `since_last_s` seconds passed since the last line.
+    pub fn line_due(&self, since_last_s: f64) -> bool {
+        let tenth = self.total.div_ceil(10).max(1);
+        self.step == self.total
+            || self.step.is_multiple_of(tenth)
+            || since_last_s >= PROGRESS_EVERY_S
+    }
+
+    /// The progress line: step of total, windows/s and the ETA of the epoch and of the run
+    /// (training steps at this epoch's pace; validation passes not counted).
+    ///
+    /// ```
+    /// use rhp_train::training::EpochProgress;
+    /// let p = EpochProgress {
+    ///     epoch: 0, epochs: 3, step: 25, total: 100,
+    ///     steps_timed: 25, windows_timed: 400, seconds: 10.0,
+    /// };
+    /// assert_eq!(
+    ///     p.line(),
+    ///     "train: epoch 1/3 step 25/100, 40.0 windows/s, ETA 0:00:30 (epoch), 0:01:50 (run)"
+    /// );
+    /// ```
+    pub fn line(&self) -> String {
+        let per_step = self.seconds / self.steps_timed.max(1) as f64;
+        let left = self.total.saturating_sub(self.step);
+        let later = self.total * self.epochs.saturating_sub(self.epoch + 1) as u64;
+        format!(
+            "train: epoch {}/{} step {}/{}, {:.1} windows/s, ETA {} (epoch), {} (run)",
+            self.epoch + 1,
+            self.epochs,
+            self.step,
+            self.total,
+            self.windows_timed as f64 / self.seconds.max(1e-9),
+            clock(left as f64 * per_step),
+            clock((left + later) as f64 * per_step)
+        )
+    }
 }
 
 /// Trains (or resumes) the run in `run` on `files` from `start` (a fresh model and optimiser,
@@ -374,6 +466,12 @@ pub fn train_on<M: Trainable>(
     } else {
         None
     };
+    // Steps of an epoch (the loader drops a last partial batch), for the progress's total.
+    let steps_per_epoch = if opts.progress == Progress::Off || state.epoch >= cfg.epochs {
+        0
+    } else {
+        (files.split_rows("train")? / cfg.batch.max(1)) as u64
+    };
     let t0 = Instant::now();
     let mut steps_this_call = 0u64;
     let mut samples = 0usize;
@@ -394,17 +492,24 @@ pub fn train_on<M: Trainable>(
             keep_last: false,
         });
         stream.skip(state.batch_in_epoch)?;
-        let bar = if opts.progress {
-            indicatif::ProgressBar::new_spinner()
+        let bar = if opts.progress == Progress::Bar {
+            indicatif::ProgressBar::new(steps_per_epoch)
         } else {
             indicatif::ProgressBar::hidden()
         };
         bar.set_style(
-            indicatif::ProgressStyle::with_template("{spinner} epoch {prefix} {pos} batches {msg}")
-                .unwrap_or_else(|_| indicatif::ProgressStyle::default_spinner()),
+            indicatif::ProgressStyle::with_template(
+                "epoch {prefix} [{bar:30}] {pos}/{len} steps, ETA {eta} {msg}",
+            )
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
+            .progress_chars("=> "),
         );
         bar.set_prefix(format!("{}/{}", epoch + 1, cfg.epochs));
+        bar.set_position(state.batch_in_epoch as u64);
         let mut running = None::<f64>;
+        let epoch_start = Instant::now();
+        let mut last_line = Instant::now();
+        let (mut epoch_steps, mut epoch_windows) = (0u64, 0usize);
         loop {
             if opts.max_steps.is_some_and(|m| steps_this_call >= m) {
                 bar.finish_and_clear();
@@ -459,8 +564,30 @@ pub fn train_on<M: Trainable>(
             state.batch_in_epoch += 1;
             steps_this_call += 1;
             running = Some(running.map_or(terms[0], |r| 0.98 * r + 0.02 * terms[0]));
+            epoch_steps += 1;
+            epoch_windows += windows;
+            let wall = epoch_start.elapsed().as_secs_f64();
             bar.inc(1);
-            bar.set_message(format!("loss {:.4} lr {lr:.2e}", running.unwrap_or(0.0)));
+            bar.set_message(format!(
+                "loss {:.4}, lr {lr:.2e}, {:.1} windows/s",
+                running.unwrap_or(0.0),
+                epoch_windows as f64 / wall.max(1e-9)
+            ));
+            if opts.progress == Progress::Lines {
+                let progress = EpochProgress {
+                    epoch,
+                    epochs: cfg.epochs,
+                    step: state.batch_in_epoch as u64,
+                    total: steps_per_epoch,
+                    steps_timed: epoch_steps,
+                    windows_timed: epoch_windows,
+                    seconds: wall,
+                };
+                if progress.line_due(last_line.elapsed().as_secs_f64()) {
+                    eprintln!("{}", progress.line());
+                    last_line = Instant::now();
+                }
+            }
             log.push(LogRow {
                 kind: "train",
                 step: state.step,
@@ -513,7 +640,7 @@ pub fn train_on<M: Trainable>(
                 serde_json::to_vec_pretty(&state).map_err(|e| Error::Internal(e.to_string()))?;
             write_bytes_atomic(&dir.join("state.json"), &json)?;
         }
-        if opts.progress || !std::io::IsTerminal::is_terminal(&std::io::stderr()) {
+        if opts.progress != Progress::Off || !std::io::IsTerminal::is_terminal(&std::io::stderr()) {
             match &val {
                 Some(v) => eprintln!(
                     "epoch {}/{}: {} steps, val loss {:.4}, minADE {:.3} m, minFDE {:.3} m{}{}",
@@ -587,4 +714,34 @@ fn finish<M>(
             seconds: t0.elapsed().as_secs_f64(),
         },
     ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Lines come at every tenth of an epoch and at its end, or after 30 s without one.
+    #[test]
+    fn progress_lines_come_every_tenth_of_an_epoch_or_half_minute() {
+        let at = |step: u64, total: u64| EpochProgress {
+            epoch: 1,
+            epochs: 2,
+            step,
+            total,
+            steps_timed: step,
+            windows_timed: 16 * step as usize,
+            seconds: step as f64,
+        };
+        let due: Vec<u64> = (1..=125).filter(|s| at(*s, 125).line_due(1.0)).collect();
+        assert_eq!(due, [13, 26, 39, 52, 65, 78, 91, 104, 117, 125]);
+        assert!(at(7, 125).line_due(PROGRESS_EVERY_S));
+        // A short epoch: every step.
+        let due: Vec<u64> = (1..=4).filter(|s| at(*s, 4).line_due(0.0)).collect();
+        assert_eq!(due, [1, 2, 3, 4]);
+        // The last epoch: the run's ETA is the epoch's.
+        assert_eq!(
+            at(50, 100).line(),
+            "train: epoch 2/2 step 50/100, 16.0 windows/s, ETA 0:00:50 (epoch), 0:00:50 (run)"
+        );
+    }
 }

@@ -88,7 +88,7 @@ fn two_devices_train_as_one_and_resume_on_any_number() {
     std::fs::create_dir_all(&killed.root).unwrap();
     let stop = TrainOptions {
         max_steps: Some(10),
-        progress: false,
+        progress: rhp_train::training::Progress::Off,
     };
     let iv = host(intentions.clone());
     train_on(

@@ -196,7 +196,7 @@ fn a_run_writes_its_folder_and_resumes_exactly() {
     let iv = host(intentions.clone());
     let stop = TrainOptions {
         max_steps: Some(11),
-        progress: false,
+        progress: rhp_train::training::Progress::Off,
     };
     let (_, s) = train(
         &killed,
@@ -350,7 +350,7 @@ fn the_paper_preset_trains_and_resumes_exactly() {
     std::fs::create_dir_all(&killed.root).unwrap();
     let stop = TrainOptions {
         max_steps: Some(11),
-        progress: false,
+        progress: rhp_train::training::Progress::Off,
     };
     train(
         &killed,
@@ -479,7 +479,7 @@ fn learned_baseline_runs_train_resume_and_evaluate() {
         let intentions = || load_intentions(&run.intentions(), &device).unwrap();
         let stop = TrainOptions {
             max_steps: Some(11),
-            progress: false,
+            progress: rhp_train::training::Progress::Off,
         };
         let devices = std::slice::from_ref(&device);
         let s = train_run(&killed, &cfg, &files, None, intentions(), devices, &stop).unwrap();
