@@ -3,8 +3,10 @@
 # datasets, ingest them into a store, compute per-step risk and windows, cluster the intention
 # trajectories, train the RHP model and its risk-free ablation (variant A) for a few epochs on
 # the CPU, evaluate both with the constant-velocity and constant-acceleration baselines on the
-# test split, print the tables and list the plots. Idempotent and incremental: a second run
-# does no work; new recordings are the only work of the next run (and what depends on them).
+# test split, print the paper's tables once (`rhp-eval compare`) and write one HTML page of the
+# results (`rhp-eval report`: tables, training curves, configurations, plots), whose path is the
+# last line. Idempotent and incremental: a second run does no work; new recordings are the only
+# work of the next run (and what depends on them).
 #
 #   pipelines/demo.sh            # raw data in demo-raw/, the store in demo-store/
 #   STORE=/tmp/s RAW=/tmp/r HIGHD_RECORDINGS=2 MINUTES=0.5 pipelines/demo.sh
@@ -30,7 +32,8 @@ source pipelines/lib/data.sh
 generated_store "$STORE" "$RAW" "$HIGHD_RECORDINGS" "$MINUTES" "$SHRP2_EVENTS" "$SEED" "$STRIDE" "$K"
 source pipelines/lib/runs.sh
 # The highD-trained models are evaluated on both datasets' test windows (SHRP2 per crash /
-# near-crash / safe as well).
+# near-crash / safe as well), quietly: the tables are printed once, by compare, below.
+export EVAL_QUIET=1
 RUNS=$(EVAL_DATASETS=highD,SHRP2 train_and_evaluate "$STORE" highD "highD-k$K" demo-rhp-highd rhp "${ABLATIONS-a}" \
   --epochs "$EPOCHS" --batch "$BATCH" --seed "$SEED")
 if [ -n "${BASELINES:-}" ]; then
@@ -41,7 +44,7 @@ fi
 echo
 $BIN/rhp-eval compare --store "$STORE" --runs "$RUNS"
 echo
-echo "store $STORE:"
-find "$STORE" -name '*.parquet' | sort | sed 's/^/  /'
-echo "plots:"
-find "$STORE/eval" -name '*.png' | sort | sed 's/^/  /'
+echo "store $STORE: $(find "$STORE" -name '*.parquet' | wc -l) Parquet files (docs/artifacts.md), plots in $STORE/eval/<run>/test/plots/"
+# The last step: the page with everything above, its path the last line.
+$BIN/rhp-eval report --store "$STORE" --runs "$RUNS" --name demo >&2
+echo "the report: $STORE/reports/demo.html (open it in a browser)"

@@ -4,7 +4,8 @@
 # trains RUN (VARIANT) and one run per ablation variant (RUN with the variant in place of
 # `rhp`), evaluates each with the baselines, and prints the comma-separated run names for
 # `rhp-eval compare`. EVAL_DATASETS (comma-separated) evaluates on other datasets' windows
-# too (default: the run's training datasets). A finished run is left as it is (training is not incremental by design:
+# too (default: the run's training datasets); EVAL_QUIET=1 evaluates without printing the tables
+# (for a script that prints them once, with `rhp-eval compare`). A finished run is left as it is (training is not incremental by design:
 # a new configuration needs a new run name, or --resume with more --epochs extends it).
 #
 # train_and_evaluate_baselines STORE DATASETS RUN "MODELS" [rhp-train options...] does the
@@ -25,7 +26,8 @@ train_one() {
   else
     echo "rhp-train: run $name exists; skipped" >&2
   fi
-  $BIN/rhp-eval --store "$store" --run "$name" ${EVAL_DATASETS:+--datasets "$EVAL_DATASETS"} >&2 || return 1
+  $BIN/rhp-eval --store "$store" --run "$name" ${EVAL_DATASETS:+--datasets "$EVAL_DATASETS"} \
+    ${EVAL_QUIET:+--quiet} >&2 || return 1
 }
 
 # The run name of `kind` (a variant or a model) beside RUN: RUN with `kind` in place of `rhp`
