@@ -321,6 +321,48 @@ pub fn tiny_store_by_binaries(raw: &Path, store: &Path) {
     );
 }
 
+/// Trains run `run` on the store of [`tiny_store_by_binaries`] through `rhp-train` (a tiny RHP
+/// model: D = 16, 3 modes, one epoch at batch 16, seed 5, one thread; `extra` flags after
+/// those) and evaluates it through `rhp-eval` with two plotted windows; rhp-train's stderr.
+pub fn train_and_evaluate_by_binaries(store: &Path, run: &str, extra: &[&str]) -> String {
+    let store = store.to_string_lossy().into_owned();
+    let mut args = vec![
+        "--store",
+        &store,
+        "--run",
+        run,
+        "--intentions",
+        "highD-k5",
+        "--epochs",
+        "1",
+        "--batch",
+        "16",
+        "--d-model",
+        "16",
+        "--modes",
+        "3",
+        "--seed",
+        "5",
+        "--threads",
+        "1",
+    ];
+    args.extend_from_slice(extra);
+    let err = run_ok("rhp-train", &args);
+    run_ok(
+        "rhp-eval",
+        &[
+            "--store",
+            &store,
+            "--run",
+            run,
+            "--plot-windows",
+            "2",
+            "--quiet",
+        ],
+    );
+    err
+}
+
 /// The evaluation tests' model: intentions `i<k>` clustered from the store's highD training
 /// windows (k-means seed 1), then run `r` trained on them for one epoch (batch 32, D = 16,
 /// 3 modes, seed 5).
