@@ -601,19 +601,37 @@ fn risk_panel<DB: DrawingBackend>(
     let e = |x: DrawingAreaErrorKind<DB::ErrorType>| x.to_string();
     let positive = |v: f64| v > 0.0 && v.is_finite();
     let (lo, hi) = risk_range(values.iter().map(|p| p.1)).unwrap_or((1e-3, 1.0));
+    // The axis is drawn in decades (log10 of the risk) and labelled as powers of ten:
+    // plotters' own log axis finds no labels at a hundred orders of magnitude below 1.
+    let (lo, hi) = (lo.log10().round(), hi.log10().round());
+    let decades = (hi - lo).max(1.0);
+    let step = (decades / 8.0).ceil().max(1.0);
     let mut chart = ChartBuilder::on(area)
         .margin(10)
         .x_label_area_size(30)
         .y_label_area_size(64)
-        .build_cartesian_2d(t.0..t.1, (lo..hi).log_scale())
+        .build_cartesian_2d(t.0..t.1, lo..lo + decades)
         .map_err(e)?;
     chart
         .configure_mesh()
         .x_desc("t0 (s)")
         .y_desc(format!("{name} risk (log scale)"))
-        .y_label_formatter(&|v: &f64| format!("{v:.0e}"))
+        .y_labels((decades / step) as usize + 1)
+        .y_label_formatter(&|v: &f64| {
+            if (v - v.round()).abs() < 1e-6 && (v.round() - lo) % step == 0.0 {
+                format!("1e{:.0}", v.round())
+            } else {
+                String::new()
+            }
+        })
         .draw()
         .map_err(e)?;
+    // Decades of the positive values; a zero (NaN here) breaks the line.
+    let values: Vec<(f64, f64)> = values
+        .iter()
+        .map(|(t, v)| (*t, if positive(*v) { v.log10() } else { f64::NAN }))
+        .collect();
+    let positive = |v: f64| v.is_finite();
     let zeros = values.iter().filter(|(_, v)| !positive(*v)).count();
     let label = if zeros > 0 {
         format!("{name} risk at t0 ({zeros} windows at 0 left out)")
@@ -976,8 +994,13 @@ mod tests {
         }
         assert!(svg.contains("log scale"));
         assert!(svg.contains("subjective risk at t0 (1 windows at 0 left out)"));
-        assert!(svg.contains("objective risk at t0<") || svg.contains("objective risk at t0 <"));
-        assert!(svg.contains("1e-100"), "decade labels");
+        assert!(svg.lines().any(|l| l.trim() == "objective risk at t0"));
+        // The subjective panel's axis is labelled in its own decades.
+        let labels: Vec<&str> = svg.lines().map(str::trim).collect();
+        assert!(
+            labels.contains(&"1e-100") && labels.contains(&"1e-99"),
+            "{labels:?}"
+        );
         let (lo, hi) = risk_range(points.iter().map(|p| p.subjective_risk)).unwrap();
         assert!((lo.log10() + 100.0).abs() < 1e-9 && (hi.log10() + 99.0).abs() < 1e-9);
     }

@@ -625,10 +625,12 @@ mod tests {
         let mut log: Vec<LogRow> = (1..=250).map(|s| row("train", s, 0, s as f64)).collect();
         log.push(row("val", 250, 0, 7.0));
         let c = curves_of("r", &log);
-        // 250 steps in windows of 3: 84 points; the first is the mean of steps 1..3.
+        // 250 steps in windows of 3: 84 points; the first is the mean of steps 1..3, the last
+        // step 250 alone.
         assert_eq!(c.train_loss.len(), 84);
         assert_eq!(c.train_loss[0], (3.0, 2.0));
-        assert_eq!(c.train_loss[83], (250.0, 249.5));
+        assert_eq!(c.train_loss[82], (249.0, 248.0));
+        assert_eq!(c.train_loss[83], (250.0, 250.0));
         assert_eq!(c.val_loss, vec![(250.0, 7.0)]);
         assert_eq!(c.val_min_ade_m, vec![(1.0, 0.7)]);
         assert_eq!(c.val_min_fde_m, vec![(1.0, 1.4)]);
