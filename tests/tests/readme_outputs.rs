@@ -158,9 +158,12 @@ const TINY_SCALE: Scale = Scale {
     train_extra: &["--d-model", "16", "--modes", "3", "--threads", "1"],
 };
 
+/// One command: the program and its arguments.
+type CommandArgs = (&'static str, Vec<String>);
+
 impl Scale {
     /// The README's commands at this scale, by sample: (program, arguments).
-    fn commands(&self) -> Vec<(&'static str, Vec<(&'static str, Vec<String>)>)> {
+    fn commands(&self) -> Vec<(&'static str, Vec<CommandArgs>)> {
         let v = |args: &[&str]| args.iter().map(|a| a.to_string()).collect::<Vec<_>>();
         let intentions = format!("highD-k{}", self.k);
         let train = |run: &str, variant: &[&str]| {
