@@ -149,9 +149,9 @@ struct PlotCli {
     window: String,
 }
 
-/// Arguments of `rhp-eval compare` ([`CompareOptions`]).
+/// Several evaluated runs of one split (`compare`, `report`).
 #[derive(Debug, Clone, Args)]
-struct CompareCli {
+struct EvaluatedRunsCli {
     /// The store folder.
     #[arg(long, default_value = "store")]
     store: PathBuf,
@@ -161,6 +161,13 @@ struct CompareCli {
     /// Split.
     #[arg(long, default_value = "test")]
     split: String,
+}
+
+/// Arguments of `rhp-eval compare` ([`CompareOptions`]).
+#[derive(Debug, Clone, Args)]
+struct CompareCli {
+    #[command(flatten)]
+    evaluated: EvaluatedRunsCli,
     /// Print the rows as JSON on stdout.
     #[arg(long)]
     json: bool,
@@ -169,15 +176,8 @@ struct CompareCli {
 /// Arguments of `rhp-eval report` ([`ReportOptions`]).
 #[derive(Debug, Clone, Args)]
 struct ReportCli {
-    /// The store folder.
-    #[arg(long, default_value = "store")]
-    store: PathBuf,
-    /// Comma-separated evaluated runs (their baselines are shown once, from the first run).
-    #[arg(long, value_delimiter = ',', required = true)]
-    runs: Vec<String>,
-    /// Split.
-    #[arg(long, default_value = "test")]
-    split: String,
+    #[command(flatten)]
+    evaluated: EvaluatedRunsCli,
     /// The page's name: `store/reports/<NAME>.html` [default: the runs joined by `+`].
     #[arg(long)]
     name: Option<String>,
@@ -247,19 +247,17 @@ fn run_command(cli: EvalCli) -> Result<i32, Error> {
             Ok(0)
         }
         Some(EvalCommand::Compare(c)) => {
-            let rows = compare(&CompareOptions {
-                store: c.store,
-                runs: c.runs,
-                split: c.split,
-            })?;
+            let EvaluatedRunsCli { store, runs, split } = c.evaluated;
+            let rows = compare(&CompareOptions { store, runs, split })?;
             print_rows(&rows, c.json);
             Ok(0)
         }
         Some(EvalCommand::Report(r)) => {
+            let EvaluatedRunsCli { store, runs, split } = r.evaluated;
             let outcome = report(&ReportOptions {
-                store: r.store,
-                runs: r.runs,
-                split: r.split,
+                store,
+                runs,
+                split,
                 name: r.name,
             })?;
             println!("{}", outcome.line());
