@@ -959,17 +959,11 @@ mod tests {
         let mut profile = vec![SUBJECTIVE_RISK, OBJECTIVE_RISK];
         profile.extend(HORIZONS);
         distinct("risk profile", &profile);
-        let groups: Vec<RGBColor> = [
-            "collision_in_5s",
-            "collision_in_10s",
-            "non_collision",
-            "crash",
-            "near_crash",
-            "safe",
-        ]
-        .iter()
-        .map(|g| group(g))
-        .collect();
+        // Every group but `all`, which Fig. 4 does not draw.
+        let groups: Vec<RGBColor> = crate::eval::tables::GROUPS[1..]
+            .iter()
+            .map(|g| group(g))
+            .collect();
         distinct("Fig. 4 groups", &groups);
         distinct("runs", &RUNS);
     }

@@ -7,8 +7,9 @@ use crate::eval::stage::SummaryRow;
 use crate::metrics::Convention;
 use std::fmt::Write;
 
-/// Group columns of the second table, in order (those without windows are left out).
-const GROUPS: [&str; 7] = [
+/// Window groups, in the second table's column order (those without windows are left out):
+/// `all`, then the label and scenario groups.
+pub(crate) const GROUPS: [&str; 7] = [
     "all",
     "collision_in_5s",
     "collision_in_10s",
