@@ -441,6 +441,19 @@ fn check_parquet(store: &Path, rel: &Path, recorded_rows: Option<u64>, report: &
     };
     let is_windows = artifact.name == "windows";
     let neighbours = rhp_schemas::features::windows_neighbours(&artifact.schema()).unwrap_or(0);
+    // A keys file's windows are checked as the loader will read them: assembled from the risk
+    // file of the same name (a window or neighbour that file lacks is a problem too).
+    let assembler = if artifact.name == "windows_keys" {
+        match rhp_windows::assemble::Assembler::for_keys_file(&path, neighbours) {
+            Ok(a) => Some(a),
+            Err(e) => {
+                report.problem(format!("its windows cannot be assembled: {e}"));
+                return;
+            }
+        }
+    } else {
+        None
+    };
     let mut rows: u64 = 0;
     let mut invariant_problems = Vec::new();
     let mut more = 0usize;
@@ -452,9 +465,19 @@ fn check_parquet(store: &Path, rel: &Path, recorded_rows: Option<u64>, report: &
                 return;
             }
         };
-        if is_windows {
+        let assembled = match &assembler {
+            Some(a) => match a.assemble(&batch) {
+                Ok(dense) => Some(dense),
+                Err(e) => {
+                    report.problem(format!("rows {rows}..: cannot be assembled: {e}"));
+                    return;
+                }
+            },
+            None => None,
+        };
+        if let Some(batch) = assembled.as_ref().or(is_windows.then_some(&batch)) {
             let mut found = Vec::new();
-            windows::check_batch(&batch, neighbours, rows, &mut found);
+            windows::check_batch(batch, neighbours, rows, &mut found);
             for p in found {
                 if invariant_problems.len() < MAX_PROBLEMS_PER_FILE {
                     invariant_problems.push(p);

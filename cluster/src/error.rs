@@ -7,6 +7,9 @@ pub enum Error {
     /// An error of the shared store layer (I/O, Parquet, schema mismatch, manifest).
     #[error(transparent)]
     Store(#[from] rhp_schemas::Error),
+    /// Reading a windows file of either layout (`rhp_windows::assemble`).
+    #[error(transparent)]
+    Windows(#[from] rhp_windows::Error),
     /// The input cannot be clustered as asked (an empty split, k larger than the windows).
     #[error("{0}")]
     Input(String),
@@ -32,6 +35,7 @@ impl Error {
     pub fn is_bad_input(&self) -> bool {
         match self {
             Error::Store(e) => e.is_bad_input(),
+            Error::Windows(e) => e.is_bad_input(),
             Error::Input(_) | Error::BadRow { .. } => true,
             Error::Linfa(_) => false,
         }

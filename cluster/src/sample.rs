@@ -1,17 +1,15 @@
-//! Streams the ego futures of the windows files (row group by row group, two columns only) and
+//! Streams the ego futures of the windows files of either layout (row group by row group, two
+//! columns only; a keys file's futures assembled from its risk file) and
 //! keeps a seeded uniform sample of at most `max` of them (reservoir sampling, Algorithm R), so
 //! memory is bounded by the sample whatever the split's size.
 use crate::{Error, Result};
 use arrow::array::{Array, AsArray, FixedSizeListArray};
 use arrow::datatypes::{DataType, Float32Type};
-use parquet::arrow::ProjectionMask;
-use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rhp_schemas::enums::Split;
-use rhp_schemas::features::{FUTURE_STEPS, HORIZON_STEPS, windows, windows_neighbours};
-use rhp_schemas::runtime::parquet_io::open_checked;
-use std::fs::File;
+use rhp_schemas::features::{FUTURE_STEPS, HORIZON_STEPS};
+use rhp_windows::assemble::WindowsFile;
 use std::path::{Path, PathBuf};
 
 /// Values clustered per window: the 25 future positions (x0, y0, x1, y1, ...), m.
@@ -121,26 +119,14 @@ fn sample_file(
     reservoir: &mut Reservoir,
     row: &mut [f32],
 ) -> Result<()> {
-    let builder = open_windows(path)?;
-    let schema = builder.schema().clone();
-    let idx = |name: &str| {
-        schema.index_of(name).map_err(|_| {
-            Error::Store(rhp_schemas::Error::Schema {
-                path: path.to_path_buf(),
-                message: format!("missing column `{name}`"),
-            })
-        })
-    };
-    let (split_idx, fut_idx) = (idx("split")?, idx("ego_future")?);
-    let mask = ProjectionMask::roots(builder.parquet_schema(), [split_idx, fut_idx]);
-    let reader = builder
-        .with_projection(mask)
-        .with_batch_size(8192)
-        .build()
-        .map_err(|source| parquet_err(path, source))?;
+    // Either layout: a keys file's futures are assembled from its risk file, for this split's
+    // rows only.
+    let reader = WindowsFile::open(path)?
+        .read(&["split", "ego_future"], None, 8192, None)?
+        .only_split(split.as_str());
     let mut file_row = 0u64;
     for batch in reader {
-        let batch = batch.map_err(|source| Error::arrow(path.display().to_string(), source))?;
+        let batch = batch?;
         let splits = arrow::compute::cast(
             batch
                 .column_by_name("split")
@@ -192,21 +178,6 @@ fn sample_file(
         file_row += batch.num_rows() as u64;
     }
     Ok(())
-}
-
-/// Opens a windows file with its schema checked against `windows(N)` for the N it declares.
-fn open_windows(path: &Path) -> Result<ParquetRecordBatchReaderBuilder<File>> {
-    let file = File::open(path).map_err(|e| Error::Store(rhp_schemas::Error::io(path, e)))?;
-    let peek = ParquetRecordBatchReaderBuilder::try_new(file).map_err(|s| parquet_err(path, s))?;
-    let n = windows_neighbours(peek.schema()).unwrap_or(0);
-    Ok(open_checked(path, &windows(n))?)
-}
-
-fn parquet_err(path: &Path, source: parquet::errors::ParquetError) -> Error {
-    Error::Store(rhp_schemas::Error::Parquet {
-        path: path.to_path_buf(),
-        source,
-    })
 }
 
 fn bad(path: &Path, row: u64, message: &str) -> Error {

@@ -1,8 +1,8 @@
-//! Windows per second of `rhp_features::assemble` on a `keys` layout file of a store: the risk
+//! Windows per second of `rhp_windows::assemble` on a `keys` layout file of a store: the risk
 //! file read and indexed once, then every batch of the keys file assembled to dense windows.
 //!
-//! `cargo run --release -p rhp-features --example assemble_rate -- store/windows/highD/01.parquet 30`
-use rhp_features::assemble::{Assembler, RiskSource};
+//! `cargo run --release --workspace --example assemble_rate -- store/windows/highD/01.parquet 30`
+use rhp_windows::assemble::Assembler;
 use std::time::Instant;
 
 fn main() {
@@ -14,8 +14,7 @@ fn main() {
     let path = std::path::PathBuf::from(&args[1]);
     let n: usize = args[2].parse().expect("N");
     let t = Instant::now();
-    let source = RiskSource::for_keys_file(&path).expect("risk file");
-    let assembler = Assembler::new(&source, n).expect("assembler");
+    let assembler = Assembler::for_keys_file(&path, n).expect("risk file");
     let open_s = t.elapsed().as_secs_f64();
     let batches = rhp_schemas::runtime::parquet_io::read_checked(
         &path,

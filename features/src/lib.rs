@@ -1,8 +1,7 @@
 //! `rhp-features`: the risk potential field ([`risk`]), the per-step risk every agent perceives
-//! ([`perstep`], the `risk` artifact) and the training windows ([`windows`], the `windows`
-//! artifact) with splits and scenario labels ([`split`]) and the authors' neighbour selection
-//! ([`paper_neighbours`]); [`assemble`] builds dense windows from the `keys` layout; [`stage`]
-//! runs it all incrementally over a store.
+//! ([`perstep`], the `risk` artifact) and the training windows (the `windows` artifact, cut and
+//! filled by `rhp_windows`, with its splits, labels and the authors' neighbour selection);
+//! [`stage`] runs it all incrementally over a store.
 //!
 //! ```
 //! use rhp_features::risk::closest_approach;
@@ -14,13 +13,10 @@
 //! ```
 #![deny(missing_docs)]
 
-pub mod assemble;
-mod error;
-pub mod paper_neighbours;
 pub mod perstep;
 pub mod risk;
-pub mod split;
 pub mod stage;
-pub mod windows;
 
-pub use error::{Error, Result};
+/// The error type of this stage: the windows' own (`rhp_windows::Error`), one type for the
+/// cutting of windows and everything around it.
+pub use rhp_windows::{Error, Result};

@@ -1,7 +1,7 @@
 //! `rhp-features`: per-step risk and training windows from the `tracks` of a store.
 use clap::Parser;
 use rhp_features::stage::{FeaturesConfig, Preset, run};
-use rhp_schemas::enums::{Anchors, Dataset, NeighbourSelection, WindowsLayout};
+use rhp_schemas::enums::{Anchors, Dataset, NeighbourSelection};
 use rhp_schemas::risk::RiskParams;
 use rhp_schemas::runtime::cli::RunFlags;
 use std::path::PathBuf;
@@ -43,10 +43,12 @@ struct Args {
     /// lane x ahead/behind slots of 5) [default: nearest; the paper preset: paper-slots].
     #[arg(long)]
     neighbour_selection: Option<NeighbourSelection>,
-    /// How windows are stored: `dense` (every tensor; what rhp-train reads) or `keys` (keys
-    /// and neighbour ids; tensors assembled from the risk files when read).
-    #[arg(long, default_value = "dense")]
-    layout: WindowsLayout,
+    /// How windows are stored: `dense` (every tensor), `keys` (keys and neighbour ids; the
+    /// tensors assembled from the risk files when read), or `auto`: dense unless a dataset's
+    /// dense files would exceed 4 GB (the paper preset on full highD), then keys. Every later
+    /// stage reads either.
+    #[arg(long, default_value = "auto")]
+    layout: String,
     /// Risk field parameters (JSON, or TOML with a .toml extension); defaults otherwise.
     #[arg(long)]
     risk_params: Option<PathBuf>,
@@ -80,7 +82,12 @@ fn real_main(args: &Args) -> rhp_features::Result<i32> {
     }
     config.radius_m = args.radius;
     config.stride = args.stride;
-    config.layout = args.layout;
+    config.layout = match args.layout.as_str() {
+        "auto" => None,
+        other => Some(other.parse().map_err(|e: String| {
+            rhp_features::Error::usage(format!("--layout: {e} (or `auto`)"))
+        })?),
+    };
     config.shard = args.run.shard;
     config.keep_going = args.run.keep_going;
     if let Some(p) = &args.risk_params {

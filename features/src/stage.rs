@@ -3,8 +3,6 @@
 //! file's hash, `store/windows/_manifest.json` the risk file's), so a changed tracks file redoes
 //! its risk and windows and changed parameters redo everything.
 use crate::perstep::{risk_batch, step_risk};
-use crate::split::scenario_of;
-use crate::windows::{RiskFeatures, WindowConfig, Windower, writer_properties};
 use crate::{Error, Result};
 use arrow::array::{Array, StringArray};
 use rhp_schemas::enums::WindowsLayout;
@@ -19,6 +17,8 @@ use rhp_schemas::store::Store;
 use rhp_schemas::table::Table;
 use rhp_schemas::tracks::tracks;
 use rhp_schemas::windows_config::WindowsConfig;
+use rhp_windows::split::scenario_of;
+use rhp_windows::windower::{RiskFeatures, WindowConfig, Windower, writer_properties};
 use serde::Serialize;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -64,8 +64,9 @@ pub struct FeaturesConfig {
     pub stride: usize,
     /// Which frames anchor a window and how the neighbours are chosen (`docs/sampling.md`).
     pub sampling: Sampling,
-    /// How windows are stored: every tensor (`dense`) or keys and neighbour ids (`keys`).
-    pub layout: WindowsLayout,
+    /// How windows are stored: every tensor (`dense`) or keys and neighbour ids (`keys`);
+    /// `None` chooses by size ([`layout_by_size`]).
+    pub layout: Option<WindowsLayout>,
     /// Risk field parameters (validated).
     pub params: RiskParams,
     /// Only this shard's units.
@@ -85,7 +86,7 @@ impl FeaturesConfig {
             radius_m: 60.0,
             stride: 1,
             sampling: Sampling::default(),
-            layout: WindowsLayout::default(),
+            layout: None,
             params: RiskParams::default(),
             shard: None,
             keep_going: false,
@@ -134,16 +135,60 @@ impl FeaturesConfig {
         .to_string()
     }
 
-    fn windows_config_json(&self) -> String {
+    fn windows_config_json(&self, layout: WindowsLayout) -> String {
         WindowsConfig::new(
             self.params.clone(),
             self.radius_m,
             self.neighbours,
             self.stride,
             self.sampling,
-            self.layout,
+            layout,
         )
         .to_json()
+    }
+}
+
+/// Above this estimated size of a dataset's dense windows files the windows are written as keys
+/// by default (`--layout` unset): 4 GB, about 5.7 M windows at [`DENSE_BYTES_PER_WINDOW`].
+pub const DENSE_LIMIT_BYTES: u64 = 4_000_000_000;
+
+/// Bytes per window of a dense windows file, as measured (`docs/sampling.md`: 705 B at N = 8,
+/// 707 B at N = 30 with zstd; empty slots are zeros and compress away): the estimate of
+/// [`layout_by_size`].
+pub const DENSE_BYTES_PER_WINDOW: u64 = 707;
+
+/// The layout of a dataset's windows when none is asked for: dense, unless its dense files
+/// would exceed [`DENSE_LIMIT_BYTES`]; then keys (the tensors are assembled from the risk files
+/// when read, as the authors' loader builds them from the tracks). The estimate counts a window
+/// per `stride` rows of the dataset's `tracks_files` (their footers' row counts; a risk file
+/// has its tracks file's rows): an upper bound, since every sampling anchors at most one window
+/// per row (the paper's every raw frame, the default's every 5 Hz step). It reads the tracks,
+/// which every shard sees whole, so that the shards of one run choose alike. Full highD at the paper's sampling (25 Hz rows, about 23 M)
+/// gives keys; at the default sampling (5 Hz rows) and on the demo's data, dense.
+pub fn layout_by_size(tracks_files: &[PathBuf], stride: usize) -> Result<WindowsLayout> {
+    let mut rows = 0u64;
+    for path in tracks_files {
+        let file = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
+        let reader = parquet::file::reader::SerializedFileReader::new(file).map_err(|source| {
+            Error::Store(rhp_schemas::Error::Parquet {
+                path: path.clone(),
+                source,
+            })
+        })?;
+        rows += parquet::file::reader::FileReader::metadata(&reader)
+            .file_metadata()
+            .num_rows()
+            .max(0) as u64;
+    }
+    Ok(layout_for(rows / stride.max(1) as u64))
+}
+
+/// The layout [`layout_by_size`] gives for an estimate of `windows`.
+pub fn layout_for(windows: u64) -> WindowsLayout {
+    if windows.saturating_mul(DENSE_BYTES_PER_WINDOW) > DENSE_LIMIT_BYTES {
+        WindowsLayout::Keys
+    } else {
+        WindowsLayout::Dense
     }
 }
 
@@ -343,11 +388,18 @@ pub fn run(config: &FeaturesConfig) -> Result<FeaturesSummary> {
         )?;
         summary.risk.push(s);
         // windows, from the risk files of the current tracks files
-        let win_json = config.windows_config_json();
-        let win_units: Vec<Unit> = tracks_files
+        let risk_files: Vec<PathBuf> = tracks_files
             .iter()
             .map(|p| store.risk(dataset.as_str(), &stem(p)))
             .filter(|p| p.is_file())
+            .collect();
+        let layout = match config.layout {
+            Some(l) => l,
+            None => layout_by_size(&tracks_files, config.stride)?,
+        };
+        let win_json = config.windows_config_json(layout);
+        let win_units: Vec<Unit> = risk_files
+            .into_iter()
             .map(|p| {
                 let mut inputs = vec![(p.clone(), format!("risk/{dataset}/{}.parquet", stem(&p)))];
                 // Only SHRP2 has per-event tables.
@@ -369,7 +421,7 @@ pub fn run(config: &FeaturesConfig) -> Result<FeaturesSummary> {
             "windows",
             dataset,
             win_json.clone(),
-            match config.layout {
+            match layout {
                 WindowsLayout::Dense => windows(config.neighbours).tag(),
                 WindowsLayout::Keys => windows_keys(config.neighbours).tag(),
             },
@@ -400,7 +452,7 @@ pub fn run(config: &FeaturesConfig) -> Result<FeaturesSummary> {
             };
             let windower = Windower::new(&table, &rf, wcfg, dataset, scenario)?;
             let out = win_dir.join(format!("{name}.parquet"));
-            let rows = match config.layout {
+            let rows = match layout {
                 WindowsLayout::Dense => {
                     let props = writer_properties(config.neighbours, &win_json, 1)?;
                     windower.write_file(&out, props, rayon::current_num_threads())?

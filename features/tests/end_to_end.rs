@@ -496,7 +496,7 @@ fn shrp2_windows_use_the_ego_and_the_category_label() {
     for r in 0..w.num_rows() {
         assert_eq!(
             split.value(r),
-            rhp_features::split::shrp2_split(rec.value(r)).as_str()
+            rhp_windows::split::shrp2_split(rec.value(r)).as_str()
         );
     }
     // A lead `gap` m ahead at 8 m/s: t_m = (gap - (v - 8) t0) / (v - 8).

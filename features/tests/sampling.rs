@@ -301,14 +301,13 @@ fn the_keys_layout_assembles_to_the_dense_windows() {
     let mut config = FeaturesConfig::new(dir.path());
     config.apply_preset(Preset::Paper);
     let dense = windows_of(dir.path(), &config);
-    config.layout = rhp_schemas::enums::WindowsLayout::Keys;
+    config.layout = Some(rhp_schemas::enums::WindowsLayout::Keys);
     let s = run(&config).unwrap();
     assert_eq!(s.exit_code(), 0, "{:?}", s.lines());
     let keys_file = dir.path().join("windows/highD/01.parquet");
     let keys =
         read_checked(&keys_file, &rhp_schemas::features::windows_keys(30)).expect("a keys file");
-    let source = rhp_features::assemble::RiskSource::for_keys_file(&keys_file).unwrap();
-    let assembler = rhp_features::assemble::Assembler::new(&source, 30).unwrap();
+    let assembler = rhp_windows::assemble::Assembler::for_keys_file(&keys_file, 30).unwrap();
     let assembled: Vec<RecordBatch> = keys
         .iter()
         .map(|b| assembler.assemble(b).unwrap())
@@ -322,4 +321,31 @@ fn the_keys_layout_assembles_to_the_dense_windows() {
     let broken = RecordBatch::try_new(keys[0].schema(), broken).unwrap();
     let err = assembler.assemble(&broken).unwrap_err().to_string();
     assert!(err.contains("no complete window"), "{err}");
+}
+
+/// The layout left unset is chosen by the dense files' estimated size: the estimate is the
+/// tracks' rows over the stride, and the rule switches to keys just past 4 GB.
+#[test]
+fn an_unset_layout_is_dense_below_the_size_limit_and_keys_above() {
+    use rhp_features::stage::{
+        DENSE_BYTES_PER_WINDOW, DENSE_LIMIT_BYTES, layout_by_size, layout_for,
+    };
+    use rhp_schemas::enums::WindowsLayout;
+    let rows = raw_scene();
+    let dir = store_with(&rows);
+    let tracks = vec![dir.path().join("tracks/highD/01.parquet")];
+    // A few thousand rows: far below the limit at any stride.
+    assert_eq!(layout_by_size(&tracks, 1).unwrap(), WindowsLayout::Dense);
+    let at_limit = DENSE_LIMIT_BYTES / DENSE_BYTES_PER_WINDOW;
+    assert_eq!(layout_for(at_limit), WindowsLayout::Dense);
+    assert_eq!(layout_for(at_limit + 1), WindowsLayout::Keys);
+    // Full highD at the paper's sampling: about 23 M rows at 25 Hz, a window per row.
+    assert_eq!(layout_for(23_000_000), WindowsLayout::Keys);
+    // The same recordings at the default sampling (5 Hz rows): about 4.6 M windows.
+    assert_eq!(layout_for(4_600_000), WindowsLayout::Dense);
+    // A run with the layout unset writes the dense layout for this store and records it.
+    let config = FeaturesConfig::new(dir.path());
+    assert_eq!(config.layout, None);
+    let dense = windows_of(dir.path(), &config);
+    assert!(dense.num_rows() > 0);
 }

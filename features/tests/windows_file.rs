@@ -7,13 +7,13 @@ use arrow::array::ArrayRef;
 use common::{random_traffic, write_tracks};
 use parquet::arrow::ArrowWriter;
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
-use rhp_features::windows::{
-    BATCH_WINDOWS, RiskFeatures, WindowConfig, Windower, writer_properties,
-};
 use rhp_schemas::enums::{Dataset, Scenario};
 use rhp_schemas::features::risk;
 use rhp_schemas::risk::RiskParams;
 use rhp_schemas::table::Table;
+use rhp_windows::windower::{
+    BATCH_WINDOWS, RiskFeatures, WindowConfig, Windower, writer_properties,
+};
 use std::fs::File;
 use std::path::Path;
 

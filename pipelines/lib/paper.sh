@@ -15,9 +15,10 @@ FEATURES=${FEATURES:-}
 PRESET=${PRESET:-default}
 lower=$(echo "$DATASET" | tr '[:upper:]' '[:lower:]')
 # PRESET=paper: the authors' sampling (docs/sampling.md): tracks at the source rate, a window
-# on every raw frame, their slot neighbours (N = 30). FEATURES_LAYOUT=keys stores keys and
-# neighbour ids only: the dense tensors of every raw frame of full highD do not fit a disk
-# (the trainer reads keys files once its loader assembles them, rhp_features::assemble).
+# on every raw frame, their slot neighbours (N = 30). The windows layout is rhp-features'
+# default (`auto`: keys, the window keys and neighbour ids only, where the dense files would
+# exceed 4 GB, as on full highD; every later stage assembles the tensors while reading);
+# FEATURES_LAYOUT=dense or keys fixes it.
 PRESET=${PRESET:-default}
 INGEST_HZ=5
 FEATURES_ARGS=()

@@ -19,7 +19,8 @@ use crate::{evaluation, events, features, intentions, runs, tracks};
 use std::path::Path;
 
 /// The artifact a Parquet file at `relative` (a path inside the store) must be, from its
-/// place; windows take their neighbour count from the file's own `schema`. `None` for a
+/// place; windows take their neighbour count and layout (`windows` or `windows_keys`, by the
+/// schema tag) from the file's own `schema`. `None` for a
 /// place no artifact lives at.
 pub fn artifact_at(relative: &Path, schema: &arrow::datatypes::Schema) -> Option<Artifact> {
     let parts: Vec<String> = relative
@@ -32,7 +33,16 @@ pub fn artifact_at(relative: &Path, schema: &arrow::datatypes::Schema) -> Option
         [TRACKS, "highD", RECORDINGS, _] => Some(tracks::recordings()),
         [TRACKS, "SHRP2", EVENTS, _] => Some(events::events()),
         [RISK, _, _] => Some(features::risk()),
-        [WINDOWS, _, _] => features::windows_neighbours(schema).map(features::windows),
+        [WINDOWS, _, _] => features::windows_neighbours(schema).map(|n| {
+            // The keys layout by its tag (the same folder holds either layout).
+            let keys = features::windows_keys(n);
+            let tag = schema.metadata().get(crate::artifact::SCHEMA_KEY);
+            if tag == Some(&keys.tag()) {
+                keys
+            } else {
+                features::windows(n)
+            }
+        }),
         [INTENTIONS, _] => Some(intentions::intentions()),
         [RUNS, _, RUN_LOG] => Some(runs::train_log()),
         [EVAL, _, _, "predictions.parquet"] => Some(evaluation::predictions()),

@@ -16,7 +16,7 @@ mod common;
 /// lower floors only. The stage crates share a floor: none may depend on another.
 const FLOORS: &[&[(&str, &str)]] = &[
     &[("schemas", "rhp-schemas")],
-    &[("kernels", "rhp-kernels")],
+    &[("kernels", "rhp-kernels"), ("windows", "rhp-windows")],
     &[("model", "rhp-model")],
     &[
         ("ingest", "rhp-ingest"),

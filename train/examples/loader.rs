@@ -3,7 +3,7 @@
 //! shuffle buffer, batches of 128 moved to the device as [`Batch`] tensors), with no model.
 //! Prints one JSON line per epoch with the windows per second. Used by `bench/loader/run.sh`.
 //!
-//! `cargo run --release -p rhp-train --example loader -- --store S [--datasets highD] [--epochs 3]`
+//! `cargo run --release --workspace --example loader -- --store S [--datasets highD] [--epochs 3]`
 use burn::prelude::*;
 use clap::Parser;
 use rhp_schemas::runtime::stage::UnitError;
@@ -55,7 +55,7 @@ fn generate(store: &std::path::Path, rows: usize, n: usize) -> Result<(), String
         let batch = rhp_train::synthetic::windows_batch(per_file.min(rows - start), n, k as u64)
             .map_err(|e| e.to_string())?;
         let props =
-            rhp_features::windows::writer_properties(n, "{}", 1).map_err(|e| e.to_string())?;
+            rhp_windows::windower::writer_properties(n, "{}", 1).map_err(|e| e.to_string())?;
         let path = dir.join(format!("{k:03}.parquet"));
         let file = std::fs::File::create(&path).map_err(|e| format!("{}: {e}", path.display()))?;
         let mut w = parquet::arrow::ArrowWriter::try_new(file, batch.schema(), Some(props))

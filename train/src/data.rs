@@ -11,18 +11,14 @@
 use crate::error::{Error, Result};
 use arrow::array::{Array, AsArray, RecordBatch};
 use arrow::datatypes::{Float32Type, Float64Type};
-use parquet::arrow::ProjectionMask;
-use parquet::arrow::arrow_reader::{
-    ArrowReaderMetadata, ArrowReaderOptions, ParquetRecordBatchReader,
-    ParquetRecordBatchReaderBuilder,
-};
 use rand::seq::SliceRandom;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rhp_model::Batch;
+use rhp_schemas::enums::WindowsLayout;
 use rhp_schemas::features::{FUTURE_STEPS, HISTORY_STEPS, HORIZON_INDEX, HORIZONS};
-use rhp_schemas::features::{STATE_FEATURES, STEP_FEATURES, windows, windows_neighbours};
-use rhp_schemas::runtime::parquet_io::open_checked;
+use rhp_schemas::features::{STATE_FEATURES, STEP_FEATURES};
+use rhp_windows::assemble::{Assembler, WindowsFile};
 use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -57,8 +53,8 @@ pub struct WindowFiles {
     pub neighbours: usize,
     /// Per-step features F.
     pub features: usize,
-    /// Each file's footer, read once (a row group's reader starts from it).
-    metadata: Vec<ArrowReaderMetadata>,
+    /// Each file opened once: its layout and footer (a row group's reader starts from it).
+    opened: Arc<Vec<WindowsFile>>,
     /// Decode threads of a stream (0: [`default_readers`]).
     pub readers: usize,
     /// Build the authors' network's inputs and targets of every window too
@@ -126,30 +122,16 @@ impl WindowFiles {
         Self::open(files)
     }
 
-    /// Opens the given files (checked like [`discover`](Self::discover)).
+    /// Opens the given files (checked like [`discover`](Self::discover)), of either layout:
+    /// dense `windows` files, or `windows_keys` files whose tensors are assembled from the
+    /// store's `risk` files as they are read (`rhp_windows::assemble`).
     pub fn open(files: Vec<PathBuf>) -> Result<Self> {
         let mut row_groups = Vec::new();
         let mut neighbours = None;
-        let mut metadata = Vec::with_capacity(files.len());
+        let mut opened = Vec::with_capacity(files.len());
         for (k, path) in files.iter().enumerate() {
-            let file =
-                std::fs::File::open(path).map_err(|source| Error::io(path.clone(), source))?;
-            let meta =
-                ArrowReaderMetadata::load(&file, ArrowReaderOptions::new()).map_err(|e| {
-                    Error::Read {
-                        path: path.clone(),
-                        message: e.to_string(),
-                    }
-                })?;
-            let b = ParquetRecordBatchReaderBuilder::new_with_metadata(file, meta.clone());
-            metadata.push(meta);
-            let n = windows_neighbours(b.schema()).ok_or_else(|| Error::Read {
-                path: path.clone(),
-                message: "no `nbr_ids` fixed-size-list column: not a windows file".into(),
-            })?;
-            drop(b);
-            // Full schema check (tag, version, columns) with this file's N.
-            let b = open_checked(path, &windows(n))?;
+            let file = WindowsFile::open(path).map_err(windows_error)?;
+            let n = file.neighbours;
             match neighbours {
                 None => neighbours = Some(n),
                 Some(m) if m != n => {
@@ -160,20 +142,56 @@ impl WindowFiles {
                 }
                 _ => {}
             }
-            check_features(path, b.schema())?;
-            for (g, rg) in b.metadata().row_groups().iter().enumerate() {
-                row_groups.push((k, g, rg.num_rows() as usize));
+            // A keys file's tensors come from this build's own filling code; a dense file's
+            // were written by some build, whose feature order is checked.
+            if file.layout == WindowsLayout::Dense {
+                check_features(path, file.metadata().schema())?;
             }
+            for (g, rows) in file.row_group_rows().into_iter().enumerate() {
+                row_groups.push((k, g, rows));
+            }
+            opened.push(file);
         }
         Ok(Self {
             files,
             row_groups,
             neighbours: neighbours.ok_or_else(|| Error::Input("no windows files".into()))?,
             features: STEP_FEATURES.len(),
-            metadata,
+            opened: Arc::new(opened),
             readers: 0,
             authors: None,
         })
+    }
+
+    /// Whether any file is of the keys layout (its tensors assembled when read).
+    pub fn has_keys(&self) -> bool {
+        self.opened.iter().any(|f| f.layout == WindowsLayout::Keys)
+    }
+
+    /// The order an epoch reads the row groups in, as (file, row group). Unshuffled: file
+    /// order. Shuffled dense files: every row group anywhere. With keys files, file-major:
+    /// the files shuffled, then each file's row groups, so that a file's risk rows are read
+    /// and indexed once per epoch (the shuffle buffer then mixes the windows).
+    fn epoch_order(&self, shuffle: bool, rng: &mut ChaCha8Rng) -> Vec<(usize, usize)> {
+        let mut order: Vec<(usize, usize)> =
+            self.row_groups.iter().map(|(k, g, _)| (*k, *g)).collect();
+        if !shuffle {
+            return order;
+        }
+        if !self.has_keys() {
+            order.shuffle(rng);
+            return order;
+        }
+        let mut files: Vec<usize> = (0..self.files.len()).collect();
+        files.shuffle(rng);
+        let mut by_file = Vec::with_capacity(order.len());
+        for k in files {
+            let mut groups: Vec<(usize, usize)> =
+                order.iter().filter(|(f, _)| *f == k).copied().collect();
+            groups.shuffle(rng);
+            by_file.extend(groups);
+        }
+        by_file
     }
 
     /// The same files, each batch also carrying the authors' network's inputs and targets of
@@ -202,11 +220,8 @@ impl WindowFiles {
     pub fn split_rows(&self, split: &str) -> Result<usize> {
         let mut n = 0;
         for path in &self.files {
-            for batch in read_columns(path, &["split"], None, 64 * 1024)? {
-                let batch = batch.map_err(|e| Error::Read {
-                    path: path.clone(),
-                    message: e.to_string(),
-                })?;
+            for batch in read_columns(path, &["split"], None, 64 * 1024, None)? {
+                let batch = batch?;
                 let splits = batch
                     .column(0)
                     .as_string_opt::<i32>()
@@ -257,44 +272,77 @@ pub struct Chunk {
     authors: Vec<TrainingWindow>,
 }
 
-/// A reader of the named `columns` of a Parquet file (all row groups, or `row_groups`),
-/// `batch_size` rows per batch; errors name the file and the missing column.
+/// A reader of the named `columns` of a windows file of either layout (all row groups, or
+/// `row_groups`), `batch_size` rows per batch; errors name the file and the missing column.
+/// With `only_split`, a keys file assembles the rows of that split only
+/// ([`rhp_windows::assemble::WindowsReader::only_split`]; the caller still filters by split).
 pub fn read_columns(
     path: &Path,
     columns: &[&str],
     row_groups: Option<Vec<usize>>,
     batch_size: usize,
-) -> Result<ParquetRecordBatchReader> {
-    let read_err = |e: String| Error::Read {
-        path: path.to_path_buf(),
-        message: e,
-    };
-    let file = std::fs::File::open(path).map_err(|source| Error::io(path.to_path_buf(), source))?;
-    let b = ParquetRecordBatchReaderBuilder::try_new(file).map_err(|e| read_err(e.to_string()))?;
-    let mask = projection(&b, path, columns)?;
-    let mut b = b.with_projection(mask).with_batch_size(batch_size);
-    if let Some(groups) = row_groups {
-        b = b.with_row_groups(groups);
+    only_split: Option<&str>,
+) -> Result<impl Iterator<Item = Result<RecordBatch>> + use<>> {
+    let file = WindowsFile::open(path).map_err(windows_error)?;
+    let mut reader = file
+        .read(columns, row_groups, batch_size, None)
+        .map_err(windows_error)?;
+    if let Some(split) = only_split {
+        reader = reader.only_split(split);
     }
-    b.build().map_err(|e| read_err(e.to_string()))
+    Ok(reader.map(|b| b.map_err(windows_error)))
 }
 
-/// The projection of a reader of `path` onto the named top-level `columns`.
-fn projection(
-    b: &ParquetRecordBatchReaderBuilder<std::fs::File>,
-    path: &Path,
-    columns: &[&str],
-) -> Result<ProjectionMask> {
-    let roots: Vec<usize> = columns
-        .iter()
-        .map(|c| {
-            b.schema().index_of(c).map_err(|e| Error::Read {
-                path: path.to_path_buf(),
-                message: format!("column `{c}`: {e}"),
-            })
-        })
-        .collect::<Result<_>>()?;
-    Ok(ProjectionMask::roots(b.parquet_schema(), roots))
+/// The training stage's error of an error reading windows: a file's bad input stays the
+/// file's ([`Error::Read`]), the store's stays the store's.
+pub fn windows_error(e: rhp_windows::Error) -> Error {
+    match e {
+        rhp_windows::Error::Store(s) => Error::Store(s),
+        rhp_windows::Error::Input { path, message } => Error::Read { path, message },
+        other => Error::Input(other.to_string()),
+    }
+}
+
+/// The assemblers of the keys files a stream's readers are on, shared by its reader threads:
+/// in file-major order they read one file's row groups at the same time, so each risk file is
+/// read and indexed once per epoch; at most `capacity` are held (one per reader, and one).
+struct Assemblers {
+    held: std::sync::Mutex<VecDeque<(usize, Arc<Assembler>)>>,
+    capacity: usize,
+}
+
+impl Assemblers {
+    fn new(capacity: usize) -> Self {
+        Assemblers {
+            held: std::sync::Mutex::new(VecDeque::new()),
+            capacity: capacity.max(1),
+        }
+    }
+
+    /// The assembler of file `k` (`file`), `None` for a dense file.
+    fn of(&self, k: usize, file: &WindowsFile) -> Result<Option<Arc<Assembler>>> {
+        if file.layout == WindowsLayout::Dense {
+            return Ok(None);
+        }
+        // Built under the lock: a reader that wants the same file waits rather than reading
+        // it a second time.
+        let mut held = self.held.lock().map_err(|_| {
+            Error::Internal("a reader thread failed while opening a risk file".into())
+        })?;
+        if let Some((_, a)) = held.iter().find(|(f, _)| *f == k) {
+            return Ok(Some(a.clone()));
+        }
+        let a = Arc::new(
+            file.assembler()
+                .map_err(windows_error)?
+                .ok_or_else(|| Error::Internal("a keys file without an assembler".into()))?,
+        );
+        held.push_back((k, a.clone()));
+        if held.len() > self.capacity {
+            held.pop_front();
+        }
+        Ok(Some(a))
+    }
 }
 
 /// Rows decoded at a time from a row group: one [`Chunk`] each. Small enough that every buffer
@@ -309,15 +357,15 @@ pub const READ_PIECE_ROWS: usize = 256;
 /// Parquet decoder on corrupt data (parquet 60.2 panics on negative column offsets in a footer;
 /// found by the windows fuzz driver) is an error naming the file, not a dead prefetch thread.
 fn read_chunk(
-    path: &Path,
-    meta: &ArrowReaderMetadata,
+    file: &WindowsFile,
+    assembler: Option<Arc<Assembler>>,
     row_group: usize,
     split: &str,
     n: usize,
     authors: Option<(&AuthorsSource, &mut TrackCache)>,
 ) -> Result<Vec<Chunk>> {
-    let chunks = rhp_schemas::runtime::parquet_io::guard_decode(path, || {
-        read_chunk_unguarded(path, meta, row_group, split, n, authors.is_some())
+    let chunks = rhp_schemas::runtime::parquet_io::guard_decode(&file.path, || {
+        read_chunk_unguarded(file, assembler, row_group, split, n, authors.is_some())
     })?;
     match authors {
         Some((source, cache)) => chunks
@@ -394,35 +442,30 @@ fn split_keys(batch: &RecordBatch, split: &str) -> std::result::Result<RowKeys, 
 
 /// The pieces of `split` of one row group, each with its rows' keys when `keys` is asked for.
 fn read_chunk_unguarded(
-    path: &Path,
-    meta: &ArrowReaderMetadata,
+    file: &WindowsFile,
+    assembler: Option<Arc<Assembler>>,
     row_group: usize,
     split: &str,
     n: usize,
     keys: bool,
 ) -> Result<Vec<(Chunk, RowKeys)>> {
     let read_err = |e: String| Error::Read {
-        path: path.to_path_buf(),
+        path: file.path.clone(),
         message: e,
     };
-    let file = std::fs::File::open(path).map_err(|source| Error::io(path.to_path_buf(), source))?;
-    let b = ParquetRecordBatchReaderBuilder::new_with_metadata(file, meta.clone());
     let mut columns = LOADER_COLUMNS.to_vec();
     if keys {
         columns.extend(AUTHORS_KEY_COLUMNS);
         columns.push("heading");
     }
-    let mask = projection(&b, path, &columns)?;
-    let reader = b
-        .with_projection(mask)
-        .with_batch_size(READ_PIECE_ROWS)
-        .with_row_groups(vec![row_group])
-        .build()
-        .map_err(|e| read_err(e.to_string()))?;
+    let reader = file
+        .read(&columns, Some(vec![row_group]), READ_PIECE_ROWS, assembler)
+        .map_err(windows_error)?
+        .only_split(split);
     let f = STEP_FEATURES.len();
     let mut pieces = Vec::new();
     for batch in reader {
-        let batch = batch.map_err(|e| read_err(e.to_string()))?;
+        let batch = batch.map_err(windows_error)?;
         let mut chunk = Chunk::default();
         append(&mut chunk, &batch, split, n, f).map_err(read_err)?;
         let row_keys = if keys {
@@ -741,11 +784,7 @@ impl WindowFiles {
         let mut rng = ChaCha8Rng::seed_from_u64(
             opts.seed ^ (opts.epoch as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15),
         );
-        let mut order: Vec<(usize, usize)> =
-            self.row_groups.iter().map(|(k, g, _)| (*k, *g)).collect();
-        if opts.shuffle {
-            order.shuffle(&mut rng);
-        }
+        let order = self.epoch_order(opts.shuffle, &mut rng);
         // Reader w decodes the row groups w, w + k, w + 2k, ... of the order into its own
         // bounded channel; the stream takes them round-robin, so the chunks arrive in the
         // order's sequence whatever the thread count.
@@ -754,28 +793,29 @@ impl WindowFiles {
         let n = self.neighbours;
         let mut rx = Vec::with_capacity(k);
         let mut handles = Vec::with_capacity(k);
+        let assemblers = Arc::new(Assemblers::new(k + 1));
         for w in 0..k {
             let (tx, r): (SyncSender<Result<Vec<Arc<Chunk>>>>, _) = sync_channel(depth);
-            let mine: Vec<(PathBuf, ArrowReaderMetadata, usize)> = order
-                .iter()
-                .skip(w)
-                .step_by(k)
-                .map(|(file, g)| (self.files[*file].clone(), self.metadata[*file].clone(), *g))
-                .collect();
+            let mine: Vec<(usize, usize)> = order.iter().skip(w).step_by(k).copied().collect();
             let split = opts.split.clone();
             let authors = self.authors.clone();
+            let (opened, assemblers) = (self.opened.clone(), assemblers.clone());
             handles.push(std::thread::spawn(move || {
                 let mut cache: TrackCache = None;
-                for (path, meta, g) in mine {
-                    let chunk = read_chunk(
-                        &path,
-                        &meta,
-                        g,
-                        &split,
-                        n,
-                        authors.as_ref().map(|a| (a, &mut cache)),
-                    )
-                    .map(|pieces| pieces.into_iter().map(Arc::new).collect());
+                for (file, g) in mine {
+                    let chunk = assemblers
+                        .of(file, &opened[file])
+                        .and_then(|assembler| {
+                            read_chunk(
+                                &opened[file],
+                                assembler,
+                                g,
+                                &split,
+                                n,
+                                authors.as_ref().map(|a| (a, &mut cache)),
+                            )
+                        })
+                        .map(|pieces| pieces.into_iter().map(Arc::new).collect());
                     let failed = chunk.is_err();
                     if tx.send(chunk).is_err() || failed {
                         return;
@@ -936,8 +976,10 @@ impl WindowFiles {
         let mut count = 0f64;
         let mut res = vec![0f64; FUTURE_STEPS * 4];
         let (mut speed, mut width, mut windows) = (0f64, 0f64, 0usize);
+        let assemblers = Assemblers::new(1);
         'outer: for (k, g, _) in &self.row_groups {
-            for c in read_chunk(&self.files[*k], &self.metadata[*k], *g, split, n, None)? {
+            let file = &self.opened[*k];
+            for c in read_chunk(file, assemblers.of(*k, file)?, *g, split, n, None)? {
                 for r in 0..c.rows {
                     if windows >= max_windows {
                         break 'outer;

@@ -89,9 +89,10 @@ pub fn constant_velocity_ade(
             path: path.clone(),
             message: e,
         };
-        let reader = crate::data::read_columns(path, &crate::data::LOADER_COLUMNS, None, 4096)?;
+        let columns = &crate::data::LOADER_COLUMNS;
+        let reader = crate::data::read_columns(path, columns, None, 4096, Some(split))?;
         for batch in reader {
-            let batch = batch.map_err(|e| read_err(e.to_string()))?;
+            let batch = batch?;
             let chunk = crate::data::Chunk::from_batch(&batch, split, files.neighbours)
                 .map_err(read_err)?;
             for r in 0..chunk.rows {

@@ -10,13 +10,13 @@ use arrow::array::RecordBatch;
 use parquet::file::metadata::KeyValue;
 use rand_chacha::ChaCha8Rng;
 use rhp_features::perstep::{risk_batch, step_risk};
-use rhp_features::windows::{RiskFeatures, WindowConfig, Windower};
 use rhp_ingest::highd::HighdOptions;
 use rhp_ingest::options::IngestOptions;
 use rhp_ingest::synth::highd::{SynthHighdOptions, generate};
 use rhp_schemas::enums::{Dataset, Scenario};
 use rhp_schemas::risk::RiskParams;
 use rhp_schemas::table::Table;
+use rhp_windows::windower::{RiskFeatures, WindowConfig, Windower};
 use std::path::Path;
 
 /// The `tracks` target.

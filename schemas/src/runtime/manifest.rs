@@ -311,7 +311,9 @@ impl Manifest {
     }
 
     /// A hash of the units whose names start with `prefix` (inputs, configuration and outputs):
-    /// what a downstream stage records as its input version.
+    /// what a downstream stage records as its input version. The inputs count as well as the
+    /// outputs: a `windows_keys` file can stay byte for byte the same while the `risk` file its
+    /// tensors are assembled from changes, and its readers must see that change.
     pub fn hash_of(&self, prefix: &str) -> String {
         let selected: BTreeMap<_, _> = self
             .units
@@ -323,6 +325,7 @@ impl Manifest {
                     (
                         &u.config_hash,
                         &u.code_version,
+                        u.inputs.iter().map(|i| &i.blake3).collect::<Vec<_>>(),
                         u.outputs.iter().map(|o| &o.blake3).collect::<Vec<_>>(),
                     ),
                 )

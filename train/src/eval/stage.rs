@@ -1174,9 +1174,10 @@ fn evaluate(
                                     path: path.clone(),
                                     message: e,
                                 };
-                                let reader = read_columns(path, &columns, None, 4096)?;
+                                let reader =
+                                    read_columns(path, &columns, None, 4096, Some(&options.split))?;
                                 for batch in reader {
-                                    let batch = batch.map_err(|e| read_err(e.to_string()))?;
+                                    let batch = batch?;
                                     let keys = keys_of(&batch, &options.split).map_err(read_err)?;
                                     if keys.is_empty() {
                                         continue;

@@ -27,6 +27,7 @@ use rhp_schemas::features::{
 };
 use rhp_schemas::geometry::AgentFrame;
 use rhp_schemas::table::Table;
+use std::borrow::Cow;
 use std::ops::Range;
 use std::path::Path;
 use std::sync::Arc;
@@ -113,8 +114,9 @@ struct Candidate {
 
 /// Everything the window builder looks up, computed once per file.
 pub struct Windower<'a> {
-    table: &'a Table,
-    risk: &'a RiskFeatures,
+    /// Borrowed by the dense writer, owned by the assembler (which outlives its caller's read).
+    table: Cow<'a, Table>,
+    risk: Cow<'a, RiskFeatures>,
     config: WindowConfig,
     dataset: Dataset,
     scenario: Vec<Scenario>,
@@ -147,6 +149,41 @@ impl<'a> Windower<'a> {
         dataset: Dataset,
         scenario: Vec<Scenario>,
     ) -> Result<Self> {
+        Self::build(
+            Cow::Borrowed(table),
+            Cow::Borrowed(risk),
+            config,
+            dataset,
+            scenario,
+        )
+    }
+
+    /// [`new`](Self::new) over a table and risk columns it owns: a windower that lives as long
+    /// as its holder wants (the [`crate::assemble::Assembler`] of a keys file).
+    pub fn owning(
+        table: Table,
+        risk: RiskFeatures,
+        config: WindowConfig,
+        dataset: Dataset,
+        scenario: Vec<Scenario>,
+    ) -> Result<Windower<'static>> {
+        Windower::build(
+            Cow::Owned(table),
+            Cow::Owned(risk),
+            config,
+            dataset,
+            scenario,
+        )
+    }
+
+    fn build(
+        table_data: Cow<'a, Table>,
+        risk: Cow<'a, RiskFeatures>,
+        config: WindowConfig,
+        dataset: Dataset,
+        scenario: Vec<Scenario>,
+    ) -> Result<Self> {
+        let table: &Table = &table_data;
         if scenario.len() != table.recordings.len() {
             return Err(Error::usage(format!(
                 "{} scenario labels for {} recordings",
@@ -282,7 +319,7 @@ impl<'a> Windower<'a> {
             }
         }
         Ok(Windower {
-            table,
+            table: table_data,
             risk,
             config,
             dataset,
@@ -467,7 +504,7 @@ impl<'a> Windower<'a> {
 
     /// Writes the per-step features of `row` into `out`, in the window's agent frame `frame`.
     fn features(&self, row: usize, frame: &AgentFrame, out: &mut [f32]) {
-        let t = self.table;
+        let t: &Table = &self.table;
         let (x, y) = frame.point(t.x[row], t.y[row]);
         let (vx, vy) = frame.vector(t.vx[row], t.vy[row]);
         let (ax, ay) = frame.vector(t.ax[row], t.ay[row]);
@@ -489,7 +526,7 @@ impl<'a> Windower<'a> {
 
     /// Writes the state (x, y, vx, vy) of `row` into `out`, in the window's agent frame `frame`.
     fn state(&self, row: usize, frame: &AgentFrame, out: &mut [f32]) {
-        let t = self.table;
+        let t: &Table = &self.table;
         let (x, y) = frame.point(t.x[row], t.y[row]);
         let (vx, vy) = frame.vector(t.vx[row], t.vy[row]);
         out[0] = x as f32;
@@ -510,7 +547,7 @@ impl<'a> Windower<'a> {
     /// The authors' selection ([`crate::paper_neighbours::select`]) among every vehicle on the
     /// ego's road at t0, in the ego's agent-centric frame.
     fn paper_slots(&self, r0: usize) -> Vec<usize> {
-        let t = self.table;
+        let t: &Table = &self.table;
         let g = &self.groups[self.group_of_row[r0] as usize];
         let frame = AgentFrame::new(t.x[r0], t.y[r0], t.heading[r0]);
         let state = |r: usize| {
@@ -546,7 +583,7 @@ impl<'a> Windower<'a> {
 
     /// The nearest `n` vehicles on the ego's road at t0 within the radius (nearest first; ties by id).
     fn nearest(&self, r0: usize) -> Vec<usize> {
-        let t = self.table;
+        let t: &Table = &self.table;
         let g = &self.groups[self.group_of_row[r0] as usize];
         let rows = &self.step_order[g.clone()];
         let rad = self.config.radius_m;
@@ -582,7 +619,7 @@ impl<'a> Windower<'a> {
         if values.iter().all(|v| v.is_finite()) {
             return Ok(());
         }
-        let t = self.table;
+        let t: &Table = &self.table;
         let k = values.iter().position(|v| !v.is_finite()).unwrap_or(0);
         let name = names.get(k).copied().unwrap_or("value");
         Err(Error::Input {
@@ -622,7 +659,7 @@ impl<'a> Windower<'a> {
         given: Option<&[Vec<usize>]>,
         out: &mut Tensors,
     ) -> Result<Keys> {
-        let t = self.table;
+        let t: &Table = &self.table;
         let n = self.config.neighbours;
         let (h, fut, e, nf) = (
             HISTORY_STEPS,
@@ -727,7 +764,7 @@ impl<'a> Windower<'a> {
 
     /// The key and labels of the window of ego row `r0` with `num_neighbours` filled slots.
     fn key(&self, r0: usize, num_neighbours: usize) -> Key {
-        let t = self.table;
+        let t: &Table = &self.table;
         let rec = t.rec[r0] as usize;
         let ctca = self.risk.collision_tca_s[r0];
         Key {
@@ -783,7 +820,7 @@ impl<'a> Windower<'a> {
 
     /// The columns of the schema before the f32 tensors (keys, labels, `nbr_ids`), in order.
     fn key_columns(&self, keys: &Keys, nbr_ids: &[i64]) -> Result<Vec<ArrayRef>> {
-        let t = self.table;
+        let t: &Table = &self.table;
         let m = keys.0.len();
         let n = self.config.neighbours;
         let ids_field = Arc::new(arrow::datatypes::Field::new("item", DataType::Int64, false));
@@ -841,7 +878,7 @@ impl<'a> Windower<'a> {
         windows: &[(u32, i64, i64)],
         neighbours: &[Vec<i64>],
     ) -> Result<RecordBatch> {
-        let t = self.table;
+        let t: &Table = &self.table;
         let missing = |what: String| Error::Input {
             path: t.path.clone(),
             message: what,

@@ -1,6 +1,6 @@
 use std::path::PathBuf;
 
-/// Errors of the features stage.
+/// Errors of cutting and assembling windows, and of the features stage (which shares this type).
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
 pub enum Error {
