@@ -10,8 +10,9 @@
 #   --recordings, --minutes: the generated highD data (default 2 recordings of 15 minutes)
 #   --epochs: epochs streamed per store (default 3; the first is not counted)
 #   --readers: decode-thread counts (default: 1 and the loader's default, 0)
-# Release build. Prints a Markdown table; writes bench/out/loader-layouts/results.jsonl and
-# machine.txt (the stores stay there for a rerun).
+# Release build; each loader run under /usr/bin/time for its peak RSS. Prints a Markdown table;
+# writes bench/out/loader-layouts/results.jsonl and machine.txt (the stores stay there for a
+# rerun).
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 R=2; M=15; EPOCHS=3; READERS="1 0"
@@ -21,7 +22,7 @@ while [ $# -gt 0 ]; do
     --minutes) M=$2; shift 2;;
     --epochs) EPOCHS=$2; shift 2;;
     --readers) READERS=${2//,/ }; shift 2;;
-    -h|--help) sed -n '2,14p' "$0" | sed 's/^# \{0,1\}//'; exit 0;;
+    -h|--help) sed -n '2,15p' "$0" | sed 's/^# \{0,1\}//'; exit 0;;
     *) echo "bench/loader/layouts.sh: unknown argument $1" >&2; exit 2;;
   esac
 done
@@ -45,18 +46,19 @@ for L in dense keys; do
     touch "$S/.complete"
   fi
   for K in $READERS; do
-    "$B/examples/loader" --store "$S" --epochs "$EPOCHS" --readers "$K" \
-      | sed "s/^{/{\"layout\": \"$L\", \"windows_bytes\": $(du -sb "$S/windows" | cut -f1), /" | tee -a "$RESULTS"
+    /usr/bin/time -f '%M' -o "$OUT/rss.txt" "$B/examples/loader" --store "$S" --epochs "$EPOCHS" --readers "$K" > "$OUT/run.jsonl"
+    rss=$(tail -1 "$OUT/rss.txt")
+    sed "s/^{/{\"layout\": \"$L\", \"windows_bytes\": $(du -sb "$S/windows" | cut -f1), \"peak_rss_kb\": $rss, /" "$OUT/run.jsonl" | tee -a "$RESULTS"
   done
 done
 echo "machine: $(nproc) cores, $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | xargs), load average $(cut -d' ' -f1-3 /proc/loadavg); release build; commit $(git rev-parse --short HEAD 2>/dev/null || echo unknown); $R generated highD recordings of $M min, --preset paper" | tee "$OUT/machine.txt"
 python3 - "$RESULTS" <<'PY'
 import json, statistics, sys
 rows = [json.loads(l) for l in open(sys.argv[1]) if l.strip()]
-print("| layout | N | decode threads | training windows per epoch | windows folder MB | windows/s (median over epochs after the first) |")
-print("|---|---|---|---|---|---|")
+print("| layout | N | decode threads | training windows per epoch | windows folder MB | row groups | windows/s (median over epochs after the first) | peak RSS MB |")
+print("|---|---|---|---|---|---|---|---|")
 for key in sorted({(r["layout"], r["readers"]) for r in rows}):
     rs = [r for r in rows if (r["layout"], r["readers"]) == key]
     timed = rs[1:] or rs
-    print(f"| {key[0]} | {rs[0]['neighbours']} | {key[1]} | {rs[0]['windows']:,} | {rs[0]['windows_bytes'] / 1e6:.1f} | {statistics.median(r['windows_per_s'] for r in timed):,.0f} |")
+    print(f"| {key[0]} | {rs[0]['neighbours']} | {key[1]} | {rs[0]['windows']:,} | {rs[0]['windows_bytes'] / 1e6:.1f} | {rs[0]['row_groups']} | {statistics.median(r['windows_per_s'] for r in timed):,.0f} | {rs[0]['peak_rss_kb'] / 1024:.0f} |")
 PY

@@ -463,6 +463,8 @@ pub fn run(config: &FeaturesConfig) -> Result<FeaturesSummary> {
                     &windower.key_batches()?,
                     &WriteOptions {
                         config_json: win_json.clone(),
+                        // The loader's unit, as in a dense file: a row group is assembled whole.
+                        row_group_rows: rhp_windows::windower::BATCH_WINDOWS,
                         ..WriteOptions::default()
                     },
                 )?,

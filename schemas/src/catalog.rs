@@ -35,10 +35,9 @@ pub fn artifact_at(relative: &Path, schema: &arrow::datatypes::Schema) -> Option
         [RISK, _, _] => Some(features::risk()),
         [WINDOWS, _, _] => features::windows_neighbours(schema).map(|n| {
             // The keys layout by its tag (the same folder holds either layout).
-            let keys = features::windows_keys(n);
             let tag = schema.metadata().get(crate::artifact::SCHEMA_KEY);
-            if tag == Some(&keys.tag()) {
-                keys
+            if tag.is_some_and(|t| t.starts_with("windows_keys/")) {
+                features::windows_keys(n)
             } else {
                 features::windows(n)
             }

@@ -390,12 +390,15 @@ pub fn windows_schema(n: usize) -> Arc<Schema> {
     Arc::new(Schema::new(fields).with_metadata(base.metadata().clone()))
 }
 
-/// Version of the `windows_keys` schema.
-pub const WINDOWS_KEYS_VERSION: u32 = 1;
+/// Version of the `windows_keys` schema. 2: row groups of 2048 windows, as the dense layout's
+/// (version 1 files had row groups of 128 Ki windows, which a loader assembles whole: 5 GB
+/// at N = 30); the columns are unchanged, and a version 1 file is refused by name, to be
+/// written again by `rhp-features`.
+pub const WINDOWS_KEYS_VERSION: u32 = 2;
 
 /// The `keys` layout of `windows` with `n` neighbour slots (`rhp-features --layout keys`): the
 /// key, label and `nbr_ids` columns of [`windows`] without the tensors, which are assembled
-/// from the `risk` file of the same name when read (`rhp_features::assemble`), as the authors
+/// from the `risk` file of the same name when read (`rhp_windows::assemble`), as the authors
 /// keep only keys and neighbour ids per sample. At the authors' highD sampling (every raw
 /// frame, N = 30) the dense tensors would not fit a disk (`docs/sampling.md`).
 pub fn windows_keys(n: usize) -> Artifact {
@@ -461,7 +464,7 @@ mod tests {
         assert_eq!(windows_neighbours(&keys), Some(30));
         assert_eq!(
             keys.metadata()[crate::artifact::SCHEMA_KEY],
-            "windows_keys/1"
+            "windows_keys/2"
         );
     }
 }

@@ -170,7 +170,7 @@ fn a_keys_store_clusters_streams_trains_and_evaluates_as_the_dense_one() {
         .filter(|f| f.path.starts_with("windows/") && f.path.ends_with(".parquet"))
         .map(|f| f.artifact.clone())
         .collect();
-    assert_eq!(tags, vec![Some("windows_keys/1".to_string()); 2]);
+    assert_eq!(tags, vec![Some("windows_keys/2".to_string()); 2]);
 }
 
 #[test]

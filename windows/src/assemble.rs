@@ -71,9 +71,9 @@ impl WindowsFile {
             path: path.to_path_buf(),
             message: "no `nbr_ids` fixed-size-list column: not a windows file".into(),
         })?;
-        let keys_tag = windows_keys(neighbours).tag();
+        // By the tag's name: a keys file of another version is then refused as that, by name.
         let layout = match schema.metadata().get(SCHEMA_KEY) {
-            Some(tag) if *tag == keys_tag => WindowsLayout::Keys,
+            Some(tag) if tag.starts_with("windows_keys/") => WindowsLayout::Keys,
             _ => WindowsLayout::Dense,
         };
         // The full check (tag, version, every column) against the artifact of that layout.
