@@ -1,7 +1,8 @@
-//! Streaming the `windows` files into batches.
+//! Streaming the windows files (either layout: `windows`, or `windows_keys` whose tensors are
+//! assembled from the risk files as they are read, `rhp_windows::assemble`) into batches.
 //!
 //! An epoch visits every row group of every file once, in an order drawn from the seed and the
-//! epoch. A background thread reads the row groups in that order (arrow-rs, only the columns
+//! epoch (file-major where keys files are read: see [`WindowFiles::stream`]). A background thread reads the row groups in that order (arrow-rs, only the columns
 //! the model needs), keeps the rows of the wanted split and hands them over through a bounded
 //! channel; the main thread draws windows at random from a shuffle buffer of bounded size and
 //! copies their contiguous `f32` slices into batch buffers, which become tensors in one
@@ -779,7 +780,9 @@ pub struct EpochStream {
 }
 
 impl WindowFiles {
-    /// Starts streaming one epoch.
+    /// Starts streaming one epoch, the row groups in the order of `epoch_order` (every row group
+    /// anywhere for dense files; file-major with keys files, so that each risk file is read and
+    /// indexed once per epoch).
     pub fn stream(&self, opts: StreamOptions) -> EpochStream {
         let mut rng = ChaCha8Rng::seed_from_u64(
             opts.seed ^ (opts.epoch as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15),
