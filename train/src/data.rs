@@ -220,8 +220,8 @@ impl WindowFiles {
     /// Rows of `split` over all files (reads the `split` column only).
     pub fn split_rows(&self, split: &str) -> Result<usize> {
         let mut n = 0;
-        for path in &self.files {
-            for batch in read_columns(path, &["split"], None, 64 * 1024, None)? {
+        for (k, path) in self.files.iter().enumerate() {
+            for batch in self.read_columns(k, &["split"], 64 * 1024, None)? {
                 let batch = batch?;
                 let splits = batch
                     .column(0)
@@ -273,25 +273,26 @@ pub struct Chunk {
     authors: Vec<TrainingWindow>,
 }
 
-/// A reader of the named `columns` of a windows file of either layout (all row groups, or
-/// `row_groups`), `batch_size` rows per batch; errors name the file and the missing column.
-/// With `only_split`, a keys file assembles the rows of that split only
-/// ([`rhp_windows::assemble::WindowsReader::only_split`]; the caller still filters by split).
-pub fn read_columns(
-    path: &Path,
-    columns: &[&str],
-    row_groups: Option<Vec<usize>>,
-    batch_size: usize,
-    only_split: Option<&str>,
-) -> Result<impl Iterator<Item = Result<RecordBatch>> + use<>> {
-    let file = WindowsFile::open(path).map_err(windows_error)?;
-    let mut reader = file
-        .read(columns, row_groups, batch_size, None)
-        .map_err(windows_error)?;
-    if let Some(split) = only_split {
-        reader = reader.only_split(split);
+impl WindowFiles {
+    /// A reader of the named `columns` of file `k` (opened once, by [`open`](Self::open)), all
+    /// its row groups, `batch_size` rows per batch; errors name the file and the missing
+    /// column. With `only_split`, a keys file assembles the rows of that split only
+    /// ([`rhp_windows::assemble::WindowsReader::only_split`]; the caller still filters by split).
+    pub fn read_columns(
+        &self,
+        k: usize,
+        columns: &[&str],
+        batch_size: usize,
+        only_split: Option<&str>,
+    ) -> Result<impl Iterator<Item = Result<RecordBatch>> + use<>> {
+        let mut reader = self.opened[k]
+            .read(columns, None, batch_size, None)
+            .map_err(windows_error)?;
+        if let Some(split) = only_split {
+            reader = reader.only_split(split);
+        }
+        Ok(reader.map(|b| b.map_err(windows_error)))
     }
-    Ok(reader.map(|b| b.map_err(windows_error)))
 }
 
 /// The training stage's error of an error reading windows: a file's bad input stays the
@@ -333,11 +334,9 @@ impl Assemblers {
         if let Some((_, a)) = held.iter().find(|(f, _)| *f == k) {
             return Ok(Some(a.clone()));
         }
-        let a = Arc::new(
-            file.assembler()
-                .map_err(windows_error)?
-                .ok_or_else(|| Error::Internal("a keys file without an assembler".into()))?,
-        );
+        let Some(a) = file.assembler().map_err(windows_error)?.map(Arc::new) else {
+            return Ok(None);
+        };
         held.push_back((k, a.clone()));
         if held.len() > self.capacity {
             held.pop_front();

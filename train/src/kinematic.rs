@@ -84,13 +84,13 @@ pub fn constant_velocity_ade(
     split: &str,
 ) -> crate::error::Result<Option<(f64, usize)>> {
     let (mut sum, mut windows) = (0.0, 0usize);
-    for path in &files.files {
+    for (k, path) in files.files.iter().enumerate() {
         let read_err = |e: String| crate::error::Error::Read {
             path: path.clone(),
             message: e,
         };
         let columns = &crate::data::LOADER_COLUMNS;
-        let reader = crate::data::read_columns(path, columns, None, 4096, Some(split))?;
+        let reader = files.read_columns(k, columns, 4096, Some(split))?;
         for batch in reader {
             let batch = batch?;
             let chunk = crate::data::Chunk::from_batch(&batch, split, files.neighbours)

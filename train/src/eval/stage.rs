@@ -3,7 +3,7 @@
 //! `store/eval/<run>/<split>/{predictions,metrics,summary}.parquet` and the plots. One unit per
 //! (run, split) through the shared incremental runner: an unchanged model, windows and
 //! configuration mean no work.
-use crate::data::{Chunk, HostBatch, LOADER_COLUMNS, WindowFiles, read_columns};
+use crate::data::{Chunk, HostBatch, LOADER_COLUMNS, WindowFiles};
 use crate::error::{Error, Result};
 use crate::eval::column;
 use crate::eval::plots::{self, Figure, ProfilePoint, WeightGroup, WindowPlot};
@@ -1169,13 +1169,14 @@ fn evaluate(
                                 continue;
                             }
                             let ds_dir = store.windows_dir(ds);
-                            for path in files.files.iter().filter(|p| p.parent() == Some(&ds_dir)) {
+                            let in_dir = |(_, p): &(usize, &PathBuf)| p.parent() == Some(&ds_dir);
+                            for (k, path) in files.files.iter().enumerate().filter(in_dir) {
                                 let read_err = |e: String| Error::Read {
                                     path: path.clone(),
                                     message: e,
                                 };
                                 let reader =
-                                    read_columns(path, &columns, None, 4096, Some(&options.split))?;
+                                    files.read_columns(k, &columns, 4096, Some(&options.split))?;
                                 for batch in reader {
                                     let batch = batch?;
                                     let keys = keys_of(&batch, &options.split).map_err(read_err)?;
