@@ -1,7 +1,10 @@
 //! The authors' network in Burn (inference): encoder (`_gda.tar`), coarse endpoint predictor
 //! (`_f.tar`), risk profiler and decoder (`_g.tar`), with their parameters in PyTorch's own
 //! layouts (Linear weights `[out, in]`, packed attention projections) so a state dict maps
-//! one to one. Only Burn's composed tensor operations are used (none of `rhp_kernels`).
+//! one to one. Their dense layers and their unmasked attention cores without dropout run as
+//! `rhp_kernels`' fused operations on Flex (as the RHP model's do: the same maths, checked
+//! against their PyTorch modules by `train/tests/authors.rs` and `authors_train.rs`); the
+//! rest, and every other backend or `--kernels burn`, is Burn's composed operations.
 //!
 //! Units and orders are theirs: grid features in feet with positions as (y, x); coarse
 //! endpoints in metres as (x, y, vx, vy); templates in feet as (x, y, vx, vy[, psi]); outputs
@@ -131,7 +134,11 @@ impl TorchLinear {
         let rows = x.shape().num_elements() / n_in.max(1);
         let w = self.weight.val();
         let n_out = w.dims()[0];
-        let y = x.reshape([rows, n_in]).matmul(w.transpose()) + self.bias.val().unsqueeze::<2>();
+        let y = rhp_kernels::dense::linear(
+            x.reshape([rows, n_in]),
+            w.transpose(),
+            Some(self.bias.val()),
+        );
         let mut out = dims;
         out[R - 1] = n_out;
         y.reshape(out)
@@ -221,6 +228,11 @@ fn attend(
     mask: Option<Tensor<2>>,
     dropout: f64,
 ) -> Tensor<3> {
+    let training_dropout = dropout > 0.0 && q.device().is_autodiff();
+    if mask.is_none() && !training_dropout {
+        // The fused core (composed itself off Flex); `min_float` only fills padded keys.
+        return rhp_kernels::attention::attention(q, k, v, None, heads, scale as f32, f32::MIN);
+    }
     let [m, lq, inner] = q.dims();
     let lk = k.dims()[1];
     let w = inner / heads;
@@ -231,7 +243,7 @@ fn attend(
         scores = scores + mask.unsqueeze::<4>();
     }
     let mut weights = softmax(scores, 3);
-    if dropout > 0.0 && weights.device().is_autodiff() {
+    if training_dropout {
         let keep = 1.0 - dropout;
         let kept = weights.random_like(burn::tensor::Distribution::Bernoulli(keep));
         weights = weights * kept / keep;
