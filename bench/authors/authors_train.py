@@ -30,6 +30,7 @@ LOG_STD_RANGE = (-1.609, 5.0)  # the loss's clip of the sigma channel
 RHO_LIMIT = 0.5
 CLS_WEIGHT, CLS_OFFSET = 100.0, 1.2
 GOAL_DIVISOR = {"highd": 5.0, "shrp2": 2.0}
+ORDER = ["g", "f", "gda"]  # the authors' order of the modules in each phase: decoder, endpoint predictor, encoder
 
 
 def nll_offset(dataset, epoch):
@@ -158,24 +159,34 @@ class Trainer:
         terms["loss"] = total_loss(self.dataset, terms["nll"], terms["cls"], terms["mse"], terms["goal"])
         return terms, nearest
 
-    def step(self, batch):
-        """One optimiser step; returns what the fixtures record of it (all before the update)."""
+    def backward(self, batch):
+        """Forward, loss and backward, the gradients zeroed first; returns (terms, nearest,
+        traj, prob, foe_goal)."""
         traj, prob, foe_goal = self.forward(batch)
         terms, nearest = self.losses(batch, traj, prob, foe_goal)
-        lr = self.lr()
-        # The authors' order: decoder, endpoint predictor, encoder, in each phase.
-        order = ["g", "f", "gda"]
-        for k in order:
+        for k in ORDER:
             self.optimisers[k].zero_grad()
         terms["loss"].backward()
+        return terms, nearest, traj, prob, foe_goal
+
+    def update(self):
+        """Clips each module's gradients to a global norm of CLIP_NORM on its own, then steps
+        the three optimisers; returns the norms before clipping."""
+        norms = {k: nn.utils.clip_grad_norm_(self.modules[k].parameters(), CLIP_NORM) for k in ORDER}
+        for k in ORDER:
+            self.optimisers[k].step()
+        return norms
+
+    def step(self, batch):
+        """One optimiser step; returns what the fixtures record of it (all before the update)."""
+        lr = self.lr()
+        terms, nearest, traj, prob, foe_goal = self.backward(batch)
         grads = {
             k: {n: p.grad.detach().clone() for n, p in self.modules[k].named_parameters() if p.grad is not None}
-            for k in order
+            for k in ORDER
         }
-        no_grad = {k: [n for n, p in self.modules[k].named_parameters() if p.grad is None] for k in order}
-        norms = {k: nn.utils.clip_grad_norm_(self.modules[k].parameters(), CLIP_NORM) for k in order}
-        for k in order:
-            self.optimisers[k].step()
+        no_grad = {k: [n for n, p in self.modules[k].named_parameters() if p.grad is None] for k in ORDER}
+        norms = self.update()
         return {
             "epoch": self.epoch,
             "lr": lr,

@@ -23,6 +23,9 @@ The three Burn backends start from the same weights (drawn on Flex, seed 0, then
 their loss on the same fixed batch (loss0) must agree within 1e-3 relative, and each must
 lower the loss over the timed steps, or the script exits 1. PyTorch's model has its own seeded
 initialisation of the same sizes (its speed does not depend on the weights' values).
+Then the authors' network trained their way (bench/train/authors.sh's measurement, N = 30):
+Burn CUDA (train/examples/authors_bench.rs) against PyTorch CUDA (bench/authors/bench_train.py)
+from the same weights and batch, Burn's first loss checked against PyTorch's within 1e-4.
 
 What it needs (checked first; exit 2 with a message when something is missing):
   - an NVIDIA GPU with its driver: `nvidia-smi` and libcuda.so.1 (nothing else of CUDA:
@@ -101,6 +104,7 @@ if [ ! -x "$VENV/bin/python" ] || ! "$VENV/bin/python" -c 'import torch, numpy' 
   python3 -m venv "$VENV"
   "$VENV/bin/pip" install --quiet numpy torch==2.9.0
 fi
+"$VENV/bin/python" -c 'import scipy' >/dev/null 2>&1 || "$VENV/bin/pip" install --quiet scipy
 VENV=$(cd "$VENV" && pwd)
 TORCH_LIB=$("$VENV/bin/python" -c 'import os, torch; print(os.path.join(os.path.dirname(torch.__file__), "lib"))')
 "$VENV/bin/python" -c 'import torch, sys; sys.exit(0 if torch.cuda.is_available() else 1)' \
@@ -109,7 +113,7 @@ TORCH_LIB=$("$VENV/bin/python" -c 'import os, torch; print(os.path.join(os.path.
 echo "== build (release, --features cuda,tch,wgpu) [$(elapsed)]" >&2
 TARGET=${CARGO_TARGET_DIR:-target}
 LIBTORCH_USE_PYTORCH=1 PATH="$VENV/bin:$PATH" \
-  cargo build --release --workspace --example bench --features rhp-train/cuda,rhp-train/tch,rhp-train/wgpu >&2
+  cargo build --release --workspace --example bench --example authors_bench --features rhp-train/cuda,rhp-train/tch,rhp-train/wgpu >&2
 BENCH="$TARGET/release/examples/bench"
 
 echo "== measure [$(elapsed)]" >&2
@@ -122,6 +126,12 @@ for N in 8 30; do
   "$VENV/bin/python" bench/train/torch_rhp.py --neighbours "$N" --steps "$STEPS" \
     --latency-runs "$RUNS" --device cuda | tee -a "$RESULTS"
 done
+# The authors' network trained their way (bench/train/authors.sh on the CPU), N = 30: the same
+# weights and batch on both sides (written by bench_train.py; Burn checks PyTorch's first loss).
+CASE="$OUT/authors-highd"
+"$VENV/bin/python" bench/authors/bench_train.py write "$CASE"
+"$TARGET/release/examples/authors_bench" --dir "$CASE" --steps "$STEPS" --latency-runs "$RUNS" --device cuda | tee -a "$RESULTS"
+"$VENV/bin/python" bench/authors/bench_train.py time "$CASE" --steps "$STEPS" --latency-runs "$RUNS" --device cuda | tee -a "$RESULTS"
 
 CPU=$(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | xargs)
 COMMIT=$(git rev-parse --short HEAD 2>/dev/null || echo unknown)
@@ -130,23 +140,24 @@ python3 - "$RESULTS" "$OUT/table.md" "$(cat "$OUT/machine.txt")" <<'PY'
 import json, sys
 rows = [json.loads(l) for l in open(sys.argv[1]) if l.strip()]
 names = {"burn-cuda": "Burn CUDA", "burn-wgpu": "Burn wgpu", "burn-tch-cuda": "LibTorch CUDA", "pytorch": "PyTorch CUDA"}
-def get(impl, what, n):
-    return next((r for r in rows if r["impl"] == impl and r["what"] == what and r["neighbours"] == n), None)
-out = [sys.argv[3], "", "| N | implementation | train (windows/s) | batch-1 median (ms) | batch-1 p90 (ms) | loss0 |", "|---|---|---|---|---|---|"]
+def get(impl, what, n, model):
+    return next((r for r in rows if r["impl"] == impl and r["what"] == what and r["neighbours"] == n and r.get("model", "rhp") == model), None)
+out = [sys.argv[3], "", "| model | N | implementation | train (windows/s) | batch-1 median (ms) | batch-1 p90 (ms) | loss0 |", "|---|---|---|---|---|---|---|"]
 bad = []
-for n in (8, 30):
-    ref = get("burn-cuda", "train", n)
-    for impl, name in names.items():
-        t, i = get(impl, "train", n), get(impl, "infer", n)
-        if t is None or i is None:
-            bad.append(f"{name} at N = {n}: no measurement")
-            continue
-        l0 = t.get("loss0")
-        out.append(f"| {n} | {name} | {t['samples_per_s']:.0f} | {i['median_ms']:.2f} | {i['p90_ms']:.2f} | {'' if l0 is None else f'{l0:.6f}'} |")
-        if l0 is not None and ref is not None and abs(l0 - ref["loss0"]) > 1e-3 * max(1.0, abs(ref["loss0"])):
-            bad.append(f"{name} at N = {n}: loss0 {l0} differs from Burn CUDA's {ref['loss0']}")
-        if l0 is not None and not t["loss_last"] < l0:
-            bad.append(f"{name} at N = {n}: the loss did not decrease ({l0} -> {t['loss_last']})")
+cases = [("rhp", n, impl, name) for n in (8, 30) for impl, name in names.items()]
+cases += [("authors", 30, impl, names[impl]) for impl in ("burn-cuda", "pytorch")]
+for model, n, impl, name in cases:
+    ref = get("burn-cuda", "train", n, model)
+    t, i = get(impl, "train", n, model), get(impl, "infer", n, model)
+    if t is None or i is None:
+        bad.append(f"{name} ({model}) at N = {n}: no measurement")
+        continue
+    l0 = t.get("loss0")
+    out.append(f"| {model} | {n} | {name} | {t['samples_per_s']:.0f} | {i['median_ms']:.2f} | {i['p90_ms']:.2f} | {'' if l0 is None else f'{l0:.6f}'} |")
+    if l0 is not None and ref is not None and abs(l0 - ref["loss0"]) > 1e-3 * max(1.0, abs(ref["loss0"])):
+        bad.append(f"{name} ({model}) at N = {n}: loss0 {l0} differs from Burn CUDA's {ref['loss0']}")
+    if l0 is not None and not t["loss_last"] < l0:
+        bad.append(f"{name} ({model}) at N = {n}: the loss did not decrease ({l0} -> {t['loss_last']})")
 text = "\n".join(out)
 open(sys.argv[2], "w").write(text + "\n")
 print(text)

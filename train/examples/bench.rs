@@ -3,6 +3,10 @@
 //! Prints one JSON line per measurement. Used by `bench/train/bench.sh`.
 //!
 //! `cargo run --release -p rhp-train --example bench -- [--neighbours 8] [--steps 20] [--device cpu|ndarray|wgpu|cuda|tch|tch-cuda]`
+#[path = "support/bench_args.rs"]
+mod bench_args;
+
+use bench_args::{arg, latency_ms};
 use burn::grad_clipping::GradientClippingConfig;
 use burn::optim::AdamConfig;
 use burn::prelude::*;
@@ -11,14 +15,6 @@ use rhp_model::rhp::config::{OutputScales, RhpConfig};
 use rhp_schemas::risk::FieldParams;
 use rhp_train::training::{Step, train_step};
 use std::time::Instant;
-
-fn arg(name: &str, default: &str) -> String {
-    let args: Vec<String> = std::env::args().collect();
-    args.iter()
-        .position(|a| a == name)
-        .and_then(|i| args.get(i + 1).cloned())
-        .unwrap_or_else(|| default.to_string())
-}
 
 fn main() {
     rhp_train::allocator::keep_freed_memory();
@@ -77,19 +73,12 @@ fn main() {
     );
     let model = model.valid();
     let one = rhp_model::synthetic::full_batch(1, n, f, 2, &device);
-    let mut times = Vec::new();
-    for k in 0..runs + 5 {
-        let t = Instant::now();
+    let (median, p90) = latency_ms(runs, || {
         let p = model.forward(&one);
         let _ = p.mu.into_data();
-        if k >= 5 {
-            times.push(t.elapsed().as_secs_f64() * 1e3);
-        }
-    }
-    times.sort_by(|a, b| a.total_cmp(b));
+    });
     println!(
         "{{\"impl\": \"burn-{backend}\", \"what\": \"infer\", \"neighbours\": {n}, \"batch\": 1, \"median_ms\": {:.3}, \"p90_ms\": {:.3}}}",
-        times[times.len() / 2],
-        times[times.len() * 9 / 10]
+        median, p90
     );
 }

@@ -11,15 +11,11 @@ use rhp_model::rhp::profiler::RiskFields;
 use rhp_schemas::features::{HISTORY_STEPS, HORIZONS};
 use rhp_schemas::risk::FieldParams;
 use rhp_train::training::{Step, train_step};
-use std::time::Instant;
+#[path = "support/bench_args.rs"]
+mod bench_args;
 
-fn arg(name: &str, default: &str) -> String {
-    let args: Vec<String> = std::env::args().collect();
-    args.iter()
-        .position(|a| a == name)
-        .and_then(|i| args.get(i + 1).cloned())
-        .unwrap_or_else(|| default.to_string())
-}
+use bench_args::arg;
+use std::time::Instant;
 
 /// Median of `steps` timings of `f` (ms), after one warm-up call.
 fn time(steps: usize, mut f: impl FnMut()) -> f64 {

@@ -4,134 +4,23 @@
 //! three optimiser steps, dropout off) go through `rhp_train`'s own step (the loss of
 //! `authors::loss`, the clipping of each of their three modules to a global norm of 10, Adam,
 //! the learning-rate decay crossed once).
+#[path = "support/authors_fixture.rs"]
+mod authors_fixture;
+
+use authors_fixture::{Fixture, Stored, read_all};
 use burn::optim::{AdamConfig, GradientsParams};
 use burn::prelude::*;
-use rhp_model::Batch;
-use rhp_model::authors::batch::AuthorsBatch;
+use rhp_model::authors::AuthorsDataset;
 use rhp_model::authors::model::{AuthorsModel, AuthorsTrainConfig, CLIP_NORM};
-use rhp_model::authors::net::{AuthorsInput, AuthorsNet, StateDictEntry};
-use rhp_model::authors::state_dict::StateDict;
+use rhp_model::authors::net::StateDictEntry;
 use rhp_model::authors::templates::Templates;
-use rhp_model::authors::{AuthorsDataset, FEATURES};
 use rhp_model::kind::{LossContext, Trainable};
 use rhp_model::loss::LossConfig;
 use rhp_train::training::{Step, train_step};
-use std::collections::{BTreeMap, HashMap};
-use std::path::{Path, PathBuf};
-
-fn fixture(ds: AuthorsDataset) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/fixtures/authors_train")
-        .join(ds.folder())
-}
-
-/// A tensor of a fixture: shape and values.
-type Stored = (Vec<usize>, Vec<f64>);
+use std::collections::HashMap;
 
 /// One state-dict tensor cut into its parts: (exact zero gradient, ours, theirs) per part.
 type Parts<'a> = Vec<(bool, &'a [f32], &'a [f64])>;
-
-/// Every tensor of a torch.save'd dict, any dtype, as (shape, f64 values).
-fn read_all(path: &Path) -> BTreeMap<String, Stored> {
-    use pytorch_reader::DType;
-    let r = pytorch_reader::PytorchReader::new(path).unwrap();
-    let mut out = BTreeMap::new();
-    for (name, t) in r.tensors() {
-        let b = t.read().unwrap();
-        let v: Vec<f64> = match t.dtype() {
-            DType::F32 => b
-                .chunks_exact(4)
-                .map(|c| f32::from_ne_bytes(c.try_into().unwrap()) as f64)
-                .collect(),
-            DType::F64 => b
-                .chunks_exact(8)
-                .map(|c| f64::from_ne_bytes(c.try_into().unwrap()))
-                .collect(),
-            DType::I64 => b
-                .chunks_exact(8)
-                .map(|c| i64::from_ne_bytes(c.try_into().unwrap()) as f64)
-                .collect(),
-            other => panic!("{name}: dtype {other:?}"),
-        };
-        out.insert(name.clone(), (t.shape().to_vec(), v));
-    }
-    out
-}
-
-struct Fixture {
-    ds: AuthorsDataset,
-    dir: PathBuf,
-    steps: BTreeMap<String, Stored>,
-}
-
-impl Fixture {
-    fn load(ds: AuthorsDataset) -> Self {
-        let dir = fixture(ds);
-        let steps = read_all(&dir.join("steps.pt"));
-        Self { ds, dir, steps }
-    }
-
-    fn get(&self, key: &str) -> &Stored {
-        self.steps
-            .get(key)
-            .unwrap_or_else(|| panic!("{key} not in steps.pt"))
-    }
-
-    fn scalar(&self, key: &str) -> f64 {
-        self.get(key).1[0]
-    }
-
-    fn f32s(&self, key: &str) -> Vec<f32> {
-        self.get(key).1.iter().map(|v| *v as f32).collect()
-    }
-
-    /// The network of the `init_*` (or `final_*`) state dicts.
-    fn net(&self, which: &str, dev: &Device) -> AuthorsNet {
-        let sd = |m: &str| StateDict::read(&self.dir.join(format!("{which}_{m}.tar"))).unwrap();
-        let templates = Templates::read(self.ds, &self.dir).unwrap();
-        AuthorsNet::from_state_dicts(self.ds, sd("gda"), sd("f"), sd("g"), &templates, dev).unwrap()
-    }
-
-    /// Step `s`'s batch: their inputs and targets in a `Batch` (whose own fields, which their
-    /// network does not read, are a generated stand-in).
-    fn batch(&self, s: usize, dev: &Device) -> Batch {
-        let k = |name: &str| format!("s{s}.{name}");
-        let grid_shape = self.get(&k("grid_feature")).0.clone();
-        let (b, n) = (grid_shape[0], grid_shape[1]);
-        let t = |name: &str, shape: Vec<usize>| {
-            Tensor::<1>::from_data(
-                TensorData::new(self.f32s(&k(name)), [shape.iter().product::<usize>()]),
-                dev,
-            )
-        };
-        let ego = self.get(&k("ego_current")).1.clone();
-        let direction: Vec<i64> = match self.ds {
-            AuthorsDataset::HighD => (0..b).map(|i| ego[i * 3 + 2] as i64).collect(),
-            AuthorsDataset::Shrp2 => vec![0; b],
-        };
-        // foe_future [B, N, 6, 8]: the targets are indices 1..5, channels 0..4.
-        let foe = t("foe_future", vec![b, n, 6, 8])
-            .reshape([b, n, 6, 8])
-            .narrow(2, 1, 5)
-            .narrow(3, 0, 4);
-        let identity: Vec<f32> = (0..b).flat_map(|_| [1.0, 0.0, 0.0, 1.0]).collect();
-        let authors = AuthorsBatch {
-            input: AuthorsInput {
-                grid: t("grid_feature", grid_shape.clone()).reshape([b, n, 16, FEATURES]),
-                adj: t("adj", vec![b, n]).reshape([b, n]),
-                direction: Tensor::from_data(TensorData::new(direction, [b]), dev),
-            },
-            fut: t("fut", vec![b, 25, 2]).reshape([b, 25, 2]),
-            v_fut: t("v_fut", vec![b, 25, 2]).reshape([b, 25, 2]),
-            mask: t("mask", vec![b, 25]).reshape([b, 25]),
-            foe_future: foe,
-            to_agent: Tensor::from_data(TensorData::new(identity, [b, 2, 2]), dev),
-        };
-        let mut batch = rhp_model::synthetic::batch(b, 3, 6, s as u64, dev);
-        batch.authors = Some(authors);
-        batch
-    }
-}
 
 /// Relative difference of two tensors: max |a - b| over max |b| (a non-finite value on either
 /// side is an infinite difference).
