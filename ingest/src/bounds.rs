@@ -143,6 +143,25 @@ impl Bounds {
         Ok(())
     }
 
+    /// Whether every value of `values` keeps the bound of `quantity`: the same test as
+    /// [`Bounds::check`] (finite, and inside the quantity's range), as one branch-free pass.
+    pub fn accepts_all(&self, quantity: &Quantity, values: &[f64]) -> bool {
+        let (lo, hi, lo_open) = match quantity {
+            Quantity::Position(extent) => {
+                let (lo, hi) = extent.with_margin(self.position_margin_m);
+                (lo, hi, false)
+            }
+            Quantity::Speed => (-self.max_speed_m_s, self.max_speed_m_s, false),
+            Quantity::Acceleration => (-self.max_accel_m_s2, self.max_accel_m_s2, false),
+            Quantity::Length => (0.0, self.max_length_m, true),
+            Quantity::Width => (0.0, self.max_width_m, true),
+            Quantity::Heading => (-MAX_HEADING_RAD, MAX_HEADING_RAD, false),
+            Quantity::YawRate => (-MAX_YAW_RATE_RAD_S, MAX_YAW_RATE_RAD_S, false),
+        };
+        let inside = |v: f64| v.is_finite() & (v <= hi) & if lo_open { v > lo } else { v >= lo };
+        values.iter().fold(true, |ok, &v| ok & inside(v))
+    }
+
     /// The first value outside its column's bound, scanning row by row (file order) over the
     /// `columns` (name, values of every row, quantity): its row, its column's name and the
     /// message. Every row of every column is checked; the columns must have equal lengths.
@@ -150,6 +169,14 @@ impl Bounds {
         &self,
         columns: &[(&'a str, &[f64], Quantity)],
     ) -> Option<(usize, &'a str, String)> {
+        // The common case, every value inside: one tight pass per column. Only a file with a
+        // value outside pays the row-by-row search that names the first one.
+        if columns
+            .iter()
+            .all(|(_, values, quantity)| self.accepts_all(quantity, values))
+        {
+            return None;
+        }
         let rows = columns.iter().map(|c| c.1.len()).min().unwrap_or(0);
         (0..rows).find_map(|row| {
             columns.iter().find_map(|(name, values, quantity)| {
@@ -286,6 +313,54 @@ pub fn show(v: f64) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_one_pass_test_agrees_with_check_value_by_value() {
+        let b = Bounds::DEFAULT;
+        let quantities = [
+            Quantity::Position(Extent::highd_x()),
+            Quantity::Speed,
+            Quantity::Acceleration,
+            Quantity::Length,
+            Quantity::Width,
+            Quantity::Heading,
+            Quantity::YawRate,
+        ];
+        let mut values = vec![
+            f64::NAN,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            0.0,
+            -0.0,
+            1e-300,
+        ];
+        // Every limit, and the values just inside and just outside it.
+        for limit in [
+            -100.0,
+            520.0,
+            b.max_speed_m_s,
+            b.max_accel_m_s2,
+            b.max_length_m,
+            b.max_width_m,
+            MAX_HEADING_RAD,
+            MAX_YAW_RATE_RAD_S,
+        ] {
+            for v in [limit, -limit] {
+                values.extend([v, v.next_up(), v.next_down()]);
+            }
+        }
+        for q in &quantities {
+            for &v in &values {
+                assert_eq!(b.accepts_all(q, &[v]), b.check(q, v).is_ok(), "{q:?} {v}");
+                // Inside a column of accepted values too.
+                assert_eq!(
+                    b.accepts_all(q, &[1.0, v, 1.0]),
+                    b.check(q, v).is_ok(),
+                    "{q:?} {v}"
+                );
+            }
+        }
+    }
 
     #[test]
     fn each_bound_refuses_just_beyond_it_and_accepts_at_it() {

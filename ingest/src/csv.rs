@@ -70,7 +70,8 @@ impl CsvSpec {
             .join(",")
     }
 
-    fn schema(&self) -> Schema {
+    /// The polars schema the file is parsed under (every column's type fixed, no inference).
+    pub fn schema(&self) -> Schema {
         Schema::from_iter(
             self.columns
                 .iter()
@@ -86,14 +87,86 @@ impl CsvSpec {
 pub struct Csv {
     /// The data rows, in file order.
     pub frame: DataFrame,
-    /// The 1-based file line of each data row.
-    lines: Vec<u64>,
+    /// The file line of each data row.
+    lines: DataLines,
+}
+
+/// Where the data rows of a file sit, from one pass over its bytes ([`scan_lines`]).
+#[derive(Debug, Clone, PartialEq, Eq)]
+enum DataLines {
+    /// No blank line among the records: row `r` is on line `first + r`.
+    Consecutive {
+        /// The 1-based line of the first data row.
+        first: u64,
+        /// Number of data rows.
+        count: usize,
+    },
+    /// Blank lines among the records: the 1-based line of each row.
+    Listed(Vec<u64>),
+}
+
+impl DataLines {
+    fn line(&self, row: usize) -> u64 {
+        match self {
+            Self::Consecutive { first, .. } => first + row as u64,
+            Self::Listed(lines) => lines[row],
+        }
+    }
+
+    fn len(&self) -> usize {
+        match self {
+            Self::Consecutive { count, .. } => *count,
+            Self::Listed(lines) => lines.len(),
+        }
+    }
+}
+
+/// What one pass over a file's lines finds (the line ends found with `memchr`, the whole of
+/// the per-byte work of a well-formed file besides polars' parse).
+#[derive(Debug, Clone, PartialEq, Eq)]
+struct LineScan {
+    /// The 1-based line of the header (the first line that is not blank).
+    header: Option<u64>,
+    /// The data rows' lines (the lines after the header that are not blank).
+    data: DataLines,
+    /// Whether any line is blank, before the header included.
+    any_blank: bool,
+}
+
+/// Scans the lines of `bytes` (as [`numbered_lines`] numbers them) once.
+fn scan_lines(bytes: &[u8]) -> LineScan {
+    let mut scan = LineScan {
+        header: None,
+        data: DataLines::Consecutive { first: 0, count: 0 },
+        any_blank: false,
+    };
+    for (no, line) in numbered_lines(bytes) {
+        let blank = is_blank(line);
+        scan.any_blank |= blank;
+        match (&mut scan.data, scan.header, blank) {
+            (_, None, true) => {}
+            (_, None, false) => {
+                scan.header = Some(no);
+                scan.data = DataLines::Consecutive {
+                    first: no + 1,
+                    count: 0,
+                };
+            }
+            (DataLines::Consecutive { first, count }, Some(_), true) => {
+                scan.data = DataLines::Listed((*first..*first + *count as u64).collect());
+            }
+            (DataLines::Consecutive { count, .. }, Some(_), false) => *count += 1,
+            (DataLines::Listed(_), Some(_), true) => {}
+            (DataLines::Listed(lines), Some(_), false) => lines.push(no),
+        }
+    }
+    scan
 }
 
 impl Csv {
     /// The 1-based file line of data row `row` (0-based, in file order).
     pub fn line(&self, row: usize) -> u64 {
-        self.lines[row]
+        self.lines.line(row)
     }
 
     /// Number of data rows.
@@ -110,11 +183,12 @@ pub fn read_csv(path: &Path, spec: &CsvSpec) -> Result<Csv> {
         std::io::ErrorKind::NotFound => Error::input(path, None, None, "file is missing"),
         _ => Error::io(path, e),
     })?;
+    let scan = scan_lines(&bytes);
     check_header(path, &bytes, spec)?;
     // A quote opening a numeric field can panic polars' CSV parser (a lone `"` in polars-io
     // 0.55.2, found by the highD fuzz driver); highD files quote nothing, so a file with a quote
     // is checked line by line first and a quoted number is refused with its line.
-    if bytes.contains(&b'"')
+    if memchr::memchr(b'"', &bytes).is_some()
         && let Some(e) = diagnose(path, &bytes, spec)
     {
         return Err(e);
@@ -125,7 +199,7 @@ pub fn read_csv(path: &Path, spec: &CsvSpec) -> Result<Csv> {
         .with_raise_if_empty(true)
         .with_rechunk(true);
     let frame = options
-        .into_reader_with_file_handle(Cursor::new(without_blank_lines(&bytes)))
+        .into_reader_with_file_handle(Cursor::new(without_blank_lines(&bytes, scan.any_blank)))
         .finish();
     let frame = match frame {
         Ok(f) => f,
@@ -153,7 +227,7 @@ pub fn read_csv(path: &Path, spec: &CsvSpec) -> Result<Csv> {
             }));
         }
     }
-    let lines = data_lines(&bytes);
+    let lines = scan.data;
     if lines.len() != frame.height() {
         // Only a quoted field holding a line break parses into fewer rows than lines (highD
         // files quote nothing).
@@ -171,39 +245,30 @@ pub fn read_csv(path: &Path, spec: &CsvSpec) -> Result<Csv> {
     Ok(Csv { frame, lines })
 }
 
-/// The 1-based file lines of the data rows: the lines after the header that are not blank.
-fn data_lines(bytes: &[u8]) -> Vec<u64> {
-    let Some((header_no, _)) = header_line(bytes) else {
-        return Vec::new();
-    };
-    numbered_lines(bytes)
-        .skip(header_no as usize)
-        .filter(|(_, l)| !is_blank(l))
-        .map(|(n, _)| n)
-        .collect()
-}
-
 /// Whether a line (without its `\n`) is blank: empty, or only the `\r` of a CRLF ending.
 fn is_blank(line: &[u8]) -> bool {
     line.is_empty() || line == b"\r"
 }
 
-/// The lines of `bytes` with their 1-based numbers, each without its `\n`.
+/// The lines of `bytes` with their 1-based numbers, each without its `\n` (line ends found
+/// with `memchr`, many bytes at a time).
 fn numbered_lines(bytes: &[u8]) -> impl Iterator<Item = (u64, &[u8])> {
     let body = bytes.strip_suffix(b"\n").unwrap_or(bytes);
-    body.split(|&b| b == b'\n')
-        .enumerate()
-        .map(|(i, l)| (i as u64 + 1, l))
+    let ends = memchr::memchr_iter(b'\n', body).chain(std::iter::once(body.len()));
+    let mut start = 0;
+    ends.enumerate()
+        .map(move |(i, end)| {
+            let line = &body[start..end];
+            start = end + 1;
+            (i as u64 + 1, line)
+        })
         .filter(move |_| !bytes.is_empty())
 }
 
-/// `bytes` without its blank lines; borrowed (no copy) when it has none.
-fn without_blank_lines(bytes: &[u8]) -> Cow<'_, [u8]> {
-    let has_blank = bytes.starts_with(b"\n")
-        || bytes.starts_with(b"\r\n")
-        || bytes.windows(2).any(|w| w == b"\n\n")
-        || bytes.windows(3).any(|w| w == b"\n\r\n");
-    if !has_blank {
+/// `bytes` without its blank lines; borrowed (no copy) when it has none (`any_blank`, from
+/// [`scan_lines`]).
+fn without_blank_lines(bytes: &[u8], any_blank: bool) -> Cow<'_, [u8]> {
+    if !any_blank {
         return Cow::Borrowed(bytes);
     }
     let mut out = Vec::with_capacity(bytes.len());
@@ -392,6 +457,56 @@ mod tests {
         // Without blank lines, row r is line r + 2.
         let csv = read_lines("frame,x,class\n1,2.5,Car\n2,3.5,Car\n").unwrap();
         assert_eq!((csv.line(0), csv.line(1)), (2, 3));
+    }
+
+    #[test]
+    fn one_scan_finds_the_header_the_rows_and_the_blank_lines() {
+        // Against a plain split of the text on `\n` (the last `\n` ending the last line).
+        for text in [
+            "",
+            "\n",
+            "\n\r\n",
+            "h\n",
+            "h\na\nb",
+            "h\na\nb\n",
+            "\r\nh\r\na\r\n\r\nb\n\nc\n",
+            "h\na\n\n",
+            "h\na\n\r",
+            "\n\nh\n\na",
+        ] {
+            let body = text.strip_suffix('\n').unwrap_or(text);
+            let lines: Vec<(u64, &str)> = if text.is_empty() {
+                Vec::new()
+            } else {
+                body.split('\n').zip(1..).map(|(l, n)| (n, l)).collect()
+            };
+            let blank = |l: &str| l.is_empty() || l == "\r";
+            let header = lines.iter().find(|(_, l)| !blank(l)).map(|(n, _)| *n);
+            let rows: Vec<u64> = lines
+                .iter()
+                .filter(|(n, l)| header.is_some_and(|h| *n > h) && !blank(l))
+                .map(|(n, _)| *n)
+                .collect();
+            let scan = scan_lines(text.as_bytes());
+            assert_eq!(scan.header, header, "{text:?}");
+            assert_eq!(
+                scan.any_blank,
+                lines.iter().any(|(_, l)| blank(l)),
+                "{text:?}"
+            );
+            assert_eq!(scan.data.len(), rows.len(), "{text:?}");
+            let got: Vec<u64> = (0..rows.len()).map(|r| scan.data.line(r)).collect();
+            assert_eq!(got, rows, "{text:?}");
+            // Consecutive exactly when no blank line follows the header.
+            let blank_after_header = lines
+                .iter()
+                .any(|(n, l)| header.is_some_and(|h| *n > h) && blank(l));
+            assert_eq!(
+                matches!(scan.data, DataLines::Listed(_)),
+                blank_after_header,
+                "{text:?}"
+            );
+        }
     }
 
     #[test]

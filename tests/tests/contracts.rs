@@ -1,10 +1,33 @@
 //! Cross-stage contracts: the column reference (docs/artifacts.md) documents every artifact
-//! exactly as the code defines it, and the store reads back in polars' lazy engine with the
-//! documented column types.
+//! exactly as the code defines it, and the store reads back in polars with the documented
+//! column types, the files of one artifact as one table.
 use polars::prelude::*;
 use rhp_ingest::options::IngestOptions;
 use rhp_schemas::artifact::Artifact;
-use std::path::Path;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+/// Every `*.parquet` file directly in `dirs`, read by polars and stacked into one frame in
+/// path order. Stacking fails where two files differ in a column's name, order or type, as a
+/// scan of the glob (`pl.scan_parquet("tracks/*/*.parquet")`) would.
+fn read_as_one(dirs: &[PathBuf]) -> DataFrame {
+    let mut files: Vec<PathBuf> = dirs
+        .iter()
+        .flat_map(|d| std::fs::read_dir(d).unwrap().map(|e| e.unwrap().path()))
+        .filter(|p| p.extension().is_some_and(|e| e == "parquet"))
+        .collect();
+    files.sort();
+    let mut frames = files.iter().map(|p| {
+        ParquetReader::new(std::fs::File::open(p).unwrap())
+            .finish()
+            .unwrap()
+    });
+    let mut all = frames.next().expect("at least one Parquet file");
+    for frame in frames {
+        all.vstack_mut(&frame).unwrap();
+    }
+    all
+}
 
 fn documented_artifacts() -> Vec<Artifact> {
     rhp_schemas::artifacts()
@@ -41,7 +64,7 @@ fn polars_type(t: &arrow::datatypes::DataType) -> DataType {
 }
 
 #[test]
-fn highd_tracks_scan_lazily_with_the_documented_types() {
+fn highd_tracks_read_with_the_documented_types() {
     let dir = tempfile::tempdir().unwrap();
     let (raw, store) = (dir.path().join("raw"), dir.path().join("store"));
     rhp_ingest::synth::highd::generate(&rhp_ingest::synth::highd::SynthHighdOptions {
@@ -62,17 +85,10 @@ fn highd_tracks_scan_lazily_with_the_documented_types() {
     let summary = rhp_ingest::highd::run(&args).unwrap();
     assert_eq!(summary.done, 2);
     for (glob, artifact) in [
-        ("tracks/highD/*.parquet", rhp_schemas::tracks::tracks()),
-        (
-            "tracks/highD/recordings/*.parquet",
-            rhp_schemas::tracks::recordings(),
-        ),
+        ("tracks/highD", rhp_schemas::tracks::tracks()),
+        ("tracks/highD/recordings", rhp_schemas::tracks::recordings()),
     ] {
-        let pattern = store.join(glob).to_string_lossy().into_owned();
-        let frame = LazyFrame::scan_parquet(pattern.as_str().into(), ScanArgsParquet::default())
-            .unwrap()
-            .collect()
-            .unwrap();
+        let frame = read_as_one(&[store.join(glob)]);
         let schema = frame.schema();
         assert_eq!(schema.len(), artifact.columns.len());
         for c in &artifact.columns {
@@ -93,7 +109,7 @@ fn stage_args(store: &Path) -> IngestOptions {
 }
 
 #[test]
-fn highd_and_shrp2_tracks_read_as_one_lazy_scan() {
+fn highd_and_shrp2_tracks_read_as_one_table() {
     let dir = tempfile::tempdir().unwrap();
     let store = dir.path().join("store");
     let (highd_raw, shrp2_raw) = (dir.path().join("highD"), dir.path().join("SHRP2"));
@@ -128,42 +144,21 @@ fn highd_and_shrp2_tracks_read_as_one_lazy_scan() {
     .unwrap();
     assert!(highd.failed.is_empty() && shrp2.failed.is_empty());
     assert!(highd.done == 1 && shrp2.done >= 1);
-    let pattern = store
-        .join("tracks/*/*.parquet")
-        .to_string_lossy()
-        .into_owned();
-    let frame = LazyFrame::scan_parquet(pattern.as_str().into(), ScanArgsParquet::default())
-        .unwrap()
-        .group_by([col("dataset")])
-        .agg([len().alias("rows"), col("is_ego").sum().alias("egos")])
-        .sort(["dataset"], SortMultipleOptions::default())
-        .collect()
-        .unwrap();
-    let datasets: Vec<String> = frame
-        .column("dataset")
-        .unwrap()
-        .str()
-        .unwrap()
-        .iter()
-        .map(|d| d.unwrap().to_string())
-        .collect();
-    assert_eq!(datasets, ["SHRP2", "highD"]);
-    let rows: u64 = frame
-        .column("rows")
-        .unwrap()
-        .cast(&DataType::UInt64)
-        .unwrap()
-        .u64()
-        .unwrap()
-        .sum()
-        .unwrap();
+    let frame = read_as_one(&[store.join("tracks/SHRP2"), store.join("tracks/highD")]);
+    // Rows and ego rows per dataset.
+    let mut per_dataset: BTreeMap<String, (u64, u64)> = BTreeMap::new();
+    let datasets = frame.column("dataset").unwrap().str().unwrap();
+    let is_ego = frame.column("is_ego").unwrap().bool().unwrap();
+    for (dataset, ego) in datasets.iter().zip(is_ego.iter()) {
+        let entry = per_dataset.entry(dataset.unwrap().to_string()).or_default();
+        entry.0 += 1;
+        entry.1 += u64::from(ego.unwrap());
+    }
+    let names: Vec<&String> = per_dataset.keys().collect();
+    assert_eq!(names, ["SHRP2", "highD"]);
+    let rows: u64 = per_dataset.values().map(|v| v.0).sum();
     assert_eq!(rows, highd.rows + shrp2.rows);
-    let egos = frame
-        .column("egos")
-        .unwrap()
-        .cast(&DataType::UInt64)
-        .unwrap();
     // Every SHRP2 event has one ego per step; highD has none.
-    assert!(egos.u64().unwrap().get(0).unwrap() > 0);
-    assert_eq!(egos.u64().unwrap().get(1), Some(0));
+    assert!(per_dataset["SHRP2"].1 > 0);
+    assert_eq!(per_dataset["highD"].1, 0);
 }
