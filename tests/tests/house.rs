@@ -50,6 +50,16 @@ const USED_WITHOUT_A_PATH: &[(&str, &str, &str)] = &[
         "rhp-features",
         "its binary is run by the end-to-end tests",
     ),
+    (
+        "rhp-schemas",
+        "fastrand",
+        "feature unification with the test build (the workspace Cargo.toml says why)",
+    ),
+    (
+        "rhp-schemas",
+        "rustix",
+        "feature unification with the test build (the workspace Cargo.toml says why)",
+    ),
 ];
 
 /// Removes comments, string literals' contents and test-only items (`#[cfg(test)]` or
