@@ -264,6 +264,22 @@ pub fn horizon_scenes(b: usize, f: usize, seed: u64, device: &Device) -> (Batch,
     (batch, kinds)
 }
 
+/// Mean and (population) standard deviation of `values` over the scenes of `kind`
+/// (`values[s]` belongs to scene `s` of `kinds`): how the whole-model test and the profile's
+/// bound compare the two kinds of [`horizon_scenes`]. `(NaN, NaN)` where no scene is of `kind`.
+pub fn kind_mean_sd(values: &[f64], kinds: &[SceneKind], kind: SceneKind) -> (f64, f64) {
+    let of_kind: Vec<f64> = values
+        .iter()
+        .zip(kinds)
+        .filter(|(_, k)| **k == kind)
+        .map(|(v, _)| *v)
+        .collect();
+    let n = of_kind.len() as f64;
+    let mean = of_kind.iter().sum::<f64>() / n;
+    let var = of_kind.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n;
+    (mean, var.sqrt())
+}
+
 /// The ego's states at the five horizons of `batch`'s windows [B, 5, 4], as intention
 /// trajectories (the store's intentions are centres of such states).
 pub fn ego_horizon_states(batch: &Batch) -> Tensor<3> {
@@ -308,6 +324,18 @@ pub fn host<const D: usize>(t: Tensor<D>) -> Result<Vec<f32>> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Per kind, against the values worked out by hand: early {1, 3} (mean 2, sd 1), late
+    /// {10} (mean 10, sd 0); no scene of a kind gives NaN.
+    #[test]
+    fn kind_mean_sd_takes_each_kinds_scenes_only() {
+        use SceneKind::{Early, Late};
+        let (values, kinds) = ([1.0, 10.0, 3.0], [Early, Late, Early]);
+        assert_eq!(kind_mean_sd(&values, &kinds, Early), (2.0, 1.0));
+        assert_eq!(kind_mean_sd(&values, &kinds, Late), (10.0, 0.0));
+        let (m, sd) = kind_mean_sd(&values[..1], &kinds[..1], Late);
+        assert!(m.is_nan() && sd.is_nan());
+    }
 
     /// The scenes' physics, read back from the tensors: histories at constant speed (alike in
     /// both kinds), the leader 8-12 m ahead at t0 and never reached, speeds that only fall,

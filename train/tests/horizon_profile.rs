@@ -10,9 +10,9 @@
 //!   early scenes than in late ones and the 5 s weight higher in late scenes than in early
 //!   ones, each by more than 5 standard deviations (across the scenes of either kind).
 //!
-//! Each seed must pass (seeds 0, 1, 2 by default). `RHP_PROFILE_STEPS` and
-//! `RHP_PROFILE_SEEDS` (comma-separated) override the budget (400 steps of 32 scenes) and the
-//! seeds, and `RHP_PROFILE_FORM` (comma-separated `KEY=VALUE`, as `rhp-train --form`) the
+//! Each seed must pass (seeds 0, 1, 2 by default). `RHP_PROFILE_STEPS`, `RHP_PROFILE_LR` and
+//! `RHP_PROFILE_SEEDS` (comma-separated) override the budget (400 steps of 32 scenes), the
+//! learning rate (1e-3) and the seeds, and `RHP_PROFILE_FORM` (comma-separated `KEY=VALUE`, as `rhp-train --form`) the
 //! model form, to measure:
 //!
 //! ```sh
@@ -28,7 +28,7 @@ use rhp_model::loss::LossConfig;
 use rhp_model::rhp::config::{InputNorm, OutputScales, RhpConfig};
 use rhp_model::rhp::form::ModelForm;
 use rhp_model::rhp::variant::Variant;
-use rhp_model::synthetic::{SceneKind, ego_horizon_states, horizon_scenes};
+use rhp_model::synthetic::{SceneKind, ego_horizon_states, horizon_scenes, kind_mean_sd};
 use rhp_schemas::features::{FUTURE_STEPS, HORIZONS, STEP_S};
 use rhp_schemas::risk::FieldParams;
 use rhp_train::metrics::min_ade_fde;
@@ -38,8 +38,9 @@ const F: usize = 6;
 const J: usize = 24;
 const BATCH: usize = 32;
 const TEST_SCENES: usize = 256;
-/// A constant learning rate: with the trainer's 5e-4 decayed by 0.4 per epoch the budget
-/// left III at 11-23 m in two of three seeds (under-trained), which says nothing of the risk.
+/// A constant learning rate (`RHP_PROFILE_LR` overrides it): with the trainer's 5e-4 decayed
+/// by 0.4 per epoch the budget left III at 11-23 m in two of three seeds (under-trained),
+/// which says nothing of the risk.
 const LR: f64 = 1e-3;
 
 fn host(t: Tensor<2>) -> Vec<f32> {
@@ -92,7 +93,14 @@ struct Outcome {
     diagnostics: String,
 }
 
-fn train(variant: Variant, form: &ModelForm, gated: bool, seed: u64, steps: usize) -> Outcome {
+fn train(
+    variant: Variant,
+    form: &ModelForm,
+    gated: bool,
+    seed: u64,
+    steps: usize,
+    lr: f64,
+) -> Outcome {
     let device = Device::flex().autodiff();
     device.seed(seed);
     let (intention_scenes, _) = horizon_scenes(J, F, 1_000 + seed, &device);
@@ -117,7 +125,7 @@ fn train(variant: Variant, form: &ModelForm, gated: bool, seed: u64, steps: usiz
     let mut optim = AdamConfig::new().init();
     for step in 0..steps {
         let (batch, _) = horizon_scenes(BATCH, F, 10_000 * (seed + 1) + step as u64, &device);
-        model = train_step(model, &mut optim, &batch, &Step::new(LR, &loss)).0;
+        model = train_step(model, &mut optim, &batch, &Step::new(lr, &loss)).0;
     }
     let (test, kinds) = horizon_scenes(TEST_SCENES, F, 7, &device);
     let pred = model.valid().forward(&test);
@@ -179,15 +187,8 @@ fn train(variant: Variant, form: &ModelForm, gated: bool, seed: u64, steps: usiz
 
 /// Mean and standard deviation of horizon `h`'s weight over the scenes of `kind`.
 fn stats(rows: &[[f32; HORIZONS]], kinds: &[SceneKind], kind: SceneKind, h: usize) -> (f64, f64) {
-    let v: Vec<f64> = rows
-        .iter()
-        .zip(kinds)
-        .filter(|(_, k)| **k == kind)
-        .map(|(r, _)| r[h] as f64)
-        .collect();
-    let mean = v.iter().sum::<f64>() / v.len() as f64;
-    let var = v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / v.len() as f64;
-    (mean, var.sqrt())
+    let column: Vec<f64> = rows.iter().map(|r| r[h] as f64).collect();
+    kind_mean_sd(&column, kinds, kind)
 }
 
 fn env_list(name: &str) -> Option<Vec<String>> {
@@ -206,6 +207,10 @@ fn the_profile_favours_each_scenes_decisive_horizon_and_the_risk_pays() {
         .ok()
         .and_then(|s| s.parse().ok())
         .unwrap_or(400);
+    let lr: f64 = std::env::var("RHP_PROFILE_LR")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(LR);
     let seeds: Vec<u64> = env_list("RHP_PROFILE_SEEDS")
         .map(|v| v.iter().filter_map(|s| s.parse().ok()).collect())
         .unwrap_or_else(|| vec![0, 1, 2]);
@@ -219,8 +224,8 @@ fn the_profile_favours_each_scenes_decisive_horizon_and_the_risk_pays() {
     }
     let mut failures = Vec::new();
     for seed in seeds {
-        let none = train(Variant::I, &form, gated, seed, steps);
-        let truth = train(Variant::III, &form, gated, seed, steps);
+        let none = train(Variant::I, &form, gated, seed, steps, lr);
+        let truth = train(Variant::III, &form, gated, seed, steps, lr);
         let gain = 1.0 - truth.min_fde / none.min_fde;
         let (rows, kinds) = truth.weights.expect("III has horizon weights");
         let (e1, se1) = stats(&rows, &kinds, SceneKind::Early, 0);
@@ -230,7 +235,7 @@ fn the_profile_favours_each_scenes_decisive_horizon_and_the_risk_pays() {
         let z1 = (e1 - l1) / se1.max(sl1).max(1e-12);
         let z5 = (l5 - e5) / se5.max(sl5).max(1e-12);
         eprintln!(
-            "seed {seed}, {steps} steps: minFDE@5 I {:.3} m, III {:.3} m ({:+.1} %); \
+            "seed {seed}, {steps} steps at lr {lr}: minFDE@5 I {:.3} m, III {:.3} m ({:+.1} %); \
              1 s weight early {e1:.4} ± {se1:.4}, late {l1:.4} ± {sl1:.4} (z {z1:.1}); \
              5 s weight early {e5:.4} ± {se5:.4}, late {l5:.4} ± {sl5:.4} (z {z5:.1}); III's {}",
             none.min_fde,

@@ -1,4 +1,4 @@
-//! What the benchmark examples share (`bench.rs`, `authors_bench.rs`, `profile.rs`): their
+//! What the examples share (`bench.rs`, `authors_bench.rs`, `profile.rs`, `profile_bound.rs`): their
 //! `--name value` arguments and the batch-1 latency measurement.
 #![allow(dead_code)] // each example uses part of it
 
