@@ -617,8 +617,11 @@ fn risk_panel<DB: DrawingBackend>(
         .x_desc("t0 (s)")
         .y_desc(format!("{name} risk (log scale)"))
         .y_labels((decades / step) as usize + 1)
+        // Every whole decade among the ticks plotters places (it rounds them to its own "nice"
+        // steps, which need not fall on `lo + k * step`: filtering on those left a panel
+        // spanning 1e-137..1e-3 without a single label).
         .y_label_formatter(&|v: &f64| {
-            if (v - v.round()).abs() < 1e-6 && (v.round() - lo) % step == 0.0 {
+            if (v - v.round()).abs() < 1e-6 {
                 format!("1e{:.0}", v.round())
             } else {
                 String::new()
@@ -997,5 +1000,36 @@ mod tests {
         );
         let (lo, hi) = risk_range(points.iter().map(|p| p.subjective_risk)).unwrap();
         assert!((lo.log10() + 100.0).abs() < 1e-9 && (hi.log10() + 99.0).abs() < 1e-9);
+    }
+
+    /// A risk series spanning 134 decades (as along an ego that closes in on a neighbour)
+    /// still has labelled decades on its axis, each a whole power of ten inside the range.
+    #[test]
+    fn a_risk_axis_of_many_decades_is_labelled() {
+        ensure_font().unwrap();
+        let points: Vec<ProfilePoint> = (0..10)
+            .map(|k| ProfilePoint {
+                t0_s: k as f64,
+                subjective_risk: 10f64.powf(-137.0 + 14.9 * k as f64),
+                objective_risk: 0.5,
+                weights: [0.2; 5],
+            })
+            .collect();
+        let mut svg = String::new();
+        {
+            let root = SVGBackend::with_string(&mut svg, (900, 900)).into_drawing_area();
+            draw_profile(&root, "t", &points).unwrap();
+        }
+        let decades: Vec<i32> = svg
+            .lines()
+            .filter_map(|l| l.trim().strip_prefix("1e"))
+            .filter_map(|d| d.parse().ok())
+            .filter(|d| *d < -1)
+            .collect();
+        assert!(decades.len() >= 3, "{decades:?}");
+        assert!(
+            decades.iter().all(|d| (-137..=-3).contains(d)),
+            "{decades:?}"
+        );
     }
 }
