@@ -971,16 +971,15 @@ mod tests {
         distinct("runs", &RUNS);
     }
 
-    /// Subjective risk a hundred orders of magnitude below objective risk is drawn on the log
-    /// axis, zeros left out and said so.
-    #[test]
-    fn the_risk_profile_draws_tiny_risks_on_a_log_axis() {
+    /// Fig. 5 of ten windows (t0 = 0..9 s, uniform weights) whose subjective and objective
+    /// risks at window `k` are `risks(k)`, as SVG text; and the points.
+    fn profile_svg(risks: impl Fn(usize) -> (f64, f64)) -> (String, Vec<ProfilePoint>) {
         ensure_font().unwrap();
         let points: Vec<ProfilePoint> = (0..10)
             .map(|k| ProfilePoint {
                 t0_s: k as f64,
-                subjective_risk: if k == 3 { 0.0 } else { 1e-100 * (k + 1) as f64 },
-                objective_risk: 0.2 + 0.05 * k as f64,
+                subjective_risk: risks(k).0,
+                objective_risk: risks(k).1,
                 weights: [0.2; 5],
             })
             .collect();
@@ -989,6 +988,17 @@ mod tests {
             let root = SVGBackend::with_string(&mut svg, (900, 900)).into_drawing_area();
             draw_profile(&root, "t", &points).unwrap();
         }
+        (svg, points)
+    }
+
+    /// Subjective risk a hundred orders of magnitude below objective risk is drawn on the log
+    /// axis, zeros left out and said so.
+    #[test]
+    fn the_risk_profile_draws_tiny_risks_on_a_log_axis() {
+        let (svg, points) = profile_svg(|k| {
+            let subjective = if k == 3 { 0.0 } else { 1e-100 * (k + 1) as f64 };
+            (subjective, 0.2 + 0.05 * k as f64)
+        });
         assert!(svg.contains("log scale"));
         assert!(svg.contains("subjective risk at t0 (1 windows at 0 left out)"));
         assert!(svg.lines().any(|l| l.trim() == "objective risk at t0"));
@@ -1006,20 +1016,7 @@ mod tests {
     /// still has labelled decades on its axis, each a whole power of ten inside the range.
     #[test]
     fn a_risk_axis_of_many_decades_is_labelled() {
-        ensure_font().unwrap();
-        let points: Vec<ProfilePoint> = (0..10)
-            .map(|k| ProfilePoint {
-                t0_s: k as f64,
-                subjective_risk: 10f64.powf(-137.0 + 14.9 * k as f64),
-                objective_risk: 0.5,
-                weights: [0.2; 5],
-            })
-            .collect();
-        let mut svg = String::new();
-        {
-            let root = SVGBackend::with_string(&mut svg, (900, 900)).into_drawing_area();
-            draw_profile(&root, "t", &points).unwrap();
-        }
+        let (svg, _) = profile_svg(|k| (10f64.powf(-137.0 + 14.9 * k as f64), 0.5));
         let decades: Vec<i32> = svg
             .lines()
             .filter_map(|l| l.trim().strip_prefix("1e"))
