@@ -12,8 +12,8 @@
 //!
 //! Each seed must pass (seeds 0, 1, 2 by default). `RHP_PROFILE_STEPS`, `RHP_PROFILE_LR` and
 //! `RHP_PROFILE_SEEDS` (comma-separated) override the budget (400 steps of 32 scenes), the
-//! learning rate (1e-3) and the seeds, and `RHP_PROFILE_FORM` (comma-separated `KEY=VALUE`, as `rhp-train --form`) the
-//! model form, to measure:
+//! learning rate (1e-3) and the seeds, and `RHP_PROFILE_FORM` (comma-separated `KEY=VALUE`,
+//! as `rhp-train --form`) the model form, to measure:
 //!
 //! ```sh
 //! RHP_PROFILE_FORM=risk_scale=log,risk_bias=on,risk_entry=context \
@@ -21,7 +21,8 @@
 //! ```
 //!
 //! It is ignored in `cargo test` until the model passes it: neither the model as it was nor
-//! any form measured so far does (docs/deviations.md, "A profile that responds").
+//! any form measured so far does, nor the model at four times this budget, which comes
+//! closer (docs/deviations.md, "A profile that responds").
 use burn::optim::AdamConfig;
 use burn::prelude::*;
 use rhp_model::loss::LossConfig;
