@@ -13,13 +13,12 @@ mod authors_fixture;
 mod bench_args;
 
 use bench_args::{arg, latency_ms};
-use burn::optim::AdamConfig;
 use burn::prelude::*;
 use rhp_model::authors::AuthorsDataset;
-use rhp_model::authors::model::{AuthorsModel, AuthorsTrainConfig, CLIP_NORM};
+use rhp_model::authors::model::{AuthorsModel, AuthorsTrainConfig};
 use rhp_model::kind::{LossContext, Trainable};
 use rhp_model::loss::LossConfig;
-use rhp_train::training::{Step, train_step};
+use rhp_train::training::train_step;
 use std::time::Instant;
 
 fn fail(message: String) -> ! {
@@ -66,13 +65,8 @@ fn main() {
     // As `rhp-train --model authors` trains: dropout on, one Adam (their three share every
     // setting and Adam is element-wise), each module clipped on its own.
     let mut model = AuthorsModel::new(net, &AuthorsTrainConfig::new(ds));
-    let mut optim = AdamConfig::new().with_epsilon(1e-8).init();
-    let step = Step {
-        lr: 5e-4,
-        loss: &weights,
-        epoch: 0,
-        clip: Some(f64::from(CLIP_NORM)),
-    };
+    let mut optim = authors_fixture::their_adam();
+    let step = authors_fixture::their_first_epoch_step(&weights);
     for _ in 0..3 {
         model = train_step(model, &mut optim, &batch, &step).0;
     }

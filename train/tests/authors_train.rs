@@ -7,7 +7,7 @@
 #[path = "support/authors_fixture.rs"]
 mod authors_fixture;
 
-use authors_fixture::{Fixture, Stored, read_all};
+use authors_fixture::{Fixture, Stored, THEIR_LR, read_all, their_adam, their_first_epoch_step};
 use burn::optim::{AdamConfig, GradientsParams};
 use burn::prelude::*;
 use rhp_model::authors::AuthorsDataset;
@@ -211,13 +211,13 @@ fn three_steps(ds: AuthorsDataset, per_tensor: bool) -> f64 {
             )))
             .init()
     } else {
-        AdamConfig::new().with_epsilon(1e-8).init()
+        their_adam()
     };
     let weights = LossConfig::new();
     let mut lr_sum = 0.0;
     for s in 0..3 {
         let epoch = fx.scalar(&format!("s{s}.epoch")) as usize;
-        let lr = 5e-4 * cfg.lr_decay().powi(epoch as i32);
+        let lr = THEIR_LR * cfg.lr_decay().powi(epoch as i32);
         let theirs_lr = fx.scalar(&format!("s{s}.lr"));
         assert!(
             (lr - theirs_lr).abs() <= 1e-12 * theirs_lr,
@@ -392,13 +392,8 @@ fn init_from_an_imported_run_continues_from_its_network() {
         epoch: 0,
     };
     let imported_loss = b.loss(&b.predict(&batch), &batch, ctx).values()[0];
-    let mut optim = AdamConfig::new().with_epsilon(1e-8).init();
-    let step = Step {
-        lr: 5e-4,
-        loss: &weights,
-        epoch: 0,
-        clip: Some(f64::from(CLIP_NORM)),
-    };
+    let mut optim = their_adam();
+    let step = their_first_epoch_step(&weights);
     let (_, first) = train_step(a, &mut optim, &batch, &step);
     assert_eq!(first[0], imported_loss);
     let theirs = fx.scalar("s0.loss");

@@ -4,15 +4,39 @@
 //! benchmark against PyTorch (`examples/authors_bench.rs`, `bench/train/authors.sh`).
 #![allow(dead_code)] // each user reads only part of it
 
+use burn::optim::{AdamConfig, ModuleOptimizer};
 use burn::prelude::*;
 use rhp_model::Batch;
 use rhp_model::authors::batch::AuthorsBatch;
+use rhp_model::authors::model::CLIP_NORM;
 use rhp_model::authors::net::{AuthorsInput, AuthorsNet};
 use rhp_model::authors::state_dict::StateDict;
 use rhp_model::authors::templates::Templates;
 use rhp_model::authors::{AuthorsDataset, FEATURES};
+use rhp_model::loss::LossConfig;
+use rhp_train::training::Step;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
+
+/// Their initial learning rate, with which the fixtures' first epoch is trained.
+pub const THEIR_LR: f64 = 5e-4;
+
+/// Their optimiser as one Adam over all parameters (betas 0.9 / 0.999, eps 1e-8): their three
+/// optimisers share every setting and Adam is element-wise, so they take the same steps.
+pub fn their_adam() -> ModuleOptimizer {
+    AdamConfig::new().with_epsilon(1e-8).init()
+}
+
+/// A step of their first epoch: [`THEIR_LR`], each module clipped to a global norm of
+/// [`CLIP_NORM`] on its own.
+pub fn their_first_epoch_step(weights: &LossConfig) -> Step<'_> {
+    Step {
+        lr: THEIR_LR,
+        loss: weights,
+        epoch: 0,
+        clip: Some(f64::from(CLIP_NORM)),
+    }
+}
 
 /// The committed fixture folder of `ds`.
 pub fn fixture(ds: AuthorsDataset) -> PathBuf {
